@@ -1,0 +1,32 @@
+"""Frames, rotations, the Heightmap type and grid sampling."""
+
+from .heightmap import CATEGORICAL_LAYERS, HEIGHT_LAYERS, ROBOT_CENTRIC_RESOLUTION, ROBOT_CENTRIC_SHAPE, Heightmap
+from .rotations import (
+    matrix_to_rpy,
+    quat_wxyz_to_xyzw,
+    quat_xyzw_to_wxyz,
+    rpy_to_matrix,
+    rpy_to_matrix_torch,
+    rpy_to_quat_wxyz,
+    rpy_to_quat_xyzw,
+)
+from .sampling import sample_bilinear, sample_nearest, uv_to_world, world_to_uv
+
+__all__ = [
+    "Heightmap",
+    "HEIGHT_LAYERS",
+    "CATEGORICAL_LAYERS",
+    "ROBOT_CENTRIC_SHAPE",
+    "ROBOT_CENTRIC_RESOLUTION",
+    "rpy_to_matrix",
+    "rpy_to_matrix_torch",
+    "matrix_to_rpy",
+    "rpy_to_quat_wxyz",
+    "rpy_to_quat_xyzw",
+    "quat_wxyz_to_xyzw",
+    "quat_xyzw_to_wxyz",
+    "sample_bilinear",
+    "sample_nearest",
+    "world_to_uv",
+    "uv_to_world",
+]

@@ -1,0 +1,1 @@
+"""On-demand inference jobs and the model registry over models/."""

@@ -1,0 +1,1 @@
+"""Label store (SQLite), terrain transitions, hold masks, propagation, export."""

@@ -1,0 +1,1 @@
+"""First-principle pose solver, KKT-loss, contact / collision queries (doc 000)."""

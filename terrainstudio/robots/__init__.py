@@ -1,0 +1,1 @@
+"""Robot mass-point models (YAML descriptions shipped as package data)."""

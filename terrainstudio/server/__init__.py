@@ -1,0 +1,1 @@
+"""FastAPI app, routes, websocket, auth."""

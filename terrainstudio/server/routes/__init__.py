@@ -1,0 +1,1 @@
+"""TerrainStudio server/routes."""

@@ -1,0 +1,1 @@
+"""Session format v1: writer, lazy reader, validation; importers and simulator below."""

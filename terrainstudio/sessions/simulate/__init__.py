@@ -1,0 +1,1 @@
+"""TerrainStudio sessions/simulate."""

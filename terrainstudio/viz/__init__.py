@@ -1,0 +1,1 @@
+"""viser scene builders and rerun logging."""
