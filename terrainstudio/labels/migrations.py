@@ -66,4 +66,39 @@ MIGRATIONS: list[str] = [
     );
     """,
     # ---- 2+: appended by other label areas (holds: strokes, hold masks). Append below this line.
+    # ---- 2: hold painting (holds engineer; terrainstudio/labels/holds_store.py). Scope of an image:
+    # "holds/<camera>/<image index>" in `versions` / `edits`. `hold_strokes` is the append-only stroke
+    # log (only `active` changes, materialised from the undo / redo history); `hold_masks` holds
+    # the materialised class map (zlib of the (height, width) uint8 map: 0 none 1 foot 2 hand 3 both).
+    """
+    CREATE TABLE hold_strokes (
+        id               INTEGER PRIMARY KEY AUTOINCREMENT,
+        session          TEXT NOT NULL,
+        camera           TEXT NOT NULL,
+        image            INTEGER NOT NULL CHECK (image >= 0),
+        version          INTEGER NOT NULL,
+        created_at       REAL NOT NULL,
+        client_id        TEXT NOT NULL DEFAULT '',
+        client_stroke_id TEXT,
+        tool             TEXT NOT NULL CHECK (tool IN ('brush', 'eraser', 'import')),
+        class_id         INTEGER NOT NULL CHECK (class_id BETWEEN 0 AND 3),
+        radius           REAL NOT NULL DEFAULT 0,
+        points           TEXT NOT NULL DEFAULT '[]',
+        x0 INTEGER NOT NULL, y0 INTEGER NOT NULL, w INTEGER NOT NULL, h INTEGER NOT NULL,
+        pixels           BLOB NOT NULL,
+        active           INTEGER NOT NULL DEFAULT 1,
+        UNIQUE (session, camera, image, client_stroke_id)
+    );
+    CREATE INDEX hold_strokes_by_image ON hold_strokes(session, camera, image, id);
+    CREATE TABLE hold_masks (
+        session    TEXT NOT NULL,
+        camera     TEXT NOT NULL,
+        image      INTEGER NOT NULL,
+        width      INTEGER NOT NULL,
+        height     INTEGER NOT NULL,
+        mask       BLOB NOT NULL,
+        updated_at REAL NOT NULL,
+        PRIMARY KEY (session, camera, image)
+    );
+    """,
 ]
