@@ -73,12 +73,21 @@ def colorize(values: np.ndarray, vmin: float, vmax: float, lut: np.ndarray, nan_
     """
     if not (np.isfinite(vmin) and np.isfinite(vmax) and vmax > vmin):
         raise ValueError(f"vmin, vmax: expected finite numbers with vmax > vmin, found {vmin}, {vmax}")
-    v = np.asarray(values, np.float32)
-    idx = np.clip((v - vmin) * (255.0 / (vmax - vmin)), 0.0, 255.0)
+    import cv2
+
+    v = np.array(values, np.float32)  # a copy: modified in place below
     nan = ~np.isfinite(v)
-    idx = np.where(nan, 0.0, idx).astype(np.uint8)
-    rgb = lut[idx]
-    rgb[nan] = nan_rgb
+    v -= np.float32(vmin)
+    v *= np.float32(255.0 / (vmax - vmin))
+    np.clip(v, 0.0, 255.0, out=v)
+    v[nan] = 0.0
+    idx = v.astype(np.uint8)
+    shape = idx.shape
+    flat = idx.reshape(-1, 1) if idx.ndim != 2 else idx
+    rgb = cv2.applyColorMap(flat, np.ascontiguousarray(lut, np.uint8).reshape(256, 1, 3))
+    rgb = rgb.reshape(*shape, 3)
+    if nan.any():
+        rgb[nan] = nan_rgb
     return rgb
 
 
@@ -86,7 +95,7 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
     """``(h, w, 3)`` uint8 RGB -> JPEG bytes."""
     import cv2
 
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError(f"rgb: JPEG encoding failed for an array of shape {rgb.shape} and dtype {rgb.dtype}")
     return buf.tobytes()

@@ -83,6 +83,8 @@ class RerunLogConfig:
         max_meshes: at most this many keyframes get 3-D meshes (evenly spaced); 0 = none.
         segmentation_stride: decimation of the map class masks.
         lidar_every: log every n-th lidar scan as points (0 = none).
+        pose_method, map_method: which cached results to use with ``with_derived`` (None = the
+            most recently updated pose / map result).
         application_id, recording_id: rerun store identity (recording_id defaults to the session name).
         batch: images / maps per ``send_columns`` call.
     """
@@ -98,6 +100,8 @@ class RerunLogConfig:
     max_meshes: int = 200
     segmentation_stride: int = 2
     lidar_every: int = 0
+    pose_method: str | None = None
+    map_method: str | None = None
     application_id: str = "terrainstudio"
     recording_id: str | None = None
     batch: int = 64
@@ -312,7 +316,7 @@ def log_session(
     n = int(reader.n_frames)
     a, b = _check_range(cfg.frames, n) if cfg.frames is not None else (0, n)
     if cfg.with_derived and predictions is None:
-        predictions = load_predictions(reader)
+        predictions = load_predictions(reader, cfg.pose_method, cfg.map_method)
     if not cfg.with_derived:
         predictions = None
 
@@ -333,6 +337,8 @@ def log_session(
     prog = _Progress(progress, total_units)
 
     summary = RerunLogSummary(out, (a, b), b - a, len(kf_sel), 0, 0)
+    if cfg.with_derived and predictions is None:
+        summary.notes.append("with_derived: no cached predictions in <session>/derived/infer")
     present_layers = _present_map_layers(reader, kf_sel, cfg, predictions)
     blueprint = build_blueprint([c for c in cameras], present_layers, predictions is not None)
 
@@ -543,20 +549,19 @@ def _layer_getters(reader, predictions: Predictions | None):
 
 
 def _present_map_layers(reader, kf_sel, cfg: RerunLogConfig, predictions) -> list[str]:
+    """The map layers of ``cfg.map_layers`` this session has (judged on its first selected keyframe;
+    predicted layers when any keyframe has a prediction)."""
     if len(kf_sel) == 0:
         return []
     get = _layer_getters(reader, predictions)
     kf0 = int(kf_sel[0])
+    has_pred = predictions is not None and predictions.support is not None and predictions.n_support > 0
     present = []
     for name in cfg.map_layers:
-        if name == "support_error":
-            if "predicted_support" in present or (get["predicted_support"](kf0) is not None):
-                present.append(name)
-            continue
-        try:
+        if name in ("predicted_support", "support_error"):
+            ok = has_pred
+        else:
             ok = get[name](kf0) is not None
-        except (FileNotFoundError, KeyError):
-            ok = False
         if ok:
             present.append(name)
     return present
@@ -588,7 +593,7 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
     mesh_kf = set()
     if cfg.max_meshes > 0:
         mesh_kf = set(kf_sel[np.unique(np.linspace(0, len(kf_sel) - 1, min(cfg.max_meshes, len(kf_sel))).astype(int))].tolist())
-    mesh_layers = [m for m in ("ground_truth", "predicted_support") if m in layers or (m == "ground_truth")]
+    mesh_layers = ["ground_truth"] + (["predicted_support"] if "predicted_support" in layers else [])
     if mesh_kf:
         rec.log("world/terrain", rr.TransformAxes3D(axis_length=0.5), static=True)
     truth_classes_ = truth_classes(reader)
@@ -617,12 +622,16 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
                 if m == "support_error":
                     ref = el.get("truth_support") if el.get("truth_support") is not None else el.get("ground_truth")
                     pred = el.get("predicted_support")
-                    if pred is None or ref is None:
-                        raise ValueError(f"keyframe {kf}: support_error needs a predicted and a reference map")
+                    if pred is None:  # not predicted at this keyframe: an all-unknown picture
+                        blobs[m].append(_unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality))
+                        continue
                     rgb = colorize(map_picture_view(pred - ref), -err_span, err_span, diverging)
                 else:
                     if el.get(m) is None:
-                        raise ValueError(f"keyframe {kf}: layer {m!r} is missing here but present at the first keyframe")
+                        if m != "predicted_support":
+                            raise ValueError(f"keyframe {kf}: layer {m!r} is missing here but present at the first keyframe")
+                        blobs[m].append(_unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality))
+                        continue
                     rgb = colorize(map_picture_view(el[m]), lo, hi, turbo)
                 blobs[m].append(encode_jpeg(rgb, cfg.jpeg_quality))
             if seg_truth:
@@ -673,6 +682,17 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
                 )
                 summary.n_meshes += len(rows)
         prog.step("keyframe maps", len(chunk))
+
+
+_UNKNOWN_PICTURES: dict[tuple, bytes] = {}
+
+
+def _unknown_picture(shape: tuple[int, int], quality: int) -> bytes:
+    """A black (= unknown) map picture, for keyframes without a prediction."""
+    key = (tuple(shape), quality)
+    if key not in _UNKNOWN_PICTURES:
+        _UNKNOWN_PICTURES[key] = encode_jpeg(np.zeros((*shape, 3), np.uint8), quality)
+    return _UNKNOWN_PICTURES[key]
 
 
 def _send_segmentation(rec, rr, path, ix, masks: list[np.ndarray]) -> None:
@@ -750,6 +770,8 @@ def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogCon
         rec.log(f"{base}/truth_class", _annotation(rr, truth_classes(reader)), static=True)
     if hasattr(reader, "truth_holds"):
         rec.log(f"{base}/truth_holds", _annotation(rr, HOLD_CLASSES), static=True)
+    if labels is not None and labels.hold_mask is not None:
+        rec.log(f"{base}/holds", _annotation(rr, HOLD_CLASSES), static=True)
     for start in range(0, len(ms), cfg.batch):
         chunk = ms[start : start + cfg.batch]
         fr = cf[chunk]
@@ -784,7 +806,8 @@ def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogCon
         for sub, fn in (
             ("truth_class", getattr(reader, "truth_image_class", None) if has_truth_class else None),
             ("truth_holds", getattr(reader, "truth_holds", None)),
-            ("labels", (lambda c, m: labels.image_mask(c, m)) if labels is not None and labels.image_mask is not None else None),
+            ("labels", labels.image_mask if labels is not None else None),
+            ("holds", labels.hold_mask if labels is not None else None),
         ):
             if fn is None:
                 continue

@@ -35,14 +35,16 @@ class LabelData:
         classes: the vocabulary (ids as used in ``transitions`` and masks).
         transitions: ``(frame, class_id)`` sorted by frame: "from this frame on, the class is ...".
         image_mask: ``(camera, m) -> (h, w) uint8 class map | None`` (m = index into the
-            camera's frames), or None when no image masks exist.
-        map_mask: ``keyframe index -> (H, W) uint8 class map | None`` for the keyframe's
-            robot-centric map, or None.
+            camera's frames): terrain labels propagated into the images, or None.
+        hold_mask: ``(camera, m) -> (h, w) uint8 | None`` painted holds (0 none, 1 foot, 2 hand,
+            3 both), or None.
+        map_mask: ``keyframe position -> (H, W) uint8 class map | None``, or None.
     """
 
     classes: list[TerrainClass]
     transitions: list[tuple[int, int]] = field(default_factory=list)
     image_mask: Callable[[str, int], np.ndarray | None] | None = None
+    hold_mask: Callable[[str, int], np.ndarray | None] | None = None
     map_mask: Callable[[int], np.ndarray | None] | None = None
 
     def class_by_id(self) -> dict[int, TerrainClass]:
@@ -51,13 +53,17 @@ class LabelData:
 
 @dataclass
 class Predictions:
-    """Cached inference results of one session (from ``<session>/derived``).
+    """Cached inference results of one session (from ``<session>/derived/infer``).
 
     Attributes:
-        method: the method / model name that produced them.
-        roll, pitch, z: ``(N,)`` predicted pose components per frame, NaN where not predicted.
-        xy: ``(N, 2)`` predicted positions or None (a predicted trajectory).
-        support: ``keyframe index -> Heightmap | None`` predicted support heightmaps, or None.
+        method: ``"<pose method> / <map method>"`` names of the results used.
+        roll, pitch, z: ``(N,)`` predicted pose per frame (z in the world frame), NaN where not
+            predicted; None when no pose method has results.
+        xy: ``(N, 2)`` predicted positions or None (pose methods predict roll, pitch and z at the
+            recorded x, y).
+        support: ``keyframe position -> Heightmap | None`` (None where not computed), or None
+            when no map method has results.
+        n_support: number of keyframes with a predicted map.
     """
 
     method: str
@@ -66,6 +72,7 @@ class Predictions:
     z: np.ndarray | None = None
     xy: np.ndarray | None = None
     support: Callable[[int], object | None] | None = None
+    n_support: int = 0
 
 
 def _class_color(raw, class_id: int) -> tuple[int, int, int]:
@@ -77,12 +84,6 @@ def _class_color(raw, class_id: int) -> tuple[int, int, int]:
     if len(vals) != 3:
         raise ValueError(f"color of class {class_id}: expected '#rrggbb' or (r, g, b), found {raw!r}")
     return vals  # type: ignore[return-value]
-
-
-def _get(obj, name, default=None):
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)
 
 
 def truth_classes(reader) -> list[TerrainClass]:
@@ -99,66 +100,134 @@ def truth_classes(reader) -> list[TerrainClass]:
     return [TerrainClass(i, str(nm), colors.get(str(nm), default_class_color(i))) for i, nm in enumerate(names) if i > 0]
 
 
-def load_labels(label_store, session_id: str, n_frames: int | None = None) -> LabelData | None:
-    """Labels of ``session_id`` from the labels engineer's ``LabelStore`` (or a db path).
+def _mask_reader(folders: list[Path]):
+    """``(camera, m) -> mask | None`` reading ``<folder>/masks/<camera>/<m:06d>.png`` (the layout
+    ``terrainstudio.labels.propagate`` writes) from the first folder that has it."""
+    import cv2
 
-    Returns None when there is no store or it has no vocabulary. Each part (transitions, image
-    masks, map masks) is taken only when the store provides it.
+    def read(camera: str, m: int):
+        for f in folders:
+            p = f / "masks" / camera / f"{int(m):06d}.png"
+            if p.is_file():
+                a = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+                if a is None:
+                    raise ValueError(f"{p}: expected a readable PNG class mask, found an unreadable file")
+                return a if a.ndim == 2 else a[..., 0]
+        return None
+
+    return read
+
+
+def load_labels(label_store, session_id: str, reader=None) -> LabelData | None:
+    """Labels of ``session_id``: vocabulary and transitions from the ``LabelStore`` (an instance
+    or a ``labels.sqlite`` path), painted hold masks from its hold tables (schema >= 2), and label
+    masks propagated into the images when ``<session>/derived`` holds them
+    (``derived/**/masks/<camera>/<m:06d>.png``). None without a store.
     """
     if label_store is None:
         return None
+    from terrainstudio.labels.store import LabelStore
+
     if isinstance(label_store, (str, Path)):
         path = Path(label_store)
-        if not path.exists():
+        if not path.is_file():
             return None
-        from terrainstudio.labels.store import LabelStore  # the labels engineer's store
-
         label_store = LabelStore(path)
-
-    classes: list[TerrainClass] = []
-    for c in _call_first(label_store, ["classes", "terrain_classes", "list_classes"]) or []:
-        cid = int(_get(c, "id"))
-        classes.append(TerrainClass(cid, str(_get(c, "name", cid)), _class_color(_get(c, "color"), cid)))
+    classes = [TerrainClass(int(c.id), str(c.name), _class_color(c.color, int(c.id))) for c in label_store.classes()]
     if not classes:
         return None
-
-    transitions: list[tuple[int, int]] = []
-    for t in _call_first(label_store, ["transitions", "get_transitions", "list_transitions"], session_id) or []:
-        transitions.append((int(_get(t, "frame")), int(_get(t, "class_id"))))
-    transitions.sort()
-
-    image_mask = None
-    for name in ("image_label_mask", "label_mask", "image_mask"):
-        fn = getattr(label_store, name, None)
-        if callable(fn):
-            image_mask = lambda cam, m, fn=fn: fn(session_id, cam, m)  # noqa: E731
-            break
-    map_mask = None
-    for name in ("map_label_mask", "keyframe_label_mask"):
-        fn = getattr(label_store, name, None)
-        if callable(fn):
-            map_mask = lambda kf, fn=fn: fn(session_id, kf)  # noqa: E731
-            break
-    return LabelData(classes, transitions, image_mask, map_mask)
-
-
-def _call_first(obj, names, *args):
-    for name in names:
-        fn = getattr(obj, name, None)
-        if callable(fn):
-            return fn(*args)
-    return None
-
-
-def load_predictions(reader) -> Predictions | None:
-    """Cached predictions of a session from ``<session>/derived`` (written by ``terrainstudio.infer``).
-
-    Returns None when nothing is cached.
-    """
+    transitions = sorted((int(t.frame), int(t.class_id)) for t in label_store.transitions(session_id))
+    data = LabelData(classes, transitions)
     try:
-        from terrainstudio.infer import cache as infer_cache  # the web engineer's cache, when it exists
-    except ImportError:
-        infer_cache = None
-    if infer_cache is not None and hasattr(infer_cache, "load_for_rerun"):
-        return infer_cache.load_for_rerun(reader)
-    return None
+        from terrainstudio.labels.holds_store import HoldStore
+
+        holds = HoldStore(label_store)
+        painted = {(r["camera"], int(r["image"])) for r in holds.painted_images(session_id)}
+        if painted:
+            data.hold_mask = lambda cam, m: holds.mask(session_id, cam, int(m))[0] if (cam, int(m)) in painted else None
+    except (ImportError, ValueError):  # no hold tables in this store
+        pass
+    if reader is not None and getattr(reader, "path", None) is not None:
+        derived = Path(reader.path) / "derived"
+        folders = sorted({p.parent.parent for p in derived.glob("**/masks/*/*.png")}) if derived.is_dir() else []
+        if folders:
+            data.image_mask = _mask_reader(folders)
+    return data
+
+
+def _cached_results(derived: Path) -> list[tuple[float, str, Path, dict]]:
+    """``(updated_at, kind, folder, meta)`` of every cached result under ``derived/infer``."""
+    import json
+
+    out = []
+    root = derived / "infer"
+    if not root.is_dir():
+        return out
+    for meta_path in root.glob("*/v*/*/meta.json"):
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not (meta_path.parent / "done.npy").is_file():
+            continue
+        out.append((float(meta.get("updated_at", 0.0)), str(meta.get("kind", "")), meta_path.parent, meta))
+    out.sort(key=lambda r: r[0])
+    return out
+
+
+def load_predictions(reader, pose_method: str | None = None, map_method: str | None = None) -> Predictions | None:
+    """Cached predictions of a session from ``<session>/derived/infer/<method>/v<version>/<params>/``
+    (the layout of ``terrainstudio.infer.cache``): the most recently updated pose result and map
+    result (or those of the named methods). None when nothing is cached.
+    """
+    root = getattr(reader, "path", None)
+    if root is None:
+        return None
+    derived = Path(root) / "derived"
+    results = _cached_results(derived)
+    if not results:
+        return None
+
+    def pick(kind: str, name: str | None):
+        rows = [r for r in results if r[1] == kind and (name is None or r[3].get("method") == name)]
+        if name is not None and not rows:
+            have = sorted({r[3].get("method") for r in results if r[1] == kind})
+            raise ValueError(f"{kind}_method: expected one of the cached {kind} methods {have}, found {name!r}")
+        return rows[-1] if rows else None
+
+    pose = pick("pose", pose_method)
+    maps = pick("map", map_method)
+    if pose is None and maps is None:
+        return None
+    names = []
+    pred = Predictions(method="")
+    N = int(reader.n_frames)
+    if pose is not None:
+        d = pose[2]
+        done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
+        if len(done) != N:
+            raise ValueError(f"{d / 'done.npy'}: expected {N} frames, found {len(done)}")
+        vals = {}
+        for k, fname in (("roll", "roll"), ("pitch", "pitch"), ("z", "z_world")):
+            a = np.load(d / f"{fname}.npy", allow_pickle=False).astype(np.float64)
+            vals[k] = np.where(done, a, np.nan)
+        pred.roll, pred.pitch, pred.z = vals["roll"], vals["pitch"], vals["z"]
+        names.append(f"{pose[3].get('method')} v{pose[3].get('version')}")
+    if maps is not None:
+        d = maps[2]
+        stack = np.load(d / "maps.npy", mmap_mode="r", allow_pickle=False)
+        done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
+        grid = getattr(reader, "keyframe_grid", None) or {}
+        from terrainstudio.core.heightmap import Heightmap
+
+        def support(kf: int, stack=stack, done=done, grid=grid):
+            if not (0 <= kf < len(done)) or not done[kf]:
+                return None
+            return Heightmap({"elevation": np.array(stack[kf], np.float32)}, float(grid.get("resolution", 0.1)),
+                             tuple(grid.get("center", (0.0, 0.0))), str(grid.get("frame", "base_link")))
+
+        pred.support = support
+        pred.n_support = int(done.sum())
+        names.append(f"{maps[3].get('method')} v{maps[3].get('version')}")
+    pred.method = " / ".join(names)
+    return pred

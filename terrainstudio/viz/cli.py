@@ -1,0 +1,98 @@
+"""``terrainstudio log-rerun``: write a rerun recording (``.rrd``) of a session.
+
+Example::
+
+    terrainstudio log-rerun data/run1 --out run1.rrd --frames 0:2000 --with-derived
+    rerun run1.rrd            # open it in the rerun viewer
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+__all__ = ["register", "log_rerun"]
+
+
+def log_rerun(
+    session: Path = typer.Argument(..., help="Session folder."),
+    out: Path = typer.Option(..., "--out", "-o", help="The .rrd file to write."),
+    frames: Optional[str] = typer.Option(None, "--frames", help="Half-open frame range A:B (like a Python slice; A: and :B allowed)."),
+    with_derived: bool = typer.Option(False, "--with-derived", help="Include cached predictions from <session>/derived (errors vs ground truth too)."),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="Label store (labels.sqlite); default <data-dir>/labels.sqlite when it exists."),
+    no_labels: bool = typer.Option(False, "--no-labels", help="Leave labels out."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Data folder the session id is relative to (default: the session's parent)."),
+    cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated camera names (default: all)."),
+    image_every: int = typer.Option(1, "--image-every", min=1, help="Log every n-th camera image."),
+    depth: str = typer.Option("encoded", "--depth", help="Depth images: encoded (16-bit PNG), raw (DepthImage) or none."),
+    max_meshes: int = typer.Option(200, "--max-meshes", min=0, help="At most this many keyframes get 3-D terrain meshes."),
+    mesh_stride: int = typer.Option(4, "--mesh-stride", min=1, help="Mesh decimation (4: 256x256 -> 64x64 vertices)."),
+    lidar_every: int = typer.Option(0, "--lidar-every", min=0, help="Log every n-th lidar scan as points (0: none)."),
+    pose_method: Optional[str] = typer.Option(None, "--pose-method", help="Cached pose method to use (default: the latest)."),
+    map_method: Optional[str] = typer.Option(None, "--map-method", help="Cached map method to use (default: the latest)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Write a rerun recording of SESSION: trajectory, robot, heightmaps, images, labels, predictions."""
+    from terrainstudio.sessions.reader import SessionReader
+
+    from .rerun_log import RerunLogConfig, log_session, parse_frames
+    from .rerun_sources import load_labels
+
+    try:
+        reader = SessionReader(session)
+        rng = parse_frames(frames, int(reader.n_frames))
+        cfg = RerunLogConfig(
+            frames=rng,
+            with_derived=with_derived,
+            cameras=[c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
+            image_every=image_every,
+            depth=depth,
+            max_meshes=max_meshes,
+            mesh_stride=mesh_stride,
+            lidar_every=lidar_every,
+            pose_method=pose_method,
+            map_method=map_method,
+        )
+        label_data = None
+        if not no_labels:
+            root = Path(data_dir) if data_dir is not None else Path(session).resolve().parent
+            db = labels if labels is not None else root / "labels.sqlite"
+            if labels is not None and not Path(labels).is_file():
+                raise ValueError(f"--labels: expected an existing label store file, found {str(labels)!r}")
+            try:
+                session_id = Path(session).resolve().relative_to(root.resolve()).as_posix()
+            except ValueError:
+                raise ValueError(f"--data-dir: expected a folder containing the session {str(session)!r}, found {str(root)!r}") from None
+            label_data = load_labels(db if Path(db).is_file() else None, session_id, reader)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+
+    if quiet:
+        summary = log_session(reader, out, cfg, labels=label_data)
+    else:
+        with typer.progressbar(length=1000, label="log-rerun", show_pos=False) as bar:
+            state = {"shown": 0}
+
+            def progress(stage: str, done: int, total: int) -> None:
+                target = int(1000 * done / max(total, 1))
+                if target > state["shown"]:
+                    bar.label = f"log-rerun: {stage}"
+                    bar.update(target - state["shown"])
+                    state["shown"] = target
+
+            summary = log_session(reader, out, cfg, labels=label_data, progress=progress)
+    typer.echo(
+        f"wrote {summary.path} ({summary.bytes / 1e6:.1f} MB) in {summary.seconds:.1f} s: frames {summary.frame_range[0]}:{summary.frame_range[1]}, "
+        f"{summary.n_keyframes} keyframes ({summary.n_map_images} map pictures, {summary.n_meshes} meshes), "
+        f"images {summary.images}, {summary.n_transitions} transitions"
+        + (", with predictions" if summary.with_predictions else "")
+    )
+    for note in summary.notes:
+        typer.echo(f"note: {note}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``log-rerun`` to the ``terrainstudio`` command."""
+    app.command("log-rerun")(log_rerun)
