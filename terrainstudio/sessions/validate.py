@@ -1,0 +1,642 @@
+"""Validate a session folder against format v1: every file and field.
+
+``validate_session(path)`` never raises: whatever is wrong (even a bug in the checker) comes back
+as :class:`Problem` objects naming the file, the field, what was expected and what was found.
+
+Checked:
+
+* the folder and ``manifest.json`` (presence, JSON syntax, schema: every key, type and range;
+  ``schema_version`` 1; camera intrinsics and rigid extrinsics; grids);
+* the manifest's ``files`` registry: every listed file exists inside the session, has a readable
+  ``.npy`` header and the listed dtype and shape; every array file on disk is listed; truth files
+  (and only they) live below ``truth/`` and are marked ``truth``;
+* every array against the format's dtype and shape (resolved from the manifest's counts);
+* contents of the index arrays: strictly increasing timestamps that match ``time``, finite poses /
+  odometry / IMU / velocity, flipper modes and truth classes within their name lists, keyframe /
+  lidar / camera frame indices in range and ordered, lidar offsets consistent with the points;
+* (``check_contents``) the big arrays in chunks without loading them whole: no infinite heights,
+  finite lidar x, y, z, truth classes in range;
+* (``check_images``) every image file: presence, PNG / JPEG header, size against the camera's
+  width x height (the intrinsics' image size), RGB 8-bit, depth 16-bit single channel, truth masks
+  8-bit single channel.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from . import format as F
+from .errors import Problem
+
+__all__ = ["validate_session", "find_sessions", "is_session_dir"]
+
+_INT = (int,)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """``(width, height, bit_depth, colour_type)`` of a PNG from its IHDR chunk (None: not a PNG)."""
+    with open(path, "rb") as f:
+        head = f.read(29)
+    if len(head) < 29 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    w, h, bd, ct = struct.unpack(">IIBB", head[16:26])
+    return w, h, bd, ct
+
+
+_PNG_COLOUR = {0: "grey", 2: "RGB", 3: "palette", 4: "grey+alpha", 6: "RGBA"}
+
+
+class _Checker:
+    def __init__(self, root: Path, check_images: bool, check_contents: bool):
+        self.root = root
+        self.check_images = check_images
+        self.check_contents = check_contents
+        self.problems: list[Problem] = []
+        self.m: dict = {}
+        self.files: dict = {}
+        self.present: dict[str, tuple] = {}  # rel -> (dtype, shape, offset) of arrays with a good header
+
+    # ------------------------------------------------------------------ helpers
+    def add(self, file: str, field: str, expected: str, found: str, message: str = "", severity: str = "error") -> None:
+        self.problems.append(Problem(file, field, expected, found, message, severity))
+
+    def need(self, obj: dict, key: str, kind, where: str, expected: str, file: str = F.MANIFEST) -> object:
+        """Check ``obj[key]`` with predicate ``kind``; returns the value or None (after adding a problem)."""
+        path = f"{where}.{key}" if where else key
+        if not isinstance(obj, dict) or key not in obj:
+            self.add(file, path, expected, "no such key", f"{file}: required key '{path}' is missing")
+            return None
+        v = obj[key]
+        if not kind(v):
+            self.add(file, path, expected, f"{type(v).__name__} {json.dumps(v)[:80]}", f"{file}: '{path}' should be {expected}")
+            return None
+        return v
+
+    # ------------------------------------------------------------------ top
+    def run(self) -> list[Problem]:
+        root = self.root
+        if not root.exists():
+            self.add(".", "folder", "a session folder", "nothing at this path", f"{root}: no such folder")
+            return self.problems
+        if not root.is_dir():
+            self.add(".", "folder", "a session folder", "a file", f"{root}: is a file, not a session folder")
+            return self.problems
+        if not self.manifest():
+            return self.problems
+        self.registry()
+        self.arrays()
+        self.contents()
+        if self.check_images:
+            self.images()
+        return self.problems
+
+    # ------------------------------------------------------------------ manifest
+    def manifest(self) -> bool:
+        p = self.root / F.MANIFEST
+        if not p.is_file():
+            self.add(F.MANIFEST, "file", "manifest.json in the session folder", "no such file", f"{self.root}: manifest.json is missing (not a session, or an unfinished write)")
+            return False
+        try:
+            text = p.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            self.add(F.MANIFEST, "file", "a readable UTF-8 text file", str(exc))
+            return False
+        try:
+            m = json.loads(text)
+        except json.JSONDecodeError as exc:
+            self.add(F.MANIFEST, "json", "valid JSON", f"syntax error at line {exc.lineno} column {exc.colno}: {exc.msg}", "manifest.json is not valid JSON")
+            return False
+        if not isinstance(m, dict):
+            self.add(F.MANIFEST, "json", "a JSON object at the top level", type(m).__name__)
+            return False
+        self.m = m
+        fmt = m.get("format")
+        if fmt != F.FORMAT_NAME:
+            self.add(F.MANIFEST, "format", repr(F.FORMAT_NAME), repr(fmt), "manifest.json does not declare the TerrainStudio session format")
+        if "schema_version" not in m:
+            self.add(F.MANIFEST, "schema_version", str(F.SCHEMA_VERSION), "no such key", "manifest.json has no schema_version")
+            return False
+        sv = m["schema_version"]
+        if not _is_int(sv) or sv != F.SCHEMA_VERSION:
+            self.add(F.MANIFEST, "schema_version", str(F.SCHEMA_VERSION), json.dumps(sv), f"unsupported schema_version {json.dumps(sv)}: this TerrainStudio reads version {F.SCHEMA_VERSION}")
+            return False
+        ok = True
+        self.need(m, "name", lambda v: isinstance(v, str) and bool(v), "", "a non-empty string")
+        self.need(m, "description", lambda v: isinstance(v, str), "", "a string")
+        rob = self.need(m, "robot", lambda v: isinstance(v, dict), "", "an object {name, params}")
+        if rob is not None:
+            self.need(rob, "name", lambda v: isinstance(v, str) and bool(v), "robot", "a non-empty robot model name")
+            self.need(rob, "params", lambda v: isinstance(v, dict), "robot", "an object")
+        self.need(m, "units", lambda v: isinstance(v, dict), "", "an object")
+        self.need(m, "frames", lambda v: isinstance(v, dict), "", "an object")
+        counts = self.need(m, "counts", lambda v: isinstance(v, dict), "", "an object")
+        if counts is None:
+            ok = False
+        else:
+            if self.need(counts, "frames", lambda v: _is_int(v) and v >= 1, "counts", "an integer >= 1") is None:
+                ok = False
+            for key in ("keyframes", "lidar_scans", "lidar_points"):
+                if self.need(counts, key, lambda v: _is_int(v) and v >= 0, "counts", "an integer >= 0") is None:
+                    ok = False
+            if self.need(counts, "images", lambda v: isinstance(v, dict), "counts", "an object camera -> number of images") is None:
+                ok = False
+        tm = self.need(m, "time", lambda v: isinstance(v, dict), "", "an object {start_ns, end_ns, duration_s}")
+        if tm is not None:
+            self.need(tm, "start_ns", _is_int, "time", "an integer (ns)")
+            self.need(tm, "end_ns", _is_int, "time", "an integer (ns)")
+        ch = self.need(m, "channels", lambda v: isinstance(v, dict), "", "an object")
+        str_list = lambda v: isinstance(v, list) and all(isinstance(s, str) for s in v)  # noqa: E731
+        if ch is None:
+            ok = False
+        else:
+            for key in ("joint_names", "flipper_mode_names", "foot_names"):
+                if self.need(ch, key, str_list, "channels", "a list of strings") is None:
+                    ok = False
+        if "keyframes" not in m:
+            self.add(F.MANIFEST, "keyframes", "an object (keyframe grid) or null", "no such key")
+            ok = False
+        elif m["keyframes"] is not None:
+            if not self.grid(m["keyframes"], "keyframes", "base_link"):
+                ok = False
+            elif self.need(m["keyframes"], "feature_names", str_list, "keyframes", "a list of strings") is None:
+                ok = False
+        sensors = self.need(m, "sensors", lambda v: isinstance(v, dict), "", "an object {lidar, cameras}")
+        if sensors is None:
+            ok = False
+        else:
+            if "lidar" not in sensors:
+                self.add(F.MANIFEST, "sensors.lidar", "an object or null", "no such key")
+            elif sensors["lidar"] is not None and not isinstance(sensors["lidar"], dict):
+                self.add(F.MANIFEST, "sensors.lidar", "an object or null", type(sensors["lidar"]).__name__)
+            cams = self.need(sensors, "cameras", lambda v: isinstance(v, dict), "sensors", "an object name -> camera")
+            if cams is None:
+                ok = False
+            else:
+                for name, cam in cams.items():
+                    if not self.camera(name, cam):
+                        ok = False
+        tr = self.need(m, "truth", lambda v: isinstance(v, dict), "", "an object")
+        if tr is not None:
+            self.need(tr, "class_names", str_list, "truth", "a list of strings")
+            if tr.get("world") is not None and not self.grid(tr["world"], "truth.world", "map"):
+                ok = False
+            self.need(tr, "cameras", lambda v: isinstance(v, dict), "truth", "an object")
+        files = self.need(m, "files", lambda v: isinstance(v, dict), "", "an object relative path -> {dtype, shape, truth}")
+        if files is None:
+            ok = False
+        else:
+            self.files = files
+        return ok
+
+    def grid(self, g, where: str, frame: str) -> bool:
+        if not isinstance(g, dict):
+            self.add(F.MANIFEST, where, "an object {shape, resolution, center, frame}", type(g).__name__)
+            return False
+        ok = self.need(g, "shape", lambda v: isinstance(v, list) and len(v) == 2 and all(_is_int(s) and s > 0 for s in v), where, "[H, W] positive integers") is not None
+        ok &= self.need(g, "resolution", lambda v: _is_num(v) and v > 0, where, "a positive number of metres") is not None
+        ok &= self.need(g, "center", lambda v: isinstance(v, list) and len(v) == 2 and all(_is_num(s) for s in v), where, "[cx, cy] finite numbers") is not None
+        ok &= self.need(g, "frame", lambda v: v == frame, where, repr(frame)) is not None
+        return ok
+
+    def camera(self, name: str, cam) -> bool:
+        where = f"sensors.cameras.{name}"
+        if not isinstance(cam, dict):
+            self.add(F.MANIFEST, where, "an object", type(cam).__name__)
+            return False
+        if not name or "/" in name or name.startswith("."):
+            self.add(F.MANIFEST, where, "a plain camera name", repr(name))
+            return False
+        ok = True
+        K = self.need(cam, "K", lambda v: isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 and all(_is_num(x) for x in r) for r in v), where, "a 3x3 list of finite numbers")
+        w = self.need(cam, "width", lambda v: _is_int(v) and v > 0, where, "a positive integer (pixels)")
+        h = self.need(cam, "height", lambda v: _is_int(v) and v > 0, where, "a positive integer (pixels)")
+        if K is not None:
+            Ka = np.asarray(K, float)
+            if not (Ka[0, 0] > 0 and Ka[1, 1] > 0 and np.allclose(Ka[2], [0, 0, 1]) and Ka[1, 0] == 0 and Ka[2, 0] == 0):
+                self.add(F.MANIFEST, f"{where}.K", "pinhole intrinsics [[fx,s,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0", json.dumps(K))
+                ok = False
+            elif w is not None and h is not None and not (-0.5 <= Ka[0, 2] <= w - 0.5 and -0.5 <= Ka[1, 2] <= h - 0.5):
+                self.add(F.MANIFEST, f"{where}.K", f"principal point inside the {w} x {h} image", f"cx={Ka[0, 2]}, cy={Ka[1, 2]}", "the intrinsics do not fit the image size")
+                ok = False
+        T = self.need(cam, "T_base_camera", lambda v: isinstance(v, list) and len(v) == 4 and all(isinstance(r, list) and len(r) == 4 and all(_is_num(x) for x in r) for r in v), where, "a 4x4 list of finite numbers")
+        if T is not None and not _is_rigid(np.asarray(T, float)):
+            self.add(F.MANIFEST, f"{where}.T_base_camera", "a rigid transform (orthonormal rotation, det +1, last row [0 0 0 1])", json.dumps(T)[:120])
+        self.need(cam, "depth_scale", lambda v: _is_num(v) and v > 0, where, "a positive number (metres per depth unit)")
+        self.need(cam, "rgb_format", lambda v: v in ("png", "jpg"), where, "'png' or 'jpg'")
+        n = self.need(cam, "n_images", lambda v: _is_int(v) and v >= 0, where, "an integer >= 0")
+        for key in ("depth", "tilt", "per_image_extrinsics"):
+            self.need(cam, key, lambda v: isinstance(v, bool), where, "true or false")
+        ci = (self.m.get("counts") or {}).get("images")
+        if isinstance(ci, dict) and n is not None and ci.get(name) != n:
+            self.add(F.MANIFEST, f"counts.images.{name}", f"{n} (sensors.cameras.{name}.n_images)", json.dumps(ci.get(name)))
+        return ok and K is not None and w is not None and h is not None and n is not None
+
+    # ------------------------------------------------------------------ registry
+    def registry(self) -> None:
+        root = self.root.resolve()
+        for rel, info in self.files.items():
+            if not isinstance(info, dict) or not isinstance(info.get("dtype"), str) or not (isinstance(info.get("shape"), list) and all(_is_int(s) and s >= 0 for s in info["shape"])):
+                self.add(F.MANIFEST, f"files.{rel}", "{dtype: str, shape: [ints], truth: bool}", json.dumps(info)[:100])
+                continue
+            p = (self.root / rel)
+            if os.path.isabs(rel) or ".." in Path(rel).parts or not p.resolve().is_relative_to(root):
+                self.add(F.MANIFEST, f"files.{rel}", "a path inside the session folder", rel, "a manifest file path escapes the session folder")
+                continue
+            is_truth = rel.startswith(F.TRUTH_DIR + "/")
+            if bool(info.get("truth", False)) != is_truth:
+                self.add(F.MANIFEST, f"files.{rel}.truth", str(is_truth).lower() + (" (it lies below truth/)" if is_truth else " (only files below truth/ are truth)"), json.dumps(info.get("truth")), "truth layers must be stored apart, below truth/, and marked truth")
+            if not p.is_file():
+                self.add(rel, "file", "the file listed in manifest.json files", "no such file", f"{rel} is listed in the manifest but missing")
+                continue
+            try:
+                dtype, shape, fortran, offset = F.read_npy_header(p)
+            except (OSError, ValueError) as exc:
+                self.add(rel, "header", "a valid .npy header", str(exc).split(": ", 1)[-1], f"{rel} is not a readable .npy file")
+                continue
+            if dtype.hasobject:
+                self.add(rel, "dtype", "a plain numeric dtype", str(dtype), "object arrays (pickles) are not allowed")
+                continue
+            if fortran:
+                self.add(rel, "fortran_order", "C order", "Fortran order")
+                continue
+            need = offset + dtype.itemsize * int(np.prod(shape))
+            size = p.stat().st_size
+            if size < need:
+                self.add(rel, "size", f"{need} bytes for shape {shape} {dtype}", f"{size} bytes", f"{rel} is truncated")
+                continue
+            if str(dtype) != info["dtype"] or list(shape) != info["shape"]:
+                self.add(rel, "header", f"dtype {info['dtype']} shape {tuple(info['shape'])} (as listed in manifest.json)", f"dtype {dtype} shape {shape}")
+            self.present[rel] = (dtype, shape, offset)
+        # array files on disk that the manifest does not list
+        for sub in ("frames", "keyframes", "lidar", F.TRUTH_DIR):
+            d = self.root / sub
+            if d.is_dir():
+                for e in os.scandir(d):
+                    rel = f"{sub}/{e.name}"
+                    if e.name.endswith(".npy") and rel not in self.files:
+                        self.add(F.MANIFEST, "files", f"an entry for {rel}", "none", f"{rel} exists but is not listed in the manifest", "warning")
+        cams = ((self.m.get("sensors") or {}).get("cameras") or {})
+        d = self.root / "cameras"
+        if d.is_dir():
+            for e in os.scandir(d):
+                if e.is_dir() and e.name not in cams:
+                    self.add(F.MANIFEST, "sensors.cameras", f"an entry for camera folder cameras/{e.name}", "none", "", "warning")
+
+    # ------------------------------------------------------------------ arrays
+    def symbols(self) -> dict:
+        m = self.m
+        c = m.get("counts", {})
+        ch = m.get("channels", {})
+        sym = {"N": c.get("frames"), "K": c.get("keyframes"), "S": c.get("lidar_scans"), "P": c.get("lidar_points"), "J": len(ch.get("joint_names", [])), "F": len(ch.get("foot_names", []))}
+        sym["S+1"] = None if sym["S"] is None else sym["S"] + 1
+        kg = m.get("keyframes")
+        if isinstance(kg, dict) and isinstance(kg.get("shape"), list) and len(kg["shape"]) == 2:
+            sym["H"], sym["W"] = kg["shape"]
+            sym["C"] = len(kg.get("feature_names", []))
+        wg = (m.get("truth") or {}).get("world")
+        if isinstance(wg, dict) and isinstance(wg.get("shape"), list) and len(wg["shape"]) == 2:
+            sym["HW"], sym["WW"] = wg["shape"]
+        return sym
+
+    def spec(self, spec: F.ArraySpec, sym: dict, required: bool, why: str = "") -> bool:
+        """Check one array against the format; returns True when present and right."""
+        rel = spec.path
+        listed = rel in self.files
+        if not listed:
+            if required:
+                on_disk = (self.root / rel).is_file()
+                self.add(rel, "file", f"{rel} ({spec.description})" + (f", required {why}" if why else ", required"), "listed in the manifest but unreadable" if on_disk and False else ("a file not listed in manifest.json files" if on_disk else "no such file"), f"required array {rel} is missing")
+            return False
+        if rel not in self.present:
+            return False  # already reported by the registry
+        dtype, shape, _ = self.present[rel]
+        want = tuple(sym.get(s) if isinstance(s, str) else s for s in spec.shape)
+        if str(dtype) != spec.dtype:
+            self.add(rel, "dtype", spec.dtype, str(dtype), f"{rel} ({spec.description}) has the wrong dtype")
+            return False
+        if None in want:
+            return False
+        if tuple(shape) != want:
+            named = "(" + ", ".join(f"{s}={v}" if isinstance(s, str) else str(s) for s, v in zip(spec.shape, want)) + ")"
+            self.add(rel, "shape", named, str(tuple(shape)), f"{rel} ({spec.description}) has the wrong shape")
+            return False
+        return True
+
+    def arrays(self) -> None:
+        sym = self.symbols()
+        self.ok: dict[str, bool] = {}
+        for key, spec in F.FRAME_ARRAYS.items():
+            req = spec.required
+            why = ""
+            if key == "joints" and sym["J"]:
+                req, why = True, "because channels.joint_names is not empty"
+            if key == "flipper_mode" and self.m["channels"].get("flipper_mode_names"):
+                req, why = True, "because channels.flipper_mode_names is not empty"
+            self.ok[spec.path] = self.spec(spec, sym, req, why)
+            if key == "joints" and spec.path in self.files and not sym["J"]:
+                self.add(F.MANIFEST, "channels.joint_names", "one name per column of frames/joints.npy", "[]")
+        if sym["F"] and not any(F.FRAME_ARRAYS[k].path in self.files for k in ("foot_force", "foot_contact", "foot_positions")):
+            self.add(F.MANIFEST, "channels.foot_names", "foot arrays (frames/foot_*.npy) for the named feet", "none", "", "warning")
+        K = sym["K"] or 0
+        kg = self.m.get("keyframes")
+        for key, spec in F.KEYFRAME_ARRAYS.items():
+            req = K > 0 and (key != "features" or bool(sym.get("C")))
+            if K > 0 and kg is None:
+                self.add(F.MANIFEST, "keyframes", f"a keyframe grid for counts.keyframes={K}", "null")
+                break
+            if K == 0 and spec.path in self.files:
+                self.add(F.MANIFEST, "counts.keyframes", f"> 0 since {spec.path} exists", "0")
+            self.ok[spec.path] = self.spec(spec, sym, req, f"for counts.keyframes={K}")
+        S = sym["S"] or 0
+        for key, spec in F.LIDAR_ARRAYS.items():
+            if S == 0 and spec.path in self.files:
+                self.add(F.MANIFEST, "counts.lidar_scans", f"> 0 since {spec.path} exists", "0")
+            self.ok[spec.path] = self.spec(spec, sym, S > 0, f"for counts.lidar_scans={S}")
+        tr = self.m.get("truth") or {}
+        for key, spec in F.TRUTH_ARRAYS.items():
+            if key.startswith("keyframes") and spec.path in self.files and K == 0:
+                self.add(F.MANIFEST, "counts.keyframes", f"> 0 since {spec.path} exists", "0")
+            if key.startswith("world") and spec.path in self.files and not tr.get("world"):
+                self.add(F.MANIFEST, "truth.world", f"the world grid of {spec.path}", "null")
+                continue
+            self.ok[spec.path] = self.spec(spec, sym, False)
+        for name, cam in ((self.m.get("sensors") or {}).get("cameras") or {}).items():
+            csym = dict(sym, M=cam.get("n_images"))
+            specs = F.camera_array_specs(name)
+            self.ok[specs["frame_index"].path] = self.spec(specs["frame_index"], csym, True, f"for camera {name}")
+            self.ok[specs["tilt"].path] = self.spec(specs["tilt"], csym, bool(cam.get("tilt")), f"because sensors.cameras.{name}.tilt is true")
+            self.ok[specs["T_base_camera"].path] = self.spec(specs["T_base_camera"], csym, bool(cam.get("per_image_extrinsics")), f"because sensors.cameras.{name}.per_image_extrinsics is true")
+
+    # ------------------------------------------------------------------ contents
+    def load(self, rel: str) -> np.ndarray | None:
+        if not self.ok.get(rel):
+            return None
+        try:
+            return np.load(self.root / rel, allow_pickle=False)
+        except Exception as exc:  # noqa: BLE001 - reported, never raised
+            self.add(rel, "data", "a readable array", f"{type(exc).__name__}: {exc}")
+            return None
+
+    def chunks(self, rel: str, rows: int = 8):
+        """Yield ``(start, block)`` of the array in ``rel`` read with plain file reads (not mapped)."""
+        dtype, shape, offset = self.present[rel]
+        per = int(np.prod(shape[1:])) if len(shape) > 1 else 1
+        with open(self.root / rel, "rb") as f:
+            f.seek(offset)
+            for s in range(0, shape[0], rows):
+                n = min(rows, shape[0] - s)
+                a = np.fromfile(f, dtype=dtype, count=n * per)
+                yield s, a.reshape((n,) + tuple(shape[1:]))
+
+    def contents(self) -> None:
+        m = self.m
+        N = m["counts"]["frames"]
+        t = self.load(F.FRAME_ARRAYS["t_ns"].path)
+        if t is not None and len(t):
+            d = np.diff(t)
+            if np.any(d <= 0):
+                i = int(np.argmax(d <= 0))
+                self.add(F.FRAME_ARRAYS["t_ns"].path, "values", "strictly increasing timestamps", f"t_ns[{i + 1}]={int(t[i + 1])} <= t_ns[{i}]={int(t[i])} ({int((d <= 0).sum())} such steps)", "timestamps are not monotonic")
+            tm = m.get("time") or {}
+            if _is_int(tm.get("start_ns")) and _is_int(tm.get("end_ns")) and (tm["start_ns"] != int(t[0]) or tm["end_ns"] != int(t[-1])):
+                self.add(F.MANIFEST, "time", f"start_ns={int(t[0])}, end_ns={int(t[-1])} (from frames/t_ns.npy)", f"start_ns={tm['start_ns']}, end_ns={tm['end_ns']}")
+        for key, what in (("pose", "poses"), ("odom", "odometry poses"), ("imu", "IMU samples"), ("velocity", "velocities"), ("joints", "joint angles"), ("power", "power values"), ("foot_force", "foot forces"), ("foot_positions", "foot positions")):
+            rel = F.FRAME_ARRAYS[key].path
+            a = self.load(rel)
+            if a is not None and a.size:
+                bad = ~np.isfinite(a.reshape(len(a), -1)).all(1)
+                if bad.any():
+                    sev = "error" if key in ("pose", "odom") else "warning"
+                    self.add(rel, "values", f"finite {what}", f"{int(bad.sum())} frames with NaN/inf, first at frame {int(np.argmax(bad))}", f"non-finite {what}", sev)
+        fm = self.load(F.FRAME_ARRAYS["flipper_mode"].path)
+        names = m["channels"].get("flipper_mode_names", [])
+        if fm is not None and fm.size and (fm.min() < 0 or fm.max() >= len(names)):
+            self.add(F.FRAME_ARRAYS["flipper_mode"].path, "values", f"indices in [0, {len(names)}) of channels.flipper_mode_names", f"range [{int(fm.min())}, {int(fm.max())}]")
+        # keyframes
+        kf = self.load(F.KEYFRAME_ARRAYS["frame_index"].path)
+        if kf is not None:
+            self.index(F.KEYFRAME_ARRAYS["frame_index"].path, kf, N, strict=True, what="keyframe frame numbers")
+        lf = self.load(F.LIDAR_ARRAYS["frame_index"].path)
+        if lf is not None:
+            self.index(F.LIDAR_ARRAYS["frame_index"].path, lf, N, strict=True, what="lidar scan frame numbers")
+        off = self.load(F.LIDAR_ARRAYS["offsets"].path)
+        if off is not None and off.size:
+            P = m["counts"]["lidar_points"]
+            rel = F.LIDAR_ARRAYS["offsets"].path
+            if int(off[0]) != 0:
+                self.add(rel, "values", "offsets[0] = 0", f"offsets[0] = {int(off[0])}", "lidar offsets do not start at 0")
+            if np.any(np.diff(off) < 0):
+                i = int(np.argmax(np.diff(off) < 0))
+                self.add(rel, "values", "non-decreasing offsets", f"offsets[{i + 1}]={int(off[i + 1])} < offsets[{i}]={int(off[i])}", "lidar offsets decrease")
+            if int(off[-1]) != P:
+                self.add(rel, "values", f"offsets[-1] = {P} (rows of lidar/points.npy)", f"offsets[-1] = {int(off[-1])}", "lidar offsets do not end at the number of points")
+        cams = (m.get("sensors") or {}).get("cameras") or {}
+        for name in cams:
+            specs = F.camera_array_specs(name)
+            cf = self.load(specs["frame_index"].path)
+            if cf is not None:
+                self.index(specs["frame_index"].path, cf, N, strict=False, what=f"camera {name} frame numbers")
+            tl = self.load(specs["tilt"].path)
+            if tl is not None and tl.size and not (np.isfinite(tl).all() and np.abs(tl).max() <= math.pi / 2 + 1e-9):
+                self.add(specs["tilt"].path, "values", "finite tilts in [-pi/2, pi/2] rad", f"range [{np.nanmin(tl):.3f}, {np.nanmax(tl):.3f}], {int((~np.isfinite(tl)).sum())} non-finite", "camera tilt out of range (degrees instead of radians?)")
+            Tm = self.load(specs["T_base_camera"].path)
+            if Tm is not None:
+                bad = [i for i in range(len(Tm)) if not _is_rigid(Tm[i])]
+                if bad:
+                    self.add(specs["T_base_camera"].path, "values", "rigid transforms", f"{len(bad)} non-rigid, first at image {bad[0]}")
+        tr = m.get("truth") or {}
+        ncls = len(tr.get("class_names", []))
+        fc = self.load(F.TRUTH_ARRAYS["frame_class"].path)
+        if fc is not None:
+            self.classes(F.TRUTH_ARRAYS["frame_class"].path, fc, ncls)
+        wc = self.load(F.TRUTH_ARRAYS["world_class"].path)
+        if wc is not None:
+            self.classes(F.TRUTH_ARRAYS["world_class"].path, wc, ncls)
+        if self.check_contents:
+            self.big_contents(ncls)
+
+    def index(self, rel: str, a: np.ndarray, N: int, strict: bool, what: str) -> None:
+        if not a.size:
+            return
+        if a.min() < 0 or a.max() >= N:
+            self.add(rel, "values", f"{what} in [0, {N}) (counts.frames)", f"range [{int(a.min())}, {int(a.max())}]", f"{what} out of range")
+        d = np.diff(a)
+        if np.any(d <= 0 if strict else d < 0):
+            i = int(np.argmax(d <= 0 if strict else d < 0))
+            self.add(rel, "values", f"{'strictly increasing' if strict else 'non-decreasing'} {what}", f"[{i}]={int(a[i])}, [{i + 1}]={int(a[i + 1])}", f"{what} out of order")
+
+    def classes(self, rel: str, a: np.ndarray, ncls: int) -> None:
+        if not a.size:
+            return
+        lo, hi = int(a.min()), int(a.max())
+        if lo < 0 or (ncls and hi >= ncls):
+            self.add(rel, "values", f"class ids in [0, {ncls}) of truth.class_names" if ncls else "class ids >= 0", f"range [{lo}, {hi}]")
+
+    def big_contents(self, ncls: int) -> None:
+        for rel in (F.KEYFRAME_ARRAYS["sparse"].path, F.KEYFRAME_ARRAYS["ground_truth"].path, F.KEYFRAME_ARRAYS["features"].path, F.TRUTH_ARRAYS["keyframes_support"].path, F.TRUTH_ARRAYS["world_support"].path):
+            if not self.ok.get(rel):
+                continue
+            n_inf = 0
+            empty = []
+            for s, block in self.chunks(rel):
+                n_inf += int(np.isinf(block).sum())
+                if rel.startswith("keyframes/") and block.ndim == 3:
+                    empty += [s + i for i in np.flatnonzero(np.isnan(block).all((1, 2)))]
+            if n_inf:
+                self.add(rel, "values", "finite heights or NaN for unknown", f"{n_inf} infinite values", "heights must use NaN, never inf, for unknown cells")
+            if empty and rel == F.KEYFRAME_ARRAYS["ground_truth"].path:
+                self.add(rel, "values", "ground truth with known cells", f"{len(empty)} keyframes entirely unknown (first {empty[0]})", "", "warning")
+        rel = F.TRUTH_ARRAYS["keyframes_class"].path
+        if self.ok.get(rel):
+            lo, hi = 0, 0
+            for _, block in self.chunks(rel):
+                if block.size:
+                    lo, hi = min(lo, int(block.min())), max(hi, int(block.max()))
+            if lo < 0 or (ncls and hi >= ncls):
+                self.add(rel, "values", f"class ids in [0, {ncls}) of truth.class_names", f"range [{lo}, {hi}]")
+        rel = F.LIDAR_ARRAYS["points"].path
+        if self.ok.get(rel):
+            bad = 0
+            for _, block in self.chunks(rel, rows=1 << 18):
+                bad += int((~np.isfinite(block[:, :3])).any(1).sum())
+            if bad:
+                self.add(rel, "values", "finite x, y, z for every point", f"{bad} points with NaN/inf coordinates")
+
+    # ------------------------------------------------------------------ images
+    def images(self) -> None:
+        cams = (self.m.get("sensors") or {}).get("cameras") or {}
+        tcams = (self.m.get("truth") or {}).get("cameras") or {}
+        for name, cam in cams.items():
+            if not isinstance(cam, dict) or not _is_int(cam.get("n_images")) or not _is_int(cam.get("width")) or not _is_int(cam.get("height")):
+                continue
+            M, w, h = cam["n_images"], cam["width"], cam["height"]
+            fmt = cam.get("rgb_format", "png")
+            kinds = [("rgb", lambda m: F.image_path(name, m, fmt), "RGB", 8)]
+            if cam.get("depth"):
+                kinds.append(("depth", lambda m: F.depth_path(name, m), "grey", 16))
+            tc = tcams.get(name) or {}
+            if tc.get("holds"):
+                kinds.append(("truth holds", lambda m: F.truth_holds_path(name, m), "grey", 8))
+            if tc.get("class"):
+                kinds.append(("truth class", lambda m: F.truth_class_path(name, m), "grey", 8))
+            for kind, relf, colour, depth in kinds:
+                folder = (self.root / relf(0)).parent
+                have = set(os.listdir(folder)) if folder.is_dir() else set()
+                missing = [m for m in range(M) if os.path.basename(relf(m)) not in have]
+                if missing:
+                    self.add(relf(missing[0]), "file", f"{M} {kind} images {relf(0)} .. {relf(M - 1)}" if M > 1 else f"the {kind} image", f"{len(missing)} missing (first: image {missing[0]})", f"camera {name}: {kind} images are missing")
+                extra = len(have) - (M - len(missing))
+                if extra > 0:
+                    self.add(str(folder.relative_to(self.root)), "files", f"{M} {kind} images", f"{extra} extra files", "", "warning")
+                bad_size = []
+                bad_type = []
+                for m in range(M):
+                    rel = relf(m)
+                    if os.path.basename(rel) not in have:
+                        continue
+                    p = self.root / rel
+                    if rel.endswith(".png"):
+                        hd = _png_header(p)
+                        if hd is None:
+                            bad_type.append((m, "not a PNG file"))
+                            continue
+                        iw, ih, bd, ct = hd
+                        if _PNG_COLOUR.get(ct) != colour or bd != depth:
+                            bad_type.append((m, f"{bd}-bit {_PNG_COLOUR.get(ct, ct)}"))
+                    else:
+                        try:
+                            from PIL import Image
+
+                            with Image.open(p) as im:
+                                iw, ih = im.size
+                                if im.mode != "RGB":
+                                    bad_type.append((m, f"JPEG mode {im.mode}"))
+                        except Exception as exc:  # noqa: BLE001
+                            bad_type.append((m, f"not a readable JPEG ({exc})"))
+                            continue
+                    if (iw, ih) != (w, h):
+                        bad_size.append((m, iw, ih))
+                if bad_size:
+                    m0, iw, ih = bad_size[0]
+                    self.add(relf(m0), "size", f"{w} x {h} (sensors.cameras.{name} width x height, as the intrinsics K)", f"{iw} x {ih} ({len(bad_size)} such images)", f"camera {name}: {kind} image size does not match the camera intrinsics")
+                if bad_type:
+                    m0, what = bad_type[0]
+                    self.add(relf(m0), "pixel format", f"{depth}-bit {colour} PNG" if relf(m0).endswith(".png") else "RGB JPEG", f"{what} ({len(bad_type)} such images)", f"camera {name}: {kind} images have the wrong pixel format")
+
+
+def _is_rigid(T: np.ndarray) -> bool:
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-5) and abs(np.linalg.det(R) - 1) < 1e-5 and np.allclose(T[3], [0, 0, 0, 1]))
+
+
+def validate_session(path, check_images: bool = True, check_contents: bool = True) -> list[Problem]:
+    """All problems of the session folder ``path`` (empty list: valid). Never raises.
+
+    Args:
+        check_images: check every image file's header (presence, size vs intrinsics, pixel format).
+        check_contents: scan the big arrays (keyframe stacks, lidar points) in chunks.
+    """
+    root = Path(path)
+    checker = _Checker(root, check_images, check_contents)
+    try:
+        return checker.run()
+    except Exception as exc:  # noqa: BLE001 - the validator reports, never raises
+        return checker.problems + [Problem(".", "validator", "a session the validator can check", f"{type(exc).__name__}: {exc}", "the validator stopped on an unexpected fault")]
+
+
+def is_session_dir(path: Path) -> bool:
+    """True when ``path`` looks like a session folder (has a manifest, or session sub-folders)."""
+    path = Path(path)
+    return path.is_dir() and ((path / F.MANIFEST).is_file() or (path / "frames").is_dir())
+
+
+def find_sessions(data_dir, max_depth: int = 3, **validate_kw) -> tuple[list[Path], list[tuple[Path, list[Problem]]]]:
+    """Sessions below ``data_dir`` (or ``data_dir`` itself if it is one), validated.
+
+    Hidden folders (temporary writer folders ``.<name>.tmp-*``) and ``derived/`` are skipped.
+
+    Returns:
+        ``(valid, invalid)``: sorted valid session paths, and ``(path, problems)`` for the others.
+    """
+    root = Path(data_dir)
+    valid: list[Path] = []
+    invalid: list[tuple[Path, list[Problem]]] = []
+    if not root.is_dir():
+        return valid, [(root, [Problem(".", "folder", "a data folder of sessions", "nothing at this path" if not root.exists() else "a file")])]
+
+    def visit(d: Path, depth: int) -> None:
+        if is_session_dir(d):
+            probs = validate_session(d, **validate_kw)
+            if any(p.severity == "error" for p in probs):
+                invalid.append((d, probs))
+            else:
+                valid.append(d)
+            return
+        if depth >= max_depth:
+            return
+        try:
+            entries = sorted(os.scandir(d), key=lambda e: e.name)
+        except OSError:
+            return
+        for e in entries:
+            if e.is_dir() and not e.name.startswith(".") and e.name != F.DERIVED_DIR:
+                visit(Path(e.path), depth + 1)
+
+    visit(root, 0)
+    return valid, invalid
