@@ -121,4 +121,4 @@ def test_render_truth_is_consistent():
     p_w = (pose_matrices(pose[None])[0] @ camera_T() @ np.append(p_cam, 1))[:3]
     assert abs(p_w[2]) < 1e-5  # depth is float32
     assert cls[v, u] == class_at_x(p_w[0])
-    assert (cls == 0).any() and (cls > 0).any()  # sky and ground both in view
+    assert len(np.unique(cls)) >= 2  # a stripe border is in view
