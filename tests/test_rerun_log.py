@@ -1,0 +1,382 @@
+"""Rerun recordings of a session, written in strict mode and read back with ``rerun.chunk.RrdReader``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from terrainstudio.core.heightmap import Heightmap  # noqa: E402
+from terrainstudio.core.rotations import rpy_to_matrix  # noqa: E402
+from terrainstudio.viz.rerun_colormap import colorize, colormap_lut, map_picture_view  # noqa: E402
+from terrainstudio.viz.rerun_log import (  # noqa: E402
+    G,
+    RerunLogConfig,
+    build_blueprint,
+    cost_of_transport,
+    heightmap_mesh,
+    log_session,
+    parse_frames,
+)
+from terrainstudio.viz.rerun_sources import load_labels, load_predictions  # noqa: E402
+from terrainstudio.viz.rerun_testdata import write_rerun_test_session  # noqa: E402
+
+SESSION_ID = "rerun_test"
+RANGE = (12, 71)
+TRANSITIONS = [(0, 1), (20, 3), (50, 5), (75, 2)]  # the one at 75 lies outside RANGE
+
+
+@pytest.fixture(autouse=True)
+def strict_mode():
+    rr.set_strict_mode(True)
+    yield
+    rr.set_strict_mode(False)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("rerun_data")
+    write_rerun_test_session(d, SESSION_ID, n_frames=80, keyframe_every=10, image_every=5)
+    from terrainstudio.labels.store import LabelStore
+    from terrainstudio.sessions.reader import SessionReader
+
+    reader = SessionReader(d / SESSION_ID)
+    store = LabelStore(d / "labels.sqlite")
+    for f, c in TRANSITIONS:
+        store.insert_transition(SESSION_ID, f, int(reader.timestamps[f]), c, None)
+    # cached predictions in the infer cache layout (written by the infer cache itself)
+    from terrainstudio.infer.cache import ResultCache
+
+    cache = ResultCache(reader)
+    N = reader.n_frames
+    idx = np.arange(0, N, 2)  # every other frame predicted
+    poses = np.asarray(reader.poses)
+    values = {
+        "roll": poses[idx, 3] + 0.01,
+        "pitch": poses[idx, 4] - 0.02,
+        "z": np.zeros(len(idx)),
+        "z_world": poses[idx, 2] + 0.05,
+        "max_violation": np.zeros(len(idx)),
+    }
+    cache.store_poses(SimpleNamespace(name="test-pose", version="1"), {}, idx, values)
+    K = len(reader.keyframe_indices)
+    kf = np.arange(0, K, 2)
+    maps = np.stack([reader.ground_truth_heightmap(int(k)).elevation + 0.1 for k in kf])
+    cache.store_maps(SimpleNamespace(name="test-map", version="1"), {}, kf, maps)
+    return d
+
+
+@pytest.fixture(scope="module")
+def reader(data_dir):
+    from terrainstudio.sessions.reader import SessionReader
+
+    return SessionReader(data_dir / SESSION_ID)
+
+
+@pytest.fixture(scope="module")
+def recording(data_dir, reader, tmp_path_factory):
+    rr.set_strict_mode(True)
+    try:
+        out = tmp_path_factory.mktemp("rrd") / "run.rrd"
+        labels = load_labels(data_dir / "labels.sqlite", SESSION_ID, reader)
+        stages = []
+        summary = log_session(reader, out, RerunLogConfig(frames=RANGE, with_derived=True), labels=labels,
+                              progress=lambda s, d, t: stages.append((s, d, t)))
+        return SimpleNamespace(path=out, summary=summary, rows=_read_rows(out), labels=labels, stages=stages)
+    finally:
+        rr.set_strict_mode(False)
+
+
+def _read_rows(path: Path) -> dict[str, list[dict]]:
+    """entity path -> rows (dicts of column name -> value), static rows marked with ``_static``."""
+    rows: dict[str, list[dict]] = {}
+    for chunk in RrdReader(path).stream():
+        for r in chunk.to_record_batch().to_pylist():
+            r["_static"] = chunk.is_static
+            rows.setdefault(chunk.entity_path, []).append(r)
+    return rows
+
+
+def _temporal(rows, entity, column):
+    out = [r for r in rows.get(entity, []) if not r["_static"] and r.get(column) is not None]
+    return sorted(out, key=lambda r: r["frame"])
+
+
+def _argb_to_rgb(u32: int) -> tuple[int, int, int]:
+    return (u32 >> 24) & 255, (u32 >> 16) & 255, (u32 >> 8) & 255
+
+
+# ---------------------------------------------------------------------------------------- read back
+
+
+def test_pose_at_frame_k_equals_session(recording, reader):
+    rows = _temporal(recording.rows, "/world/robot", "Transform3D:translation")
+    frames = [r["frame"] for r in rows]
+    assert frames == list(range(*RANGE))
+    poses = np.asarray(reader.poses)
+    for r in rows:
+        k = r["frame"]
+        np.testing.assert_allclose(r["Transform3D:translation"][0], poses[k, :3], rtol=0, atol=1e-5)
+        R = Rotation.from_quat(r["Transform3D:quaternion"][0]).as_matrix()  # scipy: xyzw, like rerun
+        np.testing.assert_allclose(R, rpy_to_matrix(*poses[k, 3:]), atol=1e-6)
+    # the time timeline carries the session's timestamps
+    t = np.array([np.datetime64(r["time"], "ns").astype(np.int64) for r in rows])
+    np.testing.assert_array_equal(t, np.asarray(reader.timestamps)[RANGE[0] : RANGE[1]])
+
+
+def test_number_of_images_equals_camera_frames_in_range(recording, reader):
+    cf = np.asarray(reader.camera_frames("front"))
+    expected = cf[(cf >= RANGE[0]) & (cf < RANGE[1])]
+    assert len(expected) > 0 and len(expected) < len(cf)
+    for sub, col in (("rgb", "EncodedImage:blob"), ("depth", "EncodedDepthImage:blob"), ("truth_class", "SegmentationImage:buffer"),
+                     ("truth_holds", "SegmentationImage:buffer")):
+        rows = _temporal(recording.rows, f"/world/robot/front/{sub}", col)
+        assert [r["frame"] for r in rows] == expected.tolist(), sub
+    assert recording.summary.images == {"front": len(expected)}
+
+
+def test_images_decode_to_the_session_images(recording, reader):
+    import cv2
+
+    cf = np.asarray(reader.camera_frames("front"))
+    rows = _temporal(recording.rows, "/world/robot/front/rgb", "EncodedImage:blob")
+    depth_rows = _temporal(recording.rows, "/world/robot/front/depth", "EncodedDepthImage:blob")
+    r, d = rows[1], depth_rows[1]
+    m = int(np.nonzero(cf == r["frame"])[0][0])
+    img = cv2.imdecode(np.frombuffer(bytes(r["EncodedImage:blob"][0]), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    assert np.abs(img.astype(int) - reader.image("front", m).astype(int)).mean() < 3.0  # JPEG
+    dep = cv2.imdecode(np.frombuffer(bytes(d["EncodedDepthImage:blob"][0]), np.uint8), cv2.IMREAD_UNCHANGED)
+    meter = d["EncodedDepthImage:meter"][0]
+    dm = np.where(dep == 0, np.nan, dep / meter)
+    np.testing.assert_allclose(dm, reader.depth("front", m), atol=1e-3, equal_nan=True)
+    # extrinsics and intrinsics
+    pin = [row for row in recording.rows["/world/robot/front"] if row.get("Pinhole:image_from_camera")]
+    K = np.asarray(pin[0]["Pinhole:image_from_camera"][0]).reshape(3, 3).T  # rerun stores column-major
+    np.testing.assert_allclose(K, reader.camera("front").K, atol=1e-5)
+
+
+def test_each_label_class_colour_is_in_the_annotation_context(recording, data_dir):
+    from terrainstudio.labels.store import LabelStore
+
+    ctx = [r for r in recording.rows["/"] if r.get("AnnotationContext:context")]
+    assert ctx, "no annotation context at the root"
+    entries = {e["class_id"]: e["class_description"]["info"] for e in ctx[0]["AnnotationContext:context"][0]}
+    classes = LabelStore(data_dir / "labels.sqlite").classes()
+    assert len(classes) >= 5
+    for c in classes:
+        info = entries[c.id]
+        assert info["label"] == c.name
+        want = tuple(int(c.color.lstrip("#")[i : i + 2], 16) for i in (0, 2, 4))
+        assert _argb_to_rgb(info["color"]) == want, c.name
+
+
+def test_truth_class_context_uses_material_colours(recording, reader):
+    from terrainstudio.sessions.simulate.materials import MATERIALS
+
+    ctx = [r for r in recording.rows["/world/robot/front/truth_class"] if r.get("AnnotationContext:context")]
+    entries = {e["class_id"]: e["class_description"]["info"] for e in ctx[0]["AnnotationContext:context"][0]}
+    for cid in (1, 2, 3, 6):
+        assert entries[cid]["label"] == MATERIALS[cid].name
+        assert _argb_to_rgb(entries[cid]["color"]) == tuple(MATERIALS[cid].color)
+
+
+def test_transitions_are_text_log_entries(recording):
+    rows = _temporal(recording.rows, "/log/transitions", "TextLog:text")
+    # the class in force at the range start (from frame 0), then those inside the range
+    assert [r["frame"] for r in rows] == [RANGE[0], 20, 50]
+    assert [r["TextLog:text"][0] for r in rows] == [f"frame {RANGE[0]}: asphalt", "frame 20: grass", "frame 50: sand"]
+    truth = _temporal(recording.rows, "/log/truth_transitions", "TextLog:text")
+    assert truth and truth[0]["frame"] == RANGE[0]
+
+
+def test_predictions_and_their_errors(recording, reader):
+    assert recording.summary.with_predictions
+    poses = np.asarray(reader.poses)
+    err = _temporal(recording.rows, "/plots/error/roll", "Scalars:scalars")
+    assert [r["frame"] for r in err] == list(range(*RANGE))
+    vals = np.array([r["Scalars:scalars"][0] for r in err])
+    frames = np.arange(*RANGE)
+    predicted = frames % 2 == 0
+    np.testing.assert_allclose(vals[predicted], np.degrees(0.01), atol=1e-9)
+    assert np.isnan(vals[~predicted]).all()
+    zp = _temporal(recording.rows, "/plots/z/predicted", "Scalars:scalars")
+    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in zp if r["frame"] % 2 == 0], poses[frames[predicted], 2] + 0.05)
+    # predicted support pictures at every keyframe in range (unknown where not predicted), meshes too
+    kff = np.asarray(reader.keyframe_indices)
+    kff = kff[(kff >= RANGE[0]) & (kff < RANGE[1])]
+    for layer in ("sparse", "ground_truth", "truth_support", "predicted_support", "support_error"):
+        rows = _temporal(recording.rows, f"/maps/{layer}", "EncodedImage:blob")
+        assert [r["frame"] for r in rows] == kff.tolist(), layer
+    assert _temporal(recording.rows, "/world/terrain/predicted_support", "Mesh3D:vertex_positions")
+
+
+def test_time_series_values(recording, reader):
+    poses = np.asarray(reader.poses)
+    frames = np.arange(*RANGE)
+    roll = _temporal(recording.rows, "/plots/attitude/roll/ground_truth", "Scalars:scalars")
+    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in roll], np.degrees(poses[frames, 3]))
+    cot = np.array([r["Scalars:scalars"][0] for r in _temporal(recording.rows, "/plots/energy/cot", "Scalars:scalars")])
+    v = np.hypot(*np.asarray(reader.velocity)[frames, :2].T)
+    expected = np.asarray(reader.power)[frames] / (reader.robot().total_mass * 9.81 * v)
+    np.testing.assert_allclose(cot, expected, rtol=1e-9)
+
+
+def test_mass_points_follow_the_flipper_angles(recording, reader):
+    rows = _temporal(recording.rows, "/world/robot/mass_points", "Points3D:positions")
+    assert len(rows) > 1  # re-logged where the flippers moved
+    robot = reader.robot()
+    k = rows[-1]["frame"]
+    J = np.asarray(reader.joints)[k]
+    np.testing.assert_allclose(np.asarray(rows[-1]["Points3D:positions"]), robot.points_at(J), atol=1e-5)
+
+
+def test_keyframe_map_picture_is_the_colormapped_layer(recording, reader):
+    import cv2
+
+    rows = _temporal(recording.rows, "/maps/ground_truth", "EncodedImage:blob")
+    kf = int(reader.keyframe_for_frame(rows[0]["frame"]))
+    pic = cv2.imdecode(np.frombuffer(bytes(rows[0]["EncodedImage:blob"][0]), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    legend = [r for r in recording.rows["/maps/legend"] if r.get("TextDocument:text")][0]["TextDocument:text"][0]
+    import re
+
+    lo, hi = (float(v) for v in re.search(r"from (-?[\d.]+) m \(blue\) to (-?[\d.]+) m", legend).groups())
+    ref = colorize(map_picture_view(reader.ground_truth_heightmap(kf).elevation), lo, hi, colormap_lut("turbo"))
+    assert np.abs(pic.astype(int) - ref.astype(int)).mean() < 6.0  # JPEG, rounded legend range
+
+
+def test_blueprint_is_written(recording):
+    bps = RrdReader(recording.path).blueprints()
+    assert len(bps) == 1
+    paths = {c.entity_path for c in RrdReader(recording.path).stream(store=bps[0])}
+    assert sum(p.startswith("/view/") for p in paths) >= 5  # 3D, text log, camera, maps, time series
+    assert any(p.startswith("/container/") for p in paths)
+
+
+def test_progress_reaches_the_total(recording):
+    assert recording.stages[-1][1] == recording.stages[-1][2]
+    dones = [d for _, d, _ in recording.stages]
+    assert dones == sorted(dones)
+
+
+def test_without_labels_or_predictions(reader, tmp_path):
+    s = log_session(reader, tmp_path / "plain.rrd", RerunLogConfig(frames=(0, 30), depth="raw", max_meshes=0))
+    rows = _read_rows(tmp_path / "plain.rrd")
+    assert "/log/transitions" not in rows and "/plots/error/roll" not in rows
+    assert not s.with_predictions and s.n_meshes == 0
+    cf = np.asarray(reader.camera_frames("front"))
+    d = _temporal(rows, "/world/robot/front/depth", "DepthImage:buffer")
+    assert [r["frame"] for r in d] == cf[cf < 30].tolist()
+    m = 1
+    raw = np.asarray(d[m]["DepthImage:buffer"][0], np.uint8).view(np.uint16).reshape(reader.camera("front").height, -1)
+    np.testing.assert_allclose(np.where(raw == 0, np.nan, raw * 1e-3), reader.depth("front", m), atol=1e-3, equal_nan=True)
+
+
+def test_load_predictions_none_without_cache(tmp_path):
+    write_rerun_test_session(tmp_path, "bare", n_frames=20)
+    from terrainstudio.sessions.reader import SessionReader
+
+    assert load_predictions(SessionReader(tmp_path / "bare")) is None
+
+
+def test_cli_log_rerun(data_dir, tmp_path):
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    out = tmp_path / "cli.rrd"
+    res = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--frames", "5:40", "--with-derived", "-q"])
+    assert res.exit_code == 0, res.output
+    assert "3 transitions" not in res.output and "with predictions" in res.output
+    rows = _temporal(_read_rows(out), "/world/robot", "Transform3D:translation")
+    assert [r["frame"] for r in rows] == list(range(5, 40))
+    bad = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--frames", "50:10"])
+    assert bad.exit_code != 0 and "frames" in bad.output
+
+
+# ---------------------------------------------------------------------------------------- pure parts
+
+
+def test_parse_frames():
+    assert parse_frames(None, 100) == (0, 100)
+    assert parse_frames("10:20", 100) == (10, 20)
+    assert parse_frames(":20", 100) == (0, 20)
+    assert parse_frames("90:", 100) == (90, 100)
+    assert parse_frames("-10:", 100) == (90, 100)
+    assert parse_frames("10:500", 100) == (10, 100)
+    for bad in ("20:10", "abc", "5", "1:x", "100:"):
+        with pytest.raises(ValueError, match="frames"):
+            parse_frames(bad, 100)
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="depth"):
+        RerunLogConfig(depth="jpeg")
+    with pytest.raises(ValueError, match="image_every"):
+        RerunLogConfig(image_every=0)
+    with pytest.raises(ValueError, match="map_layers"):
+        RerunLogConfig(map_layers=("elevation",))
+
+
+def test_log_session_rejects_bad_arguments(reader, tmp_path):
+    with pytest.raises(ValueError, match="out"):
+        log_session(reader, tmp_path / "x.txt")
+    with pytest.raises(ValueError, match="cameras"):
+        log_session(reader, tmp_path / "x.rrd", RerunLogConfig(cameras=["nope"]))
+    with pytest.raises(ValueError, match="frames"):
+        log_session(reader, tmp_path / "x.rrd", RerunLogConfig(frames=(70, 10)))
+
+
+def test_cost_of_transport_formula():
+    P = np.array([100.0, 50.0, 10.0])
+    v = np.array([1.0, 0.5, 0.01])
+    cot = cost_of_transport(P, 20.0, v)
+    np.testing.assert_allclose(cot[:2], [100.0 / (20.0 * G * 1.0), 50.0 / (20.0 * G * 0.5)])
+    assert np.isnan(cot[2])  # below the minimum speed
+    with pytest.raises(ValueError, match="mass"):
+        cost_of_transport(P, 0.0, v)
+
+
+def test_heightmap_mesh_matches_cell_centres():
+    rng = np.random.default_rng(1)
+    h = rng.normal(size=(9, 7)).astype(np.float32)
+    h[2, 4] = np.nan  # on the stride-2 grid
+    hm = Heightmap({"elevation": h}, 0.25, (1.0, -2.0), "base_link")
+    verts, tris, known = heightmap_mesh(h, hm.resolution, hm.center, stride=2)
+    ii, jj = np.meshgrid(np.arange(0, 9, 2), np.arange(0, 7, 2), indexing="ij")
+    xy = hm.cell_to_world(ii.ravel(), jj.ravel())
+    np.testing.assert_allclose(verts[:, :2], xy, atol=1e-6)
+    z_ref = h[ii.ravel(), jj.ravel()]
+    np.testing.assert_allclose(verts[known, 2], z_ref[known])
+    assert (known == np.isfinite(z_ref)).all() and not known.all()
+    assert np.allclose(verts[~known, 2], np.nanmin(h[::2, ::2]))
+    Hs, Ws = ii.shape
+    assert tris.shape == (2 * (Hs - 1) * (Ws - 1), 3) and tris.max() == Hs * Ws - 1
+    # every quad is covered by two triangles sharing its diagonal, consistently wound (+z normals)
+    p = verts[tris]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    assert (n[:, 2] > 0).all() or (n[:, 2] < 0).all()
+
+
+def test_map_picture_orientation_and_colorize_vs_loop():
+    h = np.arange(12, dtype=np.float32).reshape(3, 4)
+    pic = map_picture_view(h)
+    for r in range(3):  # brute force: row r is cell i = H-1-r (+x up), column c is j = W-1-c (+y left)
+        for c in range(4):
+            assert pic[r, c] == h[2 - r, 3 - c]
+    lut = colormap_lut("turbo")
+    v = np.array([[np.nan, -5.0, 0.0], [0.5, 1.0, 9.0]], np.float32)
+    out = colorize(v, 0.0, 1.0, lut)
+    for (r, c), x in np.ndenumerate(v):
+        want = (0, 0, 0) if np.isnan(x) else tuple(lut[int(np.clip(x, 0, 1) * 255)])
+        assert tuple(out[r, c]) == want
+
+
+def test_blueprint_builds_without_cameras_or_maps():
+    bp = build_blueprint([], [], has_predictions=False)
+    assert bp is not None
