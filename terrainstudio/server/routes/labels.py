@@ -1,0 +1,403 @@
+"""Terrain labels API: vocabulary, transitions edits (optimistic concurrency, undo / redo),
+history, export / import, propagation to image masks and the map.
+
+Every edit carries ``base_version`` (the transitions version the client saw). A stale edit gets
+HTTP 409 with ``{"detail": <message>, "conflict": true, "current_version": v, "labels": <current>}``;
+an accepted edit's response is sent only after the store committed it (durable).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from fastapi import APIRouter, Body, HTTPException, Query, Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, Field
+
+from ..deps import get_reader, get_state
+
+router = APIRouter(tags=["labels"])
+
+
+# ---------------------------------------------------------------- models
+class TerrainClassModel(BaseModel):
+    id: int = Field(..., ge=1, le=255, description="value in masks and per-frame arrays")
+    name: str
+    color: str = Field(..., description="#rrggbb")
+
+
+class ClassesIn(BaseModel):
+    classes: list[TerrainClassModel]
+    client_id: str = ""
+
+
+class NewClassIn(BaseModel):
+    name: str
+    color: str
+    client_id: str = ""
+
+
+class TransitionModel(BaseModel):
+    frame: int
+    t_ns: int
+    class_id: int
+
+
+class LabelsOut(BaseModel):
+    session: str
+    version: int
+    transitions: list[TransitionModel]
+    can_undo: bool
+    can_redo: bool
+    n_frames: int
+    classes: list[TerrainClassModel]
+
+
+class EditIn(BaseModel):
+    op: Literal["insert", "move", "delete", "set_class"] = Field(
+        ..., description="insert: 'from frame on, class_id'; move: frame -> to_frame; delete; set_class")
+    base_version: int = Field(..., ge=0, description="the transitions version this edit was made against")
+    frame: int = Field(..., ge=0)
+    to_frame: int | None = Field(None, ge=0, description="move: the new frame")
+    class_id: int | None = Field(None, description="insert / set_class: the class")
+    client_id: str = ""
+
+
+class UndoIn(BaseModel):
+    base_version: int = Field(..., ge=0)
+    client_id: str = ""
+
+
+class ExportIn(BaseModel):
+    formats: list[Literal["csv", "json", "npy", "png", "all"]] = ["all"]
+
+
+class PropagateIn(BaseModel):
+    radius: float = Field(0.1, gt=0, le=2.0, description="foothold circle radius, m")
+    class_from: Literal["nearest_pass", "contact"] = "nearest_pass"
+    use_depth: bool = True
+
+
+# ---------------------------------------------------------------- helpers
+def _store(request: Request):
+    st = get_state(request)
+    store = st.label_store
+    if store is None:
+        raise HTTPException(503, f"label store unavailable: {getattr(st, '_label_store_error', None) or 'not configured'}")
+    return store
+
+
+def _sid(request: Request, session_id: str) -> str:
+    return get_state(request).sessions.canonical_id(session_id)
+
+
+def _labels(store, sid: str, reader) -> dict:
+    st = store.state(sid)
+    return {
+        "session": sid,
+        "version": st.version,
+        "transitions": [{"frame": t.frame, "t_ns": t.t_ns, "class_id": t.class_id} for t in st.transitions],
+        "can_undo": st.can_undo,
+        "can_redo": st.can_redo,
+        "n_frames": int(reader.n_frames),
+        "classes": [{"id": c.id, "name": c.name, "color": c.color} for c in store.classes()],
+    }
+
+
+def _run_store(fn, store, sid, reader):
+    """Run a store call; map its errors to 409 (conflict) / 400 (bad edit)."""
+    from terrainstudio.labels.store import ConflictError, LabelError
+
+    try:
+        fn()
+    except ConflictError as exc:
+        return JSONResponse(
+            {"detail": str(exc), "conflict": True, "current_version": exc.current_version,
+             "labels": _labels(store, sid, reader)},
+            status_code=409,
+        )
+    except LabelError as exc:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
+    return _labels(store, sid, reader)
+
+
+def _frame(reader, frame: int, name: str) -> int:
+    n = int(reader.n_frames)
+    if not 0 <= int(frame) < n:
+        raise HTTPException(400, f"{name}: expected a frame index in [0, {n - 1}], found {frame}")
+    return int(frame)
+
+
+# ---------------------------------------------------------------- vocabulary
+@router.get("/api/labels/classes", response_model=list[TerrainClassModel])
+def get_classes(request: Request):
+    """The terrain-class vocabulary of the data folder (display order; keys 1-9 pick the first nine)."""
+    return [{"id": c.id, "name": c.name, "color": c.color} for c in _store(request).classes()]
+
+
+@router.put("/api/labels/classes", response_model=list[TerrainClassModel])
+def put_classes(body: ClassesIn, request: Request):
+    """Replace the vocabulary (rename, recolour, reorder, remove unused classes)."""
+    from terrainstudio.labels.store import LabelError, TerrainClass
+
+    store = _store(request)
+    try:
+        cl = store.set_classes([TerrainClass(c.id, c.name, c.color) for c in body.classes], client_id=body.client_id)
+    except LabelError as exc:
+        raise HTTPException(400, str(exc)) from None
+    return [{"id": c.id, "name": c.name, "color": c.color} for c in cl]
+
+
+@router.post("/api/labels/classes", response_model=TerrainClassModel)
+def add_class(body: NewClassIn, request: Request):
+    """Add a class with the next free id."""
+    from terrainstudio.labels.store import LabelError
+
+    try:
+        c = _store(request).add_class(body.name, body.color, client_id=body.client_id)
+    except LabelError as exc:
+        raise HTTPException(400, str(exc)) from None
+    return {"id": c.id, "name": c.name, "color": c.color}
+
+
+# ---------------------------------------------------------------- transitions
+@router.get("/api/sessions/{session_id}/labels", response_model=LabelsOut)
+def get_labels(session_id: str, request: Request):
+    """The session's transitions, their version, undo / redo availability and the vocabulary."""
+    reader = get_reader(request, session_id)
+    return _labels(_store(request), _sid(request, session_id), reader)
+
+
+@router.post("/api/sessions/{session_id}/labels/edits", response_model=LabelsOut,
+             responses={409: {"description": "stale base_version: reload the labels"}, 400: {"description": "bad edit"}})
+def post_edit(session_id: str, body: EditIn, request: Request):
+    """Apply one edit; answered after the store committed it."""
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    ts = np.asarray(reader.timestamps)
+    frame = _frame(reader, body.frame, "frame")
+    if body.op == "insert":
+        if body.class_id is None:
+            raise HTTPException(400, "class_id: expected a class id for op 'insert', found none")
+        fn = lambda: store.insert_transition(sid, frame, int(ts[frame]), body.class_id, body.base_version, body.client_id)  # noqa: E731
+    elif body.op == "move":
+        if body.to_frame is None:
+            raise HTTPException(400, "to_frame: expected the new frame for op 'move', found none")
+        to = _frame(reader, body.to_frame, "to_frame")
+        fn = lambda: store.move_transition(sid, frame, to, int(ts[to]), body.base_version, body.client_id)  # noqa: E731
+    elif body.op == "delete":
+        fn = lambda: store.delete_transition(sid, frame, body.base_version, body.client_id)  # noqa: E731
+    else:
+        if body.class_id is None:
+            raise HTTPException(400, "class_id: expected a class id for op 'set_class', found none")
+        fn = lambda: store.set_transition_class(sid, frame, body.class_id, body.base_version, body.client_id)  # noqa: E731
+    return _run_store(fn, store, sid, reader)
+
+
+@router.post("/api/sessions/{session_id}/labels/undo", response_model=LabelsOut)
+def post_undo(session_id: str, body: UndoIn, request: Request):
+    """Undo the latest transitions edit (ctrl+z); works across reloads and restarts."""
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    return _run_store(lambda: store.undo(sid, body.base_version, body.client_id), store, sid, reader)
+
+
+@router.post("/api/sessions/{session_id}/labels/redo", response_model=LabelsOut)
+def post_redo(session_id: str, body: UndoIn, request: Request):
+    """Redo the most recently undone edit (ctrl+shift+z)."""
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    return _run_store(lambda: store.redo(sid, body.base_version, body.client_id), store, sid, reader)
+
+
+@router.get("/api/sessions/{session_id}/labels/history")
+def get_history(session_id: str, request: Request, limit: int = Query(200, ge=1, le=10000)):
+    """The edit history (newest first): when, what, which client."""
+    get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    return [
+        {"id": e.id, "version": e.version, "created_at": e.created_at, "client_id": e.client_id, "op": e.op,
+         "state": e.state, "target": e.target, "args": e.payload.get("args") if isinstance(e.payload, dict) else None}
+        for e in store.history(sid, "transitions", limit=limit)
+    ]
+
+
+# ---------------------------------------------------------------- export / import
+@router.get("/api/sessions/{session_id}/labels/export.csv")
+def export_csv(session_id: str, request: Request):
+    """Transitions CSV (session, t_start, t_end, class, class_id, frame_start, frame_end)."""
+    from terrainstudio.labels.export import transitions_csv
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    text = transitions_csv(sid, store.transitions(sid), np.asarray(reader.timestamps), store.classes())
+    name = sid.replace("/", "_")
+    return Response(text, media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{name}_transitions.csv"'})
+
+
+@router.get("/api/sessions/{session_id}/labels/export.json")
+def export_json(session_id: str, request: Request):
+    """Transitions JSON (classes, transitions, intervals)."""
+    from terrainstudio.labels.export import transitions_json
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    st = store.state(sid)
+    return transitions_json(sid, st.transitions, np.asarray(reader.timestamps), store.classes(), st.version)
+
+
+@router.get("/api/sessions/{session_id}/labels/frame_class.npy")
+def export_npy(session_id: str, request: Request):
+    """Per-frame class ``(N,) uint8`` as a .npy file (0 = unlabelled)."""
+    from terrainstudio.labels.transitions import frame_classes
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    buf = io.BytesIO()
+    np.save(buf, frame_classes(store.transitions(sid), reader.n_frames))
+    return Response(buf.getvalue(), media_type="application/octet-stream")
+
+
+@router.post("/api/sessions/{session_id}/labels/export")
+def export_files(session_id: str, request: Request, body: ExportIn = Body(default_factory=ExportIn)):
+    """Write the chosen formats into ``<session>/derived/labels`` (the page's Export button).
+    ``png`` / ``all`` runs the propagation (seconds for long runs)."""
+    from terrainstudio.labels.export import export_labels
+    from terrainstudio.labels.store import LabelError
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    try:
+        written = export_labels(reader, sid, store, formats=body.formats, progress=False)
+    except LabelError as exc:
+        raise HTTPException(400, str(exc)) from None
+    root = reader.path
+    return {"written": {k: [str(Path(p).relative_to(root)) for p in v] for k, v in written.items()}}
+
+
+@router.post("/api/sessions/{session_id}/labels/import", response_model=LabelsOut,
+             responses={409: {"description": "stale base_version"}, 400: {"description": "bad CSV"}})
+def import_csv(session_id: str, request: Request, text: str = Body(..., media_type="text/csv"),
+               base_version: int = Query(..., ge=0), client_id: str = Query("import"),
+               check_session: bool = Query(True)):
+    """Replace the transitions by those of a transitions CSV (one undoable edit)."""
+    from terrainstudio.labels.export import parse_transitions_csv
+    from terrainstudio.labels.store import LabelError
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    try:
+        tr = parse_transitions_csv(text, np.asarray(reader.timestamps), store.classes(), sid if check_session else None)
+    except LabelError as exc:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
+    return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader)
+
+
+# ---------------------------------------------------------------- propagation (background, with progress)
+_jobs: dict[tuple[int, str], dict] = {}
+_jobs_lock = threading.Lock()
+
+
+def _job_key(request: Request, sid: str) -> tuple[int, str]:
+    return (id(get_state(request)), sid)
+
+
+@router.post("/api/sessions/{session_id}/labels/propagate")
+def start_propagation(session_id: str, request: Request, body: PropagateIn = Body(default_factory=PropagateIn)):
+    """Start propagating the current transitions to footholds, image masks and the map
+    (``<session>/derived/labels``). Poll ``GET .../labels/propagate`` for progress."""
+    from terrainstudio.labels.propagate import PropagationConfig, propagate
+
+    reader = get_reader(request, session_id)
+    store, sid = _store(request), _sid(request, session_id)
+    key = _job_key(request, sid)
+    with _jobs_lock:
+        job = _jobs.get(key)
+        if job is not None and job["state"] == "running":
+            return job
+        st = store.state(sid)
+        job = {"session": sid, "state": "running", "progress": 0.0, "message": "starting", "version": st.version,
+               "started_at": time.time(), "result": None, "error": None}
+        _jobs[key] = job
+    cfg = PropagationConfig(radius=body.radius, class_from=body.class_from, use_depth=body.use_depth)
+    out = reader.path / "derived" / "labels"
+
+    def progress(frac, msg):
+        job["progress"], job["message"] = float(frac), msg
+
+    def run():
+        try:
+            res = propagate(reader, st.transitions, cfg, out_dir=out, progress=progress)
+            job["result"] = {"n_footholds": len(res.footholds), "n_images": len(res.images), "seconds": res.seconds,
+                             "labelled_pixels": int(sum(s.n_labelled for s in res.images)),
+                             "images": {f"{s.camera}/{s.index}": s.n_labelled for s in res.images if s.n_labelled}}
+            (out / "propagation.json").write_text(json.dumps({"version": st.version, **job["result"]}))
+            job["state"], job["progress"], job["message"] = "done", 1.0, "done"
+        except Exception as exc:  # reported to the page, never raised into the server
+            job["state"], job["error"] = "failed", f"{type(exc).__name__}: {exc}"
+            job["message"] = traceback.format_exc(limit=3)
+
+    threading.Thread(target=run, name=f"propagate-{sid}", daemon=True).start()
+    return job
+
+
+@router.get("/api/sessions/{session_id}/labels/propagate")
+def propagation_status(session_id: str, request: Request):
+    """State of the latest propagation of this session (``idle`` when none ran in this server)."""
+    get_reader(request, session_id)
+    sid = _sid(request, session_id)
+    job = _jobs.get(_job_key(request, sid))
+    if job is None:
+        return {"session": sid, "state": "idle", "progress": 0.0}
+    return job
+
+
+def _hex_rgb(color: str) -> tuple[int, int, int]:
+    return int(color[1:3], 16), int(color[3:5], 16), int(color[5:7], 16)
+
+
+@router.get("/api/sessions/{session_id}/labels/masks/{camera}/{m}")
+def get_mask(session_id: str, camera: str, m: int, request: Request,
+             style: Literal["raw", "overlay"] = Query("overlay")):
+    """The propagated mask of image ``m``: ``raw`` = 8-bit class ids, ``overlay`` = RGBA in the
+    classes' colours (transparent where unlabelled). 404 before a propagation ran."""
+    import cv2
+
+    reader = get_reader(request, session_id)
+    if camera not in reader.cameras:
+        raise HTTPException(404, f"camera: expected one of {reader.cameras}, found {camera!r}")
+    n = int(len(reader.camera_frames(camera)))
+    if not 0 <= m < n:
+        raise HTTPException(404, f"m: expected an image index in [0, {n - 1}], found {m}")
+    p = reader.path / "derived" / "labels" / "masks" / camera / f"{m:06d}.png"
+    if not p.is_file():
+        raise HTTPException(404, f"mask {camera}/{m}: none yet (run the propagation first)")
+    mask = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if style == "raw":
+        return Response(p.read_bytes(), media_type="image/png")
+    lut = np.zeros((256, 4), np.uint8)
+    for c in _store(request).classes():
+        r, g, b = _hex_rgb(c.color)
+        lut[c.id] = (b, g, r, 200)  # cv2 writes BGRA
+    ok, png = cv2.imencode(".png", lut[mask])
+    return Response(png.tobytes(), media_type="image/png")
+
+
+@router.get("/api/sessions/{session_id}/labels/map")
+def get_label_map(session_id: str, request: Request):
+    """The world label map of the latest propagation: grid geometry and the ``label`` layer
+    (``(H, W)`` uint8 as nested lists, axis 0 = x, axis 1 = y; 0 = unlabelled)."""
+    reader = get_reader(request, session_id)
+    p = reader.path / "derived" / "labels" / "label_map.npz"
+    if not p.is_file():
+        raise HTTPException(404, "label map: none yet (run the propagation first)")
+    z = np.load(p)
+    return {"resolution": float(z["resolution"]), "center": [float(v) for v in z["center"]],
+            "shape": list(z["label"].shape), "label": z["label"].tolist()}
