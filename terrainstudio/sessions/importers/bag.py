@@ -1,0 +1,739 @@
+"""Import ROS1 ``.bag`` files, ROS2 bag folders (``.db3`` / ``.mcap`` storage) and bare ``.mcap`` /
+``.db3`` files into sessions, with the ``rosbags`` library (no ROS installation).
+
+Pipeline (docs/IMPORT.md):
+
+1. *Topics* are taken from the config (or found by message type when not given).
+2. *Pass 1* reads the small messages (odometry, IMU, tf, camera info, joint states) and makes the
+   frame timeline: one frame per pose sample (odometry messages, or the samples of the tf chain
+   ``map_frame -> base_frame``), optionally thinned to ``frame_rate_hz``. Roll and pitch come from the
+   IMU orientation (rotated by the IMU mounting, from tf or ``imu_mount_rpy``) when the pose source
+   is planar (wheel odometry) or when asked.
+3. *Pass 2* streams clouds and images into the writer: each is attached to the nearest frame within
+   a tolerance; cloud points are moved with the pose *interpolated* at the cloud's stamp and stored
+   in base_link at their frame.
+4. *Keyframe heightmaps* (doc 000 sec. IV-A) from all the scans: sparse input from the scans up to
+   the keyframe, ground truth from all scans (``maps.py``).
+
+The session is written through :class:`~terrainstudio.sessions.SessionWriter`, which writes into a
+hidden temporary folder and renames it only after a successful validation: an error or Ctrl-C
+anywhere leaves no half-written session.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from terrainstudio.core.rotations import matrix_to_rpy, rpy_to_matrix
+
+from .errors import ImporterError
+from .geometry import (
+    interpolate_transforms,
+    invert,
+    nearest_index,
+    pose_from_transform,
+    quat_xyzw_to_matrix,
+    transform_from_pose,
+    transform_from_xyz_quat,
+)
+from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
+from .rosmsg import (
+    DEPTH_ENCODINGS,
+    SUPPORTED_TYPES,
+    compressed_to_rgb,
+    image_to_rgb,
+    pointcloud2_to_xyzi,
+    stamp_ns,
+    strip_frame,
+)
+from .tf import TfBuffer
+
+__all__ = ["BagImportConfig", "import_bag", "inspect_bag", "open_bag", "bag_format"]
+
+Progress = Callable[[str, int, int], None]
+
+# an optical frame (x right, y down, z forward) looking along base_link +x
+_OPTICAL_FORWARD = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+@dataclass
+class BagImportConfig:
+    """What to read from a bag and how (also loadable from a ``topics.yaml``, see docs/IMPORT.md).
+
+    Attributes:
+        name: session name (default: the bag's file / folder name).
+        robot: robot model name stored in the session.
+        cloud_topics, odom_topic, imu_topic, image_topics, camera_info_topics, joint_topic: topics;
+            empty / None = found by message type when ``auto_topics`` (one odometry, one IMU, one
+            joint-state topic at most; all clouds and images).
+        pose_source: ``"odom"``, ``"tf"`` or ``"auto"`` (odometry if there is a topic, else tf).
+        map_frame, base_frame: the tf frames of the world and of the robot body.
+        roll_pitch_from: ``"pose"``, ``"imu"`` or ``"auto"`` (IMU when the poses are planar).
+        imu_mount_rpy: rotation of the IMU in base_link ``[roll, pitch, yaw]`` rad (``R_base_imu``);
+            None = from tf (base_frame -> the IMU's frame_id), else identity.
+        sensor_extrinsics: frame_id or topic -> ``[x, y, z, roll, pitch, yaw]`` of the sensor in
+            base_link, for sensors tf does not connect.
+        time_source: ``"header"`` (message stamps; bag time when a stamp is zero) or ``"bag"``.
+        tolerance_s: nearest-in-time tolerance for IMU and joint samples.
+        cloud_tolerance_s, image_tolerance_s: the same for clouds and images.
+        frame_rate_hz: thin the frames to at most this rate (None = every pose sample).
+        image_every: keep every n-th image of each camera.
+        map: keyframe heightmap settings.
+    """
+
+    name: str | None = None
+    robot: str = "tracked_flippers"
+    cloud_topics: list[str] = field(default_factory=list)
+    odom_topic: str | None = None
+    imu_topic: str | None = None
+    image_topics: list[str] = field(default_factory=list)
+    camera_info_topics: list[str] = field(default_factory=list)
+    joint_topic: str | None = None
+    auto_topics: bool = True
+    pose_source: str = "auto"
+    map_frame: str = "odom"
+    base_frame: str = "base_link"
+    roll_pitch_from: str = "auto"
+    imu_mount_rpy: list[float] | None = None
+    sensor_extrinsics: dict[str, list[float]] = field(default_factory=dict)
+    time_source: str = "header"
+    tolerance_s: float = 0.05
+    cloud_tolerance_s: float = 0.1
+    image_tolerance_s: float = 0.1
+    frame_rate_hz: float | None = None
+    image_every: int = 1
+    map: MapConfig = field(default_factory=MapConfig)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "config") -> "BagImportConfig":
+        """From a mapping like the YAML of docs/IMPORT.md (``topics:`` and ``map:`` sub-sections)."""
+        if not isinstance(d, dict):
+            raise ImporterError(f"{where}: expected a mapping of settings, found {type(d).__name__}")
+        d = dict(d)
+        topics = d.pop("topics", None) or {}
+        if not isinstance(topics, dict):
+            raise ImporterError(f"{where}: topics: expected a mapping role -> topic, found {type(topics).__name__}")
+        alias = {"cloud": "cloud_topics", "clouds": "cloud_topics", "odom": "odom_topic", "imu": "imu_topic", "image": "image_topics", "images": "image_topics", "camera_info": "camera_info_topics", "joint": "joint_topic", "joints": "joint_topic"}
+        for k, v in topics.items():
+            if k not in alias:
+                raise ImporterError(f"{where}: topics.{k}: expected one of {sorted(alias)}, found an unknown role")
+            d[alias[k]] = v
+        mp = d.pop("map", None) or {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        for k in d:
+            if k not in names:
+                raise ImporterError(f"{where}: {k}: expected one of {sorted(names - {'map'}) + ['topics', 'map']}, found an unknown key")
+        for k in ("cloud_topics", "image_topics", "camera_info_topics"):
+            if isinstance(d.get(k), str):
+                d[k] = [d[k]]
+        mnames = {f.name for f in dataclasses.fields(MapConfig)}
+        for k in mp:
+            if k not in mnames:
+                raise ImporterError(f"{where}: map.{k}: expected one of {sorted(mnames - {'extra'})}, found an unknown key")
+        if "shape" in mp:
+            mp["shape"] = tuple(mp["shape"])
+        return cls(**d, map=MapConfig(**mp))
+
+    @classmethod
+    def from_yaml(cls, path) -> "BagImportConfig":
+        import yaml
+
+        p = Path(path)
+        if not p.is_file():
+            raise ImporterError(f"{p}: expected a YAML topics config file, found no such file")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ImporterError(f"{p}: expected valid YAML, found a syntax error: {exc}") from None
+        return cls.from_dict(d, str(p))
+
+    def check(self) -> "BagImportConfig":
+        for key, allowed in (("pose_source", ("auto", "odom", "tf")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag"))):
+            if getattr(self, key) not in allowed:
+                raise ImporterError(f"{key}: expected one of {allowed}, found {getattr(self, key)!r}")
+        for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s"):
+            if not (getattr(self, key) > 0):
+                raise ImporterError(f"{key}: expected a positive number of seconds, found {getattr(self, key)}")
+        if self.imu_mount_rpy is not None and len(self.imu_mount_rpy) != 3:
+            raise ImporterError(f"imu_mount_rpy: expected [roll, pitch, yaw] in rad, found {self.imu_mount_rpy}")
+        for k, v in self.sensor_extrinsics.items():
+            if len(v) != 6:
+                raise ImporterError(f"sensor_extrinsics.{k}: expected [x, y, z, roll, pitch, yaw], found {v}")
+        if int(self.image_every) < 1:
+            raise ImporterError(f"image_every: expected an integer >= 1, found {self.image_every}")
+        self.map.check()
+        return self
+
+
+# ---------------------------------------------------------------------- opening and inspecting
+def bag_format(path: Path) -> str:
+    """``"ros1"``, ``"ros2"`` (bag folder), ``"mcap"`` or ``"db3"`` (bare storage file)."""
+    if path.is_dir():
+        return "ros2"
+    suf = path.suffix.lower()
+    if suf == ".bag":
+        return "ros1"
+    if suf in (".mcap", ".db3"):
+        return suf[1:]
+    raise ImporterError(f"{path}: expected a ROS1 .bag file, a ROS2 bag folder or a .mcap / .db3 file, found suffix {path.suffix!r}")
+
+
+def open_bag(path):
+    """An opened ``rosbags.highlevel.AnyReader`` (use as a context manager's target; call ``close``).
+
+    Raises:
+        ImporterError: missing path, unknown suffix, or a recording rosbags cannot read
+            (truncated, not indexed, corrupt).
+    """
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    p = Path(path)
+    if not p.exists():
+        raise ImporterError(f"{p}: expected a ROS1 .bag, a ROS2 bag folder or a .mcap file, found no such path")
+    fmt = bag_format(p)
+    store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+    try:
+        reader = AnyReader([p], default_typestore=store)
+        reader.open()
+    except ImporterError:
+        raise
+    except Exception as exc:  # rosbags raises several reader errors (and struct / OS errors on bad files)
+        raise ImporterError(f"{p}: expected a readable {fmt} recording, found an error: {type(exc).__name__}: {exc}") from None
+    return reader
+
+
+def _iter_messages(reader, conns, path: Path):
+    """``(connection, bag_time_ns, raw)`` with read errors (truncation) turned into ImporterError."""
+    if not conns:  # rosbags reads *every* connection when given an empty list
+        return
+    try:
+        yield from reader.messages(connections=conns)
+    except ImporterError:
+        raise
+    except Exception as exc:
+        raise ImporterError(f"{path}: expected complete messages, found a read error (truncated or corrupt recording?): {type(exc).__name__}: {exc}") from None
+
+
+def _deserialize(reader, raw, conn, path: Path):
+    try:
+        return reader.deserialize(raw, conn.msgtype)
+    except Exception as exc:
+        raise ImporterError(f"{path}: topic {conn.topic}: expected a decodable {conn.msgtype} message, found an error: {exc}") from None
+
+
+def inspect_bag(path, progress: Progress | None = None) -> dict:
+    """Topics, types, counts and rates of a recording, so that a user can write the config.
+
+    Returns:
+        ``{"path", "format", "start_ns", "end_ns", "duration_s", "messages", "topics": [{"topic",
+        "type", "count", "rate_hz", "frame_id", "role"}]}`` (``role``: which importer option takes
+        the topic, or None for unsupported types).
+    """
+    p = Path(path)
+    reader = open_bag(p)
+    try:
+        conns = list(reader.connections)
+        total = sum(c.msgcount for c in conns)
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        count: dict[str, int] = {}
+        frame_id: dict[str, str | None] = {}
+        done = 0
+        for conn, t, raw in _iter_messages(reader, conns, p):
+            tp = conn.topic
+            first.setdefault(tp, t)
+            last[tp] = t
+            count[tp] = count.get(tp, 0) + 1
+            if tp not in frame_id:
+                frame_id[tp] = None
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    hdr = getattr(msg, "header", None)
+                    frame_id[tp] = strip_frame(hdr.frame_id) if hdr is not None else None
+                except Exception:  # unknown type: inspect still lists it
+                    frame_id[tp] = None
+            done += 1
+            if progress is not None and done % 1000 == 0:
+                progress("inspect", done, total)
+        roles = {t: r for r, ts in SUPPORTED_TYPES.items() for t in ts}
+        topics = []
+        for tp, info in sorted(reader.topics.items()):
+            n = count.get(tp, 0)
+            dt = (last.get(tp, 0) - first.get(tp, 0)) * 1e-9
+            topics.append({
+                "topic": tp,
+                "type": info.msgtype,
+                "count": n,
+                "rate_hz": (n - 1) / dt if n > 1 and dt > 0 else None,
+                "frame_id": frame_id.get(tp),
+                "role": roles.get(info.msgtype),
+            })
+        out = {
+            "path": str(p),
+            "format": bag_format(p),
+            "start_ns": int(reader.start_time) if total else None,
+            "end_ns": int(reader.end_time) if total else None,
+            "duration_s": reader.duration * 1e-9 if total else 0.0,
+            "messages": total,
+            "topics": topics,
+        }
+    finally:
+        reader.close()
+    return out
+
+
+# ---------------------------------------------------------------------- topic resolution
+@dataclass
+class _Topics:
+    cloud: list[str]
+    odom: str | None
+    imu: str | None
+    image: list[str]
+    camera_info: list[str]
+    joint: str | None
+    tf: list[str]
+    tf_static: list[str]
+
+
+def _resolve_topics(reader, cfg: BagImportConfig, path: Path) -> _Topics:
+    types = {tp: info.msgtype for tp, info in reader.topics.items()}
+    listing = ", ".join(f"{t} ({ty})" for t, ty in sorted(types.items())) or "none"
+
+    def check(topic: str, role: str, option: str) -> str:
+        if topic not in types:
+            raise ImporterError(f"{path}: {option} {topic}: expected a topic of the recording, found no such topic (topics: {listing})")
+        if types[topic] not in SUPPORTED_TYPES[role]:
+            raise ImporterError(f"{path}: {option} {topic}: expected message type {' or '.join(SUPPORTED_TYPES[role])}, found {types[topic]}")
+        return topic
+
+    def auto(role: str) -> list[str]:
+        return sorted(t for t, ty in types.items() if ty in SUPPORTED_TYPES[role] and t not in ("/tf", "/tf_static"))
+
+    def single(given, role, option) -> str | None:
+        if given:
+            return check(given, role, option)
+        if not cfg.auto_topics:
+            return None
+        cands = auto(role)
+        if len(cands) > 1:
+            raise ImporterError(f"{path}: {option}: expected one {SUPPORTED_TYPES[role][0]} topic to pick, found several {cands}; name one")
+        return cands[0] if cands else None
+
+    def many(given, role, option) -> list[str]:
+        if given:
+            return [check(t, role, option) for t in given]
+        return auto(role) if cfg.auto_topics else []
+
+    tf = [t for t, ty in types.items() if ty in SUPPORTED_TYPES["tf"] and t != "/tf_static"]
+    tf_static = [t for t, ty in types.items() if ty in SUPPORTED_TYPES["tf"] and t == "/tf_static"]
+    return _Topics(
+        cloud=many(cfg.cloud_topics, "cloud", "--cloud-topic"),
+        odom=single(cfg.odom_topic, "odom", "--odom-topic"),
+        imu=single(cfg.imu_topic, "imu", "--imu-topic"),
+        image=many(cfg.image_topics, "image", "--image-topic"),
+        camera_info=many(cfg.camera_info_topics, "camera_info", "--camera-info-topic"),
+        joint=single(cfg.joint_topic, "joint", "--joint-topic"),
+        tf=tf,
+        tf_static=tf_static,
+    )
+
+
+# ---------------------------------------------------------------------- pass 1
+@dataclass
+class _Pass1:
+    odom_t: list = field(default_factory=list)
+    odom_T: list = field(default_factory=list)
+    odom_twist: list = field(default_factory=list)
+    odom_frame: str | None = None
+    odom_child: str | None = None
+    imu_t: list = field(default_factory=list)
+    imu_q: list = field(default_factory=list)
+    imu_acc: list = field(default_factory=list)
+    imu_gyro: list = field(default_factory=list)
+    imu_has_orientation: bool = True
+    imu_frame: str | None = None
+    joint_t: list = field(default_factory=list)
+    joint_rows: list = field(default_factory=list)
+    camera_info: dict = field(default_factory=dict)
+    tf: TfBuffer = field(default_factory=TfBuffer)
+
+
+def _msg_time(msg, bag_t: int, cfg: BagImportConfig) -> int:
+    hdr = getattr(msg, "header", None)
+    if cfg.time_source == "header" and hdr is not None:
+        t = stamp_ns(hdr.stamp)
+        if t > 0:
+            return t
+    return int(bag_t)
+
+
+def _xyz(v) -> list[float]:
+    return [float(v.x), float(v.y), float(v.z)]
+
+
+def _quat(q) -> list[float]:
+    return [float(q.x), float(q.y), float(q.z), float(q.w)]
+
+
+def _pass1(reader, topics: _Topics, cfg: BagImportConfig, path: Path, progress: Progress | None) -> _Pass1:
+    want = {t for t in (topics.odom, topics.imu, topics.joint) if t} | set(topics.camera_info) | set(topics.tf) | set(topics.tf_static)
+    conns = [c for c in reader.connections if c.topic in want]
+    total = sum(c.msgcount for c in conns)
+    st = _Pass1()
+    done = 0
+    for conn, bag_t, raw in _iter_messages(reader, conns, path):
+        msg = _deserialize(reader, raw, conn, path)
+        tp = conn.topic
+        if tp in topics.tf or tp in topics.tf_static:
+            static = tp in topics.tf_static
+            for tr in msg.transforms:
+                T = transform_from_xyz_quat(_xyz(tr.transform.translation), _quat(tr.transform.rotation))
+                st.tf.add(strip_frame(tr.header.frame_id), strip_frame(tr.child_frame_id), T, None if static else _msg_time(tr, bag_t, cfg))
+        elif tp == topics.odom:
+            t = _msg_time(msg, bag_t, cfg)
+            st.odom_t.append(t)
+            st.odom_T.append(transform_from_xyz_quat(_xyz(msg.pose.pose.position), _quat(msg.pose.pose.orientation)))
+            tw = msg.twist.twist
+            st.odom_twist.append([float(tw.linear.x), float(tw.linear.y), float(tw.angular.z)])
+            st.odom_frame = st.odom_frame or strip_frame(msg.header.frame_id)
+            st.odom_child = st.odom_child or strip_frame(msg.child_frame_id)
+        elif tp == topics.imu:
+            st.imu_t.append(_msg_time(msg, bag_t, cfg))
+            st.imu_q.append(_quat(msg.orientation))
+            st.imu_acc.append(_xyz(msg.linear_acceleration))
+            st.imu_gyro.append(_xyz(msg.angular_velocity))
+            cov = np.asarray(msg.orientation_covariance)
+            if cov.size and cov[0] == -1:
+                st.imu_has_orientation = False
+            st.imu_frame = st.imu_frame or strip_frame(msg.header.frame_id)
+        elif tp == topics.joint:
+            names = [str(n) for n in msg.name]
+            st.joint_t.append(_msg_time(msg, bag_t, cfg))
+            st.joint_rows.append(dict(zip(names, np.asarray(msg.position, float).tolist())))
+        elif tp in topics.camera_info and tp not in st.camera_info:
+            K = getattr(msg, "k", None)
+            if K is None:
+                K = getattr(msg, "K")
+            st.camera_info[tp] = {"K": np.asarray(K, float).reshape(3, 3), "width": int(msg.width), "height": int(msg.height), "frame_id": strip_frame(msg.header.frame_id)}
+        done += 1
+        if progress is not None and done % 500 == 0:
+            progress("pass 1: poses, IMU, tf", done, total)
+    if progress is not None:
+        progress("pass 1: poses, IMU, tf", total, total)
+    return st
+
+
+def _sort_unique(t: np.ndarray, *arrays):
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    keep = np.concatenate([[True], np.diff(t) > 0]) if len(t) else np.zeros(0, bool)
+    return (t[keep],) + tuple(a[order][keep] for a in arrays)
+
+
+def _thin(t: np.ndarray, rate_hz: float | None) -> np.ndarray:
+    """Indices of frames at most ``rate_hz`` apart (vectorised greedy on a time grid)."""
+    if rate_hz is None or len(t) == 0:
+        return np.arange(len(t))
+    period = int(round(1e9 / rate_hz))
+    slot = (t - t[0]) // period
+    return np.flatnonzero(np.concatenate([[True], slot[1:] != slot[:-1]]))
+
+
+@dataclass
+class _Frames:
+    t: np.ndarray
+    pose: np.ndarray
+    T_world_base: np.ndarray
+    odom: np.ndarray | None
+    velocity: np.ndarray | None
+    imu: np.ndarray | None
+    joints: np.ndarray | None
+    joint_names: list[str] | None
+    notes: dict
+
+
+def _imu_mount(st: _Pass1, cfg: BagImportConfig) -> tuple[np.ndarray, str]:
+    if cfg.imu_mount_rpy is not None:
+        return rpy_to_matrix(*cfg.imu_mount_rpy), "config imu_mount_rpy"
+    if st.imu_frame and st.imu_frame != cfg.base_frame:
+        T = st.tf.lookup(cfg.base_frame, st.imu_frame, [st.imu_t[0]] if st.imu_t else [0])
+        if T is not None:
+            return T[0, :3, :3], f"tf {cfg.base_frame} -> {st.imu_frame}"
+    return np.eye(3), "identity (IMU frame = base_link)"
+
+
+def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) -> _Frames:
+    notes: dict[str, Any] = {}
+    source = cfg.pose_source
+    if source == "auto":
+        source = "odom" if st.odom_t else "tf"
+    if source == "odom":
+        if not st.odom_t:
+            raise ImporterError(f"{path}: --odom-topic: expected nav_msgs/msg/Odometry messages for the poses, found {'no odometry topic' if topics.odom is None else 'no messages on ' + topics.odom}")
+        t, T, tw = _sort_unique(np.asarray(st.odom_t, np.int64), np.stack(st.odom_T), np.asarray(st.odom_twist))
+        child = st.odom_child or cfg.base_frame
+        if child != cfg.base_frame:  # odometry of another body frame: move it to base_link
+            Tcb = st.tf.lookup(child, cfg.base_frame, t)
+            if Tcb is not None:
+                T = T @ Tcb
+                notes["odom_child_to_base"] = f"tf {child} -> {cfg.base_frame}"
+        notes["pose_source"] = f"odometry {topics.odom} ({st.odom_frame} -> {child})"
+        velocity = tw
+    else:
+        if not topics.tf:
+            raise ImporterError(f"{path}: poses: expected an odometry topic (nav_msgs/msg/Odometry) or /tf messages, found neither")
+        if st.tf.path(cfg.map_frame, cfg.base_frame) is None:
+            raise ImporterError(f"{path}: poses from tf: expected a tf chain {cfg.map_frame} -> {cfg.base_frame}, found frames {sorted(st.tf.frames)} (set map_frame / base_frame)")
+        t = st.tf.dynamic_times(cfg.map_frame, cfg.base_frame)
+        if len(t) == 0:
+            raise ImporterError(f"{path}: poses from tf: expected time-stamped /tf between {cfg.map_frame} and {cfg.base_frame}, found only static transforms")
+        T = st.tf.lookup(cfg.map_frame, cfg.base_frame, t)
+        notes["pose_source"] = f"tf {cfg.map_frame} -> {cfg.base_frame}"
+        velocity = None
+    keep = _thin(t, cfg.frame_rate_hz)
+    t, T = t[keep], T[keep]
+    if velocity is not None:
+        velocity = velocity[keep]
+    pose = pose_from_transform(T)
+    pose[:, 5] = np.unwrap(pose[:, 5])
+    pose[:, 5] = (pose[:, 5] + np.pi) % (2 * np.pi) - np.pi
+    odom = pose.copy() if source == "odom" else None
+
+    imu = None
+    if st.imu_t:
+        it, iq, ia, ig = _sort_unique(np.asarray(st.imu_t, np.int64), np.asarray(st.imu_q), np.asarray(st.imu_acc), np.asarray(st.imu_gyro))
+        R_bi, mount_how = _imu_mount(st, cfg)
+        notes["imu_mount"] = mount_how
+        idx = nearest_index(it, t, int(cfg.tolerance_s * 1e9))
+        ok = idx >= 0
+        imu = np.full((len(t), 6), np.nan)
+        imu[ok, :3] = ia[idx[ok]] @ R_bi.T
+        imu[ok, 3:] = ig[idx[ok]] @ R_bi.T
+        notes["imu_frames_without_sample"] = int((~ok).sum())
+        planar = bool(np.all(np.abs(pose[:, 3:5]) < 1e-9))
+        use_imu = cfg.roll_pitch_from == "imu" or (cfg.roll_pitch_from == "auto" and planar and st.imu_has_orientation)
+        if use_imu:
+            if not st.imu_has_orientation:
+                raise ImporterError(f"{path}: roll_pitch_from imu: expected IMU orientations on {topics.imu}, found orientation_covariance[0] = -1 (no orientation)")
+            R_wi = quat_xyzw_to_matrix(iq[idx[ok]])
+            R_wb = R_wi @ R_bi.T
+            r, p, _ = matrix_to_rpy(R_wb)
+            pose[ok, 3] = r
+            pose[ok, 4] = p
+            R = rpy_to_matrix(pose[:, 3], pose[:, 4], pose[:, 5])
+            T = T.copy()
+            T[:, :3, :3] = R
+            notes["roll_pitch"] = f"IMU orientation ({topics.imu}), nearest within {cfg.tolerance_s} s"
+        else:
+            notes["roll_pitch"] = "pose source"
+    joints = names = None
+    if st.joint_t:
+        names = sorted({n for row in st.joint_rows for n in row})
+        jt = np.asarray(st.joint_t, np.int64)
+        J = np.array([[row.get(n, np.nan) for n in names] for row in st.joint_rows], float)
+        jt, J = _sort_unique(jt, J)
+        idx = nearest_index(jt, t, int(cfg.tolerance_s * 1e9))
+        joints = np.where((idx >= 0)[:, None], J[np.maximum(idx, 0)], np.nan)
+    return _Frames(t, pose, T, odom, velocity, imu, joints, names, notes)
+
+
+# ---------------------------------------------------------------------- pass 2
+def _camera_name(topic: str) -> str:
+    parts = [p for p in topic.strip("/").split("/") if p]
+    while len(parts) > 1 and parts[-1] in ("compressed", "image_raw", "image_color", "image_rect", "image_rect_color", "image", "raw"):
+        parts.pop()
+    name = re.sub(r"[^A-Za-z0-9_-]+", "_", "_".join(parts)) or "camera"
+    return name.lstrip(".") or "camera"
+
+
+def _sensor_T(frame_id: str, topic: str, t_ns: int, st: _Pass1, cfg: BagImportConfig) -> np.ndarray | None:
+    for key in (topic, frame_id):
+        if key in cfg.sensor_extrinsics:
+            return transform_from_pose(np.asarray(cfg.sensor_extrinsics[key], float))
+    if frame_id == cfg.base_frame or not frame_id:
+        return np.eye(4)
+    T = st.tf.lookup(cfg.base_frame, frame_id, [t_ns])
+    return None if T is None else T[0]
+
+
+def _camera_info_for(image_topic: str, infos: dict) -> dict | None:
+    ns = image_topic.rstrip("/").rsplit("/", 1)[0]
+    if image_topic.endswith("/compressed"):
+        ns = ns.rsplit("/", 1)[0]
+    for tp, info in infos.items():
+        if tp.rsplit("/", 1)[0] == ns:
+            return info
+    return next(iter(infos.values())) if len(infos) == 1 else None
+
+
+def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: Progress | None = None, overwrite: bool = False) -> Path:
+    """Import a ROS1 / ROS2 / MCAP recording into ``<out_dir>/<name>`` (see the module docstring).
+
+    Args:
+        path: ``.bag`` file, ROS2 bag folder, or ``.mcap`` / ``.db3`` file.
+        out_dir: folder for the session.
+        config: what to read (default: topics found by type).
+        progress: ``callable(stage, done, total)``.
+        overwrite: replace an existing session of that name.
+
+    Returns:
+        the session folder.
+
+    Raises:
+        ImporterError: unreadable / truncated recording, missing topic, wrong message type, no
+            poses, a cloud without x / y / z, ... (no session is left behind).
+    """
+    from terrainstudio.sessions import SessionWriter
+
+    cfg = (config or BagImportConfig()).check()
+    p = Path(path)
+    reader = open_bag(p)
+    try:
+        topics = _resolve_topics(reader, cfg, p)
+        st = _pass1(reader, topics, cfg, p, progress)
+        fr = _make_frames(st, topics, cfg, p)
+        name = cfg.name or (p.name if p.is_dir() else p.stem)
+        warnings: list[str] = []
+        with SessionWriter(out_dir, name, robot=cfg.robot, description=f"imported from {p.name}", overwrite=overwrite) as w:
+            w.set_frames(fr.t, fr.pose, odom=fr.odom, imu=fr.imu, joints=fr.joints, joint_names=fr.joint_names, velocity=fr.velocity)
+            acc, counts = _pass2(reader, topics, cfg, p, st, fr, w, warnings, progress)
+            if acc.n_scans:
+                kfs = select_keyframes(fr.t, fr.pose, cfg.map)
+                for k, sparse, gt in keyframe_maps(acc, fr.t, fr.pose, kfs, cfg.map, progress=(lambda n: progress("keyframe heightmaps", n, len(kfs))) if progress else None):
+                    w.add_keyframe(k, sparse, gt)
+                counts["keyframes"] = int(len(kfs))
+            w.manifest["source"] = {
+                "importer": "bag",
+                "path": str(p),
+                "format": bag_format(p),
+                "topics": dataclasses.asdict(topics),
+                "alignment": {
+                    "frames": "one per pose sample" + (f", thinned to {cfg.frame_rate_hz} Hz" if cfg.frame_rate_hz else ""),
+                    "imu_joints": f"nearest sample within {cfg.tolerance_s} s (NaN beyond)",
+                    "clouds": f"nearest frame within {cfg.cloud_tolerance_s} s; points moved with the pose interpolated at the cloud stamp",
+                    "images": f"nearest frame within {cfg.image_tolerance_s} s",
+                    "time_source": cfg.time_source,
+                    **fr.notes,
+                },
+                "map": {k: v for k, v in dataclasses.asdict(cfg.map).items() if k != "extra"},
+                "counts": counts,
+                "warnings": warnings,
+            }
+    finally:
+        reader.close()
+    return w.path
+
+
+def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1, fr: _Frames, w, warnings: list, progress: Progress | None):
+    want = set(topics.cloud) | set(topics.image)
+    conns = [c for c in reader.connections if c.topic in want]
+    total = sum(c.msgcount for c in conns)
+    acc = ScanAccumulator(fr.pose[0, :3])
+    T_wb = fr.T_world_base
+    tol_c = int(cfg.cloud_tolerance_s * 1e9)
+    tol_i = int(cfg.image_tolerance_s * 1e9)
+    pending: dict[str, Any] = {"k": None, "chunks": []}
+    counts = {"clouds": 0, "clouds_skipped": 0, "points": 0, "images": {}, "images_skipped": 0}
+    cams: dict[str, dict] = {}
+    seen_per_topic: dict[str, int] = {}
+    missing_tf: set[str] = set()
+
+    def flush():
+        if pending["k"] is not None and pending["chunks"]:
+            pts = np.concatenate(pending["chunks"])
+            w.add_lidar_scan(pending["k"], pts)
+        pending["k"], pending["chunks"] = None, []
+
+    done = 0
+    for conn, bag_t, raw in _iter_messages(reader, conns, path):
+        tp = conn.topic
+        msg = _deserialize(reader, raw, conn, path)
+        t = _msg_time(msg, bag_t, cfg)
+        frame_id = strip_frame(msg.header.frame_id)
+        if tp in topics.cloud:
+            pts = pointcloud2_to_xyzi(msg, tp)
+            k = int(nearest_index(fr.t, [t], tol_c)[0])
+            T_bs = _sensor_T(frame_id, tp, t, st, cfg)
+            if T_bs is None:
+                if frame_id not in missing_tf:
+                    missing_tf.add(frame_id)
+                raise ImporterError(f"{path}: {tp}: expected a transform {cfg.base_frame} -> {frame_id} (tf or sensor_extrinsics), found none")
+            if k < 0:
+                counts["clouds_skipped"] += 1
+            else:
+                rng = np.linalg.norm(pts[:, :3], axis=1)
+                keep = rng >= cfg.map.min_range
+                if cfg.map.max_range is not None:
+                    keep &= rng <= cfg.map.max_range
+                pts = pts[keep]
+                p_base = pts[:, :3].astype(np.float64) @ T_bs[:3, :3].T + T_bs[:3, 3]
+                Tw = interpolate_transforms(fr.t, T_wb, [t])[0]
+                p_world = p_base @ Tw[:3, :3].T + Tw[:3, 3]
+                acc.add(t, p_world)
+                Tk_inv = invert(T_wb[k])
+                p_k = p_world @ Tk_inv[:3, :3].T + Tk_inv[:3, 3]
+                out = np.empty((len(pts), 4), np.float32)
+                out[:, :3] = p_k
+                out[:, 3] = pts[:, 3]
+                if pending["k"] is not None and k != pending["k"]:
+                    flush()
+                pending["k"] = k
+                pending["chunks"].append(out)
+                counts["clouds"] += 1
+                counts["points"] += int(len(out))
+        else:
+            n_seen = seen_per_topic.get(tp, 0)
+            seen_per_topic[tp] = n_seen + 1
+            if n_seen % int(cfg.image_every):
+                pass
+            else:
+                k = int(nearest_index(fr.t, [t], tol_i)[0])
+                if conn.msgtype.endswith("CompressedImage"):
+                    rgb = compressed_to_rgb(msg, tp)
+                elif str(msg.encoding) in DEPTH_ENCODINGS:
+                    if tp not in cams:
+                        warnings.append(f"{tp}: depth image encoding {msg.encoding!r}: depth-only topics are not imported")
+                        cams[tp] = {"skip": True}
+                    rgb = None
+                else:
+                    rgb = image_to_rgb(msg, tp)
+                if rgb is not None and not cams.get(tp, {}).get("skip"):
+                    if k < 0:
+                        counts["images_skipped"] += 1
+                    else:
+                        if tp not in cams:
+                            name = _camera_name(tp)
+                            if any(c.get("name") == name for c in cams.values()):
+                                name = f"{name}_{len(cams)}"
+                            h, wd = rgb.shape[:2]
+                            info = _camera_info_for(tp, st.camera_info)
+                            if info is not None and (info["width"], info["height"]) == (wd, h):
+                                K = info["K"]
+                            else:
+                                K = np.array([[max(wd, h), 0, wd / 2], [0, max(wd, h), h / 2], [0, 0, 1.0]])
+                                warnings.append(f"{tp}: no matching CameraInfo ({wd}x{h}): nominal intrinsics fx = fy = {max(wd, h)} px")
+                            T_bc = _sensor_T(frame_id, tp, t, st, cfg)
+                            if T_bc is None or (frame_id == cfg.base_frame and tp not in cfg.sensor_extrinsics):
+                                T_bc = _OPTICAL_FORWARD
+                                warnings.append(f"{tp}: no transform {cfg.base_frame} -> {frame_id}: camera assumed at base_link looking forward")
+                            w.add_camera(name, K, wd, h, T_bc)
+                            cams[tp] = {"name": name, "size": (h, wd)}
+                        cam = cams[tp]
+                        if rgb.shape[:2] != cam["size"]:
+                            raise ImporterError(f"{path}: {tp}: expected images of {cam['size'][1]}x{cam['size'][0]} like the first, found {rgb.shape[1]}x{rgb.shape[0]}")
+                        w.add_image(cam["name"], k, rgb)
+                        counts["images"][cam["name"]] = counts["images"].get(cam["name"], 0) + 1
+        done += 1
+        if progress is not None and done % 50 == 0:
+            progress("pass 2: clouds, images", done, total)
+    flush()
+    if progress is not None:
+        progress("pass 2: clouds, images", total, total)
+    return acc, counts
