@@ -1,1 +1,12 @@
-"""FastAPI app, routes, websocket, auth."""
+"""FastAPI app, routes, websocket, auth: ``create_app(data_dir, token=None, db_path=None,
+viser_port=0, start_viser=True)``."""
+
+
+def create_app(*args, **kwargs):
+    """See :func:`terrainstudio.server.app.create_app`."""
+    from .app import create_app as _create_app
+
+    return _create_app(*args, **kwargs)
+
+
+__all__ = ["create_app"]

@@ -1,0 +1,1 @@
+"""Built-in inference methods (the physics baselines of doc 000)."""

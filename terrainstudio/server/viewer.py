@@ -1,0 +1,335 @@
+"""The in-process viser server and the per-tab viewer state.
+
+Each browser tab generates a tab id and loads the viser client in an iframe from
+``/viser/<tab>/``; the page's viser WebSocket goes to ``/viser/<tab>`` on the FastAPI app, which
+proxies it to viser (127.0.0.1) at the path ``/tab/<tab>`` (see :mod:`.viser_proxy`). When viser
+reports the new client, :class:`ViewerManager` reads that path to link the client id to the tab,
+so every tab owns one viser client, one :class:`~terrainstudio.viz.scene.TabScene` and one
+:class:`~terrainstudio.viz.scene.ViewState`; two tabs never share scene nodes (all nodes go
+through ``client.scene``).
+
+The page changes the state with ``PUT /api/tabs/<tab>`` or over the tab's event WebSocket. A
+worker thread per tab applies the **latest** requested state (intermediate frames are skipped
+when the scene cannot keep up, so playback never falls behind) and records the scene summary.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from terrainstudio.viz.scene import LayerStyle, MeshCache, TabScene, ViewState
+
+__all__ = ["ViewerManager", "Tab", "TAB_ID", "tab_path"]
+
+log = logging.getLogger("terrainstudio.viewer")
+
+TAB_ID = re.compile(r"^[A-Za-z0-9_-]{4,64}$")
+_PATH = re.compile(r"^/tab/([A-Za-z0-9_-]{4,64})/?$")
+
+
+def tab_path(tab_id: str) -> str:
+    """The viser WebSocket path that identifies ``tab_id``."""
+    return f"/tab/{tab_id}"
+
+
+def check_tab_id(tab_id: str) -> str:
+    if not isinstance(tab_id, str) or not TAB_ID.match(tab_id):
+        raise ValueError(f"tab id: expected 4-64 characters of letters, digits, '_' or '-', found {tab_id!r}")
+    return tab_id
+
+
+@dataclass
+class Tab:
+    id: str
+    state: ViewState = field(default_factory=ViewState)
+    client: Any = None
+    scene: TabScene | None = None
+    version: int = 0  # bumped by every state change
+    applied_version: int = -1
+    summary: dict = field(default_factory=dict)
+    last_click: dict | None = None
+    error: str | None = None
+    events: list = field(default_factory=list)  # (seq, dict) for the event WebSocket
+    seq: int = 0
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    worker: threading.Thread | None = None
+    closed: bool = False
+    timings_ms: list = field(default_factory=list)
+    last_seen: float = field(default_factory=time.time)
+
+
+class ViewerManager:
+    """Owns the viser server, the tabs and their workers."""
+
+    def __init__(self, sessions, viser_port: int = 0, jobs=None):
+        import viser
+
+        self.sessions = sessions
+        self.jobs = jobs
+        self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
+        self.port = int(self.server.get_port())
+        self.mesh_cache = MeshCache()
+        self._tabs: dict[str, Tab] = {}
+        self._lock = threading.Lock()
+        self._robots: dict[str, Any] = {}
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        if jobs is not None:
+            jobs.add_listener(self._on_job_done)
+
+    # ---------------------------------------------------------------- tabs
+    def tab(self, tab_id: str, create: bool = True) -> Tab:
+        check_tab_id(tab_id)
+        with self._lock:
+            t = self._tabs.get(tab_id)
+            if t is None:
+                if not create:
+                    raise KeyError(f"tab: no tab {tab_id!r}")
+                t = Tab(tab_id)
+                self._tabs[tab_id] = t
+            t.last_seen = time.time()
+            return t
+
+    def tabs(self) -> list[Tab]:
+        with self._lock:
+            return list(self._tabs.values())
+
+    def set_state(self, tab_id: str, patch: dict, wait: float | None = None) -> Tab:
+        """Update a tab's view state with ``patch`` (validated) and schedule the scene update.
+
+        Raises ValueError (bad field / frame out of range) or the session errors of the cache.
+        With ``wait`` (seconds), returns after the worker applied this version (or the timeout).
+        """
+        t = self.tab(tab_id)
+        with t.cond:
+            new = _patched(t.state, patch)
+            if new.session_id is None:
+                raise ValueError("session_id: expected a session id (the tab has none yet), found none")
+            new.session_id = self.sessions.canonical_id(new.session_id)
+            reader = self.sessions.get(new.session_id)
+            n = int(reader.n_frames)
+            if not (0 <= new.frame < n):
+                raise IndexError(f"frame: expected a frame index in [0, {n - 1}], found {new.frame}")
+            t.state = new
+            t.version += 1
+            version = t.version
+            t.cond.notify_all()
+        self._ensure_worker(t)
+        if wait:
+            self.wait_applied(tab_id, version, wait)
+        return t
+
+    def wait_applied(self, tab_id: str, version: int | None = None, timeout: float = 10.0) -> bool:
+        t = self.tab(tab_id)
+        deadline = time.time() + timeout
+        with t.cond:
+            target = t.version if version is None else version
+            while t.applied_version < target:
+                if t.client is None:
+                    return False  # no viewer connected yet: nothing to apply to
+                left = deadline - time.time()
+                if left <= 0:
+                    return False
+                t.cond.wait(left)
+        return True
+
+    def push_event(self, t: Tab, ev: dict) -> None:
+        with t.cond:
+            t.seq += 1
+            t.events.append((t.seq, ev))
+            del t.events[:-50]
+            t.cond.notify_all()
+
+    # ---------------------------------------------------------------- viser clients
+    def _client_tab(self, client) -> str | None:
+        """The tab id of a viser client, from the path of its WebSocket (set by the proxy)."""
+        try:
+            conn = self.server._websock_server._live_connections.get(client.client_id)  # noqa: SLF001
+            path = conn.request.path if conn is not None and conn.request is not None else ""
+        except AttributeError:  # pragma: no cover - other viser versions
+            return None
+        m = _PATH.match(path.split("?")[0])
+        return m.group(1) if m else None
+
+    def _on_connect(self, client) -> None:
+        tab_id = self._client_tab(client)
+        if tab_id is None:
+            client.scene.add_label("/hint", "open this view from a TerrainStudio session page", position=(0, 0, 0))
+            return
+        t = self.tab(tab_id)
+        with t.cond:
+            t.client = client
+            t.scene = TabScene(client.scene, self.mesh_cache)
+            t.applied_version = -1
+
+            @client.scene.on_click()
+            def _(event) -> None:  # noqa: ANN001
+                self._on_click(t, event)
+
+            t.cond.notify_all()
+        self._ensure_worker(t)
+
+    def _on_disconnect(self, client) -> None:
+        for t in self.tabs():
+            if t.client is not None and t.client.client_id == client.client_id:
+                with t.cond:
+                    t.client = None
+                    t.scene = None
+                    t.cond.notify_all()
+
+    def _on_click(self, t: Tab, event) -> None:
+        try:
+            scene = t.scene
+            if scene is None:
+                return
+            rep = scene.pick(event.ray_origin, event.ray_direction)
+            if rep is None:
+                return
+            scene.mark(rep["hit"]["point"])
+            rep["session_id"] = t.state.session_id
+            t.last_click = rep
+            self.push_event(t, {"type": "click", "report": rep})
+        except Exception:
+            log.error("click failed:\n%s", traceback.format_exc())
+
+    def click(self, tab_id: str, origin, direction) -> dict | None:
+        """Same as a click in the 3D view (used by the API and the tests)."""
+        t = self.tab(tab_id, create=False)
+        if t.scene is None:
+            return None
+        rep = t.scene.pick(origin, direction)
+        if rep is not None:
+            rep["session_id"] = t.state.session_id
+            t.last_click = rep
+            self.push_event(t, {"type": "click", "report": rep})
+        return rep
+
+    def _on_job_done(self, job) -> None:
+        for t in self.tabs():
+            if t.state.session_id == job.session_id:
+                with t.cond:
+                    t.version += 1
+                    t.cond.notify_all()
+                self.push_event(t, {"type": "job", "job": job.to_json()})
+
+    # ---------------------------------------------------------------- worker
+    def _ensure_worker(self, t: Tab) -> None:
+        with t.cond:
+            if t.worker is None or not t.worker.is_alive():
+                t.worker = threading.Thread(target=self._work, args=(t,), name=f"ts-tab-{t.id}", daemon=True)
+                t.worker.start()
+
+    def robot_for(self, reader):
+        key = str(reader.path)
+        r = self._robots.get(key)
+        if r is None:
+            r = reader.robot()
+            self._robots[key] = r
+        return r
+
+    def _work(self, t: Tab) -> None:
+        while True:
+            with t.cond:
+                while not t.closed and (t.client is None or t.scene is None or t.applied_version >= t.version or t.state.session_id is None):
+                    t.cond.wait(5.0)
+                if t.closed:
+                    return
+                version, state, scene = t.version, _copy_state(t.state), t.scene
+            try:
+                reader = self.sessions.get(state.session_id)
+                robot = self.robot_for(reader)
+                pose_results = self.jobs.cached_poses(reader) if self.jobs is not None else None
+                summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results)
+                summary["version"] = version
+                t.error = None
+            except Exception as exc:
+                log.error("tab %s: scene update failed:\n%s", t.id, traceback.format_exc())
+                summary = dict(t.summary)
+                t.error = f"{type(exc).__name__}: {exc}"
+            with t.cond:
+                t.summary = summary
+                t.timings_ms.append(summary.get("update_ms", float("nan")))
+                del t.timings_ms[:-500]
+                t.applied_version = max(t.applied_version, version)
+                t.cond.notify_all()
+            self.push_event(t, {"type": "applied", "frame": state.frame, "version": version,
+                                "update_ms": summary.get("update_ms"), "error": t.error})
+
+    def stop(self) -> None:
+        for t in self.tabs():
+            with t.cond:
+                t.closed = True
+                t.cond.notify_all()
+        try:
+            self.server.stop()
+        except Exception:
+            pass
+
+
+_FIELDS = {"session_id", "frame", "layers", "color_mode", "robot_map", "contact_tol", "show_robot", "show_solver",
+           "show_trajectories", "show_lidar", "show_camera"}
+
+
+def _copy_state(s: ViewState) -> ViewState:
+    return ViewState(**{**s.__dict__, "layers": {k: LayerStyle(v.visible, v.opacity) for k, v in s.layers.items()}})
+
+
+def _patched(state: ViewState, patch: dict) -> ViewState:
+    if not isinstance(patch, dict):
+        raise ValueError(f"state: expected a JSON object, found {type(patch).__name__}")
+    unknown = sorted(set(patch) - _FIELDS)
+    if unknown:
+        raise ValueError(f"state: expected fields among {sorted(_FIELDS)}, found unknown {unknown}")
+    s = _copy_state(state)
+    if "session_id" in patch and patch["session_id"] != s.session_id:
+        s.session_id = patch["session_id"]
+        if "frame" not in patch:
+            s.frame = 0
+    if "frame" in patch:
+        f = patch["frame"]
+        if isinstance(f, bool) or not isinstance(f, (int, np.integer)):
+            raise ValueError(f"frame: expected an integer frame index, found {f!r}")
+        s.frame = int(f)
+    if "color_mode" in patch:
+        if patch["color_mode"] not in ("height", "error"):
+            raise ValueError(f"color_mode: expected 'height' or 'error', found {patch['color_mode']!r}")
+        s.color_mode = patch["color_mode"]
+    if "robot_map" in patch:
+        if not isinstance(patch["robot_map"], str):
+            raise ValueError(f"robot_map: expected a map name, found {patch['robot_map']!r}")
+        s.robot_map = patch["robot_map"]
+    if "contact_tol" in patch:
+        v = float(patch["contact_tol"])
+        if not (0 < v < 1):
+            raise ValueError(f"contact_tol: expected metres in (0, 1), found {v}")
+        s.contact_tol = v
+    for k in ("show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera"):
+        if k in patch:
+            if not isinstance(patch[k], bool):
+                raise ValueError(f"{k}: expected true or false, found {patch[k]!r}")
+            setattr(s, k, patch[k])
+    if "layers" in patch:
+        if not isinstance(patch["layers"], dict):
+            raise ValueError("layers: expected an object {map name: {visible, opacity}}")
+        for name, st in patch["layers"].items():
+            if not isinstance(st, dict) or set(st) - {"visible", "opacity"}:
+                raise ValueError(f"layers[{name!r}]: expected {{visible: bool, opacity: 0..1}}, found {st!r}")
+            cur = s.style(name)
+            if "visible" in st:
+                if not isinstance(st["visible"], bool):
+                    raise ValueError(f"layers[{name!r}].visible: expected true or false, found {st['visible']!r}")
+                cur.visible = st["visible"]
+            if "opacity" in st:
+                o = float(st["opacity"])
+                if not (0.0 <= o <= 1.0):
+                    raise ValueError(f"layers[{name!r}].opacity: expected a number in [0, 1], found {o}")
+                cur.opacity = o
+    return s

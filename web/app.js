@@ -1,0 +1,359 @@
+// TerrainStudio front end (plain ES module, no build step).
+// Shared: token handling and api(); page logic for the session browser (index.html) and the
+// session view (session.html). The session page exposes window.TS for the labels / paint / rerun
+// modules and dispatches `ts:session` (once loaded) and `ts:frame` (every frame change) on document.
+
+const params = new URLSearchParams(location.search);
+if (params.get("token")) sessionStorage.setItem("ts_token", params.get("token"));
+export const token = sessionStorage.getItem("ts_token") || null;
+
+/** fetch() against the API with the token; JSON in and out; throws Error(detail) on 4xx / 5xx. */
+export async function api(path, opts = {}) {
+  const o = { ...opts, headers: { ...(opts.headers || {}) } };
+  if (token) o.headers["Authorization"] = "Bearer " + token;
+  if (o.body !== undefined && typeof o.body !== "string" && !(o.body instanceof FormData) && !(o.body instanceof Blob)) {
+    o.body = JSON.stringify(o.body);
+    o.headers["Content-Type"] = "application/json";
+  }
+  const r = await fetch(path, o);
+  const ct = r.headers.get("content-type") || "";
+  const data = ct.includes("application/json") ? await r.json() : await r.text();
+  if (!r.ok) {
+    const msg = (data && data.detail) ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : String(data);
+    const err = new Error(`${r.status}: ${msg}`);
+    err.status = r.status; err.data = data;
+    throw err;
+  }
+  return data;
+}
+
+export function withToken(url) {
+  if (!token) return url;
+  return url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(token);
+}
+
+const $ = (s, root = document) => root.querySelector(s);
+const el = (tag, attrs = {}, ...kids) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v; else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null) e.setAttribute(k, v);
+  }
+  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+};
+const fmt = (v, d = 3) => (v === null || v === undefined || Number.isNaN(v)) ? "—" : Number(v).toFixed(d);
+const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+
+// ------------------------------------------------------------------ session browser
+async function initIndex() {
+  const tbody = $("#sessions tbody");
+  try {
+    const h = await api("/api/health");
+    $("#data-dir").textContent = h.data_dir;
+    const data = await api("/api/sessions");
+    tbody.innerHTML = "";
+    if (!data.sessions.length) tbody.append(el("tr", {}, el("td", { colspan: 7, class: "muted" }, "no valid sessions in this folder")));
+    for (const s of data.sessions) {
+      const sensors = [...s.sensors.cameras.map((c) => "cam:" + c), s.sensors.lidar_scans ? `lidar(${s.sensors.lidar_scans})` : null,
+        s.sensors.imu ? "imu" : null, s.sensors.odometry ? "odom" : null, s.sensors.power ? "power" : null,
+        s.sensors.joints.length ? `joints(${s.sensors.joints.length})` : null, s.sensors.foot_force ? "foot force" : null].filter(Boolean);
+      const lp = s.label_progress;
+      const prog = lp === null ? el("span", { class: "muted" }, "—")
+        : el("span", {}, el("span", { class: "progress" }, el("i", { style: `width:${Math.round(lp * 100)}%` })), ` ${Math.round(lp * 100)}%`);
+      tbody.append(el("tr", { "data-session": s.id },
+        el("td", {}, el("a", { href: withToken("/session/" + sidPath(s.id)), class: "session-link" }, s.name || s.id),
+          s.name !== s.id ? el("div", { class: "muted" }, s.id) : ""),
+        el("td", {}, s.robot), el("td", { class: "num" }, fmt(s.duration_s, 1) + " s"), el("td", { class: "num" }, s.n_frames),
+        el("td", { class: "num" }, s.n_keyframes), el("td", {}, sensors.join(", ")), el("td", {}, prog)));
+    }
+    const inv = $("#invalid");
+    inv.innerHTML = "";
+    for (const b of data.invalid) {
+      const li = el("li", { "data-invalid": b.id }, el("b", {}, b.id));
+      const ul = el("ul");
+      for (const p of b.problems.slice(0, 20)) ul.append(el("li", { class: "problem" }, [p.file, p.field].filter(Boolean).join(" ") + ": " + (p.message || JSON.stringify(p))));
+      li.append(ul); inv.append(li);
+    }
+    $("#invalid-section").hidden = data.invalid.length === 0;
+  } catch (e) {
+    tbody.innerHTML = "";
+    $("#error").hidden = false; $("#error").textContent = String(e.message || e);
+  }
+}
+
+// ------------------------------------------------------------------ session view
+function makeTabId() {
+  const a = new Uint8Array(9); crypto.getRandomValues(a);
+  return "t" + Array.from(a, (b) => b.toString(16).padStart(2, "0")).join("");
+}
+
+class Plot {
+  // Stacked strips of series on one <canvas>, with a cursor; x is time (s).
+  constructor(canvas, onSeek) {
+    this.c = canvas; this.series = []; this.t = []; this.cursor = 0; this.onSeek = onSeek;
+    canvas.addEventListener("click", (ev) => {
+      if (!this.t.length) return;
+      const r = canvas.getBoundingClientRect(); const x = (ev.clientX - r.left) / r.width;
+      const t = this.t[0] + x * (this.t[this.t.length - 1] - this.t[0]);
+      this.onSeek && this.onSeek(t);
+    });
+    new ResizeObserver(() => this.draw()).observe(canvas);
+  }
+  set(t, series) { this.t = t; this.series = series; this.draw(); }
+  setCursor(t) { this.cursor = t; this.draw(); }
+  draw() {
+    const c = this.c, dpr = window.devicePixelRatio || 1;
+    const W = c.clientWidth, H = c.clientHeight; if (!W || !H) return;
+    if (c.width !== Math.round(W * dpr) || c.height !== Math.round(H * dpr)) { c.width = Math.round(W * dpr); c.height = Math.round(H * dpr); }
+    const g = c.getContext("2d"); g.setTransform(dpr, 0, 0, dpr, 0, 0); g.clearRect(0, 0, W, H);
+    const n = this.series.length; if (!n || !this.t.length) return;
+    const t0 = this.t[0], t1 = this.t[this.t.length - 1] || 1, sh = H / n, left = 44;
+    const X = (t) => left + (t - t0) / Math.max(t1 - t0, 1e-9) * (W - left - 4);
+    g.font = "10px system-ui"; g.textBaseline = "top";
+    this.series.forEach((s, i) => {
+      const y0 = i * sh + 3, hh = sh - 14;
+      let lo = Infinity, hi = -Infinity;
+      for (const line of s.lines) for (const v of line.values) if (v !== null && Number.isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); }
+      if (!Number.isFinite(lo)) { lo = 0; hi = 1; }
+      if (hi - lo < 1e-9) { hi += 0.5; lo -= 0.5; }
+      const Y = (v) => y0 + hh - (v - lo) / (hi - lo) * hh;
+      g.strokeStyle = "#2e323a"; g.strokeRect(left, y0, W - left - 4, hh);
+      g.fillStyle = "#9aa0aa"; g.fillText(s.name, 2, y0); g.fillText(hi.toPrecision(3), 2, y0 + 11); g.fillText(lo.toPrecision(3), 2, y0 + hh - 10);
+      if (lo < 0 && hi > 0) { g.strokeStyle = "#3a3f48"; g.beginPath(); g.moveTo(left, Y(0)); g.lineTo(W - 4, Y(0)); g.stroke(); }
+      for (const line of s.lines) {
+        g.strokeStyle = line.color; g.lineWidth = 1.2; g.beginPath(); let pen = false;
+        const step = Math.max(1, Math.floor(line.values.length / (W * 2)));
+        for (let k = 0; k < line.values.length; k += step) {
+          const v = line.values[k];
+          if (v === null || !Number.isFinite(v)) { pen = false; continue; }
+          const x = X(this.t[k]), y = Y(v);
+          if (pen) g.lineTo(x, y); else { g.moveTo(x, y); pen = true; }
+        }
+        g.stroke();
+      }
+    });
+    g.strokeStyle = "#ffd34f"; g.lineWidth = 1; g.beginPath(); const xc = X(this.cursor); g.moveTo(xc, 0); g.lineTo(xc, H); g.stroke();
+  }
+}
+
+async function initSession() {
+  const sid = decodeURIComponent(location.pathname.split("/session/")[1] || "").replaceAll("~", "/");
+  const tabId = makeTabId();
+  const TS = window.TS = {
+    sessionId: sid, tabId, frame: 0, nFrames: 0, timestamps: [], token, api, session: null,
+    seek: (k) => seek(k),
+  };
+  let info;
+  try {
+    info = await api("/api/sessions/" + sidPath(sid));
+  } catch (e) {
+    $("#status").textContent = String(e.message); $("#status").className = "error";
+    return;
+  }
+  TS.session = info; TS.nFrames = info.n_frames; TS.timestamps = info.timestamps_ns;
+  const tS = info.t_s;
+  $("#session-name").textContent = `${info.name} · ${info.robot} · ${info.n_frames} frames · ${fmt(info.duration_s, 1)} s`;
+  document.title = "TerrainStudio — " + info.name;
+
+  // ---- 3D view (one viser client per tab, proxied through this app)
+  const frameEl = $("#viewer");
+  frameEl.src = withToken(`/viser/${tabId}/`);
+  frameEl.dataset.tab = tabId;
+
+  // ---- tab event socket (state changes out, applied / click / job events in)
+  let ws = null, wsReady = false, pending = null;
+  const wsUrl = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + `/api/tabs/${tabId}/events` + (token ? "?token=" + encodeURIComponent(token) : "");
+  const sendState = (patch) => {
+    if (wsReady) ws.send(JSON.stringify({ type: "state", patch }));
+    else { pending = { ...(pending || {}), ...patch }; api(`/api/tabs/${tabId}`, { method: "PUT", body: patch }).catch((e) => showStatus(e.message, true)); }
+  };
+  function connectWs() {
+    ws = new WebSocket(wsUrl);
+    ws.onopen = () => { wsReady = true; };
+    ws.onclose = () => { wsReady = false; setTimeout(connectWs, 1000); };
+    ws.onmessage = (m) => {
+      const ev = JSON.parse(m.data);
+      if (ev.type === "applied") { $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
+      else if (ev.type === "click") showCell(ev.report);
+      else if (ev.type === "job") { refreshJobs(); refreshResults(); refreshLayers(); }
+      else if (ev.type === "error") showStatus(ev.detail, true);
+    };
+  }
+  connectWs();
+  await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: 0 } });
+
+  function showStatus(msg, bad) { const s = $("#status"); s.textContent = msg; s.className = bad ? "error" : "muted"; }
+
+  // ---- timeline
+  const slider = $("#frame-slider"); slider.max = info.n_frames - 1;
+  const frameInput = $("#frame-input"); frameInput.max = info.n_frames - 1;
+  let playing = false, speed = 1, playT = 0, lastTs = null, lastSent = -1;
+  const frameAtTime = (t) => { let lo = 0, hi = tS.length - 1; while (lo < hi) { const m = (lo + hi + 1) >> 1; if (tS[m] <= t) lo = m; else hi = m - 1; } return lo; };
+  function seek(k, fromPlay = false) {
+    k = Math.max(0, Math.min(info.n_frames - 1, Math.round(k)));
+    if (!fromPlay) playT = tS[k];
+    if (k === TS.frame && lastSent === k) return;
+    TS.frame = k; slider.value = k; frameInput.value = k;
+    $("#time-label").textContent = `t = ${fmt(tS[k], 2)} s`;
+    plot.setCursor(tS[k]); errPlot.setCursor(tS[k]);
+    updateCamera();
+    if (lastSent !== k) { sendState({ frame: k }); lastSent = k; }
+    document.dispatchEvent(new CustomEvent("ts:frame", { detail: { frame: k } }));
+  }
+  slider.addEventListener("input", () => seek(+slider.value));
+  frameInput.addEventListener("change", () => seek(+frameInput.value));
+  $("#time-input").addEventListener("change", (e) => seek(frameAtTime(+e.target.value)));
+  $("#play").addEventListener("click", () => togglePlay());
+  $("#speed").addEventListener("change", (e) => { speed = +e.target.value; });
+  $("#step-back").addEventListener("click", () => seek(TS.frame - 1));
+  $("#step-fwd").addEventListener("click", () => seek(TS.frame + 1));
+  function togglePlay() {
+    playing = !playing; $("#play").textContent = playing ? "⏸ pause" : "▶ play";
+    if (playing) { if (TS.frame >= info.n_frames - 1) seek(0); playT = tS[TS.frame]; lastTs = null; requestAnimationFrame(tick); }
+  }
+  function tick(ts) {
+    if (!playing) return;
+    if (lastTs !== null) playT += (ts - lastTs) / 1000 * speed;
+    lastTs = ts;
+    const k = frameAtTime(playT);
+    if (k !== TS.frame) seek(k, true);
+    if (k >= info.n_frames - 1) { togglePlay(); return; }
+    requestAnimationFrame(tick);
+  }
+  document.addEventListener("keydown", (e) => {
+    if (e.target && (e.target.tagName === "INPUT" || e.target.tagName === "SELECT" || e.target.tagName === "TEXTAREA")) return;
+    const big = Math.max(1, Math.round(info.n_frames / 20));
+    if (e.code === "Space") { e.preventDefault(); togglePlay(); }
+    else if (e.key === "ArrowRight") { e.preventDefault(); seek(TS.frame + (e.shiftKey ? big : 1)); }
+    else if (e.key === "ArrowLeft") { e.preventDefault(); seek(TS.frame - (e.shiftKey ? big : 1)); }
+  });
+
+  // ---- camera
+  const camSel = $("#camera-select");
+  for (const c of info.cameras) camSel.append(el("option", { value: c.name }, c.name));
+  if (!info.cameras.length) { $("#camera-panel").append(el("div", { class: "muted" }, "no cameras in this session")); }
+  let camTimer = null;
+  function updateCamera() {
+    if (!info.cameras.length) return;
+    clearTimeout(camTimer);
+    camTimer = setTimeout(() => {
+      const kind = $("#camera-kind").value;
+      const img = $("#camera-img");
+      img.src = withToken(`/api/sessions/${sidPath(sid)}/cameras/${encodeURIComponent(camSel.value)}/frames/${TS.frame}?kind=${kind}`);
+    }, playing ? 60 : 0);
+  }
+  camSel.addEventListener("change", updateCamera); $("#camera-kind").addEventListener("change", updateCamera);
+  $("#camera-img").addEventListener("error", () => { $("#camera-img").alt = "no image at this frame"; });
+
+  // ---- signal plots
+  const plot = new Plot($("#plots"), (t) => seek(frameAtTime(t)));
+  const errPlot = new Plot($("#error-plots"), (t) => seek(frameAtTime(t)));
+  const sig = await api(`/api/sessions/${sidPath(sid)}/signals`);
+  const plotSeries = [
+    { name: "roll [rad]", lines: [{ values: sig.roll, color: "#4fa3ff" }] },
+    { name: "pitch [rad]", lines: [{ values: sig.pitch, color: "#5fd38d" }] },
+    { name: "z [m]", lines: [{ values: sig.z, color: "#e5c07b" }] },
+    { name: "speed [m/s]", lines: [{ values: sig.speed, color: "#c678dd" }] },
+  ];
+  if (sig.power) plotSeries.push({ name: "power [W]", lines: [{ values: sig.power, color: "#ff7b72" }] });
+  plot.set(sig.t_s, plotSeries);
+
+  // ---- layers
+  const layerState = {};
+  async function refreshLayers() {
+    const tab = await api(`/api/tabs/${tabId}/scene`);
+    const maps = (tab.scene && tab.scene.maps) || {};
+    const names = Object.keys(maps);
+    const tbody = $("#layers tbody"); tbody.innerHTML = "";
+    const robotSel = $("#robot-map"); const cur = tab.state.robot_map; robotSel.innerHTML = "";
+    for (const n of names) {
+      const m = maps[n];
+      layerState[n] = { visible: m.visible, opacity: m.opacity };
+      const cb = el("input", { type: "checkbox", "data-layer": n }); cb.checked = m.visible;
+      cb.addEventListener("change", () => { layerState[n].visible = cb.checked; sendState({ layers: { [n]: { visible: cb.checked } } }); });
+      const op = el("input", { type: "range", min: 0.05, max: 1, step: 0.05, value: m.opacity, "data-opacity": n });
+      op.addEventListener("change", () => sendState({ layers: { [n]: { opacity: +op.value } } }));
+      tbody.append(el("tr", {}, el("td", {}, cb), el("td", {}, n), el("td", {}, op)));
+      robotSel.append(el("option", { value: n }, n));
+    }
+    robotSel.value = names.includes(cur) ? cur : "ground_truth";
+  }
+  $("#robot-map").addEventListener("change", (e) => sendState({ robot_map: e.target.value }));
+  $("#color-mode").addEventListener("change", (e) => sendState({ color_mode: e.target.value }));
+  for (const k of ["show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera"]) {
+    const cb = $("#" + k); cb.addEventListener("change", () => sendState({ [k]: cb.checked }));
+  }
+
+  // ---- clicked cell
+  function showCell(rep) {
+    const lines = [`x = ${fmt(rep.x)}  y = ${fmt(rep.y)}  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
+    for (const [name, m] of Object.entries(rep.maps)) {
+      if (!m.inside) { lines.push(`${name}: outside`); continue; }
+      const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : fmt(v)}`).join("  ");
+      lines.push(`${name} [${m.i}, ${m.j}]: ${vals}`);
+    }
+    $("#cell-report").textContent = lines.join("\n");
+  }
+
+  // ---- inference
+  async function runJob(method, scope) {
+    const params = method === "pose" ? { map: $("#pose-map").value } : {};
+    try {
+      await api("/api/jobs", { method: "POST", body: { session_id: sid, method, frames: scope === "frame" ? TS.frame : "all", params } });
+      refreshJobs();
+    } catch (e) { showStatus(e.message, true); }
+  }
+  $("#run-li-frame").addEventListener("click", () => runJob("li", "frame"));
+  $("#run-li-all").addEventListener("click", () => runJob("li", "all"));
+  $("#run-pose-frame").addEventListener("click", () => runJob("pose", "frame"));
+  $("#run-pose-all").addEventListener("click", () => runJob("pose", "all"));
+  let jobsTimer = null;
+  async function refreshJobs() {
+    clearTimeout(jobsTimer);
+    const { jobs } = await api("/api/jobs?session_id=" + encodeURIComponent(sid));
+    const box = $("#jobs"); box.innerHTML = "";
+    let active = false;
+    for (const j of jobs.slice(-8).reverse()) {
+      const running = j.status === "running" || j.status === "queued"; active ||= running;
+      const row = el("div", { class: "job", "data-job": j.id, "data-status": j.status },
+        el("span", {}, `${j.method}${j.params.map ? "(" + j.params.map + ")" : ""} · ${j.n_indices} idx`),
+        el("span", { class: "progress" }, el("i", { style: `width:${Math.round(j.progress * 100)}%` })),
+        el("span", { class: j.status === "failed" ? "error" : "muted" }, j.status + (j.error ? ": " + j.error : "")));
+      if (running) row.append(el("button", { onclick: async () => { await api("/api/jobs/" + j.id, { method: "DELETE" }); refreshJobs(); } }, "cancel"));
+      box.append(row);
+    }
+    if (active) jobsTimer = setTimeout(() => { refreshJobs(); }, 500);
+    else { refreshResults(); refreshLayers(); }
+  }
+
+  // ---- results: Table I and error plots
+  async function refreshResults() {
+    const res = await api(`/api/sessions/${sidPath(sid)}/results`);
+    const t = res.table; const box = $("#metrics-table"); box.innerHTML = "";
+    if (!t.columns.length) { box.append(el("div", { class: "muted" }, "no results yet: run li and pose")); errPlot.set([], []); return; }
+    const table = el("table", { class: "table", id: "table-i" });
+    table.append(el("thead", {}, el("tr", {}, el("th", {}, ""), el("th", {}, "errors"), ...t.columns.map((c) => el("th", { class: "num" }, c)))));
+    const tb = el("tbody");
+    const units = { roll: "roll [rad]", pitch: "pitch [rad]", z: "z [m]", heightmap: "heightmap [m]" };
+    for (const block of ["measured", "all"]) {
+      const rows = block === "measured" ? ["roll", "pitch", "z"] : ["roll", "pitch", "z", "heightmap"];
+      rows.forEach((r, i) => tb.append(el("tr", { "data-row": `${block}.${r}` }, el("td", {}, i === 0 ? block : ""), el("td", {}, units[r]),
+        ...t.columns.map((c) => el("td", { class: "num", "data-col": c }, fmt(t.blocks[block][r][c]))))));
+    }
+    table.append(tb); box.append(table);
+    box.append(el("div", { class: "muted" }, `heightmap RMS on cells with ground truth < ${t.gt_height_limit} m; measured = ${t.n_measured_keyframes}/${t.n_keyframes} keyframes with a fully measured input`));
+    const colors = { li: "#ff9f1a", ground_truth: "#5fd38d", input: "#4fa3ff", truth_support: "#c678dd" };
+    const srcs = Object.keys(res.pose_errors);
+    errPlot.set(tS, ["roll", "pitch", "z"].map((q) => ({ name: `${q} err`, lines: srcs.map((s) => ({ values: res.pose_errors[s][q], color: colors[s] || "#ddd" })) })));
+    $("#error-legend").textContent = srcs.map((s) => `${s}`).join(" · ");
+  }
+
+  document.dispatchEvent(new CustomEvent("ts:session", { detail: { sessionId: sid, session: info } }));
+  seek(0);
+  setTimeout(refreshLayers, 1500);
+  refreshJobs(); refreshResults();
+}
+
+if (document.body.dataset.page === "index") initIndex();
+else if (document.body.dataset.page === "session") initSession();
