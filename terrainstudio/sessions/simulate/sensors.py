@@ -1,0 +1,273 @@
+"""Simulated sensors: a rotating 2D lidar, a pinhole RGB-D camera and an IMU.
+
+All are vectorised over rays / pixels / frames and deterministic given a ``numpy`` Generator.
+
+Rotating 2D lidar (a SICK LMS-151 on a roll axis, doc 002): a planar scanner whose scan plane
+contains the base_link x axis and rotates about it at ``rotation_hz``. Beam ``theta`` of a line at
+roll ``phi`` points along ``d = cos(theta) x + sin(theta) (0, -sin(phi), cos(phi))``, so the lines
+sweep the ground on both sides and in front of the robot. Lines are emitted at ``line_rate_hz``;
+each frame gets the lines that fall into its time interval and casts them from the frame's pose.
+Per-material returns (:mod:`.materials`): rigid = exact + range noise, canopy = from inside the
+vegetation (0.1-0.5 m above the support), absorbing = mostly dropped, the rest very noisy.
+
+Pinhole RGB-D camera: pixel ``(u, v)`` (OpenCV convention, centre of pixel 0 at 0) looks along
+``K^-1 [u, v, 1]`` in the optical frame (x right, y down, z forward); with that z = 1 direction
+open3d's ``t_hit`` *is* the z-depth. Depth is kept where the range lies in ``[min_range,
+max_range]`` (else NaN), with depth-dependent noise; absorbing materials drop depth pixels.
+RGB is the material colour with a procedural texture and Lambert shading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrainstudio.core import rpy_to_matrix
+
+from .materials import MATERIALS, material_id
+from .raycast import WorldScene
+from .worlds import World
+
+__all__ = ["LidarConfig", "CameraConfig", "ImuConfig", "simulate_lidar", "render_camera", "simulate_imu",
+           "surface_color", "camera_intrinsics", "lidar_directions"]
+
+_CANOPY = np.array([m.lidar == "canopy" for m in MATERIALS])
+_NOISE = np.array([m.noise_m for m in MATERIALS])
+_DROPOUT = np.array([m.dropout for m in MATERIALS])
+_INTENSITY = np.array([m.intensity for m in MATERIALS])
+_COLOR = np.array([m.color for m in MATERIALS], np.float64)
+_TEXTURE = np.array([m.texture for m in MATERIALS])
+_CANOPY_MIN = np.array([m.canopy_min for m in MATERIALS])
+_HOLD_ID = material_id("hold")
+_DEPTH_DROP = np.array([0.7 if m.lidar == "absorbing" else 0.0 for m in MATERIALS])
+
+
+@dataclass
+class LidarConfig:
+    """Rotating 2D lidar (defaults: SICK LMS-151, 0.5 deg beams, 270 deg field of view)."""
+
+    beams: int = 541
+    fov_deg: float = 270.0
+    line_rate_hz: float = 40.0
+    rotation_hz: float = 0.5
+    min_range: float = 0.3
+    max_range: float = 30.0
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.45)
+
+    def __post_init__(self) -> None:
+        if self.beams < 2 or self.line_rate_hz <= 0 or not (0 < self.min_range < self.max_range):
+            raise ValueError(f"LidarConfig: expected beams >= 2, line_rate_hz > 0, 0 < min_range < max_range, found {self}")
+
+
+@dataclass
+class CameraConfig:
+    """Pinhole RGB-D camera on the robot (Orbbec Astra-like depth range 0.4-8 m, doc 004)."""
+
+    width: int = 320
+    height: int = 240
+    fov_deg: float = 70.0
+    rate_hz: float = 1.0
+    xyz: tuple[float, float, float] = (0.25, 0.0, 0.4)
+    pitch_deg: float = 15.0
+    min_range: float = 0.4
+    max_range: float = 8.0
+    tilt_range_deg: tuple[float, float] | None = None
+    tilt_period_s: float = 8.0
+
+    def T_base_camera(self) -> np.ndarray:
+        """``(4, 4)`` optical-frame-to-base_link transform at tilt 0 (camera pitched down by ``pitch_deg``)."""
+        # optical axes in a forward-looking body frame: z_opt = x_body, x_opt = -y_body, y_opt = -z_body
+        R_body_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        R = rpy_to_matrix(0.0, np.radians(self.pitch_deg), 0.0) @ R_body_opt
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = self.xyz
+        return T
+
+
+@dataclass
+class ImuConfig:
+    """IMU noise (Xsens MTi-G-like): white noise and constant biases."""
+
+    accel_noise: float = 0.05
+    gyro_noise: float = 0.005
+    accel_bias: float = 0.02
+    gyro_bias: float = 0.002
+
+
+def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:
+    """``(3, 3)`` K for the configured horizontal field of view (square pixels)."""
+    f = (cfg.width / 2) / np.tan(np.radians(cfg.fov_deg) / 2)
+    return np.array([[f, 0.0, (cfg.width - 1) / 2], [0.0, f, (cfg.height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def _hash01(p: np.ndarray, k: tuple[float, float, float]) -> np.ndarray:
+    s = np.sin(p @ np.asarray(k)) * 43758.5453
+    return s - np.floor(s)
+
+
+def surface_color(points: np.ndarray, material: np.ndarray) -> np.ndarray:
+    """Albedo ``(N, 3)`` in 0..1 of world points ``(N, 3)`` on materials ``(N,)``: base colour x texture."""
+    fine = _hash01(np.floor(points / 0.02), (12.9898, 78.233, 37.719))
+    coarse = _hash01(np.floor(points / 0.15), (39.346, 11.135, 83.155))
+    tex = (0.6 * fine + 0.4 * coarse) - 0.5
+    col = _COLOR[material] / 255.0 * (1.0 + 2.0 * _TEXTURE[material] * tex)[:, None]
+    hold = material == _HOLD_ID  # holds get a colour per hold (a 0.25 m cell hash), as routes on a wall
+    if hold.any():
+        palette = np.array([[0.9, 0.5, 0.1], [0.9, 0.85, 0.1], [0.6, 0.2, 0.7], [0.1, 0.6, 0.8], [0.85, 0.2, 0.3], [0.2, 0.75, 0.3]])
+        pick = (_hash01(np.floor(points[hold] / 0.25), (7.13, 3.71, 5.17)) * len(palette)).astype(int)
+        col[hold] = palette[pick] * (1.0 + 0.1 * tex[hold])[:, None]
+    return np.clip(col, 0.0, 1.0)
+
+
+def lidar_directions(cfg: LidarConfig, line_times: np.ndarray) -> np.ndarray:
+    """Beam directions ``(L, beams, 3)`` in base_link of lines emitted at ``line_times (L,)`` seconds."""
+    theta = np.radians(np.linspace(-cfg.fov_deg / 2, cfg.fov_deg / 2, cfg.beams))
+    phi = 2 * np.pi * cfg.rotation_hz * np.asarray(line_times, float)
+    ct, st = np.cos(theta)[None, :], np.sin(theta)[None, :]
+    sp, cp = np.sin(phi)[:, None], np.cos(phi)[:, None]
+    return np.stack([np.broadcast_to(ct, (len(phi), cfg.beams)), -sp * st, cp * st], -1)
+
+
+def simulate_lidar(
+    scene: WorldScene,
+    world: World,
+    cfg: LidarConfig,
+    t_s: np.ndarray,
+    pose: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Lidar scans of a whole run, one ray cast for all frames.
+
+    Args:
+        t_s: ``(N,)`` frame times in seconds (frame k covers ``[t_k, t_{k+1})``).
+        pose: ``(N, 6)`` true poses ``x, y, z, roll, pitch, yaw``.
+
+    Returns:
+        ``scans``: N arrays ``(P_k, 4)`` float32 ``[x, y, z, intensity]`` in base_link of frame k;
+        ``world_points``: ``(sum P_k, 7)`` float64 ``[x, y, z, frame, r, g, b]`` true world positions
+        of the returns, their frame index and the albedo of the surface hit.
+    """
+    N = len(t_s)
+    dt = np.diff(t_s).mean() if N > 1 else 0.1
+    line_t = np.arange(0.0, t_s[-1] + dt, 1.0 / cfg.line_rate_hz)
+    frame_of_line = np.clip(np.searchsorted(t_s, line_t, side="right") - 1, 0, N - 1)
+    dirs_b = lidar_directions(cfg, line_t)  # (L, B, 3)
+    R = rpy_to_matrix(pose[:, 3], pose[:, 4], pose[:, 5])  # (N, 3, 3)
+    Rl = R[frame_of_line]  # (L, 3, 3)
+    dirs_w = np.einsum("lij,lbj->lbi", Rl, dirs_b).reshape(-1, 3)
+    origin = pose[frame_of_line, :3] + Rl @ np.asarray(cfg.xyz)  # (L, 3)
+    origins = np.repeat(origin, cfg.beams, axis=0)
+    ray_frame = np.repeat(frame_of_line, cfg.beams)
+    hit = scene.cast(origins, dirs_w)
+    t = hit["t"]
+    mat = hit["material"].astype(np.int64)
+    M = len(t)
+    ok = np.isfinite(t)
+    # per-material behaviour
+    t_noisy = t + rng.normal(0.0, 1.0, M) * _NOISE[mat]
+    ok &= rng.random(M) >= _DROPOUT[mat]
+    ok &= (t_noisy >= cfg.min_range) & (t_noisy <= cfg.max_range)
+    p = origins + dirs_w * np.where(ok, t_noisy, 0.0)[:, None]
+    # canopy: the return comes from inside the vegetation, between canopy_min and the canopy top
+    canopy_hit = ok & _CANOPY[mat]
+    if canopy_hit.any():
+        i, j, inside = world.grid.world_to_cell(p[canopy_hit, :2])
+        H, W = world.grid.shape
+        can = world.grid.layers["canopy"][np.clip(i, 0, H - 1), np.clip(j, 0, W - 1)]
+        cmin = _CANOPY_MIN[mat[canopy_hit]]
+        depth_in = rng.random(int(canopy_hit.sum())) * np.clip(can - cmin, 0.0, None) * 0.6
+        p[canopy_hit, 2] -= depth_in
+    normal = hit["normal"].astype(np.float64)
+    cosi = np.abs(np.einsum("ij,ij->i", normal, dirs_w))
+    intensity = np.clip(_INTENSITY[mat] * (0.5 + 0.5 * cosi) + rng.normal(0, 0.02, M), 0.0, 1.0)
+    keep = np.flatnonzero(ok)
+    fr = ray_frame[keep]
+    pw = p[keep]
+    # into base_link of each frame: p_b = R^T (p_w - x)
+    pb = np.einsum("nji,nj->ni", R[fr], pw - pose[fr, :3])
+    rows = np.concatenate([pb, intensity[keep, None]], -1).astype(np.float32)
+    counts = np.bincount(fr, minlength=N)
+    scans = np.split(rows, np.cumsum(counts)[:-1])
+    color = surface_color(pw, mat[keep])
+    world_points = np.concatenate([pw, fr[:, None].astype(np.float64), color], -1)
+    return scans, world_points
+
+
+def render_camera(
+    scene: WorldScene,
+    cfg: CameraConfig,
+    T_world_camera: np.ndarray,
+    rng: np.random.Generator,
+    light_dir=(0.4, 0.3, 0.85),
+) -> dict[str, np.ndarray]:
+    """Render one RGB-D image.
+
+    Args:
+        T_world_camera: ``(4, 4)`` optical frame -> world.
+
+    Returns:
+        dict with ``rgb (h, w, 3) uint8``, ``depth (h, w) float32`` metres (NaN = unknown),
+        ``material (h, w) uint8`` and ``hold (h, w) uint8`` (truth per pixel).
+    """
+    K = camera_intrinsics(cfg)
+    h, w = cfg.height, cfg.width
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    d_cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], -1).reshape(-1, 3)
+    R, o = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    d_w = d_cam @ R.T
+    hit = scene.cast(np.broadcast_to(o, d_w.shape), d_w)
+    z = hit["t"]  # z-depth, since d_cam has z = 1
+    mat = hit["material"].astype(np.int64)
+    rng_m = z * np.linalg.norm(d_cam, axis=1)
+    valid = np.isfinite(z) & (rng_m >= cfg.min_range) & (rng_m <= cfg.max_range)
+    n = len(z)
+    zf = np.where(np.isfinite(z), z, 0.0)
+    depth = zf + rng.normal(0.0, 1.0, n) * (0.0012 + 0.0019 * np.clip(zf - 0.4, 0, None) ** 2)
+    valid &= rng.random(n) >= _DEPTH_DROP[mat]
+    depth = np.where(valid, depth, np.nan).astype(np.float32)
+    seen = np.isfinite(z)
+    p = o + d_w * np.where(seen, z, 0.0)[:, None]
+    albedo = surface_color(p, mat)
+    normal = hit["normal"].astype(np.float64)
+    L = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
+    shade = 0.35 + 0.65 * np.clip(np.abs(normal @ L), 0, 1)
+    sky = np.array([0.62, 0.75, 0.9])
+    rgb = np.where(seen[:, None], albedo * shade[:, None], sky)
+    rgb = rgb + rng.normal(0, 0.01, rgb.shape)
+    rgb8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(h, w, 3)
+    return {
+        "rgb": rgb8,
+        "depth": depth.reshape(h, w),
+        "material": np.where(seen, mat, 0).astype(np.uint8).reshape(h, w),
+        "hold": hit["hold"].reshape(h, w),
+    }
+
+
+def simulate_imu(t_s: np.ndarray, pose: np.ndarray, cfg: ImuConfig, rng: np.random.Generator) -> np.ndarray:
+    """IMU readings ``(N, 6)`` ``[ax, ay, az, wx, wy, wz]`` in base_link from true poses ``(N, 6)``.
+
+    The accelerometer measures the specific force ``R^T (a + g e_z)`` (9.81 m/s^2 up at rest);
+    the gyro the body rate from ``R_k^T R_{k+1}``; both with a constant bias and white noise.
+    """
+    N = len(t_s)
+    R = rpy_to_matrix(pose[:, 3], pose[:, 4], pose[:, 5])
+    if N < 3:
+        acc = np.zeros((N, 3))
+        omega = np.zeros((N, 3))
+    else:
+        pos = pose[:, :3]
+        vel = np.gradient(pos, t_s, axis=0)
+        acc = np.gradient(vel, t_s, axis=0)
+        dR = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_k^T R_{k+1}
+        dt = np.diff(t_s)[:, None]
+        w = np.stack([dR[:, 2, 1] - dR[:, 1, 2], dR[:, 0, 2] - dR[:, 2, 0], dR[:, 1, 0] - dR[:, 0, 1]], -1) / (2 * dt)
+        omega = np.concatenate([w, w[-1:]], 0)
+    f_world = acc + np.array([0.0, 0.0, 9.81])
+    f_body = np.einsum("nji,nj->ni", R, f_world)
+    a_b = rng.normal(0, cfg.accel_bias, 3)
+    g_b = rng.normal(0, cfg.gyro_bias, 3)
+    f_body = f_body + a_b + rng.normal(0, cfg.accel_noise, (N, 3))
+    omega = omega + g_b + rng.normal(0, cfg.gyro_noise, (N, 3))
+    return np.concatenate([f_body, omega], -1)
