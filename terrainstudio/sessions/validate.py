@@ -69,6 +69,7 @@ class _Checker:
         self.m: dict = {}
         self.files: dict = {}
         self.present: dict[str, tuple] = {}  # rel -> (dtype, shape, offset) of arrays with a good header
+        self.bad_cams: set[str] = set()  # cameras whose manifest entry is too broken to check further
 
     # ------------------------------------------------------------------ helpers
     def add(self, file: str, field: str, expected: str, found: str, message: str = "", severity: str = "error") -> None:
@@ -188,7 +189,7 @@ class _Checker:
             else:
                 for name, cam in cams.items():
                     if not self.camera(name, cam):
-                        ok = False
+                        self.bad_cams.add(name)
         tr = self.need(m, "truth", lambda v: isinstance(v, dict), "", "an object")
         if tr is not None:
             self.need(tr, "class_names", str_list, "truth", "a list of strings")
@@ -243,7 +244,11 @@ class _Checker:
         ci = (self.m.get("counts") or {}).get("images")
         if isinstance(ci, dict) and n is not None and ci.get(name) != n:
             self.add(F.MANIFEST, f"counts.images.{name}", f"{n} (sensors.cameras.{name}.n_images)", json.dumps(ci.get(name)))
-        return ok and K is not None and w is not None and h is not None and n is not None
+        return K is not None and w is not None and h is not None and n is not None
+
+    def cams(self) -> dict:
+        cams = (self.m.get("sensors") or {}).get("cameras") or {}
+        return {n: c for n, c in cams.items() if n not in self.bad_cams}
 
     # ------------------------------------------------------------------ registry
     def registry(self) -> None:
@@ -374,7 +379,7 @@ class _Checker:
                 self.add(F.MANIFEST, "truth.world", f"the world grid of {spec.path}", "null")
                 continue
             self.ok[spec.path] = self.spec(spec, sym, False)
-        for name, cam in ((self.m.get("sensors") or {}).get("cameras") or {}).items():
+        for name, cam in self.cams().items():
             csym = dict(sym, M=cam.get("n_images"))
             specs = F.camera_array_specs(name)
             self.ok[specs["frame_index"].path] = self.spec(specs["frame_index"], csym, True, f"for camera {name}")
@@ -444,8 +449,7 @@ class _Checker:
                 self.add(rel, "values", "non-decreasing offsets", f"offsets[{i + 1}]={int(off[i + 1])} < offsets[{i}]={int(off[i])}", "lidar offsets decrease")
             if int(off[-1]) != P:
                 self.add(rel, "values", f"offsets[-1] = {P} (rows of lidar/points.npy)", f"offsets[-1] = {int(off[-1])}", "lidar offsets do not end at the number of points")
-        cams = (m.get("sensors") or {}).get("cameras") or {}
-        for name in cams:
+        for name in self.cams():
             specs = F.camera_array_specs(name)
             cf = self.load(specs["frame_index"].path)
             if cf is not None:
@@ -518,9 +522,8 @@ class _Checker:
 
     # ------------------------------------------------------------------ images
     def images(self) -> None:
-        cams = (self.m.get("sensors") or {}).get("cameras") or {}
         tcams = (self.m.get("truth") or {}).get("cameras") or {}
-        for name, cam in cams.items():
+        for name, cam in self.cams().items():
             if not isinstance(cam, dict) or not _is_int(cam.get("n_images")) or not _is_int(cam.get("width")) or not _is_int(cam.get("height")):
                 continue
             M, w, h = cam["n_images"], cam["width"], cam["height"]

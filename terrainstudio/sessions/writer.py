@@ -477,14 +477,24 @@ class SessionWriter:
             raise ValueError(f"frame_index: expected images in non-decreasing frame order, found {k} after {st['frame_index'][-1]}")
         h, w = cam["height"], cam["width"]
         has = {"depth": depth is not None, "tilt": tilt is not None, "truth_holds": truth_holds is not None, "truth_class": truth_class is not None, "T": T_base_camera is not None}
-        if st["has"] is None:
-            st["has"] = has
-        elif has != st["has"]:
+        if st["has"] is not None and has != st["has"]:
             diff = [n for n in has if has[n] != st["has"][n]]
             raise ValueError(f"{diff[0]}: expected {'a value' if st['has'][diff[0]] else 'None'} for every image of camera {camera!r} (as for the first), found {'a value' if has[diff[0]] else 'None'}")
+        # check everything before writing anything
         rgb = np.asarray(rgb)
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
             raise ValueError(f"rgb: expected ({h}, {w}, 3) uint8 for camera {camera!r}, found {rgb.shape} {rgb.dtype}")
+        if depth is not None:
+            d = np.asarray(depth, np.float32)
+            if d.shape != (h, w):
+                raise ValueError(f"depth: expected ({h}, {w}) for camera {camera!r}, found {d.shape}")
+        masks = []
+        for key, arr, rel in (("truth_holds", truth_holds, "holds"), ("truth_class", truth_class, "class")):
+            if arr is not None:
+                masks.append((rel, _as(arr, np.uint8, key, (h, w), integer=True)))
+        if tilt is not None and not np.isfinite(tilt):
+            raise ValueError(f"tilt: expected a finite angle in rad, found {tilt}")
+        Tm = _rigid(T_base_camera, "T_base_camera") if T_base_camera is not None else None
         m = len(st["frame_index"])
         root = self.tmp_path
         p = root / F.image_path(camera, m, cam["rgb_format"])
@@ -494,30 +504,20 @@ class SessionWriter:
         if not cv2.imwrite(str(p), bgr, params):
             raise OSError(f"{p}: could not write the image")
         if depth is not None:
-            d = np.asarray(depth, np.float32)
-            if d.shape != (h, w):
-                raise ValueError(f"depth: expected ({h}, {w}) for camera {camera!r}, found {d.shape}")
             units = np.where(np.isfinite(d) & (d > 0), np.round(np.nan_to_num(d, nan=0.0) / cam["depth_scale"]), 0)
             units = np.clip(units, 0, 65535).astype(np.uint16)
             dp = root / F.depth_path(camera, m)
             dp.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(dp), units, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        for key, arr, rel in (("truth_holds", truth_holds, F.truth_holds_path(camera, m)), ("truth_class", truth_class, F.truth_class_path(camera, m))):
-            if arr is None:
-                continue
-            a = np.asarray(arr)
-            if a.shape != (h, w):
-                raise ValueError(f"{key}: expected ({h}, {w}) for camera {camera!r}, found {a.shape}")
-            a = _as(a, np.uint8, key, (h, w), integer=True)
-            tp = root / rel
+        for rel, a in masks:
+            tp = root / (F.truth_holds_path(camera, m) if rel == "holds" else F.truth_class_path(camera, m))
             tp.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(tp), a, [cv2.IMWRITE_PNG_COMPRESSION, 3])
         if tilt is not None:
-            if not np.isfinite(tilt):
-                raise ValueError(f"tilt: expected a finite angle in rad, found {tilt}")
             st["tilt"].append(float(tilt))
-        if T_base_camera is not None:
-            st["T"].append(_rigid(T_base_camera, "T_base_camera"))
+        if Tm is not None:
+            st["T"].append(Tm)
+        st["has"] = has
         st["frame_index"].append(k)
         return m
 
