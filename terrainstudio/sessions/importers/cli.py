@@ -1,0 +1,199 @@
+"""``terrainstudio import bag | clouds | dem | inspect``.
+
+Each command prints where the session went (or, on bad input, one clear error line and exit
+code 2 — never a traceback); long imports show a progress bar (rich, which comes with Typer).
+Ctrl-C leaves no session behind (the writer renames its temporary folder only when done).
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+__all__ = ["register"]
+
+import_app = typer.Typer(help="Import recordings (ROS1/ROS2 bags, MCAP, point-cloud files, elevation rasters) as sessions.", no_args_is_help=True)
+
+
+@contextmanager
+def _progress(enabled: bool):
+    """A ``callable(stage, done, total)`` drawing one rich progress bar per stage."""
+    if not enabled:
+        yield None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(), transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=max(total, 1))
+            bar.update(tasks[stage], completed=done, total=max(total, 1))
+
+        yield update
+
+
+def _fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def _run(fn, *args, **kw) -> Path:
+    from terrainstudio.sessions import SessionError
+
+    from .errors import ImporterError
+
+    try:
+        return fn(*args, **kw)
+    except (ImporterError, SessionError, FileExistsError, ValueError) as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        typer.echo("interrupted: no session was written", err=True)
+        raise typer.Exit(130)
+
+
+def _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill):
+    from .maps import MapConfig
+
+    return MapConfig(resolution=resolution, shape=(size, size), ceiling=None if ceiling is not None and ceiling <= 0 else ceiling, statistic=statistic, keyframe_spacing=keyframe_spacing, fill=fill)
+
+
+@import_app.command("bag")
+def bag_cmd(
+    path: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or .mcap / .db3 file"),
+    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    config: Optional[Path] = typer.Option(None, "--config", help="topics.yaml (see docs/IMPORT.md); options below override it"),
+    name: Optional[str] = typer.Option(None, "--name", help="session name (default: the bag's name)"),
+    robot: Optional[str] = typer.Option(None, "--robot", help="robot model name"),
+    cloud_topic: Optional[List[str]] = typer.Option(None, "--cloud-topic", help="sensor_msgs/PointCloud2 topic (repeatable)"),
+    odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic"),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="sensor_msgs/Imu topic"),
+    image_topic: Optional[List[str]] = typer.Option(None, "--image-topic", help="Image / CompressedImage topic (repeatable)"),
+    camera_info_topic: Optional[List[str]] = typer.Option(None, "--camera-info-topic", help="CameraInfo topic (repeatable)"),
+    joint_topic: Optional[str] = typer.Option(None, "--joint-topic", help="sensor_msgs/JointState topic"),
+    pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | auto"),
+    map_frame: Optional[str] = typer.Option(None, "--map-frame", help="tf world frame (pose source tf)"),
+    base_frame: Optional[str] = typer.Option(None, "--base-frame", help="tf robot body frame"),
+    imu_mount_rpy: Optional[str] = typer.Option(None, "--imu-mount-rpy", help="IMU rotation in base_link 'roll,pitch,yaw' rad (else tf)"),
+    frame_rate: Optional[float] = typer.Option(None, "--frame-rate", help="thin frames to at most this rate [Hz]"),
+    keyframe_spacing: Optional[float] = typer.Option(None, "--keyframe-spacing", help="metres of path between keyframes"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing session of that name"),
+    no_progress: bool = typer.Option(False, "--no-progress", help="no progress bar"),
+) -> None:
+    """Import a ROS1 / ROS2 bag or an MCAP file (clouds, odometry, IMU, tf, images, joints)."""
+    from .bag import BagImportConfig
+    from .errors import ImporterError
+
+    try:
+        cfg = BagImportConfig.from_yaml(config) if config else BagImportConfig()
+        for key, val in (("name", name), ("robot", robot), ("odom_topic", odom_topic), ("imu_topic", imu_topic), ("joint_topic", joint_topic), ("pose_source", pose_source), ("map_frame", map_frame), ("base_frame", base_frame), ("frame_rate_hz", frame_rate)):
+            if val is not None:
+                setattr(cfg, key, val)
+        for key, val in (("cloud_topics", cloud_topic), ("image_topics", image_topic), ("camera_info_topics", camera_info_topic)):
+            if val:
+                setattr(cfg, key, list(val))
+        if imu_mount_rpy is not None:
+            try:
+                cfg.imu_mount_rpy = [float(v) for v in imu_mount_rpy.split(",")]
+            except ValueError:
+                raise ImporterError(f"--imu-mount-rpy: expected 'roll,pitch,yaw' in rad, found {imu_mount_rpy!r}") from None
+        if keyframe_spacing is not None:
+            cfg.map.keyframe_spacing = keyframe_spacing
+        cfg.check()
+    except ImporterError as exc:
+        _fail(exc)
+    from .bag import import_bag
+
+    with _progress(not no_progress) as prog:
+        path_out = _run(import_bag, path, out, cfg, progress=prog, overwrite=overwrite)
+    typer.echo(f"session written: {path_out}")
+
+
+@import_app.command("clouds")
+def clouds_cmd(
+    folder: Path = typer.Argument(..., help="folder of .pcd / .ply / .las / .laz / .bin (KITTI) files, or one file"),
+    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    poses: Optional[Path] = typer.Option(None, "--poses", help="poses CSV: file,t,x,y,z,roll,pitch,yaw (or ...,qx,qy,qz,qw); none = map-frame survey"),
+    name: Optional[str] = typer.Option(None, "--name"),
+    robot: str = typer.Option("tracked_flippers", "--robot"),
+    extrinsics: Optional[str] = typer.Option(None, "--extrinsics", help="sensor pose in base_link 'x,y,z,roll,pitch,yaw'"),
+    world_frame: bool = typer.Option(False, "--world-frame", help="clouds are already in the map frame"),
+    classes: Optional[List[int]] = typer.Option(None, "--class", help="LAS classification codes to keep (repeatable; 2 = ground)"),
+    resolution: float = typer.Option(0.1, "--resolution", help="keyframe cell size [m]"),
+    size: int = typer.Option(256, "--size", help="keyframe map cells per side"),
+    ceiling: float = typer.Option(2.0, "--ceiling", help="drop points this far above base_link [m] (<= 0: keep all)"),
+    statistic: str = typer.Option("max", "--statistic", help="DEM cell value: max | mean | upper"),
+    keyframe_spacing: float = typer.Option(1.0, "--keyframe-spacing"),
+    fill: Optional[str] = typer.Option(None, "--fill", help="fill small ground-truth holes: linear | plane"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+    no_progress: bool = typer.Option(False, "--no-progress"),
+) -> None:
+    """Import point-cloud files with a poses CSV (or a map-frame survey such as LAS)."""
+    from .clouds import import_clouds
+    from .errors import ImporterError
+
+    try:
+        ext = [float(v) for v in extrinsics.split(",")] if extrinsics else None
+        if ext is not None and len(ext) != 6:
+            raise ValueError
+    except ValueError:
+        _fail(ImporterError(f"--extrinsics: expected 'x,y,z,roll,pitch,yaw', found {extrinsics!r}"))
+    try:
+        mc = _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill).check()
+    except ImporterError as exc:
+        _fail(exc)
+    with _progress(not no_progress) as prog:
+        path_out = _run(import_clouds, folder, out, poses=poses, name=name, robot=robot, extrinsics=ext, world_frame=world_frame, classes=list(classes) if classes else None, map_config=mc, progress=prog, overwrite=overwrite)
+    typer.echo(f"session written: {path_out}")
+
+
+@import_app.command("dem")
+def dem_cmd(
+    file: Path = typer.Argument(..., help="GeoTIFF / TIFF, or an 8/16-bit elevation image"),
+    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    resolution: Optional[float] = typer.Option(None, "--resolution", help="cell size [m] (GeoTIFF: from its tags)"),
+    height_range: Optional[float] = typer.Option(None, "--height-range", help="metres spanned by the pixel range (images; else from a _<N>cm file name)"),
+    min_height: float = typer.Option(0.0, "--min-height", help="height of pixel value 0 [m]"),
+    unknown_value: Optional[float] = typer.Option(None, "--unknown-value", help="pixel value meaning unknown (images: 0)"),
+    z_scale: float = typer.Option(1.0, "--z-scale", help="multiply heights (e.g. 0.3048 for feet)"),
+    name: Optional[str] = typer.Option(None, "--name"),
+    robot: str = typer.Option("tracked_flippers", "--robot"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+) -> None:
+    """Import one elevation raster as a one-frame session (to view and label its map)."""
+    from .raster import import_dem
+
+    path_out = _run(import_dem, file, out, resolution=resolution, height_range=height_range, min_height=min_height, unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite)
+    typer.echo(f"session written: {path_out}")
+
+
+@import_app.command("inspect")
+def inspect_cmd(
+    path: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or .mcap / .db3 file"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON"),
+) -> None:
+    """List topics, message types, counts, rates and frame ids (to write a topics.yaml)."""
+    from .bag import inspect_bag
+
+    info = _run(inspect_bag, path)
+    if as_json:
+        typer.echo(json.dumps(info, indent=1))
+        return
+    typer.echo(f"{info['path']}  ({info['format']}, {info['duration_s']:.1f} s, {info['messages']} messages)")
+    w = max([len(t["topic"]) for t in info["topics"]] + [5])
+    wt = max([len(t["type"] or "?") for t in info["topics"]] + [4])
+    typer.echo(f"{'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  {'frame_id':<16}  option")
+    opt = {"cloud": "--cloud-topic", "odom": "--odom-topic", "imu": "--imu-topic", "image": "--image-topic", "camera_info": "--camera-info-topic", "joint": "--joint-topic", "tf": "(tf)"}
+    for t in info["topics"]:
+        rate = f"{t['rate_hz']:.2f}" if t["rate_hz"] else "-"
+        typer.echo(f"{t['topic']:<{w}}  {(t['type'] or '?'):<{wt}}  {t['count']:>7}  {rate:>8}  {(t['frame_id'] or '-'):<16}  {opt.get(t['role'], 'not imported')}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``import`` sub-command group to the ``terrainstudio`` app."""
+    app.add_typer(import_app, name="import")
