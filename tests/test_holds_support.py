@@ -55,3 +55,51 @@ def test_wall_session_reads_back(tmp_path):
     assert np.allclose(r.camera_tilt("arm"), [0.2, 0.5])
     d = r.depth("arm", 0)
     assert d.shape == (480, 640) and np.isnan(d[0, 0]) and abs(d[470, 630] - 2.96875) < 1e-3
+
+
+# ----------------------------------------------------------------------------- a real server process
+SERVER_SCRIPT = (
+    "import sys, uvicorn\n"
+    "from terrainstudio.server import create_app\n"
+    "uvicorn.run(create_app(sys.argv[1], start_viser=False), host='127.0.0.1', port=int(sys.argv[2]), log_level='warning')\n"
+)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(data_dir: Path, port: int, timeout: float = 60.0):
+    """Start ``create_app(data_dir)`` under uvicorn in a child process; wait for /api/health."""
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    proc = subprocess.Popen([sys.executable, "-c", SERVER_SCRIPT, str(data_dir), str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited: {proc.stderr.read().decode()[-2000:]}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1.0).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("server did not start")
+
+
+def kill_hard(proc) -> None:
+    """SIGKILL the server process (no shutdown handlers, no flushing) and reap it."""
+    import signal
+
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
