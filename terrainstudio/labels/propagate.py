@@ -56,6 +56,7 @@ __all__ = [
     "track_contact_footholds",
     "footholds_for_session",
     "nearest_pass_frames",
+    "border_distance",
     "robot_joint_angles",
     "rasterise_footprints",
     "label_map_grid",
@@ -88,6 +89,9 @@ class PropagationConfig:
             ``"nearest_pass"`` (class of the frame at which the base passed nearest, default).
         pass_max_dist: ``nearest_pass``: footholds farther (m) from every labelled base position
             fall back to unlabelled.
+        border_margin: leave footholds unlabelled whose frame lies within this travelled distance
+            (m) of a class change: doc 001 notes the ambiguity of labels at terrain transitions
+            (human transition times are noisy, the feet straddle the border).
         cameras: cameras to label (None = all).
         batch_images: images projected per batch (memory ~ batch x footholds x 24 bytes).
         write_masks: write PNG masks under ``out_dir/masks/<camera>/<m:06d>.png``.
@@ -106,6 +110,7 @@ class PropagationConfig:
     map_margin: float = 1.0
     class_from: str = "nearest_pass"
     pass_max_dist: float = 1.5
+    border_margin: float = 0.5
     cameras: list[str] | None = None
     batch_images: int = 32
     write_masks: bool = True
@@ -511,12 +516,42 @@ def footholds_for_session(reader, frame_class: np.ndarray, cfg: PropagationConfi
         robot = reader.robot()
         feet = track_contact_footholds(robot, poses, robot_joint_angles(reader, robot), source_class, cfg)
     if cfg.class_from == "contact":
-        return feet
-    labelled = np.flatnonzero(np.asarray(frame_class) > 0)
-    fr = nearest_pass_frames(feet.center[:, :2], poses[:, :2], labelled, cfg.pass_max_dist)
-    cls = np.where(fr >= 0, np.asarray(frame_class)[np.maximum(fr, 0)], 0).astype(np.uint8)
-    feet.class_id = cls
-    return feet.select(cls > 0)
+        fr = feet.frame
+    else:
+        labelled = np.flatnonzero(np.asarray(frame_class) > 0)
+        fr = nearest_pass_frames(feet.center[:, :2], poses[:, :2], labelled, cfg.pass_max_dist)
+        feet.class_id = np.where(fr >= 0, np.asarray(frame_class)[np.maximum(fr, 0)], 0).astype(np.uint8)
+    keep = feet.class_id > 0
+    if cfg.border_margin > 0:
+        keep &= border_distance(fr, poses[:, :3], frame_class) >= cfg.border_margin
+    return feet.select(keep)
+
+
+def border_distance(frames: np.ndarray, positions: np.ndarray, frame_class: np.ndarray) -> np.ndarray:
+    """Travelled distance (m, along the base trajectory) from each frame to the nearest class change.
+
+    Args:
+        frames: ``(P,)`` frame indices (-1 = none: distance 0).
+        positions: ``(N, 3)`` base positions.
+        frame_class: ``(N,)`` per-frame class.
+
+    Returns:
+        ``(P,)`` metres (``inf`` when the run has no class change).
+    """
+    fc = np.asarray(frame_class)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(np.asarray(positions, float), axis=0), axis=1))])
+    change = np.flatnonzero(fc[1:] != fc[:-1]) + 1  # first frame of each new class (incl. the first label)
+    f = np.asarray(frames, np.int64)
+    out = np.full(f.shape, np.inf)
+    if change.size:
+        sc = s[change]
+        sf = s[np.maximum(f, 0)]
+        i = np.clip(np.searchsorted(sc, sf), 1, sc.size) - 1
+        d = np.abs(sf - sc[i])
+        j = np.minimum(i + 1, sc.size - 1)
+        out = np.minimum(d, np.abs(sf - sc[j]))
+    out[f < 0] = 0.0
+    return out
 
 
 # ---------------------------------------------------------------- map
@@ -617,6 +652,7 @@ def propagate(
     progress: bool | Callable[[float, str], None] = True,
     compare_truth: bool = False,
     class_lut: np.ndarray | None = None,
+    footholds: Footholds | None = None,
 ) -> PropagationResult:
     """Propagate transitions over a session: per-frame classes, image masks, world label map.
 
@@ -628,6 +664,7 @@ def propagate(
         progress: True = tqdm bar on stderr; a callable gets ``(fraction, message)``.
         compare_truth: count per image how many labelled pixels agree with ``truth_image_class``.
         class_lut: ``(256,)`` map from label ids to truth ids for the comparison (identity if None).
+        footholds: use these instead of :func:`footholds_for_session` (tests, custom contacts).
     """
     import cv2
 
@@ -635,7 +672,7 @@ def propagate(
     cfg = cfg or PropagationConfig()
     N = int(reader.n_frames)
     fc = frame_classes(transitions, N)
-    feet = footholds_for_session(reader, fc, cfg)
+    feet = footholds if footholds is not None else footholds_for_session(reader, fc, cfg)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
