@@ -1,0 +1,251 @@
+"""Write synthetic ROS1 / ROS2 / MCAP recordings with the ``rosbags`` writers, with known truth.
+
+Used by the round-trip tests and the import benchmark. The robot drives a gentle curve over a
+tilted plane ``z = slope * x``; a lidar (mounted by ``/tf_static``) sees the ground; an IMU is
+mounted rotated (also in ``/tf_static``); a camera publishes ``Image`` + ``CameraInfo``, a second one
+``CompressedImage`` (PNG, lossless); joint states are published for two flipper joints.
+
+    >>> truth = write_synthetic_bag(tmp / "run.bag", "ros1")          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from terrainstudio.core.rotations import rpy_to_matrix, rpy_to_quat_xyzw
+
+from .geometry import invert, transform_from_pose
+
+__all__ = ["SyntheticBagTruth", "write_synthetic_bag", "T_BASE_LIDAR", "IMU_MOUNT_RPY"]
+
+T_BASE_LIDAR = (0.2, 0.0, 0.5, 0.0, 0.0, 0.3)  # x, y, z, roll, pitch, yaw of the lidar in base_link
+IMU_MOUNT_RPY = (np.pi / 2, 0.0, -np.pi / 2)  # like the Husky bag: +90 deg about x, -90 deg about z
+T0_NS = 1_700_000_000_000_000_000
+
+
+@dataclass
+class SyntheticBagTruth:
+    """What was written (frame = odometry message)."""
+
+    path: Path
+    t_ns: np.ndarray  # (N,) odometry stamps
+    poses: np.ndarray  # (N, 6)
+    twist: np.ndarray  # (N, 3) vx, vy, wz
+    imu_t: np.ndarray  # (M,)
+    imu_base: np.ndarray  # (M, 6) acc + gyro in base_link
+    cloud_t: np.ndarray  # (S,)
+    clouds_sensor: list = field(default_factory=list)  # (P, 4) in the lidar frame
+    image_t: np.ndarray = None
+    images: list = field(default_factory=list)  # (h, w, 3) uint8 of camera "front"
+    compressed: list = field(default_factory=list)  # of camera "rear"
+    K: np.ndarray = None
+    joint_t: np.ndarray = None
+    joints: np.ndarray = None  # (N, 2)
+    joint_names: tuple = ("flipper_front_left", "flipper_front_right")
+    slope: float = 0.1
+
+
+def _stamp(store, t_ns: int):
+    return store.types["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def _header(store, t_ns: int, frame: str, ros1: bool):
+    H = store.types["std_msgs/msg/Header"]
+    return H(seq=0, stamp=_stamp(store, t_ns), frame_id=frame) if ros1 else H(stamp=_stamp(store, t_ns), frame_id=frame)
+
+
+def _vec(store, v):
+    return store.types["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _quat(store, q):
+    return store.types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+
+def _tf_stamped(store, t_ns, parent, child, pose, ros1):
+    T = store.types
+    q = rpy_to_quat_xyzw(pose[3], pose[4], pose[5])
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=_header(store, t_ns, parent, ros1),
+        child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](translation=_vec(store, pose[:3]), rotation=_quat(store, q)),
+    )
+
+
+def _cloud_msg(store, t_ns, frame, pts: np.ndarray, ros1: bool, fields=("x", "y", "z", "intensity")):
+    T = store.types
+    PF = T["sensor_msgs/msg/PointField"]
+    # x, y, z, intensity float32 with 4 bytes of padding: point_step 20 (exercises offsets)
+    flds = [PF(name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(fields)]
+    rec = np.zeros(len(pts), np.dtype({"names": ["a", "b", "c", "d"], "formats": ["<f4"] * 4, "offsets": [0, 4, 8, 12], "itemsize": 20}))
+    rec["a"], rec["b"], rec["c"], rec["d"] = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
+    data = np.frombuffer(rec.tobytes(), np.uint8)
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=_header(store, t_ns, frame, ros1), height=1, width=len(pts), fields=flds, is_bigendian=False,
+        point_step=20, row_step=20 * len(pts), data=data, is_dense=True,
+    )
+
+
+def write_synthetic_bag(
+    path,
+    fmt: str = "ros1",
+    duration_s: float = 4.0,
+    odom_hz: float = 20.0,
+    imu_hz: float = 50.0,
+    cloud_hz: float = 10.0,
+    image_hz: float = 5.0,
+    cloud_points: int = 2000,
+    image_size: tuple[int, int] = (48, 64),
+    bad_cloud_fields: bool = False,
+    pose_via_tf: bool = False,
+    seed: int = 0,
+) -> SyntheticBagTruth:
+    """Write a recording and return what went in.
+
+    Args:
+        path: ``.bag`` (fmt ``ros1``), or a folder to create (fmt ``ros2`` = sqlite3 storage,
+            ``mcap`` = ROS2 bag folder with MCAP storage).
+        bad_cloud_fields: name the cloud fields a, b, c, d (no x / y / z) for the bad-input test.
+        pose_via_tf: publish the poses as ``/tf`` odom -> base_link instead of an odometry topic.
+    """
+    import cv2
+    from rosbags.typesys import Stores, get_typestore
+
+    ros1 = fmt == "ros1"
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if "tf2_msgs/msg/TFMessage" not in store.types:  # the ROS1 store lacks tf2_msgs
+        from rosbags.typesys import get_types_from_msg
+
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    T = store.types
+    rng = np.random.default_rng(seed)
+    p = Path(path)
+    n = int(round(duration_s * odom_hz))
+    t = T0_NS + np.round(np.arange(n) / odom_hz * 1e9).astype(np.int64)
+    s = (t - T0_NS) * 1e-9
+    slope = 0.1
+    yaw = 0.1 * s
+    x = np.cumsum(np.r_[0.0, np.diff(s)] * np.cos(yaw))
+    y = np.cumsum(np.r_[0.0, np.diff(s)] * np.sin(yaw))
+    # robot on the plane z = slope x: pitch from the slope along the heading, roll across it
+    pitch = -np.arctan(slope * np.cos(yaw))
+    roll = np.arctan(slope * np.sin(yaw) * np.cos(pitch))
+    poses = np.column_stack([x, y, slope * x + 0.3, roll, pitch, yaw])
+    twist = np.column_stack([np.ones(n), np.zeros(n), np.full(n, 0.1)])
+    T_wb = transform_from_pose(poses)
+    T_bl = transform_from_pose(np.asarray(T_BASE_LIDAR))
+    R_bi = rpy_to_matrix(*IMU_MOUNT_RPY)
+
+    truth = SyntheticBagTruth(path=p, t_ns=t, poses=poses, twist=twist, imu_t=np.zeros(0), imu_base=np.zeros((0, 6)), cloud_t=np.zeros(0), slope=slope)
+    msgs: list[tuple[int, str, object]] = []
+    # static tf
+    tf_static = T["tf2_msgs/msg/TFMessage"](transforms=[
+        _tf_stamped(store, int(t[0]), "base_link", "lidar", np.asarray(T_BASE_LIDAR), ros1),
+        _tf_stamped(store, int(t[0]), "base_link", "imu_link", np.r_[0.0, 0.0, 0.1, IMU_MOUNT_RPY], ros1),
+        _tf_stamped(store, int(t[0]), "base_link", "camera_optical", np.array([0.3, 0.0, 0.4, -np.pi / 2, 0.0, -np.pi / 2]), ros1),
+    ])
+    msgs.append((int(t[0]), "/tf_static", tf_static))
+    cov = np.zeros(36)
+    for k in range(n):
+        if pose_via_tf:
+            msgs.append((int(t[k]), "/tf", T["tf2_msgs/msg/TFMessage"](transforms=[_tf_stamped(store, int(t[k]), "odom", "base_link", poses[k], ros1)])))
+        else:
+            q = rpy_to_quat_xyzw(*poses[k, 3:])
+            od = T["nav_msgs/msg/Odometry"](
+                header=_header(store, int(t[k]), "odom", ros1), child_frame_id="base_link",
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=poses[k, 0], y=poses[k, 1], z=poses[k, 2]), orientation=_quat(store, q)), covariance=cov),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=_vec(store, [twist[k, 0], twist[k, 1], 0.0]), angular=_vec(store, [0.0, 0.0, twist[k, 2]])), covariance=cov),
+            )
+            msgs.append((int(t[k]), "/odom", od))
+    # IMU (in its rotated frame): gravity reaction + a small angular rate, orientation = world attitude
+    m = int(round(duration_s * imu_hz))
+    ti = T0_NS + np.round(np.arange(m) / imu_hz * 1e9).astype(np.int64)
+    from .geometry import interpolate_transforms
+
+    Twi = interpolate_transforms(t, T_wb, ti)
+    imu_base = np.zeros((m, 6))
+    for j in range(m):
+        Rwb = Twi[j, :3, :3]
+        acc_b = Rwb.T @ np.array([0.0, 0.0, 9.81])
+        gyr_b = np.array([0.0, 0.0, 0.1])
+        imu_base[j] = np.r_[acc_b, gyr_b]
+        Rwi = Rwb @ R_bi
+        from .geometry import _matrix_to_wxyz
+
+        qw = _matrix_to_wxyz(Rwi)
+        im = T["sensor_msgs/msg/Imu"](
+            header=_header(store, int(ti[j]), "imu_link", ros1),
+            orientation=_quat(store, [qw[1], qw[2], qw[3], qw[0]]), orientation_covariance=np.zeros(9),
+            angular_velocity=_vec(store, R_bi.T @ gyr_b), angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=_vec(store, R_bi.T @ acc_b), linear_acceleration_covariance=np.zeros(9),
+        )
+        msgs.append((int(ti[j]), "/imu/data", im))
+    truth.imu_t, truth.imu_base = ti, imu_base
+    # clouds at odometry stamps (every odom_hz / cloud_hz-th), ground points around the robot
+    step = max(1, int(round(odom_hz / cloud_hz)))
+    cloud_idx = np.arange(0, n, step)
+    truth.cloud_t = t[cloud_idx]
+    for k in cloud_idx:
+        r = rng.uniform(1.0, 8.0, cloud_points)
+        a = rng.uniform(-np.pi, np.pi, cloud_points)
+        gx = poses[k, 0] + r * np.cos(a)
+        gy = poses[k, 1] + r * np.sin(a)
+        pw = np.column_stack([gx, gy, slope * gx])
+        T_lw = invert(T_wb[k] @ T_bl)
+        ps = pw @ T_lw[:3, :3].T + T_lw[:3, 3]
+        pts = np.column_stack([ps, rng.uniform(0, 100, cloud_points)]).astype(np.float32)
+        truth.clouds_sensor.append(pts)
+        fields = ("a", "b", "c", "d") if bad_cloud_fields else ("x", "y", "z", "intensity")
+        msgs.append((int(t[k]), "/lidar/points", _cloud_msg(store, int(t[k]), "lidar", pts, ros1, fields)))
+    # cameras at odometry stamps
+    h, w = image_size
+    K = np.array([[50.0, 0, w / 2], [0, 50.0, h / 2], [0, 0, 1]])
+    truth.K = K
+    istep = max(1, int(round(odom_hz / image_hz)))
+    img_idx = np.arange(0, n, istep)
+    truth.image_t = t[img_idx]
+    for k in img_idx:
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        truth.images.append(rgb)
+        im = T["sensor_msgs/msg/Image"](header=_header(store, int(t[k]), "camera_optical", ros1), height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w, data=rgb.reshape(-1).copy())
+        msgs.append((int(t[k]), "/front/image_raw", im))
+        kw = dict(header=_header(store, int(t[k]), "camera_optical", ros1), height=h, width=w, distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                  roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+        mats = {"D": np.zeros(5), "K": K.reshape(-1), "R": np.eye(3).reshape(-1), "P": np.c_[K, np.zeros(3)].reshape(-1)}
+        kw.update({(k_ if ros1 else k_.lower()): v for k_, v in mats.items()})
+        msgs.append((int(t[k]), "/front/camera_info", T["sensor_msgs/msg/CameraInfo"](**kw)))
+        rgb2 = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        truth.compressed.append(rgb2)
+        ok, buf = cv2.imencode(".png", rgb2[..., ::-1])
+        msgs.append((int(t[k]), "/rear/image_raw/compressed", T["sensor_msgs/msg/CompressedImage"](header=_header(store, int(t[k]), "camera_optical", ros1), format="png", data=buf.reshape(-1))))
+    # joints
+    truth.joint_t = t
+    truth.joints = np.column_stack([0.1 * np.sin(s), -0.2 * np.cos(s)])
+    for k in range(n):
+        js = T["sensor_msgs/msg/JointState"](header=_header(store, int(t[k]), "", ros1), name=list(truth.joint_names), position=truth.joints[k], velocity=np.zeros(0), effort=np.zeros(0))
+        msgs.append((int(t[k]), "/joint_states", js))
+
+    msgs.sort(key=lambda m_: m_[0])
+    types = {"/tf_static": "tf2_msgs/msg/TFMessage", "/tf": "tf2_msgs/msg/TFMessage", "/odom": "nav_msgs/msg/Odometry", "/imu/data": "sensor_msgs/msg/Imu",
+             "/lidar/points": "sensor_msgs/msg/PointCloud2", "/front/image_raw": "sensor_msgs/msg/Image", "/front/camera_info": "sensor_msgs/msg/CameraInfo",
+             "/rear/image_raw/compressed": "sensor_msgs/msg/CompressedImage", "/joint_states": "sensor_msgs/msg/JointState"}
+    used = sorted({m_[1] for m_ in msgs})
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        with Writer(p) as wr:
+            conns = {tp: wr.add_connection(tp, types[tp], typestore=store) for tp in used}
+            for tt, tp, msg in msgs:
+                wr.write(conns[tp], tt, store.serialize_ros1(msg, types[tp]))
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+        with Writer(p, version=9, storage_plugin=plugin) as wr:
+            conns = {tp: wr.add_connection(tp, types[tp], typestore=store) for tp in used}
+            for tt, tp, msg in msgs:
+                wr.write(conns[tp], tt, store.serialize_cdr(msg, types[tp]))
+    return truth
