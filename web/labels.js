@@ -1,0 +1,451 @@
+// Terrain labelling on the session page (doc 001 sec. II-B1): replay the run and press 1-9 to
+// insert "from now on, class k" at the current frame (at any playback speed). The timeline shows
+// the classes as coloured bands; click a boundary to select it, drag it, or nudge it with
+// , / . (one frame) and < / > (one second); Delete removes it; the class menu changes it.
+// ctrl+z / ctrl+shift+z undo / redo (server-side history: survives reloads).
+// Every edit is sent with the version it was made against; the "saved" mark appears only after
+// the server confirmed the commit; a 409 conflict reloads the current labels.
+//
+// Uses window.TS {sessionId, frame, nFrames, timestamps, seek, api} and the ts:session / ts:frame
+// events of app.js; renders into #labels-panel and #timeline-bands.
+
+const $ = (s, root = document) => root.querySelector(s);
+const el = (tag, attrs = {}, ...kids) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v;
+    else if (k === "style") e.style.cssText = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of kids) if (c !== null && c !== undefined) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+};
+const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+
+const S = {
+  ready: false, sid: null, base: null, version: 0, transitions: [], classes: [], nFrames: 0, ts: [],
+  canUndo: false, canRedo: false, selected: null, queue: Promise.resolve(), pending: 0, generation: 0,
+  clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, cameras: [],
+};
+window.TSLabels = S; // for tests and other modules (read-only by convention)
+
+function api(path, opts) { return window.TS.api(path, opts); }
+
+// ------------------------------------------------------------------ state
+function applyServer(lab) {
+  S.version = lab.version;
+  S.transitions = lab.transitions.map((t) => ({ frame: t.frame, t_ns: t.t_ns, class_id: t.class_id }));
+  S.canUndo = lab.can_undo; S.canRedo = lab.can_redo;
+  if (lab.classes) S.classes = lab.classes;
+  if (S.selected !== null && !S.transitions.some((t) => t.frame === S.selected)) S.selected = null;
+}
+
+async function reload(msg) {
+  const lab = await api(`${S.base}/labels`);
+  applyServer(lab);
+  S.pending = 0;
+  setSaved("saved");
+  if (msg) setMsg(msg, true);
+  render();
+}
+
+function setSaved(state) {
+  const m = $("#labels-saved");
+  if (!m) return;
+  m.dataset.state = state;
+  m.dataset.version = String(S.version);
+  m.textContent = state === "saved" ? `✓ saved (v${S.version})` : state === "saving" ? "saving…" : state;
+  m.className = "lb-saved " + (state === "saved" ? "ok" : state === "saving" ? "muted" : "error");
+}
+
+function setMsg(text, bad = false) {
+  const m = $("#labels-msg");
+  if (m) { m.textContent = text || ""; m.className = bad ? "error" : "muted"; }
+}
+
+// Send edits one after another: each carries the version the previous one produced (the state
+// this tab showed when the user made it). A 409 drops the queued edits and reloads.
+function enqueue(path, makeBody) {
+  const gen = S.generation;
+  S.pending += 1; setSaved("saving");
+  S.queue = S.queue.then(async () => {
+    if (gen !== S.generation) return;
+    try {
+      const lab = await api(`${S.base}/labels/${path}`, { method: "POST", body: { ...makeBody(), base_version: S.version, client_id: S.clientId } });
+      if (gen !== S.generation) return;
+      S.pending -= 1;
+      if (S.pending === 0) { applyServer(lab); render(); setSaved("saved"); }
+      else { S.version = lab.version; S.canUndo = lab.can_undo; S.canRedo = lab.can_redo; }
+    } catch (e) {
+      if (gen !== S.generation) return;
+      S.generation += 1;
+      const conflict = e.status === 409;
+      try {
+        if (conflict && e.data && e.data.labels) { applyServer(e.data.labels); S.pending = 0; setSaved("saved"); render(); setMsg("conflict: " + e.data.detail + " — current labels reloaded", true); }
+        else await reload((conflict ? "conflict: " : "not saved: ") + e.message);
+      } catch (e2) { setSaved("not saved"); setMsg("not saved: " + e2.message, true); }
+    }
+  });
+  return S.queue;
+}
+
+// ------------------------------------------------------------------ edits (optimistic locally, then confirmed)
+function insertAt(frame, classId) {
+  S.transitions = S.transitions.filter((t) => t.frame !== frame);
+  S.transitions.push({ frame, t_ns: S.ts[frame], class_id: classId });
+  S.transitions.sort((a, b) => a.frame - b.frame);
+  S.selected = frame;
+  render();
+  return enqueue("edits", () => ({ op: "insert", frame, class_id: classId }));
+}
+
+function neighbours(frame) {
+  const i = S.transitions.findIndex((t) => t.frame === frame);
+  return [i > 0 ? S.transitions[i - 1].frame : -1, i + 1 < S.transitions.length ? S.transitions[i + 1].frame : S.nFrames];
+}
+
+function moveTo(frame, to) {
+  const [lo, hi] = neighbours(frame);
+  to = Math.max(lo + 1, Math.min(hi - 1, Math.round(to)));
+  if (to === frame) return;
+  const t = S.transitions.find((x) => x.frame === frame);
+  t.frame = to; t.t_ns = S.ts[to];
+  S.selected = to;
+  render();
+  return enqueue("edits", () => ({ op: "move", frame, to_frame: to }));
+}
+
+function framesPerSecondAt(frame) {
+  // frames within one second after `frame` (timestamps are ns)
+  const t1 = S.ts[frame] + 1e9;
+  let k = frame;
+  while (k + 1 < S.nFrames && S.ts[k + 1] <= t1) k++;
+  return Math.max(1, k - frame);
+}
+
+function nudge(frames, seconds) {
+  if (S.selected === null) { setMsg("select a boundary first (click it on the timeline)", true); return; }
+  const step = seconds ? Math.sign(seconds) * framesPerSecondAt(S.selected) : frames;
+  return moveTo(S.selected, S.selected + step);
+}
+
+function removeSelected() {
+  if (S.selected === null) return;
+  const frame = S.selected;
+  S.transitions = S.transitions.filter((t) => t.frame !== frame);
+  S.selected = null;
+  render();
+  return enqueue("edits", () => ({ op: "delete", frame }));
+}
+
+function setClass(frame, classId) {
+  const t = S.transitions.find((x) => x.frame === frame);
+  if (!t || t.class_id === classId) return;
+  t.class_id = classId;
+  render();
+  return enqueue("edits", () => ({ op: "set_class", frame, class_id: classId }));
+}
+
+function undo() { return enqueue("undo", () => ({})); }
+function redo() { return enqueue("redo", () => ({})); }
+
+// ------------------------------------------------------------------ rendering
+function classById(id) { return S.classes.find((c) => c.id === id) || { id, name: `class ${id}`, color: "#888888" }; }
+
+function renderBands() {
+  const host = $("#timeline-bands");
+  if (!host) return;
+  let track = $("#lb-track");
+  if (!track) {
+    track = el("div", { id: "lb-track", style: "position:relative;height:18px;background:#2a2d33;border-radius:2px;cursor:pointer;user-select:none;touch-action:none" });
+    host.style.height = "auto";
+    host.replaceChildren(track);
+    track.addEventListener("pointerdown", onTrackDown);
+  }
+  const n = Math.max(1, S.nFrames - 1);
+  const pct = (f) => (100 * f / n) + "%";
+  const kids = [];
+  S.transitions.forEach((t, i) => {
+    const end = i + 1 < S.transitions.length ? S.transitions[i + 1].frame : S.nFrames - 1;
+    const c = classById(t.class_id);
+    kids.push(el("div", {
+      class: "lb-band", "data-frame": t.frame, "data-class": c.name, title: `${c.name}: frames ${t.frame}–${end}`,
+      style: `position:absolute;top:0;bottom:0;left:${pct(t.frame)};width:calc(${pct(end - t.frame)} + 1px);background:${c.color};opacity:0.85`,
+    }));
+  });
+  S.transitions.forEach((t) => {
+    const sel = t.frame === S.selected;
+    kids.push(el("div", {
+      class: "lb-handle" + (sel ? " selected" : ""), "data-frame": t.frame, title: `boundary at frame ${t.frame} (drag, or , . < >)`,
+      style: `position:absolute;top:-3px;bottom:-3px;width:7px;margin-left:-3px;left:${pct(t.frame)};cursor:ew-resize;` +
+        `background:${sel ? "#ffffff" : "#111"};border:1px solid ${sel ? "#4fa3ff" : "#ddd"};border-radius:2px;z-index:2`,
+    }));
+  });
+  kids.push(el("div", { id: "lb-cursor", style: `position:absolute;top:-4px;bottom:-4px;width:2px;left:${pct(window.TS.frame || 0)};background:#ffd34f;z-index:3;pointer-events:none` }));
+  track.replaceChildren(...kids);
+}
+
+function updateCursor() {
+  const c = $("#lb-cursor");
+  if (c) c.style.left = (100 * (window.TS.frame || 0) / Math.max(1, S.nFrames - 1)) + "%";
+  const cur = $("#lb-current");
+  if (cur) {
+    const k = classAt(window.TS.frame || 0);
+    cur.textContent = k ? `now: ${classById(k).name}` : "now: unlabelled";
+  }
+}
+
+function classAt(frame) {
+  let k = 0;
+  for (const t of S.transitions) { if (t.frame <= frame) k = t.class_id; else break; }
+  return k;
+}
+
+function frameFromX(track, clientX) {
+  const r = track.getBoundingClientRect();
+  return Math.round(Math.max(0, Math.min(1, (clientX - r.left) / r.width)) * (S.nFrames - 1));
+}
+
+function onTrackDown(e) {
+  const track = e.currentTarget;
+  window.TS.activeTool = "labels";
+  const h = e.target.closest(".lb-handle");
+  if (!h) {
+    // a click on a band selects the boundary that starts it and seeks there
+    const f = frameFromX(track, e.clientX);
+    const b = e.target.closest(".lb-band");
+    if (b) { S.selected = +b.dataset.frame; render(); }
+    window.TS.seek(f);
+    return;
+  }
+  e.preventDefault();
+  const frame = +h.dataset.frame;
+  S.selected = frame; render();
+  const handle = track.querySelector(`.lb-handle[data-frame="${frame}"]`);
+  const [lo, hi] = neighbours(frame);
+  let to = frame;
+  track.setPointerCapture(e.pointerId);
+  const move = (ev) => {
+    to = Math.max(lo + 1, Math.min(hi - 1, frameFromX(track, ev.clientX)));
+    if (handle) handle.style.left = (100 * to / Math.max(1, S.nFrames - 1)) + "%";
+  };
+  const up = () => {
+    track.removeEventListener("pointermove", move);
+    track.removeEventListener("pointerup", up);
+    track.removeEventListener("pointercancel", up);
+    if (to !== frame) moveTo(frame, to); else render();
+  };
+  track.addEventListener("pointermove", move);
+  track.addEventListener("pointerup", up);
+  track.addEventListener("pointercancel", up);
+}
+
+function renderPanel() {
+  const panel = $("#labels-panel");
+  if (!panel) return;
+  if (!$("#lb-root")) {
+    panel.classList.add("panel");
+    panel.replaceChildren(el("div", { id: "lb-root" },
+      el("h3", {}, "terrain labels"),
+      el("div", {}, el("span", { id: "labels-saved", class: "lb-saved muted", "data-state": "saved" }, "…"), " ",
+        el("span", { id: "lb-current", class: "muted" }), " ", el("span", { id: "labels-msg", class: "muted" })),
+      el("div", { id: "lb-classes", style: "display:flex;flex-wrap:wrap;gap:4px;margin:4px 0" }),
+      el("div", { id: "lb-selected", style: "margin:4px 0" }),
+      el("div", { style: "display:flex;flex-wrap:wrap;gap:4px;margin:4px 0" },
+        el("button", { id: "lb-undo", title: "ctrl+z", onclick: () => { window.TS.activeTool = "labels"; undo(); } }, "↶ undo"),
+        el("button", { id: "lb-redo", title: "ctrl+shift+z", onclick: () => { window.TS.activeTool = "labels"; redo(); } }, "↷ redo"),
+        el("button", { id: "lb-propagate", onclick: propagate, title: "project the labelled footholds into every image and the map" }, "propagate"),
+        el("button", { id: "lb-export", onclick: exportAll, title: "write CSV, JSON, .npy and PNG masks into <session>/derived/labels" }, "export"),
+        el("label", {}, el("input", { type: "checkbox", id: "lb-overlay", checked: S.overlay, onchange: (e) => { S.overlay = e.target.checked; updateOverlay(); } }), " mask overlay")),
+      el("div", { id: "lb-job", class: "muted" }),
+      el("details", {}, el("summary", {}, "transitions"), el("table", { id: "lb-list", style: "width:100%;font-size:12px" })),
+      el("details", {}, el("summary", {}, "classes (vocabulary of this data folder)"), el("div", { id: "lb-vocab" })),
+      el("div", { class: "muted", style: "font-size:11px" },
+        "keys 1–9: class from now on · , . nudge 1 frame · < > nudge 1 s · Del delete · ctrl+z / ctrl+shift+z")));
+  }
+  // class buttons (click = insert at the current frame, like the key)
+  $("#lb-classes").replaceChildren(...S.classes.map((c, i) => el("button", {
+    class: "lb-class", "data-class-id": c.id, title: i < 9 ? `key ${i + 1}` : "",
+    onclick: () => { window.TS.activeTool = "labels"; insertAt(window.TS.frame || 0, c.id); },
+    style: `border-left:10px solid ${c.color}`,
+  }, (i < 9 ? `${i + 1} ` : "") + c.name)));
+  const selBox = $("#lb-selected");
+  if (S.selected === null) selBox.replaceChildren(el("span", { class: "muted" }, "no boundary selected (click one on the timeline)"));
+  else {
+    const t = S.transitions.find((x) => x.frame === S.selected);
+    const sel = el("select", { id: "lb-sel-class", onchange: (e) => setClass(S.selected, +e.target.value) },
+      ...S.classes.map((c) => el("option", { value: c.id, selected: t && c.id === t.class_id }, c.name)));
+    const tS = (S.ts[S.selected] - S.ts[0]) / 1e9;
+    selBox.replaceChildren(el("span", {}, `boundary @ frame ${S.selected} (${tS.toFixed(2)} s) `), sel, " ",
+      el("button", { id: "lb-nudge-m1s", onclick: () => nudge(0, -1) }, "−1 s"),
+      el("button", { id: "lb-nudge-m1", onclick: () => nudge(-1, 0) }, "−1"),
+      el("button", { id: "lb-nudge-p1", onclick: () => nudge(1, 0) }, "+1"),
+      el("button", { id: "lb-nudge-p1s", onclick: () => nudge(0, 1) }, "+1 s"),
+      el("button", { id: "lb-delete", onclick: removeSelected }, "delete"));
+  }
+  $("#lb-undo").disabled = !S.canUndo && S.pending === 0;
+  $("#lb-redo").disabled = !S.canRedo && S.pending === 0;
+  $("#lb-list").replaceChildren(el("tr", {}, el("th", {}, "frame"), el("th", {}, "t [s]"), el("th", {}, "class")),
+    ...S.transitions.map((t) => el("tr", { class: t.frame === S.selected ? "selected" : "", onclick: () => { S.selected = t.frame; window.TS.seek(t.frame); render(); } },
+      el("td", {}, t.frame), el("td", {}, ((S.ts[t.frame] - S.ts[0]) / 1e9).toFixed(2)),
+      el("td", {}, el("span", { style: `display:inline-block;width:10px;height:10px;background:${classById(t.class_id).color}` }), " ", classById(t.class_id).name))));
+  renderVocab();
+}
+
+function renderVocab() {
+  const box = $("#lb-vocab");
+  if (!box || box.contains(document.activeElement)) return;
+  const rows = S.classes.map((c) => el("div", { class: "lb-vocab-row", "data-id": c.id },
+    el("input", { type: "color", value: c.color, "data-field": "color" }), " ",
+    el("input", { type: "text", value: c.name, "data-field": "name", size: 10 }), ` id ${c.id}`));
+  const add = el("div", {}, el("input", { type: "color", id: "lb-new-color", value: "#aa66cc" }), " ",
+    el("input", { type: "text", id: "lb-new-name", placeholder: "new class", size: 10 }), " ",
+    el("button", { id: "lb-add-class", onclick: addClass }, "add"));
+  box.replaceChildren(...rows, el("button", { id: "lb-save-vocab", onclick: saveVocab }, "save classes"), add);
+}
+
+async function saveVocab() {
+  const classes = [...document.querySelectorAll(".lb-vocab-row")].map((r) => ({
+    id: +r.dataset.id, name: r.querySelector('[data-field="name"]').value, color: r.querySelector('[data-field="color"]').value }));
+  try { S.classes = await api("/api/labels/classes", { method: "PUT", body: { classes, client_id: S.clientId } }); setMsg("classes saved"); render(); }
+  catch (e) { setMsg(e.message, true); }
+}
+
+async function addClass() {
+  const name = $("#lb-new-name").value.trim();
+  if (!name) return;
+  try { await api("/api/labels/classes", { method: "POST", body: { name, color: $("#lb-new-color").value } }); S.classes = await api("/api/labels/classes"); setMsg(`class ${name} added`); render(); }
+  catch (e) { setMsg(e.message, true); }
+}
+
+function render() { renderBands(); renderPanel(); updateCursor(); }
+
+// ------------------------------------------------------------------ propagation, export, overlay
+async function propagate() {
+  await S.queue;
+  const job = $("#lb-job");
+  try {
+    let st = await api(`${S.base}/labels/propagate`, { method: "POST", body: {} });
+    while (st.state === "running") {
+      job.textContent = `propagating… ${(100 * st.progress).toFixed(0)} % ${st.message || ""}`;
+      await new Promise((r) => setTimeout(r, 300));
+      st = await api(`${S.base}/labels/propagate`);
+    }
+    if (st.state === "done") {
+      job.textContent = `propagated v${st.version}: ${st.result.n_footholds} footholds into ${st.result.n_images} images (${st.result.seconds.toFixed(1)} s)`;
+      S.maskVersion = Date.now();
+      updateOverlay();
+    } else job.textContent = `propagation failed: ${st.error}`;
+  } catch (e) { job.textContent = "propagation failed: " + e.message; }
+}
+
+async function exportAll() {
+  await S.queue;
+  const job = $("#lb-job");
+  job.textContent = "exporting…";
+  try {
+    const r = await api(`${S.base}/labels/export`, { method: "POST", body: { formats: ["all"] } });
+    job.textContent = "exported: " + Object.values(r.written).flat().join(", ");
+    S.maskVersion = Date.now();
+    updateOverlay();
+  } catch (e) { job.textContent = "export failed: " + e.message; }
+}
+
+function imageIndexAt(frames, k) {
+  let lo = 0, hi = frames.length - 1, m = -1;
+  while (lo <= hi) { const mid = (lo + hi) >> 1; if (frames[mid] <= k) { m = mid; lo = mid + 1; } else hi = mid - 1; }
+  return m;
+}
+
+function updateOverlay() {
+  const img = $("#camera-img");
+  if (!img) return;
+  let ov = $("#lb-mask-overlay");
+  if (!ov) {
+    ov = el("img", { id: "lb-mask-overlay", alt: "", style: "position:absolute;pointer-events:none;display:none" });
+    ov.addEventListener("error", () => { ov.style.display = "none"; });
+    ov.addEventListener("load", () => { placeOverlay(); ov.style.display = S.overlay ? "block" : "none"; });
+    img.after(ov);
+    new ResizeObserver(placeOverlay).observe(img);
+  }
+  const camName = ($("#camera-select") || {}).value;
+  const cam = S.cameras.find((c) => c.name === camName);
+  if (!S.overlay || !S.maskVersion || !cam || ($("#camera-kind") || {}).value === "depth") { ov.style.display = "none"; return; }
+  const m = imageIndexAt(cam.frames, window.TS.frame || 0);
+  if (m < 0) { ov.style.display = "none"; return; }
+  const url = `${S.base}/labels/masks/${encodeURIComponent(cam.name)}/${m}?style=overlay&v=${S.maskVersion}`;
+  if (ov.dataset.url !== url) { ov.dataset.url = url; ov.src = withToken(url); }
+}
+
+function placeOverlay() {
+  const img = $("#camera-img"), ov = $("#lb-mask-overlay");
+  if (!img || !ov) return;
+  ov.style.left = img.offsetLeft + "px"; ov.style.top = img.offsetTop + "px";
+  ov.style.width = img.offsetWidth + "px"; ov.style.height = img.offsetHeight + "px";
+}
+
+function withToken(url) {
+  const t = window.TS.token;
+  return t ? url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(t) : url;
+}
+
+// ------------------------------------------------------------------ keys
+function onKey(e) {
+  if (!S.ready) return;
+  const tgt = e.target;
+  if (tgt && (tgt.tagName === "INPUT" || tgt.tagName === "SELECT" || tgt.tagName === "TEXTAREA" || tgt.isContentEditable)) return;
+  const ctrl = e.ctrlKey || e.metaKey;
+  if (ctrl && (e.key === "z" || e.key === "Z")) {
+    // the paint panel has its own undo: only act when labelling was the last tool used
+    if (window.TS.activeTool && window.TS.activeTool !== "labels") return;
+    e.preventDefault();
+    if (e.shiftKey) redo(); else undo();
+    return;
+  }
+  if (ctrl || e.altKey) return;
+  if (/^Digit[1-9]$/.test(e.code) || /^Numpad[1-9]$/.test(e.code)) {
+    const k = +e.code.slice(-1);
+    if (k <= S.classes.length) { e.preventDefault(); window.TS.activeTool = "labels"; insertAt(window.TS.frame || 0, S.classes[k - 1].id); }
+    return;
+  }
+  if (S.selected === null) return;
+  if (e.key === ",") { e.preventDefault(); nudge(-1, 0); }
+  else if (e.key === ".") { e.preventDefault(); nudge(1, 0); }
+  else if (e.key === "<") { e.preventDefault(); nudge(0, -1); }
+  else if (e.key === ">") { e.preventDefault(); nudge(0, 1); }
+  else if (e.key === "Delete" || e.key === "Backspace") { e.preventDefault(); removeSelected(); }
+}
+
+// ------------------------------------------------------------------ start
+async function init() {
+  const TS = window.TS;
+  if (!TS || !TS.session || S.ready) return;
+  S.sid = TS.sessionId; S.base = `/api/sessions/${sidPath(S.sid)}`;
+  S.nFrames = TS.nFrames; S.ts = TS.timestamps; S.cameras = TS.session.cameras || [];
+  try {
+    applyServer(await api(`${S.base}/labels`));
+  } catch (e) {
+    const p = $("#labels-panel");
+    if (p) p.replaceChildren(el("div", { class: "error" }, "labels unavailable: " + e.message));
+    return;
+  }
+  try {
+    const st = await api(`${S.base}/labels/masks/${encodeURIComponent((S.cameras[0] || {}).name || "none")}/0?style=raw`).then(() => true, () => false);
+    if (st) S.maskVersion = Date.now();
+  } catch (_) { /* no masks yet */ }
+  S.ready = true;
+  render();
+  setSaved("saved");
+  updateOverlay();
+  document.addEventListener("keydown", onKey);
+  document.addEventListener("ts:frame", () => { updateCursor(); updateOverlay(); });
+  const cs = $("#camera-select"); if (cs) cs.addEventListener("change", updateOverlay);
+  const ck = $("#camera-kind"); if (ck) ck.addEventListener("change", updateOverlay);
+  document.addEventListener("pointerdown", (e) => {
+    if (e.target.closest && e.target.closest("#labels-panel, #timeline-bands")) window.TS.activeTool = "labels";
+  }, true);
+}
+
+document.addEventListener("ts:session", init);
+if (window.TS && window.TS.session) init();
