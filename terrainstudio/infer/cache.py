@@ -42,8 +42,8 @@ def _save_npy(path: Path, arr: np.ndarray) -> None:
     os.replace(tmp, path)
 
 
-def _load_npy(path: Path) -> np.ndarray:
-    return np.load(path, allow_pickle=False)
+def _load_npy(path: Path, mmap: bool = False) -> np.ndarray:
+    return np.load(path, allow_pickle=False, mmap_mode="r" if mmap else None)
 
 
 class ResultCache:
@@ -68,7 +68,7 @@ class ResultCache:
         d = self.folder(method, params)
         if not (d / "done.npy").is_file():
             return None
-        return _load_npy(d / "maps.npy"), _load_npy(d / "done.npy")
+        return _load_npy(d / "maps.npy", mmap=True), _load_npy(d / "done.npy")
 
     def store_maps(self, method, params: dict, indices: np.ndarray, maps: np.ndarray) -> None:
         d = self.folder(method, params)

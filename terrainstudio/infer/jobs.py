@@ -48,6 +48,7 @@ class Job:
     total: int = 0
     message: str = ""
     error: str | None = None
+    cached: int = 0  # indices of the job that were already in the cache
     created_at: float = field(default_factory=time.time)
     started_at: float | None = None
     finished_at: float | None = None
@@ -60,7 +61,7 @@ class Job:
             "id": self.id, "session_id": self.session_id, "method": self.method, "params": self.params,
             "n_indices": n, "indices_preview": self.frames[:10],
             "status": self.status, "progress": self.progress, "done": self.done, "total": self.total,
-            "message": self.message, "error": self.error, "created_at": self.created_at,
+            "message": self.message, "error": self.error, "cached": self.cached, "created_at": self.created_at,
             "started_at": self.started_at, "finished_at": self.finished_at,
         }
 
@@ -206,6 +207,7 @@ class JobManager:
             stages = self._plan(m, job.params, reader, idx, cache)
             total = sum(len(s[2]) for s in stages)
             job.total = total
+            job.cached = len(idx) - (len(stages[-1][2]) if stages and stages[-1][0] is m else 0)
             offset = 0
             for meth, params, sidx in stages:
                 def progress(done, _total, message="", _o=offset):
@@ -256,5 +258,13 @@ class JobManager:
                 need = need[~got[1][need]]
             if len(need):
                 stages.append((dep, dparams, need.astype(int)))
-        stages.append((m, params, idx))
+        # what is cached already is not computed again (results are keyed by method, version, params)
+        if m.kind == "map":
+            got = cache.load_maps(m, params)
+            todo = idx if got is None else idx[~got[1][idx]]
+        else:
+            got = cache.load_poses(m, params)
+            todo = idx if got is None or len(got["done"]) != int(reader.n_frames) else idx[~got["done"][idx]]
+        if len(todo):
+            stages.append((m, params, todo.astype(int)))
         return stages

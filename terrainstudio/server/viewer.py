@@ -236,24 +236,45 @@ class ViewerManager:
         return r
 
     def _work(self, t: Tab) -> None:
+        """Apply the latest state; when idle, solve the solver robot's pose and prefetch the next
+        keyframe's meshes (both skipped as soon as a newer state arrives)."""
+        idle_done = True
         while True:
             with t.cond:
-                while not t.closed and (t.client is None or t.scene is None or t.applied_version >= t.version or t.state.session_id is None):
+                while not t.closed and (t.client is None or t.scene is None or t.state.session_id is None
+                                        or (t.applied_version >= t.version and idle_done)):
                     t.cond.wait(5.0)
                 if t.closed:
                     return
                 version, state, scene = t.version, _copy_state(t.state), t.scene
+                fresh = t.applied_version < version
             try:
                 reader = self.sessions.get(state.session_id)
                 robot = self.robot_for(reader)
                 pose_results = self.jobs.cached_poses(reader) if self.jobs is not None else None
-                summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results)
-                summary["version"] = version
-                t.error = None
+                if fresh:
+                    summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results)
+                    summary["version"] = version
+                    t.error = None
+                    idle_done = False
+                else:
+                    # idle work for the state last applied
+                    idle_done = True
+                    sol = scene.update_solver(state, reader, robot, pose_results)
+                    if t.version == version:
+                        scene.prefetch(state, reader, self.jobs)
+                    summary = dict(scene.summary)
+                    summary["version"] = version
+                    with t.cond:
+                        t.summary = summary
+                    if sol is not None:
+                        self.push_event(t, {"type": "solver", "frame": state.frame, "solver": sol})
+                    continue
             except Exception as exc:
                 log.error("tab %s: scene update failed:\n%s", t.id, traceback.format_exc())
                 summary = dict(t.summary)
                 t.error = f"{type(exc).__name__}: {exc}"
+                idle_done = True
             with t.cond:
                 t.summary = summary
                 t.timings_ms.append(summary.get("update_ms", float("nan")))
@@ -262,6 +283,8 @@ class ViewerManager:
                 t.cond.notify_all()
             self.push_event(t, {"type": "applied", "frame": state.frame, "version": version,
                                 "update_ms": summary.get("update_ms"), "error": t.error})
+            if fresh:
+                time.sleep(0.0)  # let a newer state in before the idle work starts
 
     def stop(self) -> None:
         for t in self.tabs():

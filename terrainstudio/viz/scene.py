@@ -204,8 +204,13 @@ class TabScene:
         self._lidar_frame = None
 
     # ----------------------------------------------------------------- main update
-    def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None) -> dict:
-        """Bring the scene to ``state`` (frame, layers, options). Returns the scene summary."""
+    def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None, solve_now: bool = False) -> dict:
+        """Bring the scene to ``state`` (frame, layers, options). Returns the scene summary.
+
+        The solver robot comes from the cached ``pose`` results when that frame was solved;
+        otherwise it is solved here only with ``solve_now`` (the solver takes seconds on a busy
+        CPU), else hidden and marked ``pending`` until :meth:`update_solver` runs.
+        """
         t0 = time.perf_counter()
         k = int(state.frame)
         if state.session_id != self._session:
@@ -215,18 +220,12 @@ class TabScene:
         self.frame_maps = fm
         poses = np.asarray(reader.poses, float)
         pose = poses[k]
-        gt = fm.maps.get("ground_truth")
-        # shared colour range: robust range of the ground truth (world z) of this keyframe
-        ref = gt or next(iter(fm.maps.values()))
-        zz = ref.hm.elevation[np.isfinite(ref.hm.elevation)]
-        vr = (float(np.percentile(zz, 2)) + float(ref.position[2]), float(np.percentile(zz, 98)) + float(ref.position[2])) if zz.size else (0.0, 1.0)
-        if vr[1] - vr[0] < 0.05:
-            vr = (vr[0] - 0.05, vr[1] + 0.05)
+        vr = self._color_range(fm)
         with self.scene.atomic() if hasattr(self.scene, "atomic") else _null():
             self._apply_maps(state, fm, vr)
         maps_ms = (time.perf_counter() - t0) * 1e3
         robot_summary = self._apply_robot(state, reader, robot, fm, pose, k)
-        solver_summary = self._apply_solver(state, reader, robot, fm, k, pose_results)
+        solver_summary = self._apply_solver(state, reader, robot, fm, k, pose_results, solve_now)
         self._apply_trajectories(state, reader, pose_results)
         lidar_summary = self._apply_lidar(state, reader, poses, k)
         cam_summary = self._apply_cameras(state, reader, poses, k)
@@ -235,10 +234,7 @@ class TabScene:
             "frame": k,
             "keyframe": fm.keyframe,
             "keyframe_frame": fm.keyframe_frame,
-            "maps": {n: {**rec["summary"], "visible": rec["handle"].visible, "opacity": rec["opacity"],
-                         "keyframe": rec["keyframe"], "position": list(map(float, rec["handle"].position)),
-                         "wxyz": list(map(float, rec["handle"].wxyz)), "color_mode": rec["mode"]}
-                     for n, rec in self._maps.items()},
+            "maps": self._maps_summary(state, fm),
             "robot": robot_summary,
             "solver": solver_summary,
             "lidar": lidar_summary,
@@ -249,6 +245,50 @@ class TabScene:
             "update_ms": (time.perf_counter() - t0) * 1e3,
         }
         return self.summary
+
+    def _maps_summary(self, state: ViewState, fm: FrameMaps) -> dict:
+        out = {}
+        for n in fm.maps:
+            st = state.style(n)
+            rec = self._maps.get(n)
+            if rec is None or not st.visible:
+                out[n] = {"visible": False, "opacity": st.opacity, "built": rec is not None and not rec.get("stale", False),
+                          "keyframe": rec["keyframe"] if rec is not None else None}
+                continue
+            out[n] = {**rec["summary"], "visible": bool(rec["handle"].visible), "built": True, "opacity": rec["opacity"],
+                      "keyframe": rec["keyframe"], "position": [float(v) for v in rec["handle"].position],
+                      "wxyz": [float(v) for v in rec["handle"].wxyz], "color_mode": rec["mode"]}
+        return out
+
+    def prefetch(self, state: ViewState, reader, jobs=None) -> int:
+        """Build (into the shared cache) the visible meshes of the next keyframe; returns how many."""
+        kfi = np.asarray(reader.keyframe_indices, int)
+        if self.frame_maps is None or self.frame_maps.keyframe + 1 >= len(kfi):
+            return 0
+        nxt = FrameMaps.load(reader, int(kfi[self.frame_maps.keyframe + 1]), jobs=jobs, session_id=state.session_id)
+        vr = self._color_range(nxt)
+        gt = nxt.maps.get("ground_truth")
+        n = 0
+        for name, pm in nxt.maps.items():
+            st = state.style(name)
+            if not st.visible:
+                continue
+            mode = state.color_mode if name != "ground_truth" else "height"
+            opacity = round(float(np.clip(st.opacity, 0.05, 1.0)), 2)
+            key = (state.session_id, nxt.keyframe, name, mode, opacity, tuple(np.round(vr, 2)) if mode == "height" else None)
+            self.mesh_cache.get(key, lambda: build_map_glb(pm, map_colors(pm, mode, vr, gt), opacity))
+            n += 1
+        return n
+
+    @staticmethod
+    def _color_range(fm: FrameMaps) -> tuple[float, float]:
+        """Shared colour range of a frame: robust range (2-98 %) of the ground truth in world z."""
+        ref = fm.maps.get("ground_truth") or next(iter(fm.maps.values()))
+        zz = ref.hm.elevation[np.isfinite(ref.hm.elevation)]
+        vr = (float(np.percentile(zz, 2)) + float(ref.position[2]), float(np.percentile(zz, 98)) + float(ref.position[2])) if zz.size else (0.0, 1.0)
+        if vr[1] - vr[0] < 0.05:
+            vr = (vr[0] - 0.05, vr[1] + 0.05)
+        return vr
 
     def _apply_maps(self, state: ViewState, fm: FrameMaps, vr) -> None:
         gt = fm.maps.get("ground_truth")
@@ -262,8 +302,18 @@ class TabScene:
             # the colour range is part of the key only in height mode
             key = (state.session_id, fm.keyframe, name, mode, opacity, tuple(np.round(vr, 2)) if mode == "height" else None)
             rec = self._maps.get(name)
+            if not st.visible:
+                # hidden layers are not (re)built: hide the old node, build when shown
+                if rec is not None and rec["handle"].visible:
+                    rec["handle"].visible = False
+                if rec is not None and rec["key"] != key:
+                    rec["stale"] = True
+                continue
             if rec is None or rec["key"] != key:
                 glb, summary = self.mesh_cache.get(key, lambda: build_map_glb(pm, map_colors(pm, mode, vr, gt), opacity))
+                if rec is not None:  # remove first: re-adding a name invalidates the old handle
+                    rec["handle"].remove()
+                    rec = None
                 # the GLB is what add_mesh_trimesh would send; built once per key and cached
                 h = self.scene.add_glb(f"/maps/{name.replace(':', '_')}", glb_data=glb, position=tuple(pm.position),
                                        wxyz=tuple(_wxyz_yaw(pm.yaw)), visible=st.visible, cast_shadow=False, receive_shadow=False)
@@ -307,7 +357,15 @@ class TabScene:
             "max_penetration": float(np.nanmax(-flags["clearance"])) if flags and np.isfinite(flags["clearance"]).any() else None,
         }
 
-    def _apply_solver(self, state, reader, robot, fm, k, pose_results) -> dict | None:
+    def update_solver(self, state: ViewState, reader, robot, pose_results: dict | None = None) -> dict | None:
+        """Solve (if needed) and show the solver robot for the frame last applied."""
+        if self.frame_maps is None or self.frame_maps.frame != int(state.frame):
+            return None
+        sol = self._apply_solver(state, reader, robot, self.frame_maps, int(state.frame), pose_results, True)
+        self.summary["solver"] = sol
+        return sol
+
+    def _apply_solver(self, state, reader, robot, fm, k, pose_results, solve_now: bool = False) -> dict | None:
         """Second robot at the solver's pose on the robot map: from the cached ``pose`` results
         when that frame was solved, else solved now for this frame."""
         h = self._robot_handles.get("solver")
@@ -324,8 +382,14 @@ class TabScene:
             rpz = (float(pr["roll"][k]), float(pr["pitch"][k]), float(pr["z_world"][k]))
             viol = float(pr["max_violation"][k])
         else:
+            if not solve_now:
+                if h is not None:
+                    h.visible = False
+                return {"status": "pending", "map": pm.name}
             origin = "solved"
+            t0 = time.perf_counter()
             sol = _solve_on_map(pm, reader, robot, k)
+            solve_ms = (time.perf_counter() - t0) * 1e3
             if sol is None:
                 if h is not None:
                     h.visible = False
@@ -345,8 +409,9 @@ class TabScene:
             h.position = tuple(pose[:3])
             h.wxyz = tuple(wxyz)
         h.visible = True
-        return {"origin": origin, "map": pm.name, "position": [float(v) for v in pose[:3]], "rpy": [float(v) for v in pose[3:]],
-                "max_violation": viol}
+        return {"status": "shown", "origin": origin, "map": pm.name, "frame": k, "position": [float(v) for v in pose[:3]],
+                "rpy": [float(v) for v in pose[3:]], "max_violation": viol,
+                "solve_ms": solve_ms if origin == "solved" else None}
 
     def _apply_trajectories(self, state, reader, pose_results) -> None:
         pred = (pose_results or {}).get(pose_map_source(state.robot_map))

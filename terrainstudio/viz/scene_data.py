@@ -35,6 +35,7 @@ __all__ = [
     "clearance_flags",
     "intersect_ray_mesh",
     "relative_pose",
+    "sample_bilinear_points",
     "MAP_TITLES",
 ]
 
@@ -84,6 +85,36 @@ def heightmap_mesh(hm: Heightmap, values: np.ndarray | None = None) -> tuple[np.
     return v, f[keep], known
 
 
+def sample_bilinear_points(layer: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """NaN-aware bilinear sampling of one ``(H, W)`` layer at continuous indices ``uv: (*S, 2)``.
+
+    The same rule as :func:`terrainstudio.core.sampling.sample_bilinear` (unknown corners left out,
+    weights renormalised, NaN outside ``[-0.5, H - 0.5]``), but reads only the four corner cells of
+    each point, so it costs O(points), not O(cells) -- what a per-frame query of a few hundred robot
+    points needs.
+    """
+    grid = np.asarray(layer)
+    H, W = grid.shape
+    uv = np.asarray(uv, float)
+    u, v = uv[..., 0], uv[..., 1]
+    u0, v0 = np.floor(u), np.floor(v)
+    du, dv = u - u0, v - v0
+    u0, v0 = u0.astype(np.int64), v0.astype(np.int64)
+    num = np.zeros(u.shape)
+    den = np.zeros(u.shape)
+    for di, dj, w in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
+        ii, jj = u0 + di, v0 + dj
+        inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        val = grid[np.clip(ii, 0, H - 1), np.clip(jj, 0, W - 1)].astype(float)
+        ok = inside & np.isfinite(val)
+        wk = np.where(ok, w, 0.0)
+        num += wk * np.where(ok, val, 0.0)
+        den += wk
+    good = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5) & (den > 1e-9)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(good, num / np.where(good, den, 1.0), np.nan)
+
+
 def relative_pose(pose, ref) -> np.ndarray:
     """Pose ``(B, 6)`` expressed in the gravity- and yaw-aligned frame of ``ref: (6,)``.
 
@@ -129,10 +160,11 @@ class PlacedMap:
         R = self.rotation[: pts.shape[-1], : pts.shape[-1]]
         return pts @ R.T + self.position[: pts.shape[-1]]
 
-    def sample_world(self, xy, layer: str = "elevation", mode: str = "bilinear") -> np.ndarray:
-        """World z of the map surface at world points ``xy: (*S, 2)`` (NaN outside / unknown)."""
+    def sample_world(self, xy, layer: str = "elevation") -> np.ndarray:
+        """World z of the map surface at world points ``xy: (*S, 2)`` (bilinear, NaN-aware; NaN
+        outside / unknown)."""
         local = self.world_to_local(np.asarray(xy, float)[..., :2])
-        h = self.hm.sample(local, layer, mode)
+        h = sample_bilinear_points(self.hm.layers[layer], self.hm.world_to_uv(local))
         return h + self.position[2] if layer in HEIGHT_LAYERS else h
 
     def cell(self, x: float, y: float) -> dict:

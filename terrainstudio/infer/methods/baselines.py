@@ -104,7 +104,7 @@ def _run_pose(ctx: RunContext) -> dict:
             rp = rel[s : s + chunk]
             B = len(part)
             sol = solve_pose(
-                np.broadcast_to(heights, (B,) + heights.shape).copy(),
+                heights[None],
                 rp[:, 0], rp[:, 1], rp[:, 5], robot,
                 joint_angles=None if joints is None else joints[frames[part]],
                 resolution=hm0.resolution, center=hm0.center, tol=float(ctx.params["tol"]),
