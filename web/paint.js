@@ -1,0 +1,564 @@
+// TerrainStudio hold painting panel (doc 004): paints foot (blue) / hand (green) / both (red) on the
+// camera images of a session, into #paint-panel of the session page.
+//
+// * The class map is kept losslessly (Uint8Array, 0 none 1 foot 2 hand 3 both) at image resolution.
+// * A stroke is rasterised here, synchronously in the pointer handler, into the class map and the
+//   overlay canvas (so it is on screen at the next animation frame), with exactly the rule of
+//   terrainstudio/labels/holds.py: pixel centres within the radius of the polyline.
+// * When the pointer lifts, the stroke's exact pixels (bbox + MSB-first packed bits, base64) go to
+//   the server through a serial queue: saving never blocks painting; failed saves are retried with
+//   the same client_stroke_id (idempotent). Undo / redo go through the same queue with the image's
+//   version; a 409 (another tab changed the image) reloads and tells the painter.
+// * Another tab's strokes are picked up from each answer's prev_version and by polling the version.
+//
+// Keys (while the pointer is over the panel): 1 / 2 / 3 foot / hand / both, b brush, e eraser,
+// [ and ] brush size, ctrl+z undo, ctrl+shift+z or ctrl+y redo, 0 reset zoom. Wheel zooms at the
+// pointer; middle / right drag or alt+drag pans.
+
+const CLASS_RGB = { 1: [0, 0, 255], 2: [0, 255, 0], 3: [255, 0, 0] };
+const CLASS_NAME = { 1: "foot", 2: "hand", 3: "both" };
+
+const STYLE = `
+#paint-panel .pp { background:var(--panel,#1d2026); border:1px solid var(--line,#2e323a); border-radius:4px; padding:6px 8px; }
+#paint-panel .pp h3 { margin:0 0 4px; font-size:12px; text-transform:uppercase; letter-spacing:.04em; color:var(--muted,#9aa0aa); display:flex; justify-content:space-between; }
+#paint-panel .pp.expanded { position:fixed; inset:16px; z-index:1000; overflow:auto; box-shadow:0 0 0 9999px rgba(0,0,0,.6); }
+#paint-panel .pp-row { display:flex; flex-wrap:wrap; gap:4px; align-items:center; margin:3px 0; }
+#paint-panel .pp-row button.on { border-color:var(--accent,#4fa3ff); background:#1f4f80; }
+#paint-panel .pp-views { display:flex; gap:6px; align-items:flex-start; }
+#paint-panel .pp-view { position:relative; overflow:hidden; background:#000; border:1px solid var(--line,#2e323a); flex:1; aspect-ratio: 4 / 3; touch-action:none; cursor:none; }
+#paint-panel .pp.expanded .pp-view { aspect-ratio:auto; height:calc(100vh - 260px); }
+#paint-panel .pp-stack { position:absolute; left:0; top:0; transform-origin:0 0; }
+#paint-panel .pp-stack canvas { position:absolute; left:0; top:0; image-rendering:pixelated; }
+#paint-panel .pp-cursor { position:absolute; border:1px solid #fff; border-radius:50%; pointer-events:none; box-shadow:0 0 0 1px #000; }
+#paint-panel .pp-truth { display:none; }
+#paint-panel .pp.truth-on .pp-truth { display:block; }
+#paint-panel .pp-status { font-size:11px; color:var(--muted,#9aa0aa); }
+#paint-panel .pp-status.bad { color:var(--bad,#ff6b6b); }
+#paint-panel .pp-iou td, #paint-panel .pp-iou th { padding:1px 6px; font-variant-numeric:tabular-nums; }
+#paint-panel .sw { display:inline-block; width:10px; height:10px; margin-right:3px; vertical-align:middle; }
+`;
+
+const el = (tag, attrs = {}, ...kids) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+};
+const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+const round2 = (v) => Math.round(v * 100) / 100;
+
+/** Rasterise the capsule a-b of radius r into `bits` (Uint8Array W*H) and call set(idx) for each new pixel.
+ * Same rule and operation order as terrainstudio.labels.holds.rasterise_stroke. Returns [x0,y0,x1,y1) touched. */
+export function rasteriseSegment(ax, ay, bx, by, r, W, H, visit) {
+  const x0 = Math.max(0, Math.floor(Math.min(ax, bx) - r - 1)), y0 = Math.max(0, Math.floor(Math.min(ay, by) - r - 1));
+  const x1 = Math.min(W, Math.ceil(Math.max(ax, bx) + r + 1)), y1 = Math.min(H, Math.ceil(Math.max(ay, by) + r + 1));
+  const dx = bx - ax, dy = by - ay, ll = dx * dx + dy * dy, r2 = r * r;
+  for (let y = y0; y < y1; y++) {
+    const py = y + 0.5;
+    for (let x = x0; x < x1; x++) {
+      const px = x + 0.5;
+      let t = 0;
+      if (ll > 0) { t = ((px - ax) * dx + (py - ay) * dy) / ll; t = t < 0 ? 0 : (t > 1 ? 1 : t); }
+      const qx = ax + t * dx, qy = ay + t * dy, ex = px - qx, ey = py - qy;
+      if (ex * ex + ey * ey <= r2) visit(y * W + x, x, y);
+    }
+  }
+  return [x0, y0, x1, y1];
+}
+
+function b64encode(bytes) {
+  let s = "";
+  const CH = 0x8000;
+  for (let i = 0; i < bytes.length; i += CH) s += String.fromCharCode.apply(null, bytes.subarray(i, i + CH));
+  return btoa(s);
+}
+
+class PaintPanel {
+  constructor(root, TS) {
+    this.root = root; this.TS = TS;
+    this.sid = TS.sessionId; this.clientId = TS.tabId || ("p" + Math.random().toString(16).slice(2));
+    this.cameras = []; this.cam = null; this.m = -1; this.W = 0; this.H = 0;
+    this.mask = null; this.version = 0; this.pending = []; this.queue = Promise.resolve(); this.queued = 0;
+    this.stale = false; this.tool = "brush"; this.cls = 1; this.radius = 6; this.opacity = 0.6;
+    this.view = "intensity"; this.zoom = 1; this.tx = 0; this.ty = 0; this.stroke = null; this.pan = null;
+    this.hover = false; this.follow = true; this.seq = 0; this.loadToken = 0;
+    this.stats = { latencies: [], handlerMs: [], misses: 0, probe: false };
+    window.__paint = this; // test / debugging hook
+    this.build();
+  }
+
+  // ------------------------------------------------------------------ http
+  url(path) { return `/api/sessions/${sidPath(this.sid)}/holds${path}`; }
+  imgUrl(path) { return this.TS.token ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(this.TS.token)}` : path; }
+  async raw(path, opts = {}) {
+    const headers = { ...(opts.headers || {}) };
+    if (this.TS.token) headers["Authorization"] = "Bearer " + this.TS.token;
+    const r = await fetch(path, { ...opts, headers });
+    if (!r.ok) { const e = new Error(`${r.status}: ${(await r.text()).slice(0, 300)}`); e.status = r.status; throw e; }
+    return r;
+  }
+  async json(path, opts = {}) {
+    const headers = { ...(opts.headers || {}) };
+    let body = opts.body;
+    if (body !== undefined && typeof body !== "string") { body = JSON.stringify(body); headers["Content-Type"] = "application/json"; }
+    const r = await this.raw(path, { ...opts, headers, body }).catch((e) => { throw e; });
+    return r.json();
+  }
+
+  // ------------------------------------------------------------------ ui
+  build() {
+    const st = document.createElement("style"); st.textContent = STYLE; document.head.append(st);
+    const btn = (label, title, fn, attrs = {}) => el("button", { title, onclick: fn, ...attrs }, label);
+    this.$cam = el("select", { id: "paint-camera", onchange: () => this.selectCamera(this.$cam.value) });
+    this.$img = el("select", { id: "paint-image", onchange: () => { this.follow = false; this.$follow.checked = false; this.load(this.cam, +this.$img.value); } });
+    this.$follow = el("input", { type: "checkbox", id: "paint-follow", checked: true, onchange: () => { this.follow = this.$follow.checked; if (this.follow) this.onFrame(this.TS.frame); } });
+    this.$view = el("select", { id: "paint-view", onchange: () => { this.view = this.$view.value; this.loadImage(); } },
+      el("option", { value: "intensity" }, "intensity"), el("option", { value: "depth" }, "depth"), el("option", { value: "rgb" }, "rgb"));
+    this.$tilt = el("span", { id: "paint-tilt", class: "muted" }, "tilt —");
+    this.$classes = {};
+    for (const c of [1, 2, 3]) {
+      const [r, g, b] = CLASS_RGB[c];
+      this.$classes[c] = btn(el("span", {}, el("i", { class: "sw", style: `background:rgb(${r},${g},${b})` }), CLASS_NAME[c]),
+        `${CLASS_NAME[c]} (${c})`, () => this.setClass(c), { id: `paint-class-${CLASS_NAME[c]}` });
+    }
+    this.$brush = btn("brush", "brush (b)", () => this.setTool("brush"), { id: "paint-brush" });
+    this.$eraser = btn("eraser", "eraser (e)", () => this.setTool("eraser"), { id: "paint-eraser" });
+    this.$size = el("span", { id: "paint-size" }, "");
+    this.$opacity = el("input", { type: "range", id: "paint-opacity", min: 0, max: 1, step: 0.05, value: this.opacity,
+      oninput: () => { this.opacity = +this.$opacity.value; this.overlay.style.opacity = this.opacity; this.truthOverlay.style.opacity = this.opacity; } });
+    this.$undo = btn("undo", "undo (ctrl+z)", () => this.undo(), { id: "paint-undo" });
+    this.$redo = btn("redo", "redo (ctrl+shift+z)", () => this.redo(), { id: "paint-redo" });
+    this.$grid = el("input", { type: "checkbox", id: "paint-grid", onchange: () => this.refreshGrid() });
+    this.$truth = el("input", { type: "checkbox", id: "paint-truth", onchange: () => this.toggleTruth() });
+    this.$status = el("div", { class: "pp-status", id: "paint-status" }, "");
+    this.$iou = el("div", { id: "paint-iou", class: "pp-iou" });
+    this.$import = el("input", { type: "file", accept: "image/png", id: "paint-import", style: "display:none", onchange: () => this.importPng() });
+    this.$export = el("span", { id: "paint-export" });
+    const expand = btn("⤢", "expand / shrink the panel", () => { this.box.classList.toggle("expanded"); this.fit(); }, { id: "paint-expand" });
+
+    // painted view
+    this.base = el("canvas", { id: "paint-base" });
+    this.overlay = el("canvas", { id: "paint-overlay" });
+    this.gridCanvas = el("canvas", { id: "paint-gridlayer" });
+    this.overlay.style.opacity = this.opacity;
+    this.stack = el("div", { class: "pp-stack" }, this.base, this.overlay, this.gridCanvas);
+    this.cursor = el("div", { class: "pp-cursor" });
+    this.viewEl = el("div", { class: "pp-view", id: "paint-view-painted" }, this.stack, this.cursor);
+    // truth view (same transform)
+    this.truthBase = el("canvas", { id: "paint-truth-base" });
+    this.truthOverlay = el("canvas", { id: "paint-truth-overlay" });
+    this.truthOverlay.style.opacity = this.opacity;
+    this.truthStack = el("div", { class: "pp-stack" }, this.truthBase, this.truthOverlay);
+    this.truthEl = el("div", { class: "pp-view pp-truth", id: "paint-view-truth" }, this.truthStack);
+
+    this.box = el("section", { class: "pp", id: "paint" },
+      el("h3", {}, el("span", {}, "hold painting"), expand),
+      el("div", { class: "pp-row" }, "camera ", this.$cam, " image ", this.$img,
+        el("label", {}, this.$follow, " follow timeline"), this.$view, this.$tilt),
+      el("div", { class: "pp-row" }, ...Object.values(this.$classes), this.$brush, this.$eraser,
+        " size ", this.$size, el("label", {}, " opacity ", this.$opacity)),
+      el("div", { class: "pp-row" }, this.$undo, this.$redo,
+        btn("−", "zoom out", () => this.zoomAt(1 / 1.25)), btn("+", "zoom in", () => this.zoomAt(1.25)), btn("fit", "fit (0)", () => this.fit()),
+        el("label", {}, this.$grid, " proposal grid"), el("label", {}, this.$truth, " truth beside")),
+      el("div", { class: "pp-views" }, this.viewEl, this.truthEl),
+      this.$status, this.$iou,
+      el("div", { class: "pp-row" }, "export: ", this.$export, btn("import PNG…", "import a PNG mask into this image", () => this.$import.click(), { id: "paint-import-btn" }), this.$import),
+      el("div", { class: "muted" }, "keys over the panel: 1 2 3 class · b / e brush / eraser · [ ] size · ctrl+z / ctrl+shift+z · wheel zoom · right-drag pan"));
+    this.root.append(this.box);
+    this.setClass(1); this.setTool("brush"); this.setRadius(this.radius);
+
+    const v = this.viewEl;
+    v.addEventListener("pointerdown", (e) => this.onDown(e));
+    v.addEventListener("pointermove", (e) => this.onMove(e));
+    v.addEventListener("pointerup", (e) => this.onUp(e));
+    v.addEventListener("pointercancel", (e) => this.onUp(e));
+    v.addEventListener("pointerleave", () => { this.cursor.style.display = "none"; });
+    v.addEventListener("contextmenu", (e) => e.preventDefault());
+    v.addEventListener("wheel", (e) => { e.preventDefault(); const r = v.getBoundingClientRect(); this.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top); }, { passive: false });
+    this.box.addEventListener("pointerenter", () => { this.hover = true; });
+    this.box.addEventListener("pointerleave", () => { this.hover = false; });
+    window.addEventListener("keydown", (e) => this.onKey(e), true);
+    document.addEventListener("ts:frame", (e) => this.onFrame(e.detail.frame));
+    new ResizeObserver(() => { if (!this.userZoomed) this.fit(); }).observe(v);
+    setInterval(() => this.poll(), 3000);
+  }
+
+  status(text, bad = false) { this.$status.textContent = text; this.$status.className = "pp-status" + (bad ? " bad" : ""); }
+  saveStatus() {
+    if (this.queued > 0) this.status(`saving ${this.queued}… (v${this.version})`);
+    else this.status(`saved · version ${this.version} · ${this.nActive ?? "?"} strokes`);
+  }
+  setClass(c) { this.cls = c; if (this.tool === "eraser") this.setTool("brush"); for (const k in this.$classes) this.$classes[k].classList.toggle("on", +k === c); }
+  setTool(t) { this.tool = t; this.$brush.classList.toggle("on", t === "brush"); this.$eraser.classList.toggle("on", t === "eraser"); }
+  setRadius(r) { this.radius = Math.max(0.5, Math.min(200, r)); this.$size.textContent = `r ${this.radius.toFixed(1)} px`; this.updateCursorSize(); }
+
+  // ------------------------------------------------------------------ data
+  async start() {
+    let ov;
+    try { ov = await this.json(this.url("")); } catch (e) { this.status("holds API unavailable: " + e.message, true); return; }
+    this.cameras = ov.cameras;
+    if (!this.cameras.length) { this.status("this session has no camera images to paint"); return; }
+    this.$cam.innerHTML = "";
+    for (const c of this.cameras) this.$cam.append(el("option", { value: c.name }, c.name));
+    this.$export.innerHTML = "";
+    this.$export.append(el("a", { href: this.imgUrl(this.url("/export/coco")), id: "paint-export-coco", download: "" }, "COCO JSON"), " · ",
+      el("a", { href: this.imgUrl(this.url("/export/masks.zip")), id: "paint-export-zip", download: "" }, "PNG masks (zip)"), " · ",
+      (this.$maskLink = el("a", { href: "#", id: "paint-export-png", download: "" }, "this mask (PNG)")), " ");
+    this.selectCamera(this.cameras[0].name);
+  }
+
+  selectCamera(name) {
+    this.cam = name; const c = this.cameras.find((x) => x.name === name);
+    this.$cam.value = name;
+    this.$img.innerHTML = "";
+    c.frames.forEach((f, m) => this.$img.append(el("option", { value: m }, `${m} (frame ${f})`)));
+    this.$truth.disabled = !c.has_truth;
+    if (this.follow) this.onFrame(this.TS.frame ?? 0, true); else this.load(name, 0);
+  }
+
+  onFrame(k, force = false) {
+    if (!this.follow || !this.cam) return;
+    const c = this.cameras.find((x) => x.name === this.cam);
+    let m = 0;
+    for (let i = 0; i < c.frames.length; i++) if (c.frames[i] <= k) m = i;
+    if (force || m !== this.m) this.load(this.cam, m);
+  }
+
+  async load(cam, m) {
+    if (this.stroke) this.finishStroke();
+    const token = ++this.loadToken;
+    await this.queue; // strokes of the previous image are saved first (in order)
+    if (token !== this.loadToken) return;
+    const c = this.cameras.find((x) => x.name === cam);
+    this.cam = cam; this.m = m; this.W = c.width; this.H = c.height; this.pending = [];
+    this.$img.value = String(m);
+    for (const cv of [this.base, this.overlay, this.gridCanvas, this.truthBase, this.truthOverlay]) { cv.width = this.W; cv.height = this.H; }
+    for (const s of [this.stack, this.truthStack]) { s.style.width = this.W + "px"; s.style.height = this.H + "px"; }
+    this.ctx = this.overlay.getContext("2d", { willReadFrequently: false });
+    this.overlayData = this.ctx.createImageData(this.W, this.H);
+    this.mask = new Uint8Array(this.W * this.H);
+    const tilt = c.tilt ? c.tilt[m] : null;
+    this.$tilt.textContent = tilt === null ? "tilt not recorded" : `tilt ${(tilt * 180 / Math.PI).toFixed(1)}° (${tilt.toFixed(3)} rad)`;
+    this.$tilt.dataset.tilt = tilt === null ? "" : String(tilt);
+    if (this.$maskLink) this.$maskLink.href = this.imgUrl(this.url(`/${encodeURIComponent(cam)}/${m}/mask?format=png`));
+    this.userZoomed = false; this.fit();
+    await Promise.all([this.loadImage(), this.reloadMask()]);
+    if (this.$truth.checked) this.loadTruth();
+    if (this.$grid.checked) this.refreshGrid();
+    this.loaded = true;
+  }
+
+  async loadImage() {
+    if (!this.cam) return;
+    const img = new Image();
+    img.src = this.imgUrl(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/image?view=${this.view}`));
+    try { await img.decode(); } catch (e) { this.status("image failed to load: " + this.view, true); return; }
+    for (const cv of [this.base, this.truthBase]) cv.getContext("2d").drawImage(img, 0, 0, this.W, this.H);
+  }
+
+  async reloadMask() {
+    const cam = this.cam, m = this.m;
+    let r;
+    try { r = await this.raw(this.url(`/${encodeURIComponent(cam)}/${m}/mask`)); } catch (e) { this.status("mask failed to load: " + e.message, true); return; }
+    const buf = new Uint8Array(await r.arrayBuffer());
+    if (cam !== this.cam || m !== this.m) return;
+    const v = +r.headers.get("X-Hold-Version");
+    if (buf.length !== this.W * this.H) { this.status(`mask size mismatch (${buf.length} bytes)`, true); return; }
+    this.mask.set(buf);
+    for (const s of this.pending) this.applyPacked(s); // strokes not acknowledged yet stay on top
+    if (this.stroke) for (const i of this.stroke.list) this.mask[i] = this.stroke.value;
+    this.version = v; this.stale = false;
+    this.redrawAll();
+    this.refreshState();
+  }
+
+  async refreshState() {
+    try {
+      const st = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/state`));
+      this.nActive = st.n_active; this.$undo.disabled = !st.can_undo; this.$redo.disabled = !st.can_redo;
+      if (this.queued === 0 && st.version !== this.version && !this.reloading) { this.reloading = true; await this.reloadMask(); this.reloading = false; return; }
+      this.saveStatus();
+    } catch (e) { /* transient */ }
+    if (this.$truth.checked) this.refreshIou();
+    if (this.$grid.checked) this.refreshGrid();
+  }
+
+  poll() { if (this.cam && this.queued === 0 && !this.stroke && document.visibilityState !== "hidden") this.refreshState(); }
+
+  // ------------------------------------------------------------------ drawing
+  redrawAll() {
+    const d = this.overlayData.data, mk = this.mask;
+    for (let i = 0, n = mk.length; i < n; i++) {
+      const c = mk[i], j = i * 4;
+      if (c) { const col = CLASS_RGB[c]; d[j] = col[0]; d[j + 1] = col[1]; d[j + 2] = col[2]; d[j + 3] = 255; } else d[j + 3] = 0;
+    }
+    this.ctx.putImageData(this.overlayData, 0, 0);
+  }
+  setPixel(i, value) {
+    const d = this.overlayData.data, j = i * 4;
+    if (value) { const col = CLASS_RGB[value]; d[j] = col[0]; d[j + 1] = col[1]; d[j + 2] = col[2]; d[j + 3] = 255; } else d[j + 3] = 0;
+  }
+  applyPacked(s) {
+    const [x0, y0, w, h] = s.bbox, bytes = s.packed;
+    for (let k = 0, n = w * h; k < n; k++) if (bytes[k >> 3] & (0x80 >> (k & 7))) this.mask[(y0 + Math.floor(k / w)) * this.W + x0 + (k % w)] = s.value;
+  }
+
+  toImage(e) {
+    const r = this.overlay.getBoundingClientRect();
+    return [round2((e.clientX - r.left) / r.width * this.W), round2((e.clientY - r.top) / r.height * this.H)];
+  }
+
+  onDown(e) {
+    if (!this.mask || !this.loaded) return;
+    if (e.button === 1 || e.button === 2 || e.altKey) {
+      this.pan = { x: e.clientX, y: e.clientY, tx: this.tx, ty: this.ty }; this.viewEl.setPointerCapture(e.pointerId); e.preventDefault(); return;
+    }
+    if (e.button !== 0) return;
+    e.preventDefault();
+    this.viewEl.setPointerCapture(e.pointerId);
+    const p = this.toImage(e);
+    this.stroke = { tool: this.tool, value: this.tool === "eraser" ? 0 : this.cls, cls: this.tool === "eraser" ? 0 : this.cls,
+      r: this.radius, points: [p], bits: new Uint8Array(this.W * this.H), list: [], x0: 1e9, y0: 1e9, x1: -1, y1: -1 };
+    this.paintSegment(p, p, e);
+  }
+
+  onMove(e) {
+    this.moveCursor(e);
+    if (this.pan) { this.tx = this.pan.tx + e.clientX - this.pan.x; this.ty = this.pan.ty + e.clientY - this.pan.y; this.userZoomed = true; this.applyTransform(); return; }
+    if (!this.stroke) return;
+    const evs = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
+    for (const ce of (evs.length ? evs : [e])) {
+      const p = this.toImage(ce), last = this.stroke.points[this.stroke.points.length - 1];
+      if (p[0] === last[0] && p[1] === last[1]) continue;
+      this.stroke.points.push(p);
+      this.paintSegment(last, p, e);
+    }
+  }
+
+  paintSegment(a, b, e) {
+    const t0 = performance.now();
+    const s = this.stroke, W = this.W, mk = this.mask, bits = s.bits, v = s.value, list = s.list;
+    const box = rasteriseSegment(a[0], a[1], b[0], b[1], s.r, W, this.H, (i) => {
+      if (!bits[i]) { bits[i] = 1; list.push(i); }
+      mk[i] = v; this.setPixel(i, v);
+    });
+    const [x0, y0, x1, y1] = box;
+    if (x1 > x0 && y1 > y0) {
+      s.x0 = Math.min(s.x0, x0); s.y0 = Math.min(s.y0, y0); s.x1 = Math.max(s.x1, x1); s.y1 = Math.max(s.y1, y1);
+      this.ctx.putImageData(this.overlayData, 0, 0, x0, y0, x1 - x0, y1 - y0);
+    }
+    const t1 = performance.now();
+    this.stats.handlerMs.push(t1 - t0);
+    if (this.stats.probe && e) this.probe(b, e.timeStamp, v);
+  }
+
+  probe(p, evTime, v) {
+    // measure: is the painted pixel under the pointer in the overlay at the next animation frame?
+    const x = Math.min(this.W - 1, Math.max(0, Math.floor(p[0]))), y = Math.min(this.H - 1, Math.max(0, Math.floor(p[1])));
+    requestAnimationFrame((ts) => {
+      const px = this.ctx.getImageData(x, y, 1, 1).data;
+      const want = v ? CLASS_RGB[v] : null;
+      const ok = want ? (px[0] === want[0] && px[1] === want[1] && px[2] === want[2] && px[3] === 255) : px[3] === 0;
+      if (!ok) this.stats.misses++;
+      this.stats.latencies.push(ts - evTime);
+    });
+  }
+
+  onUp(e) {
+    if (this.pan) { this.pan = null; return; }
+    if (this.stroke) this.finishStroke();
+  }
+
+  finishStroke() {
+    const s = this.stroke; this.stroke = null;
+    if (!s || s.x1 < 0) return;
+    const w = s.x1 - s.x0, h = s.y1 - s.y0, packed = new Uint8Array((w * h + 7) >> 3);
+    for (let y = 0; y < h; y++) {
+      const row = (s.y0 + y) * this.W + s.x0;
+      for (let x = 0; x < w; x++) if (s.bits[row + x]) { const k = y * w + x; packed[k >> 3] |= 0x80 >> (k & 7); }
+    }
+    const rec = { bbox: [s.x0, s.y0, w, h], packed, value: s.value, cam: this.cam, m: this.m,
+      body: { tool: s.tool, class_id: s.cls, radius: s.r, points: s.points, bbox: [s.x0, s.y0, w, h], pixels: b64encode(packed),
+        client_id: this.clientId, client_stroke_id: `${this.clientId}-${Date.now().toString(36)}-${++this.seq}` } };
+    this.pending.push(rec);
+    this.enqueue(() => this.sendStroke(rec));
+  }
+
+  enqueue(op) {
+    this.queued++; this.saveStatus();
+    this.queue = this.queue.then(op).catch((e) => this.status(String(e.message || e), true)).finally(() => {
+      this.queued--;
+      if (this.queued === 0) { if (this.stale) this.reloadMask(); else this.refreshState(); }
+      this.saveStatus();
+    });
+    return this.queue;
+  }
+
+  async sendStroke(rec) {
+    const path = this.url(`/${encodeURIComponent(rec.cam)}/${rec.m}/strokes`);
+    for (let attempt = 0; ; attempt++) {
+      try {
+        const r = await this.json(path, { method: "POST", body: rec.body });
+        this.pending = this.pending.filter((x) => x !== rec);
+        if (rec.cam === this.cam && rec.m === this.m) {
+          if (r.prev_version !== this.version) this.stale = true; // another tab painted in between
+          this.version = r.version;
+        }
+        this.lastAck = r;
+        return r;
+      } catch (e) {
+        if (e.status && e.status < 500) { this.pending = this.pending.filter((x) => x !== rec); this.stale = true; throw e; } // refused: drop it
+        this.status(`save failed (${e.message}); retrying…`, true);
+        await new Promise((res) => setTimeout(res, Math.min(5000, 250 * 2 ** attempt)));
+      }
+    }
+  }
+
+  undo() { this.undoRedo("undo"); }
+  redo() { this.undoRedo("redo"); }
+  undoRedo(dir) {
+    if (this.stroke) this.finishStroke();
+    const cam = this.cam, m = this.m;
+    this.enqueue(async () => {
+      try {
+        const r = await this.json(this.url(`/${encodeURIComponent(cam)}/${m}/${dir}`), { method: "POST", body: { base_version: this.version, client_id: this.clientId } });
+        if (cam === this.cam && m === this.m) { this.version = r.version; this.stale = true; }
+      } catch (e) {
+        if (e.status === 409) { this.stale = true; this.notice = `${dir} refused: another tab changed this image; reloaded — ${dir} again to apply`; throw new Error(this.notice); }
+        if (e.status === 400) throw new Error(`nothing to ${dir}`);
+        throw e;
+      }
+    });
+  }
+
+  async importPng() {
+    const f = this.$import.files[0]; if (!f) return;
+    const cam = this.cam, m = this.m;
+    this.enqueue(async () => {
+      await this.raw(this.url(`/${encodeURIComponent(cam)}/${m}/mask?base_version=${this.version}&client_id=${encodeURIComponent(this.clientId)}`),
+        { method: "PUT", body: await f.arrayBuffer(), headers: { "Content-Type": "image/png" } });
+      this.stale = true;
+    });
+    this.$import.value = "";
+  }
+
+  // ------------------------------------------------------------------ truth, IoU, proposal grid
+  toggleTruth() { this.box.classList.toggle("truth-on", this.$truth.checked); if (this.$truth.checked) this.loadTruth(); else this.$iou.innerHTML = ""; this.fit(); }
+  async loadTruth() {
+    try {
+      const r = await this.raw(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/truth`));
+      const t = new Uint8Array(await r.arrayBuffer());
+      const g = this.truthOverlay.getContext("2d"), img = g.createImageData(this.W, this.H), d = img.data;
+      for (let i = 0; i < t.length; i++) { const c = t[i]; if (c) { const col = CLASS_RGB[c]; d[4 * i] = col[0]; d[4 * i + 1] = col[1]; d[4 * i + 2] = col[2]; d[4 * i + 3] = 255; } }
+      g.putImageData(img, 0, 0);
+      this.refreshIou();
+    } catch (e) { this.$iou.textContent = "no true holds for this image"; }
+  }
+  async refreshIou() {
+    clearTimeout(this._iouT);
+    this._iouT = setTimeout(async () => {
+      try {
+        const c = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/compare`));
+        const f = (v) => v === null ? "—" : v.toFixed(3);
+        const rows = ["foot", "hand", "both", "foot_usable", "hand_usable", "any"].map((k) =>
+          el("tr", { "data-class": k }, el("td", {}, k.replace("_", " ")), el("td", { class: "iou" }, f(c.iou[k])),
+            el("td", { class: "muted" }, c.pixels[k] ? `${c.pixels[k].painted} / ${c.pixels[k].truth} px` : "")));
+        this.$iou.innerHTML = "";
+        this.$iou.append(el("table", {}, el("thead", {}, el("tr", {}, el("th", {}, "IoU vs truth"), el("th", {}, `v${c.version}`), el("th", {}, "painted / true"))), el("tbody", {}, ...rows)));
+      } catch (e) { this.$iou.textContent = "IoU unavailable: " + e.message; }
+    }, 150);
+  }
+  async refreshGrid() {
+    const g = this.gridCanvas.getContext("2d");
+    g.clearRect(0, 0, this.W, this.H);
+    if (!this.$grid.checked) return;
+    clearTimeout(this._gridT);
+    this._gridT = setTimeout(async () => {
+      let p;
+      try { p = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/proposal`)); } catch (e) { this.status("proposal: " + e.message, true); return; }
+      g.clearRect(0, 0, this.W, this.H);
+      this.proposal = p;
+      for (let i = 0; i < p.centers.length; i++) {
+        const [cx, cy] = p.centers[i], s = p.size[i], [x0, y0] = p.origin[i], foot = p.foot[i], hand = p.hand[i];
+        if (foot || hand) {
+          g.strokeStyle = foot && hand ? "#ff3030" : foot ? "#3080ff" : "#30ff60"; g.lineWidth = 1.5;
+          const m = (1 - p.central_fraction) / 2 * s;
+          g.strokeRect(x0 + m, y0 + m, s - 2 * m, s - 2 * m);
+          const t = p.targets[i];
+          for (const [on, tx, ty] of [[foot, t[0], t[1]], [hand, t[2], t[3]]]) if (on) {
+            const X = x0 + tx * s, Y = y0 + ty * s; g.beginPath(); g.moveTo(X - 3, Y - 3); g.lineTo(X + 3, Y + 3); g.moveTo(X - 3, Y + 3); g.lineTo(X + 3, Y - 3); g.stroke();
+          }
+        }
+        g.fillStyle = "#fff"; g.fillRect(cx - 1, cy - 1, 2, 2);
+      }
+    }, 200);
+  }
+
+  // ------------------------------------------------------------------ zoom / pan
+  fit() {
+    if (!this.W) return;
+    const r = this.viewEl.getBoundingClientRect();
+    if (!r.width) return;
+    this.zoom = Math.min(r.width / this.W, r.height / this.H) || 1;
+    this.tx = (r.width - this.W * this.zoom) / 2; this.ty = (r.height - this.H * this.zoom) / 2;
+    this.applyTransform();
+  }
+  zoomAt(f, px, py) {
+    const r = this.viewEl.getBoundingClientRect();
+    if (px === undefined) { px = r.width / 2; py = r.height / 2; }
+    const z = Math.max(0.1, Math.min(32, this.zoom * f)), k = z / this.zoom;
+    this.tx = px - (px - this.tx) * k; this.ty = py - (py - this.ty) * k; this.zoom = z; this.userZoomed = true;
+    this.applyTransform();
+  }
+  applyTransform() {
+    const t = `translate(${this.tx}px, ${this.ty}px) scale(${this.zoom})`;
+    this.stack.style.transform = t; this.truthStack.style.transform = t;
+    this.updateCursorSize();
+  }
+  updateCursorSize() { const d = 2 * this.radius * this.zoom; this.cursor.style.width = d + "px"; this.cursor.style.height = d + "px"; this.cursorD = d; }
+  moveCursor(e) {
+    const r = this.viewEl.getBoundingClientRect();
+    this.cursor.style.display = "block";
+    this.cursor.style.left = (e.clientX - r.left - this.cursorD / 2) + "px"; this.cursor.style.top = (e.clientY - r.top - this.cursorD / 2) + "px";
+    this.cursor.style.borderColor = this.tool === "eraser" ? "#fff" : `rgb(${CLASS_RGB[this.cls].join(",")})`;
+  }
+
+  onKey(e) {
+    if (!this.hover && !this.box.classList.contains("expanded")) return;
+    const tag = e.target && e.target.tagName;
+    if (tag === "INPUT" || tag === "SELECT" || tag === "TEXTAREA") return;
+    let handled = true;
+    const mod = e.ctrlKey || e.metaKey;
+    if (mod && (e.key === "z" || e.key === "Z")) { if (e.shiftKey) this.redo(); else this.undo(); }
+    else if (mod && e.key === "y") this.redo();
+    else if (mod) handled = false;
+    else if (e.key === "[") this.setRadius(this.radius / 1.25);
+    else if (e.key === "]") this.setRadius(this.radius * 1.25);
+    else if (e.key === "1" || e.key === "2" || e.key === "3") this.setClass(+e.key);
+    else if (e.key === "b") this.setTool("brush");
+    else if (e.key === "e") this.setTool("eraser");
+    else if (e.key === "0") { this.userZoomed = false; this.fit(); }
+    else handled = false;
+    if (handled) { e.preventDefault(); e.stopImmediatePropagation(); }
+  }
+}
+
+function mount() {
+  const root = document.getElementById("paint-panel");
+  if (!root || !window.TS || root.dataset.mounted) return;
+  root.dataset.mounted = "1";
+  const p = new PaintPanel(root, window.TS);
+  p.start();
+}
+
+// Mount on ts:session; also as soon as window.TS.session exists (the page may skip the event when a
+// later part of its start fails, e.g. without the 3D viewer).
+if (window.TS && window.TS.session) mount();
+else {
+  document.addEventListener("ts:session", mount, { once: true });
+  const timer = setInterval(() => { if (window.TS && window.TS.session) { clearInterval(timer); mount(); } }, 250);
+}
