@@ -14,6 +14,7 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import pkgutil
@@ -87,7 +88,15 @@ def create_app(
 
         state.viz = ViewerManager(state.sessions, viser_port=viser_port, jobs=state.jobs)
 
+    @contextlib.asynccontextmanager
+    async def lifespan(_app):
+        yield
+        state.jobs.shutdown()
+        if state.viz is not None:
+            state.viz.stop()
+
     app = FastAPI(
+        lifespan=lifespan,
         title="TerrainStudio",
         version=_version(),
         description="HTTP / WebSocket API of TerrainStudio (see docs/HTTP_API.md).",
@@ -131,12 +140,6 @@ def create_app(
         return FileResponse(WEB_DIR / "session.html")
 
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
-
-    @app.on_event("shutdown")
-    def _shutdown() -> None:
-        state.jobs.shutdown()
-        if state.viz is not None:
-            state.viz.stop()
 
     if state.token:
         from .auth import TokenAuthMiddleware

@@ -33,8 +33,12 @@ def submit_job(
     params = body.get("params") or {}
     if not isinstance(params, dict):
         raise HTTPException(422, f"params: expected an object, found {params!r}")
+    from ..state import InvalidSessionId
+
     try:
         job = st.jobs.submit(str(body["session_id"]), str(body["method"]), frames=frames, params=params)
+    except InvalidSessionId:
+        raise
     except ValueError as exc:
         if "frames: expected indices" in str(exc):
             raise HTTPException(404, str(exc)) from None
