@@ -1,0 +1,114 @@
+// Rerun action of the session page: write a .rrd of the session (optionally a frame range and the
+// cached predictions), show progress, download it, and start / stop a local rerun web viewer
+// (bound to 127.0.0.1 by the server). Lives in #actions; needs window.TS (app.js).
+
+const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+
+function el(tag, attrs = {}, ...kids) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "class") e.className = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null) e.setAttribute(k, v);
+  }
+  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  return e;
+}
+
+function withToken(url, token) {
+  return token ? url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(token) : url;
+}
+
+function mount(TS) {
+  const host = document.getElementById("actions");
+  if (!host || document.getElementById("rerun-panel")) return;
+  const base = `/api/sessions/${sidPath(TS.sessionId)}/rerun`;
+
+  const frames = el("input", { id: "rerun-frames", type: "text", size: "11", placeholder: `0:${TS.nFrames}`, title: "half-open frame range A:B (empty: whole run)" });
+  const derived = el("input", { id: "rerun-derived", type: "checkbox", title: "include cached predictions (derived/)" });
+  const write = el("button", { id: "rerun-write", class: "primary", title: "write a rerun recording (.rrd) of this session" }, "Rerun .rrd");
+  const bar = el("progress", { id: "rerun-progress", max: "1", value: "0", hidden: "" });
+  const status = el("span", { id: "rerun-status", class: "muted" });
+  const download = el("a", { id: "rerun-download", hidden: "", download: "" }, "download");
+  const open = el("button", { id: "rerun-open", hidden: "", title: "serve the recording in a local rerun web viewer (127.0.0.1)" }, "Open viewer");
+  const stop = el("button", { id: "rerun-stop", hidden: "" }, "Stop viewer");
+  const link = el("a", { id: "rerun-viewer-link", target: "_blank", rel: "noopener", hidden: "" }, "viewer");
+  host.append(el("span", { id: "rerun-panel", class: "rerun-panel" },
+    write, " frames ", frames, el("label", {}, derived, " predictions"), " ", bar, " ", status, " ", download, " ", open, " ", stop, " ", link));
+
+  let polling = null;
+
+  function showFiles(st) {
+    const recs = st.recordings || [];
+    const last = recs[recs.length - 1];
+    if (last) {
+      download.hidden = false;
+      download.textContent = `${last.name} (${(last.bytes / 1e6).toFixed(1)} MB)`;
+      download.href = withToken(`${base}/file?name=${encodeURIComponent(last.name)}`, TS.token);
+      open.hidden = false;
+    }
+    const v = st.viewer || {};
+    const mine = v.running && v.session_id === TS.sessionId;
+    stop.hidden = !v.running;
+    link.hidden = !mine;
+    if (mine) { link.href = v.url; link.textContent = `viewer :${v.web_port}`; }
+  }
+
+  function showJob(job) {
+    if (job.state === "running") {
+      bar.hidden = false; bar.value = job.fraction || 0;
+      status.textContent = `${job.stage} ${job.done}/${job.total}`;
+      write.disabled = true;
+    } else {
+      bar.hidden = job.state !== "done"; bar.value = job.state === "done" ? 1 : 0;
+      write.disabled = false;
+      if (job.state === "done" && job.summary) {
+        const s = job.summary;
+        status.textContent = `written: ${s.n_frames} frames, ${s.n_keyframes} keyframes in ${s.seconds.toFixed(1)} s`;
+      } else if (job.state === "error") {
+        status.textContent = job.error; status.className = "error";
+      }
+    }
+  }
+
+  async function refresh() {
+    try {
+      const st = await TS.api(base);
+      showJob(st.recording); showFiles(st);
+      return st;
+    } catch (e) { status.textContent = e.message; status.className = "error"; return null; }
+  }
+
+  function poll() {
+    if (polling) return;
+    polling = setInterval(async () => {
+      const st = await refresh();
+      if (!st || st.recording.state !== "running") { clearInterval(polling); polling = null; }
+    }, 500);
+  }
+
+  write.addEventListener("click", async () => {
+    status.className = "muted"; status.textContent = "starting…";
+    const body = { with_derived: derived.checked };
+    if (frames.value.trim()) body.frames = frames.value.trim();
+    try { showJob(await TS.api(base, { method: "POST", body })); poll(); }
+    catch (e) { status.textContent = e.message; status.className = "error"; }
+  });
+  open.addEventListener("click", async () => {
+    status.className = "muted"; status.textContent = "starting viewer…";
+    try {
+      const v = await TS.api(`${base}/viewer`, { method: "POST", body: {} });
+      status.textContent = "viewer running on 127.0.0.1";
+      await refresh();
+      window.open(v.url, "_blank", "noopener");
+    } catch (e) { status.textContent = e.message; status.className = "error"; }
+  });
+  stop.addEventListener("click", async () => {
+    try { await TS.api("/api/rerun/viewer", { method: "DELETE" }); status.textContent = "viewer stopped"; await refresh(); }
+    catch (e) { status.textContent = e.message; status.className = "error"; }
+  });
+  refresh().then((st) => { if (st && st.recording.state === "running") poll(); });
+}
+
+if (window.TS && window.TS.session) mount(window.TS);
+else document.addEventListener("ts:session", () => mount(window.TS), { once: true });
