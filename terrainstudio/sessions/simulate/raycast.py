@@ -61,17 +61,20 @@ class WorldScene:
         hold = g.layers["hold"][:-1, :-1].reshape(-1)
         materials = [np.concatenate([mat, mat]).astype(np.int16)]
         holds = [np.concatenate([hold, hold]).astype(np.uint8)]
+        colors = [np.full((len(materials[0]), 3), np.nan, np.float32)]
         ids = [self.scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(t))]
         for part in world.extra:
             ids.append(self.scene.add_triangles(o3d.core.Tensor(part.vertices.astype(np.float32)), o3d.core.Tensor(part.triangles.astype(np.uint32))))
             materials.append(part.material.astype(np.int16))
             holds.append(part.hold.astype(np.uint8))
+            colors.append(np.full((len(part.material), 3), np.nan, np.float32) if part.color is None else part.color.astype(np.float32))
         if ids != list(range(len(ids))):  # open3d numbers geometries 0, 1, 2... in order of addition
             raise RuntimeError(f"open3d geometry ids: expected {list(range(len(ids)))}, found {ids}")
         offs = np.cumsum([0] + [len(m) for m in materials])
         self._offsets = offs[:-1]
         self._material = np.concatenate(materials)
         self._hold = np.concatenate(holds)
+        self._color = np.concatenate(colors)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         """Cast rays.
@@ -82,7 +85,8 @@ class WorldScene:
 
         Returns:
             dict with ``t (N,)`` float64 (``inf`` where nothing is hit), ``material (N,)`` int16
-            (0 where nothing is hit), ``hold (N,)`` uint8, ``normal (N, 3)`` float32.
+            (0 where nothing is hit), ``hold (N,)`` uint8, ``normal (N, 3)`` float32, ``color (N, 3)``
+            float32 per-triangle colour override (NaN = use the material's).
         """
         import open3d as o3d
 
@@ -97,4 +101,5 @@ class WorldScene:
         flat = np.where(hit, self._offsets[np.clip(gid, 0, len(self._offsets) - 1)] + pid, 0)
         material = np.where(hit, self._material[flat], 0).astype(np.int16)
         hold = np.where(hit, self._hold[flat], 0).astype(np.uint8)
-        return {"t": t, "material": material, "hold": hold, "normal": out["primitive_normals"].numpy()}
+        color = np.where(hit[:, None], self._color[flat], np.nan)
+        return {"t": t, "material": material, "hold": hold, "normal": out["primitive_normals"].numpy(), "color": color}

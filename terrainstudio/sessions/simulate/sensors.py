@@ -25,7 +25,7 @@ import numpy as np
 
 from terrainstudio.core import rpy_to_matrix
 
-from .materials import MATERIALS, material_id
+from .materials import MATERIALS
 from .raycast import WorldScene
 from .worlds import World
 
@@ -39,7 +39,6 @@ _INTENSITY = np.array([m.intensity for m in MATERIALS])
 _COLOR = np.array([m.color for m in MATERIALS], np.float64)
 _TEXTURE = np.array([m.texture for m in MATERIALS])
 _CANOPY_MIN = np.array([m.canopy_min for m in MATERIALS])
-_HOLD_ID = material_id("hold")
 _DEPTH_DROP = np.array([0.7 if m.lidar == "absorbing" else 0.0 for m in MATERIALS])
 
 
@@ -107,17 +106,18 @@ def _hash01(p: np.ndarray, k: tuple[float, float, float]) -> np.ndarray:
     return s - np.floor(s)
 
 
-def surface_color(points: np.ndarray, material: np.ndarray) -> np.ndarray:
-    """Albedo ``(N, 3)`` in 0..1 of world points ``(N, 3)`` on materials ``(N,)``: base colour x texture."""
+def surface_color(points: np.ndarray, material: np.ndarray, override: np.ndarray | None = None) -> np.ndarray:
+    """Albedo ``(N, 3)`` in 0..1 of world points ``(N, 3)`` on materials ``(N,)``: base colour x texture.
+
+    ``override``: ``(N, 3)`` per-hit colours (NaN = use the material's), e.g. one colour per hold.
+    """
     fine = _hash01(np.floor(points / 0.02), (12.9898, 78.233, 37.719))
     coarse = _hash01(np.floor(points / 0.15), (39.346, 11.135, 83.155))
     tex = (0.6 * fine + 0.4 * coarse) - 0.5
-    col = _COLOR[material] / 255.0 * (1.0 + 2.0 * _TEXTURE[material] * tex)[:, None]
-    hold = material == _HOLD_ID  # holds get a colour per hold (a 0.25 m cell hash), as routes on a wall
-    if hold.any():
-        palette = np.array([[0.9, 0.5, 0.1], [0.9, 0.85, 0.1], [0.6, 0.2, 0.7], [0.1, 0.6, 0.8], [0.85, 0.2, 0.3], [0.2, 0.75, 0.3]])
-        pick = (_hash01(np.floor(points[hold] / 0.25), (7.13, 3.71, 5.17)) * len(palette)).astype(int)
-        col[hold] = palette[pick] * (1.0 + 0.1 * tex[hold])[:, None]
+    base = _COLOR[material] / 255.0
+    if override is not None:
+        base = np.where(np.isfinite(override), override, base)
+    col = base * (1.0 + 2.0 * _TEXTURE[material] * tex)[:, None]
     return np.clip(col, 0.0, 1.0)
 
 
@@ -190,7 +190,7 @@ def simulate_lidar(
     rows = np.concatenate([pb, intensity[keep, None]], -1).astype(np.float32)
     counts = np.bincount(fr, minlength=N)
     scans = np.split(rows, np.cumsum(counts)[:-1])
-    color = surface_color(pw, mat[keep])
+    color = surface_color(pw, mat[keep], hit["color"][keep])
     world_points = np.concatenate([pw, fr[:, None].astype(np.float64), color], -1)
     return scans, world_points
 
@@ -229,7 +229,7 @@ def render_camera(
     depth = np.where(valid, depth, np.nan).astype(np.float32)
     seen = np.isfinite(z)
     p = o + d_w * np.where(seen, z, 0.0)[:, None]
-    albedo = surface_color(p, mat)
+    albedo = surface_color(p, mat, hit["color"])
     normal = hit["normal"].astype(np.float64)
     L = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
     shade = 0.35 + 0.65 * np.clip(np.abs(normal @ L), 0, 1)

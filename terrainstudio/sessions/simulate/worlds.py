@@ -51,6 +51,7 @@ class MeshPart:
         material: ``(T,)`` int16 material id per triangle.
         hold: ``(T,)`` uint8 hold class per triangle (0 none, 1 foot, 2 hand, 3 both).
         name: a label for the part.
+        color: ``(T, 3)`` float RGB 0..1 per triangle overriding the material colour (NaN = none).
     """
 
     vertices: np.ndarray
@@ -58,6 +59,7 @@ class MeshPart:
     material: np.ndarray
     hold: np.ndarray
     name: str = ""
+    color: np.ndarray | None = None
 
 
 @dataclass
@@ -293,7 +295,7 @@ def terrain_patches(seed: int) -> World:
     path = np.array([[-12, -7], [-6, -3], [0, -8], [6, -3], [12, -7], [12.5, -1], [12, 4], [9, 8], [6, 4],
                      [0, 9], [-6, 4], [-12, 8], [-12.5, 1]], float)
     return World(
-        "terrain_patches", grid, path, "quadruped", 0.3, [], 10.0,
+        "terrain_patches", grid, path, "quadruped", 0.3, [], 20.0,
         camera=dict(width=320, height=240, fov_deg=70.0, rate_hz=1.0, xyz=(0.35, 0.0, 0.2), pitch_deg=22.3),
         description="asphalt, gravel, grass, dirt, sand patches and a slope (docs 001/003)",
         ceiling_m=2.0,
@@ -312,6 +314,7 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
     yy, zz = np.meshgrid(np.linspace(y0, y1, ny), np.linspace(0.0, height, nz), indexing="ij")
     d = np.zeros_like(yy)
     cls = np.zeros(yy.shape, np.uint8)
+    hid = np.full(yy.shape, -1, np.int64)
     holds = []
     for _ in range(n_holds):  # loop over holds
         hz = rng.uniform(0.1, height - 0.1)
@@ -326,7 +329,9 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
         q = 1 - ((yy - hy) ** 2 + (zz - hz) ** 2) / rad**2
         bump = prot * np.sqrt(np.clip(q, 0, None))
         inside = bump > 0.004
-        cls = np.where(inside & (bump > d), c, cls)
+        top = inside & (bump > d)
+        cls = np.where(top, c, cls)
+        hid = np.where(top, len(holds), hid)
         d = np.maximum(d, bump)
         holds.append((hy, hz, rad, c))
     verts = np.stack([x_wall - d, yy, zz], -1).reshape(-1, 3).astype(np.float32)
@@ -337,7 +342,13 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
     cell_cls = np.maximum.reduce([cls[:-1, :-1], cls[1:, :-1], cls[1:, 1:], cls[:-1, 1:]]).reshape(-1)
     tri_cls = np.concatenate([cell_cls, cell_cls]).astype(np.uint8)
     mat = np.where(tri_cls > 0, material_id("hold"), material_id("wall")).astype(np.int16)
-    return MeshPart(verts, tri, mat, tri_cls, "climbing_wall"), np.array(holds, float)
+    # one colour per hold (route colours), from a fixed palette
+    palette = np.array([[0.9, 0.5, 0.1], [0.9, 0.85, 0.1], [0.6, 0.2, 0.7], [0.1, 0.6, 0.8], [0.85, 0.2, 0.3], [0.2, 0.75, 0.3]])
+    hold_color = palette[rng.integers(0, len(palette), n_holds)]
+    cell_hid = np.maximum.reduce([hid[:-1, :-1], hid[1:, :-1], hid[1:, 1:], hid[:-1, 1:]]).reshape(-1)
+    tri_hid = np.concatenate([cell_hid, cell_hid])
+    color = np.where((tri_hid >= 0)[:, None], hold_color[np.clip(tri_hid, 0, None)], np.nan)
+    return MeshPart(verts, tri, mat, tri_cls, "climbing_wall", color), np.array(holds, float)
 
 
 def climbing_wall(seed: int) -> World:

@@ -1,0 +1,265 @@
+"""Simulator tests (issue 3 "Must show"): true poses on the support, lidar on grass, no future in the
+sparse input, ground-truth coverage, determinism; plus flipper modes, legged signals, the camera."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.interpolate import RegularGridInterpolator
+
+from terrainstudio.core import rpy_to_matrix
+from terrainstudio.core.dem import build_dem
+from terrainstudio.sessions import SessionReader, validate_session
+from terrainstudio.sessions.simulate.materials import MATERIALS, material_id
+from terrainstudio.sessions.simulate.run import SimConfig, power_signal, simulate
+from terrainstudio.sessions.simulate.sensors import LidarConfig
+
+SMALL_LIDAR = LidarConfig(beams=271, line_rate_hz=20.0)
+
+
+def _cfg(world: str, duration: float, **kw) -> SimConfig:
+    kw.setdefault("lidar", SMALL_LIDAR)
+    kw.setdefault("features", False)
+    kw.setdefault("keyframe_interval_s", 2.0)
+    return SimConfig(world=world, seed=kw.pop("seed", 3), duration_s=duration, **kw)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    return {
+        "indoor": simulate(_cfg("indoor_obstacles", 16.0, camera=False), out),
+        "outdoor": simulate(_cfg("outdoor_flexible", 8.0, camera_rate_hz=0.5), out),
+        "patches": simulate(_cfg("terrain_patches", 6.0, camera=False), out),
+        "wall": simulate(_cfg("climbing_wall", 8.0, keyframe_interval_s=4.0, image_width=320, image_height=240), out),
+    }
+
+
+def _support_interp(world):
+    """Independent bilinear interpolation of the world's true support (scipy)."""
+    g = world.grid
+    X, Y = g.cell_centers()
+    return RegularGridInterpolator((X[:, 0], Y[0, :]), world.support.astype(np.float64), bounds_error=False, fill_value=np.nan)
+
+
+def _lidar_world(reader: SessionReader, pose: np.ndarray):
+    """All stored scans transformed to the world with ``pose (N, 6)``: ``(P, 3)``, frame of each."""
+    pts, frames = [], []
+    for k in reader.lidar_frames:
+        s = reader.lidar_scan(int(k))
+        R = rpy_to_matrix(*pose[k, 3:6])
+        pts.append(s[:, :3].astype(np.float64) @ R.T + pose[k, :3])
+        frames.append(np.full(len(s), k))
+    return np.concatenate(pts), np.concatenate(frames)
+
+
+@pytest.mark.parametrize("name", ["indoor", "outdoor", "patches", "wall"])
+def test_true_pose_rests_on_true_support(runs, name):
+    res = runs[name]
+    interp = _support_interp(res.world)
+    P = res.points_world  # (N, P, 3) robot points at the true, noise-free pose
+    h = interp(P[..., :2].reshape(-1, 2)).reshape(P.shape[:2])
+    gap = P[..., 2] - h
+    worst = int(np.nanargmin(gap.min(1)))
+    assert np.nanmin(gap) >= -0.01, (
+        f"{name}: a robot point lies {-np.nanmin(gap):.3f} m below the true support at frame {worst} "
+        f"(solver max_violation there {res.max_violation[worst]:.3f} m)")
+    assert np.all(np.abs(gap[res.contact]) <= 0.01), f"{name}: a support point is off the support by {np.abs(gap[res.contact]).max():.3f} m"
+    assert np.all(res.contact.sum(1) >= 1), f"{name}: a frame without support points"
+    # the recorded pose differs from the true one by the SLAM error only (centimetres)
+    d = np.abs(res.recorded_pose[:, :3] - res.true_pose[:, :3])
+    assert 0.0 < d.max() < 0.1
+
+
+def test_lidar_on_grass_lies_above_support(runs):
+    res = runs["outdoor"]
+    r = SessionReader(res.path)
+    pw, _ = _lidar_world(r, res.true_pose)
+    g = res.world.grid
+    i, j, inside = g.world_to_cell(pw[:, :2])
+    mat = g.layers["material"][np.clip(i, 0, g.shape[0] - 1), np.clip(j, 0, g.shape[1] - 1)]
+    above = pw[:, 2] - _support_interp(res.world)(pw[:, :2])
+    grass = inside & (mat == material_id("grass"))
+    assert grass.sum() > 1000
+    a = above[grass]
+    assert np.quantile(a, 0.01) > 0.05 and np.median(a) > 0.1, f"grass returns only {np.median(a):.3f} m above support"
+    assert np.quantile(a, 0.99) < 0.55
+    # rigid ground returns the support itself (noise only)
+    rigid = inside & np.isin(mat, [material_id("dirt"), material_id("cobblestone"), material_id("gravel")])
+    if rigid.sum() > 100:
+        assert abs(np.median(above[rigid])) < 0.02
+
+
+def test_absorbing_surfaces_return_little(runs):
+    res = runs["outdoor"]
+    mats = res.lidar_world  # returns only; compare with the rays' share via the camera-free count
+    g = res.world.grid
+    i, j, inside = g.world_to_cell(mats[:, :2])
+    m = g.layers["material"][np.clip(i, 0, g.shape[0] - 1), np.clip(j, 0, g.shape[1] - 1)]
+    dens_water = (m == material_id("shallow_water")).sum() / max((g.layers["material"] == material_id("shallow_water")).sum(), 1)
+    dens_grass = (m == material_id("grass")).sum() / (g.layers["material"] == material_id("grass")).sum()
+    assert MATERIALS[material_id("shallow_water")].dropout > 0.5
+    assert dens_water < dens_grass
+
+
+@pytest.mark.parametrize("name", ["indoor", "outdoor"])
+def test_sparse_input_holds_no_measurement_after_t(runs, name):
+    res = runs[name]
+    r = SessionReader(res.path)
+    pose = r.poses
+    pw, fr = _lidar_world(r, pose)  # registered with the recorded poses, as the simulator does
+    meta = r.manifest["simulator"]
+    ceiling = res.world.ceiling_m
+    checked_future = False
+    for kf, k in enumerate(r.keyframe_indices):
+        k = int(k)
+        c, s = np.cos(pose[k, 5]), np.sin(pose[k, 5])
+        d = pw - pose[k, :3]
+        rc = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+        rz = pose[fr, 2] - pose[k, 2]
+        past = fr <= k
+        want = build_dem(rc[past], 0.1, (256, 256), frame="base_link", ceiling=ceiling, robot_z=rz[past], statistic=meta["statistic"]).elevation
+        got = r.input_heightmap(kf).elevation
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        np.testing.assert_allclose(got, want, atol=1e-4, equal_nan=True)
+        allm = build_dem(rc, 0.1, (256, 256), frame="base_link", ceiling=ceiling, robot_z=rz, statistic=meta["statistic"]).elevation
+        np.testing.assert_allclose(r.ground_truth_heightmap(kf).elevation, allm, atol=1e-4, equal_nan=True)
+        if k < r.n_frames - 1 and np.isfinite(allm).sum() > np.isfinite(want).sum():
+            checked_future = True  # the future measurements would have changed the map
+    assert checked_future
+
+
+@pytest.mark.parametrize("name", ["indoor", "outdoor", "patches", "wall"])
+def test_ground_truth_covers_driven_cells(runs, name):
+    res = runs[name]
+    r = SessionReader(res.path)
+    pose = r.poses
+    true_xy = res.true_pose[:, :2]
+    fracs = []
+    for kf, k in enumerate(r.keyframe_indices):
+        gt = r.ground_truth_heightmap(kf)
+        c, s = np.cos(pose[k, 5]), np.sin(pose[k, 5])
+        d = true_xy - pose[k, :2]
+        rc = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1)
+        i, j, inside = gt.world_to_cell(rc)
+        cells = np.unique(np.stack([i[inside], j[inside]], -1), axis=0)
+        fracs.append(np.isfinite(gt.elevation[cells[:, 0], cells[:, 1]]).mean())
+    assert min(fracs) >= 0.9, f"{name}: ground truth covers only {min(fracs):.2%} of the driven cells"
+
+
+def _digest(path: Path) -> dict[str, str]:
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_gives_identical_files(tmp_path):
+    cfg = dict(world="climbing_wall", duration_s=2.0, lidar=SMALL_LIDAR, keyframe_interval_s=1.0, image_width=160, image_height=120)
+    a = simulate(SimConfig(seed=7, **cfg), tmp_path / "a").path
+    b = simulate(SimConfig(seed=7, **cfg), tmp_path / "b").path
+    c = simulate(SimConfig(seed=8, **cfg), tmp_path / "c").path
+    da, db, dc = _digest(a), _digest(b), _digest(c)
+    assert da == db
+    assert da["frames/pose.npy"] != dc["frames/pose.npy"]
+    assert validate_session(a) == [] or all(p.severity != "error" for p in validate_session(a))
+
+
+def test_flipper_mode_changes_before_obstacles(runs):
+    res = runs["indoor"]
+    r = SessionReader(res.path)
+    names = r.manifest["channels"]["flipper_mode_names"]
+    mode = np.asarray(r.flipper_mode)
+    pitch = res.true_pose[:, 4]
+    climbing = np.flatnonzero(pitch < np.radians(-5))  # nose up: climbing the pallet
+    assert len(climbing), "the run never climbs"
+    k = int(climbing[0])
+    assert names[mode[k]] in ("front_obstacle", "edge_traversing")
+    start = k
+    while start > 0 and mode[start - 1] == mode[k]:
+        start -= 1
+    x = res.true_pose[:, :2]
+    travelled = np.linalg.norm(np.diff(x[start:k + 1], axis=0), axis=1).sum()
+    assert travelled > 0.3, "the obstacle mode was chosen only when the robot was already climbing"
+    # the robot stands still while the flippers move (doc 002 Fig. 6.2)
+    j = np.asarray(r.joints)
+    moving_flippers = np.abs(np.diff(j, axis=0)).max(1) > 1e-6
+    speed = np.linalg.norm(np.diff(x, axis=0), axis=1) * 10
+    inner = moving_flippers[1:-1] & moving_flippers[:-2] & moving_flippers[2:]  # not the first / last step
+    assert inner.any() and np.all(speed[1:-1][inner] < 0.02)
+
+
+def test_legged_stance_forces_and_footholds(runs):
+    res = runs["patches"]
+    r = SessionReader(res.path)
+    f, c, p = np.asarray(r.foot_force), np.asarray(r.foot_contact), np.asarray(r.foot_positions)
+    assert f.shape[1] == 4 and c.dtype == bool
+    duty = c.mean()
+    assert 0.5 < duty < 0.8
+    mg = res.robot.total_mass * 9.81
+    fz_sum = (f[..., 2] * c).sum(1)
+    assert abs(np.median(fz_sum) / mg - 1.0) < 0.25
+    assert np.all(np.abs(f[..., 2][~c]) < 10.0)  # swing feet carry no load (sensor noise only)
+    # stance feet stand still on the support
+    stay = c[1:] & c[:-1]
+    moved = np.linalg.norm(p[1:, :, :2] - p[:-1, :, :2], axis=-1)[stay]
+    assert np.all(moved < 1e-6)
+    h = _support_interp(res.world)(p[..., :2].reshape(-1, 2)).reshape(c.shape)
+    assert np.all(np.abs(p[..., 2] - h)[c] < 0.04)
+
+
+def test_power_gives_material_cost_of_transport():
+    rng = np.random.default_rng(0)
+    t = np.arange(200) * 0.1
+    pose = np.zeros((200, 6))
+    pose[:, 0] = 0.5 * t
+    mass = 30.0
+    flat = {}
+    for name in ("asphalt", "sand"):
+        mats = np.full(200, material_id(name))
+        flat[name] = P = power_signal(pose, t, mats, mass, rng, idle_w=0.0)
+        cot = P / (mass * 9.81 * 0.5)  # doc 003 eq. 1
+        assert abs(np.median(cot) - MATERIALS[material_id(name)].cot) < 0.03
+    # uphill costs more than flat ground
+    up = pose.copy()
+    up[:, 2] = 0.1 * up[:, 0]
+    P_up = power_signal(up, t, np.full(200, material_id("asphalt")), mass, rng, idle_w=0.0)
+    assert np.median(P_up) > 1.1 * np.median(flat["asphalt"])
+
+
+def test_climbing_wall_camera_tilts_holds_and_depth(runs):
+    res = runs["wall"]
+    r = SessionReader(res.path)
+    cam = r.cameras[0]
+    info = r.camera(cam)
+    tilt = np.degrees(r.camera_tilt(cam))
+    assert tilt.min() < -30 and tilt.max() > 30 and np.all(np.abs(tilt) <= 46)
+    seen = set()
+    wall_x = []
+    for m in range(len(r.camera_frames(cam))):
+        holds = r.truth_holds(cam, m)
+        seen |= set(np.unique(holds).tolist())
+        depth = r.depth(cam, m)
+        cls = r.truth_image_class(cam, m)
+        k = int(r.camera_frames(cam)[m])
+        T = r.camera_pose(cam, m)  # per-image extrinsics of the moving arm camera
+        vv, uu = np.nonzero((cls == material_id("wall")) & np.isfinite(depth) & (depth < 3.0))
+        if len(uu) == 0:
+            continue
+        z = depth[vv, uu].astype(np.float64)
+        K = info.K
+        pc = np.stack([(uu - K[0, 2]) / K[0, 0] * z, (vv - K[1, 2]) / K[1, 1] * z, z], -1)
+        pose = res.true_pose[k]
+        pb = pc @ T[:3, :3].T + T[:3, 3]
+        pw = pb @ rpy_to_matrix(*pose[3:6]).T + pose[:3]
+        front = (np.abs(pw[:, 1]) < 2.9) & (pw[:, 2] > 0.1) & (pw[:, 2] < 2.9)  # the wall's front face
+        wall_x.append(pw[front, 0])
+    assert {1, 2, 3} <= seen, f"hold classes seen: {seen}"
+    wx = np.concatenate(wall_x)
+    # depth is z-depth: back-projected wall pixels lie on the wall plane x = 4 m
+    assert len(wx) > 1000 and abs(np.median(wx) - 4.0) < 0.01 and np.quantile(np.abs(wx - 4.0), 0.95) < 0.05
+
+
+def test_unknown_world_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="world"):
+        simulate(SimConfig(world="moon"), tmp_path)
