@@ -132,12 +132,23 @@ def select_keyframes(t_ns: np.ndarray, poses: np.ndarray, cfg: MapConfig) -> np.
     return np.flatnonzero(first).astype(np.int64)
 
 
-def _robot_centric(points_rel: np.ndarray, pose_rel: np.ndarray) -> np.ndarray:
-    """World points relative to the origin -> gravity- and yaw-aligned frame at ``pose_rel``."""
-    c, s = np.cos(pose_rel[5]), np.sin(pose_rel[5])
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], np.float32)
-    p = points_rel - pose_rel[:3].astype(np.float32)
-    return p @ R  # R^T p for row vectors
+def _robot_centric(points_rel: np.ndarray, pose_rel: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """World points (relative to the origin) near the pose -> gravity- and yaw-aligned frame there.
+
+    Returns ``(local (M, 3) float32, index (M,))``: only points within ``radius`` (per axis) of the
+    robot are transformed (a cheap box test first; the map drops the rest anyway).
+    """
+    dx = points_rel[:, 0] - np.float32(pose_rel[0])
+    dy = points_rel[:, 1] - np.float32(pose_rel[1])
+    r = np.float32(radius)
+    idx = np.flatnonzero((np.abs(dx) <= r) & (np.abs(dy) <= r))
+    dx, dy = dx[idx], dy[idx]
+    c, s = np.float32(np.cos(pose_rel[5])), np.float32(np.sin(pose_rel[5]))
+    local = np.empty((len(idx), 3), np.float32)
+    local[:, 0] = c * dx + s * dy  # R^T (dx, dy) with R = Rz(yaw)
+    local[:, 1] = c * dy - s * dx
+    local[:, 2] = points_rel[idx, 2] - np.float32(pose_rel[2])
+    return local, idx
 
 
 def keyframe_maps(acc: ScanAccumulator, t_ns: np.ndarray, poses: np.ndarray, keyframes: np.ndarray, cfg: MapConfig, progress=None):
@@ -150,14 +161,16 @@ def keyframe_maps(acc: ScanAccumulator, t_ns: np.ndarray, poses: np.ndarray, key
         progress: optional ``callable(n_done)``.
     """
     pts = acc.points
+    radius = 0.5 * np.hypot(cfg.shape[0], cfg.shape[1]) * cfg.resolution + cfg.resolution
     for n, k in enumerate(np.asarray(keyframes, np.int64)):
         pose_rel = np.asarray(poses[k], np.float64).copy()
         pose_rel[:3] -= acc.origin
-        local_all = _robot_centric(pts, pose_rel)
+        local, idx = _robot_centric(pts, pose_rel, radius)
         n_sparse = acc.count_until(int(t_ns[k]))
         kw = dict(resolution=cfg.resolution, shape=cfg.shape, frame="base_link", ceiling=cfg.ceiling, statistic=cfg.statistic)
-        gt = build_dem(local_all, **kw)
-        sparse = build_dem(local_all[:n_sparse], **kw)
+        gt = build_dem(local, **kw)
+        # idx is sorted, so the points of the scans up to t are a prefix of the selection
+        sparse = build_dem(local[: int(np.searchsorted(idx, n_sparse))], **kw)
         if cfg.fill is not None:
             gt = fill_heightmap(gt, method=cfg.fill, max_hole_cells=cfg.fill_max_hole_cells)
         for hm in (sparse, gt):
