@@ -643,7 +643,6 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
     counts = {"clouds": 0, "clouds_skipped": 0, "points": 0, "images": {}, "images_skipped": 0}
     cams: dict[str, dict] = {}
     seen_per_topic: dict[str, int] = {}
-    missing_tf: set[str] = set()
 
     def flush():
         if pending["k"] is not None and pending["chunks"]:
@@ -662,8 +661,6 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
             k = int(nearest_index(fr.t, [t], tol_c)[0])
             T_bs = _sensor_T(frame_id, tp, t, st, cfg)
             if T_bs is None:
-                if frame_id not in missing_tf:
-                    missing_tf.add(frame_id)
                 raise ImporterError(f"{path}: {tp}: expected a transform {cfg.base_frame} -> {frame_id} (tf or sensor_extrinsics), found none")
             if k < 0:
                 counts["clouds_skipped"] += 1

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from terrainstudio.core import Heightmap
 from terrainstudio.core.dem import DEM_STATISTICS, build_dem
 from terrainstudio.core.gapfill import FILL_METHODS, fill_heightmap
 
@@ -179,7 +178,3 @@ def keyframe_maps(acc: ScanAccumulator, t_ns: np.ndarray, poses: np.ndarray, key
         if progress is not None:
             progress(n + 1)
 
-
-def heightmap_only_elevation(hm: Heightmap) -> Heightmap:
-    """The map with its elevation layer only (what a keyframe stores)."""
-    return Heightmap({"elevation": hm.elevation}, hm.resolution, hm.center, hm.frame, dict(hm.meta))
