@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,6 +96,7 @@ class PropagationConfig:
         cameras: cameras to label (None = all).
         batch_images: images projected per batch (memory ~ batch x footholds x 24 bytes).
         write_masks: write PNG masks under ``out_dir/masks/<camera>/<m:06d>.png``.
+        io_threads: threads decoding depth PNGs (one batch ahead) and writing mask PNGs.
     """
 
     radius: float = 0.1
@@ -114,6 +116,7 @@ class PropagationConfig:
     cameras: list[str] | None = None
     batch_images: int = 32
     write_masks: bool = True
+    io_threads: int = 4
 
     def __post_init__(self) -> None:
         for name in ("radius", "max_depth", "map_resolution", "batch_images"):
@@ -266,11 +269,11 @@ def project_points(points_world: np.ndarray, T_cw: np.ndarray, K: np.ndarray) ->
     p = np.asarray(points_world, np.float64)
     T = np.asarray(T_cw, np.float64)
     K = np.asarray(K, np.float64)
-    # one matrix K [R | t] per image: (B, 3, 4)
-    P = np.einsum("ij,bjk->bik", K, T[:, :3, :])
     flat = p.reshape(-1, 3)
-    xh = np.einsum("bij,nj->bni", P[:, :, :3], flat) + P[:, None, :, 3]
-    z = np.einsum("j,bjk,nk->bn", np.array([0.0, 0.0, 1.0]), T[:, :3, :3], flat) + T[:, None, 2, 3]
+    # camera-frame points of every (image, point) pair with one batched matmul: (B, n, 3)
+    cam = np.matmul(flat[None], np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
+    z = cam[..., 2]
+    xh = cam @ K.T
     w = xh[..., 2]
     safe = np.where(np.abs(w) > 1e-12, w, 1e-12)
     uv = xh[..., :2] / safe[..., None]
@@ -666,8 +669,6 @@ def propagate(
         class_lut: ``(256,)`` map from label ids to truth ids for the comparison (identity if None).
         footholds: use these instead of :func:`footholds_for_session` (tests, custom contacts).
     """
-    import cv2
-
     t0 = time.perf_counter()
     cfg = cfg or PropagationConfig()
     N = int(reader.n_frames)
@@ -692,6 +693,30 @@ def propagate(
     poses = np.asarray(reader.poses, float)
     pts = circle_points(feet.center, feet.axis_x, feet.axis_y, cfg.radius)  # (P, 3, 3)
     stats: list[ImageLabelStats] = []
+    pool = ThreadPoolExecutor(max_workers=max(1, cfg.io_threads), thread_name_prefix="labels-io")
+    writes: list = []
+    try:
+        _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes, stats, bar, cb, total,
+                           compare_truth, lut)
+        for f in writes:
+            if not f.result():
+                raise OSError("mask PNG could not be written (cv2.imwrite returned False)")
+    finally:
+        pool.shutdown(wait=True)
+    if bar is not None:
+        bar.close()
+    hm = label_map_grid(feet.center[:, :2], cfg.map_resolution, cfg.map_margin)
+    rasterise_footprints(hm, feet.center[:, :2], feet.class_id, cfg.radius)
+    if out is not None:
+        np.savez(out / "label_map.npz", label=hm.layers["label"], resolution=hm.resolution, center=np.array(hm.center))
+    return PropagationResult(fc, feet, stats, hm, out, time.perf_counter() - t0)
+
+
+def _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes, stats, bar, cb, total,
+                       compare_truth, lut) -> None:
+    """The per-camera, per-batch loop of :func:`propagate` (projection vectorised per batch)."""
+    import cv2
+
     done = 0
     for cam_name, frames in per_cam:
         cam = reader.camera(cam_name)
@@ -699,6 +724,8 @@ def propagate(
         T_bc = _camera_T(reader, cam_name, cam)
         if out is not None and cfg.write_masks:
             (out / MASK_DIR / cam_name).mkdir(parents=True, exist_ok=True)
+        want_depth = cfg.use_depth and bool(getattr(cam, "has_depth", True))
+        depth_next = _submit_depth(pool, reader, cam_name, np.arange(min(cfg.batch_images, frames.size))) if want_depth else None
         for s in range(0, frames.size, cfg.batch_images):
             ms = np.arange(s, min(s + cfg.batch_images, frames.size))
             T_cw = camera_from_world(poses[frames[ms]], T_bc[ms] if T_bc.ndim == 3 else T_bc)
@@ -707,9 +734,12 @@ def propagate(
             uv_c, z_c = project_points(pts[:, 0], T_cw, K)  # (B, P, 2), (B, P)
             cand = (z_c > cfg.min_depth) & (z_c <= cfg.max_depth)
             cand &= (uv_c[..., 0] >= -0.5) & (uv_c[..., 0] < w - 0.5) & (uv_c[..., 1] >= -0.5) & (uv_c[..., 1] < h - 0.5)
-            depth = None
-            if cfg.use_depth and cand.any():
-                depth = _depth_batch(reader, cam_name, ms, h, w)
+            depth = _collect_depth(depth_next, h, w) if depth_next is not None else None
+            # prefetch the next batch's depth images (PNG decoding releases the GIL)
+            nxt = np.arange(s + cfg.batch_images, min(s + 2 * cfg.batch_images, frames.size))
+            depth_next = _submit_depth(pool, reader, cam_name, nxt) if (want_depth and nxt.size) else None
+            if not cand.any():
+                depth = None
             b_idx, p_idx = np.nonzero(cand)
             uv3, z3 = _project_pairs(pts, T_cw, K, b_idx, p_idx)  # (E, 3, 2), (E, 3)
             vis = visible(uv3[None], z3[None], w, h, cfg)[0]
@@ -729,20 +759,17 @@ def propagate(
                         lm = lut[mask]
                         n_agree = int(np.count_nonzero((mask > 0) & (lm == np.asarray(truth))))
                 if out is not None and cfg.write_masks:
-                    cv2.imwrite(str(out / MASK_DIR / cam_name / f"{m:06d}.png"), mask)
+                    while len(writes) > 4 * cfg.batch_images:  # bound the masks waiting to be written
+                        if not writes.pop(0).result():
+                            raise OSError("mask PNG could not be written (cv2.imwrite returned False)")
+                    writes.append(pool.submit(cv2.imwrite, str(out / MASK_DIR / cam_name / f"{m:06d}.png"), mask,
+                                              [cv2.IMWRITE_PNG_COMPRESSION, 1]))
                 stats.append(ImageLabelStats(cam_name, m, int(frames[m]), int(sel.sum()), n_lab, n_agree))
             done += ms.size
             if bar is not None:
                 bar.update(ms.size)
             if cb is not None:
                 cb(done / max(total, 1), f"{cam_name}: {done}/{total} images")
-    if bar is not None:
-        bar.close()
-    hm = label_map_grid(feet.center[:, :2], cfg.map_resolution, cfg.map_margin)
-    rasterise_footprints(hm, feet.center[:, :2], feet.class_id, cfg.radius)
-    if out is not None:
-        np.savez(out / "label_map.npz", label=hm.layers["label"], resolution=hm.resolution, center=np.array(hm.center))
-    return PropagationResult(fc, feet, stats, hm, out, time.perf_counter() - t0)
 
 
 def _project_pairs(pts: np.ndarray, T_cw: np.ndarray, K: np.ndarray, b_idx: np.ndarray, p_idx: np.ndarray):
@@ -766,15 +793,23 @@ def _not_occluded(uv_c: np.ndarray, z_c: np.ndarray, depth: np.ndarray, b_idx: n
     return np.where(known, free, cfg.unknown_depth_visible)
 
 
-def _depth_batch(reader, camera: str, ms: np.ndarray, h: int, w: int) -> np.ndarray | None:
-    out = np.full((ms.size, h, w), np.nan, np.float32)
-    any_depth = False
-    for i, m in enumerate(ms.tolist()):
-        try:
-            d = reader.depth(camera, m)
-        except (FileNotFoundError, KeyError, LookupError):
-            d = None
-        if d is not None:
-            out[i] = d
-            any_depth = True
-    return out if any_depth else None
+def _read_depth(reader, camera: str, m: int) -> np.ndarray | None:
+    try:
+        return reader.depth(camera, m)
+    except (FileNotFoundError, KeyError, LookupError):
+        return None
+
+
+def _submit_depth(pool, reader, camera: str, ms: np.ndarray) -> list:
+    return [pool.submit(_read_depth, reader, camera, m) for m in ms.tolist()]
+
+
+def _collect_depth(futures: list, h: int, w: int) -> np.ndarray | None:
+    """Stack prefetched depth images ``(B, h, w)`` float32 (NaN where unknown); None without depth."""
+    maps = [f.result() for f in futures]
+    if all(d is None for d in maps):
+        return None
+    out = np.empty((len(maps), h, w), np.float32)
+    for i, d in enumerate(maps):
+        out[i] = np.nan if d is None else d
+    return out
