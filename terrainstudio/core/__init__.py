@@ -1,5 +1,7 @@
 """Frames, rotations, the Heightmap type and grid sampling."""
 
+from .dem import bin_points, build_dem
+from .gapfill import fill_heightmap, fill_linear, fill_plane, hole_mask
 from .heightmap import CATEGORICAL_LAYERS, HEIGHT_LAYERS, ROBOT_CENTRIC_RESOLUTION, ROBOT_CENTRIC_SHAPE, Heightmap
 from .rotations import (
     matrix_to_rpy,
@@ -13,6 +15,12 @@ from .rotations import (
 from .sampling import sample_bilinear, sample_nearest, uv_to_world, world_to_uv
 
 __all__ = [
+    "build_dem",
+    "bin_points",
+    "fill_linear",
+    "fill_plane",
+    "fill_heightmap",
+    "hole_mask",
     "Heightmap",
     "HEIGHT_LAYERS",
     "CATEGORICAL_LAYERS",
