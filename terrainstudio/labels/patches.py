@@ -428,8 +428,8 @@ def extract_patches(
     P = cfg.patch_size
     samp = _sample_patches(stack, proposal, P)  # (N, P, P, 3)
     inten = samp[..., 0]
-    inside = _inside_mask(proposal, P, grey.shape)
     if cfg.intensity == "minmax":
+        inside = _inside_mask(proposal, P, grey.shape)
         big = np.float32(1e9)
         lo = np.where(inside, inten, big).min(axis=(1, 2), keepdims=True)
         hi = np.where(inside, inten, -big).max(axis=(1, 2), keepdims=True)
@@ -438,13 +438,15 @@ def extract_patches(
         inten = np.where(inside, inten, 0.0)
     w = samp[..., 2]
     ok = w > 1e-3
-    d = np.where(ok, samp[..., 1] / np.maximum(w, 1e-3), 0.0) / np.float32(cfg.depth_range)
-    n_ok = ok.sum(axis=(1, 2), keepdims=True)
-    mean = np.where(n_ok > 0, d.sum(axis=(1, 2), keepdims=True) / np.maximum(n_ok, 1), 0.0)
-    d = np.where(ok, d - mean, 0.0)
     out = np.empty((len(proposal), 2, P, P), dtype=np.float32)
-    out[:, 0] = np.clip(inten, -1.0, 1.0)
-    out[:, 1] = d
+    np.clip(inten, -1.0, 1.0, out=out[:, 0])
+    d = out[:, 1]
+    np.divide(samp[..., 1], np.maximum(w, 1e-3) * np.float32(cfg.depth_range), out=d)
+    d[~ok] = 0.0
+    n_ok = ok.sum(axis=(1, 2), keepdims=True)
+    mean = (d.sum(axis=(1, 2), keepdims=True) / np.maximum(n_ok, 1)).astype(np.float32)
+    d -= mean
+    d[~ok] = 0.0
     return out
 
 
@@ -484,13 +486,22 @@ def augment(
     contrast[jit] = rng.uniform(*cfg.contrast_range, size=int(jit.sum()))
     brightness[jit] = rng.uniform(*cfg.brightness_range, size=int(jit.sum()))
     images = np.empty((V * N,) + patches.shape[1:], dtype=np.float32)
-    images.reshape(V, N, *patches.shape[1:])[0::2] = patches[None]
-    images.reshape(V, N, *patches.shape[1:])[1::2] = patches[None, :, :, :, ::-1]
-    if V > 2:  # variants 0 and 1 are unjittered (c = 1, b = 0) and already in [-1, 1]
-        inten = images[2 * N:, 0]
-        np.multiply(inten, contrast[2 * N:, None, None], out=inten)
-        np.add(inten, brightness[2 * N:, None, None], out=inten)
-        np.clip(inten, -1.0, 1.0, out=inten)
+    per_v = images.reshape(V, N, *patches.shape[1:])
+    flipped = np.ascontiguousarray(patches[..., ::-1])
+    chunk = max(1, (256 * 1024) // max(1, patches[0, 0].nbytes))  # cache-sized blocks of patches
+    for k in range(V):  # 9 variants; within each, array ops over cache-sized blocks of patches
+        src = flipped if k % 2 == 1 else patches
+        if k < 2:  # variants 0 and 1 are unjittered (c = 1, b = 0)
+            per_v[k] = src
+            continue
+        per_v[k, :, 1:] = src[:, 1:]
+        cv = contrast[k * N:(k + 1) * N, None, None]
+        bv = brightness[k * N:(k + 1) * N, None, None]
+        for i in range(0, N, chunk):
+            dst = per_v[k, i:i + chunk, 0]
+            np.multiply(src[i:i + chunk, 0], cv[i:i + chunk], out=dst)
+            np.add(dst, bv[i:i + chunk], out=dst)
+            np.clip(dst, -1.0, 1.0, out=dst)
     t = np.tile(targets, (V, 1))
     t[mirrored, 0] = 1.0 - t[mirrored, 0]
     t[mirrored, 2] = 1.0 - t[mirrored, 2]
