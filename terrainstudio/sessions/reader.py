@@ -86,17 +86,23 @@ class SessionReader:
 
     Args:
         path: the session folder.
-        validate: run :func:`~terrainstudio.sessions.validate.validate_session` first and raise
-            :class:`SessionError` (listing the problems) on any error. The check reads only
-            headers, small index arrays and image headers, so opening stays fast.
+        validate: ``True`` (default) runs :func:`~terrainstudio.sessions.validate.validate_session`
+            on every file and field except the value scan of the big arrays (keyframe stacks,
+            lidar points), which ``terrainstudio validate`` and ``SessionWriter.close`` do: it reads
+            the manifest, every ``.npy`` header, the index arrays (timestamps, poses, keyframe /
+            lidar / camera indices, offsets) and every image header, so opening stays under a
+            second for a 20,000-frame run. ``"full"`` runs the complete check; ``False`` none.
+            Raises :class:`SessionError` listing the problems on any error.
     """
 
-    def __init__(self, path, validate: bool = True):
+    def __init__(self, path, validate: bool | str = True):
         self.path = Path(path)
+        if validate not in (True, False, "full"):
+            raise ValueError(f"validate: expected True, False or 'full', found {validate!r}")
         if validate:
             from .validate import validate_session
 
-            problems = validate_session(self.path)
+            problems = validate_session(self.path, check_contents=validate == "full")
             errors = [p for p in problems if p.severity == "error"]
             if errors:
                 raise SessionError(self.path, errors)
@@ -112,6 +118,7 @@ class SessionReader:
             raise SessionError(self.path, [Problem(F.MANIFEST, "file", "a readable JSON manifest", str(exc))]) from None
         self._files: dict = self.manifest.get("files", {})
         self._cache: dict[str, np.ndarray] = {}
+        self._cam_frames: dict[str, np.ndarray] | None = None
         self.name: str = self.manifest.get("name", self.path.name)
 
     def __repr__(self) -> str:
@@ -243,7 +250,12 @@ class SessionReader:
         fc = self.frame_truth_class()
         lf = self.lidar_frames
         s = int(np.searchsorted(lf, k))
-        images = {c: (lambda m: None if m < 0 else m)(_latest_at_or_before(self.camera_frames(c), k)) for c in self.cameras}
+        if self._cam_frames is None:
+            self._cam_frames = {c: self.camera_frames(c) for c in self.cameras}
+        images = {}
+        for c, cf in self._cam_frames.items():
+            m = _latest_at_or_before(cf, k)
+            images[c] = None if m < 0 else m
         return Frame(
             index=k,
             t_ns=int(t[k]),

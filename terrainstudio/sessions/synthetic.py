@@ -113,16 +113,39 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _ray_march(origin: np.ndarray, dirs: np.ndarray, max_range: float) -> np.ndarray:
-    """Parameter ``s`` where ``origin + s * dirs`` (dirs: (P, 3), z-depth scaled) first meets the measured surface; NaN: no hit."""
-    steps = np.arange(0.2, max_range + 1e-9, 0.2)
+def _first_crossing(origin: np.ndarray, dirs: np.ndarray, steps: np.ndarray, surface) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the first step at or below ``surface`` for each ray (dirs: (P, 3)), and a hit mask."""
     pts = origin[None, None, :] + steps[None, :, None] * dirs[:, None, :]
-    below = pts[..., 2] <= measured_height(pts[..., 0], pts[..., 1])
-    hit = below.any(1)
-    first = np.argmax(below, 1)
+    below = pts[..., 2] <= surface(pts[..., 0], pts[..., 1])
+    return np.argmax(below, 1), below.any(1)
+
+
+def _ray_march(origin: np.ndarray, dirs: np.ndarray, max_range: float, raster=None) -> np.ndarray:
+    """Parameter ``s`` where ``origin + s * dirs`` (dirs: (P, 3), z-depth scaled) first meets the measured surface; NaN: no hit.
+
+    ``raster(x, y)`` (a cheap approximation of :func:`measured_height`) brackets the crossing; the
+    analytic surface then confirms it in a window of five steps (rays whose window fails are
+    marched analytically) and bisection finds it to 0.3 / 2**9 m.
+    """
+    steps = np.arange(0.3, max_range + 1e-9, 0.3)
+    n, S = len(dirs), len(steps)
+    if raster is None:
+        first, hit = _first_crossing(origin, dirs, steps, measured_height)
+    else:
+        first, hit = _first_crossing(origin, dirs, steps, raster)
+        win = np.clip(first[:, None] + np.arange(-2, 3)[None], 0, S - 1)
+        pw = origin[None, None, :] + steps[win][..., None] * dirs[:, None, :]
+        bw = pw[..., 2] <= measured_height(pw[..., 0], pw[..., 1])
+        ok = bw.any(1)
+        first = np.where(ok, win[np.arange(n), np.argmax(bw, 1)], first)
+        redo = hit & ~ok
+        if redo.any():
+            f2, h2 = _first_crossing(origin, dirs[redo], steps, measured_height)
+            first[redo], hit[redo] = f2, h2
+        hit &= ok | redo
     lo = np.where(first > 0, steps[np.maximum(first - 1, 0)], 0.0)
     hi = steps[first]
-    for _ in range(7):
+    for _ in range(9):
         mid = 0.5 * (lo + hi)
         p = origin[None, :] + mid[:, None] * dirs
         b = p[:, 2] <= measured_height(p[:, 0], p[:, 1])
@@ -169,6 +192,7 @@ def make_synthetic_session(
             image hold / class masks).
     Same arguments, same files (byte for byte).
     """
+    from scipy.ndimage import distance_transform_edt
     from scipy.spatial import cKDTree
 
     from terrainstudio.core.heightmap import Heightmap
@@ -207,7 +231,7 @@ def make_synthetic_session(
     imu = np.concatenate([acc_b, gyro], 1) + rng.normal(0, 1, (N, 6)) * np.array([0.05, 0.05, 0.05, 0.005, 0.005, 0.005])
     frame_class = terrain_class(xy[:, 0], xy[:, 1])
     v = np.hypot(vx, vy)
-    cot = np.vectorize(COT.get)(frame_class).astype(float)
+    cot = np.array([0.0, COT[1], COT[2], COT[3]])[frame_class]
     climb = np.maximum(-np.sin(true_pose[:, 4]), 0.0)  # nose up = negative pitch
     power = MASS * G * v * (cot + climb) + 40.0 + rng.normal(0, 2.0, N)
 
@@ -258,7 +282,20 @@ def make_synthetic_session(
 
     # which frames have lidar; positions the sensor has seen from
     lidar_frames = np.arange(0, N, max(int(lidar_every), 1)) if with_lidar else np.arange(0, N, 5)
-    tree_all = cKDTree(xy[lidar_frames])
+    wi, wj, _ = world.world_to_cell(xy)  # the path lies well inside the world grid
+
+    def seen_distance(frames: np.ndarray) -> np.ndarray:
+        """(HW, WW) distance [m] from each world cell to the nearest sensor position of ``frames`` (raster, <= 0.071 m too small)."""
+        occ = np.zeros(wshape, bool)
+        occ[wi[frames], wj[frames]] = True
+        return distance_transform_edt(~occ) * wres
+
+    def lookup(dmap: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> np.ndarray:
+        i, j, inside = world.world_to_cell(np.stack([wx, wy], -1))
+        return np.where(inside, dmap[np.clip(i, 0, wshape[0] - 1), np.clip(j, 0, wshape[1] - 1)], np.inf)
+
+    seen_range = LIDAR_RANGE - 0.1  # conservative: every kept cell is within LIDAR_RANGE of a sensor position
+    dist_all = seen_distance(lidar_frames)
     kf_frames = np.unique(np.round(np.linspace(0, N - 1, n_keyframes)).astype(np.int64)) if n_keyframes else np.zeros(0, np.int64)
     H, W = grid_shape
     base = Heightmap.zeros((H, W), resolution, (0.0, 0.0), "base_link")
@@ -278,12 +315,9 @@ def make_synthetic_session(
             wx = x + c * BX - sn * BY
             wy = y + sn * BX + c * BY
             meas = measured_height(wx, wy) - z
-            d_all, _ = tree_all.query(np.stack([wx.ravel(), wy.ravel()], -1), distance_upper_bound=LIDAR_RANGE)
-            seen_all = np.isfinite(d_all).reshape(H, W)
-            past = lidar_frames[lidar_frames <= kfi]
-            d_past, _ = cKDTree(xy[past]).query(np.stack([wx.ravel(), wy.ravel()], -1), distance_upper_bound=LIDAR_RANGE)
-            d_past = d_past.reshape(H, W)
-            keep = np.isfinite(d_past) & (rng.random((H, W)) < np.exp(-np.nan_to_num(d_past, nan=1e3) / 6.0))
+            seen_all = lookup(dist_all, wx, wy) <= seen_range
+            d_past = lookup(seen_distance(lidar_frames[lidar_frames <= kfi]), wx, wy)
+            keep = (d_past <= seen_range) & (rng.random((H, W)) < np.exp(-np.minimum(d_past, 1e3) / 6.0))
             holes = np.sin(1.7 * wx + hole_phase[0]) * np.sin(1.3 * wy + hole_phase[1]) > 0.8
             sparse = np.where(keep & ~holes, meas + rng.normal(0, 0.01, (H, W)), np.nan).astype(np.float32)
             gt = np.where(seen_all, meas, np.nan).astype(np.float32)
@@ -304,15 +338,20 @@ def make_synthetic_session(
         if with_lidar:
             w.set_lidar_info(model="synthetic rotating 2D lidar", range_m=LIDAR_RANGE)
             nP = int(lidar_points)
-            for k in lidar_frames:
-                r = np.sqrt(rng.uniform(0.5**2, LIDAR_RANGE**2, nP))
-                th = rng.uniform(-np.pi, np.pi, nP)
-                px = true_pose[k, 0] + r * np.cos(th)
-                py = true_pose[k, 1] + r * np.sin(th)
-                pw = np.stack([px, py, measured_height(px, py)], -1) + rng.normal(0, 0.01, (nP, 3))
-                pb = (pw - true_pose[k, :3]) @ R[k]  # R^T (p - t)
-                inten = np.vectorize({1: 0.3, 2: 0.6, 3: 0.45}.get)(terrain_class(px, py)).astype(np.float32)
-                w.add_lidar_scan(int(k), np.concatenate([pb, inten[:, None]], 1).astype(np.float32))
+            intensity = np.array([0.0, 0.3, 0.6, 0.45], np.float32)
+            for b0 in range(0, len(lidar_frames), 1000):  # vectorised over blocks of scans
+                fr = lidar_frames[b0 : b0 + 1000]
+                nb = len(fr)
+                r = np.sqrt(rng.uniform(0.5**2, LIDAR_RANGE**2, (nb, nP)))
+                th = rng.uniform(-np.pi, np.pi, (nb, nP))
+                px = true_pose[fr, 0:1] + r * np.cos(th)
+                py = true_pose[fr, 1:2] + r * np.sin(th)
+                pw = np.stack([px, py, measured_height(px, py)], -1) + rng.normal(0, 0.01, (nb, nP, 3))
+                pb = np.einsum("bpi,bij->bpj", pw - true_pose[fr, None, :3], R[fr])  # R^T (p - t)
+                inten = intensity[terrain_class(px, py)]
+                pts = np.concatenate([pb, inten[..., None]], -1).astype(np.float32)
+                for b, k in enumerate(fr):
+                    w.add_lidar_scan(int(k), pts[b])
         if with_camera and n_images > 0:
             iw, ih = image_size
             f = 0.9 * iw
@@ -327,6 +366,12 @@ def make_synthetic_session(
             rays_c = np.stack([(uu - K[0, 2]) / f, (vv - K[1, 2]) / f, np.ones_like(uu, dtype=float)], -1).reshape(-1, 3)
             holds_xy = np.stack([9 * np.sin(np.linspace(0, 2 * np.pi, 40, endpoint=False)), 5 * np.sin(2 * np.linspace(0, 2 * np.pi, 40, endpoint=False))], -1) + rng.normal(0, 1.0, (40, 2))
             hold_tree = cKDTree(holds_xy)
+            meas_w = measured_height(WX, WY)
+
+            def raster(x, y):
+                i, j, inside = world.world_to_cell(np.stack([x, y], -1))
+                return np.where(inside, meas_w[np.clip(i, 0, wshape[0] - 1), np.clip(j, 0, wshape[1] - 1)], -np.inf)
+
             palette = np.array([[135, 180, 235], [110, 110, 115], [70, 150, 60], [170, 150, 110]], float)
             for j, k in enumerate(cam_frames):
                 down = -0.55 + 0.45 * np.sin(j * 1.3)  # arm camera pitching between about -1.0 and -0.1 rad
@@ -338,7 +383,7 @@ def make_synthetic_session(
                 origin = true_pose[k, :3] + R[k] @ Tk[:3, 3]
                 tilt = float(np.arcsin(np.clip(Rw[2, 2], -1, 1)))
                 dirs = rays_c @ Rw.T
-                s = _ray_march(origin, dirs, LIDAR_RANGE)
+                s = _ray_march(origin, dirs, LIDAR_RANGE, raster)
                 hit = np.isfinite(s)
                 pw = origin[None] + np.nan_to_num(s)[:, None] * dirs
                 cls = np.where(hit, terrain_class(pw[:, 0], pw[:, 1]), 0)
