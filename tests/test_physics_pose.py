@@ -1,0 +1,185 @@
+"""Pose solver (doc 000 eq. 1, 5): analytic cases, invariances, feasibility, bad input."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from terrainstudio.core import Heightmap, sample_bilinear
+from terrainstudio.physics import solve_pose
+from terrainstudio.physics._grid import PreparedGrid
+from terrainstudio.robots import load_robot
+
+DEG = math.pi / 180
+
+
+@pytest.fixture(scope="module")
+def tracked():
+    return load_robot("tracked_flippers")
+
+
+def _smooth_rough(shape, sigma_m, cells=3, seed=0):
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    z = gaussian_filter(rng.normal(0, 1, shape), cells)
+    return (z / z.std() * sigma_m).astype(np.float32)
+
+
+@pytest.mark.parametrize("with_nan", [False, True])
+@pytest.mark.parametrize("maps", [1, 3])
+def test_prepared_grid_matches_core_sample_bilinear(with_nan, maps, monkeypatch):
+    rng = np.random.default_rng(1)
+    g = rng.normal(0, 1, (maps, 20, 17)).astype(np.float32)
+    if with_nan:
+        g[rng.random(g.shape) < 0.3] = np.nan
+    uv = torch.as_tensor(rng.uniform(-1.5, 19.5, (maps, 500, 2)), dtype=torch.float32)
+    ref = sample_bilinear(torch.as_tensor(g), uv)
+    for cap in (1 << 22, 1):  # packed coefficients, and the four-gather layout
+        monkeypatch.setattr("terrainstudio.physics._grid._COEF_MAX_CELLS", cap)
+        pg = PreparedGrid(torch.as_tensor(g), 0.1, torch.zeros(1, 2))
+        assert pg.mode == ("nan" if with_nan else ("coef" if cap > 1 else "dense"))
+        out = pg.sample_uv(uv[..., 0], uv[..., 1], pg.offsets(maps))
+        np.testing.assert_array_equal(torch.isnan(out).numpy(), torch.isnan(ref).numpy())
+        np.testing.assert_allclose(out.nan_to_num(0).numpy(), ref.nan_to_num(0).numpy(), atol=2e-5)
+
+
+@pytest.mark.parametrize("slope", [0.1, 0.3, 0.6])
+def test_plane_of_known_slope_gives_pitch_and_roll(tracked, slope):
+    """h = s x: facing +x the pitch is -atan(s) (nose up); yawed 90 deg the roll is -atan(s)."""
+    hm = Heightmap.from_function(lambda X, Y: slope * X + 0.2, (96, 96), 0.1)
+    sol = solve_pose(hm, x=[0.0, 0.5, 0.0], y=[0.0, -0.3, 0.0], yaw=[0.0, 0.0, math.pi / 2], robot=tracked)
+    assert sol.converged.all()
+    expect = -math.atan(slope)
+    assert abs(sol.pitch[0] - expect) < 0.5 * DEG and abs(sol.roll[0]) < 0.5 * DEG
+    assert abs(sol.pitch[1] - expect) < 0.5 * DEG
+    assert abs(sol.roll[2] - expect) < 0.5 * DEG and abs(sol.pitch[2]) < 0.5 * DEG
+    assert np.all(sol.max_violation <= 1e-3)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
+def test_plane_general_direction_matches_normal(tracked, yaw):
+    gx, gy = 0.25, -0.15
+    hm = Heightmap.from_function(lambda X, Y: gx * X + gy * Y, (96, 96), 0.1)
+    sol = solve_pose(hm, [0.3], [0.1], [yaw], tracked)
+    # body z axis must equal the plane normal
+    from terrainstudio.core import rpy_to_matrix
+
+    R = rpy_to_matrix(sol.roll[0], sol.pitch[0], yaw)
+    n = np.array([-gx, -gy, 1.0]) / math.sqrt(1 + gx * gx + gy * gy)
+    assert np.degrees(np.arccos(np.clip(R[:, 2] @ n, -1, 1))) < 0.5
+
+
+@pytest.mark.parametrize("name", ["tracked_flippers", "kkt_reference", "quadruped", "hexapod"])
+def test_flat_ground_rests_on_lowest_points(name):
+    robot = load_robot(name)
+    ground = 0.37
+    heights = np.full((1, 64, 64), ground, np.float32)
+    sol = solve_pose(heights, x=[0.0, 1.0], y=[0.0, -0.5], yaw=[0.0, 1.0], robot=robot)
+    assert sol.converged.all()
+    np.testing.assert_allclose(sol.roll, 0.0, atol=1e-4)
+    np.testing.assert_allclose(sol.pitch, 0.0, atol=1e-4)
+    np.testing.assert_allclose(sol.z, ground - robot.points[:, 2].min(), atol=2e-4)
+    lowest = np.isclose(robot.points[:, 2], robot.points[:, 2].min(), atol=1e-9)
+    assert sol.contact[:, lowest].all()
+    # contact forces carry the weight
+    np.testing.assert_allclose(sol.multipliers.sum(1), robot.total_mass * 9.81, rtol=2e-3)
+
+
+def test_flipper_mode_changes_height(tracked):
+    heights = np.zeros((1, 64, 64), np.float32)
+    s1 = solve_pose(heights, [0.0], [0.0], [0.0], tracked, joint_angles="unstable_terrain")
+    s5 = solve_pose(heights, [0.0], [0.0], [0.0], tracked, joint_angles="edge_traversing")
+    lowest5 = tracked.points_at("edge_traversing")[:, 2].min()
+    assert abs(s5.z[0] + lowest5) < 2e-4 and s5.z[0] > s1.z[0] + 0.1
+    # per-pose joint angles (B, J)
+    A = np.stack([tracked.mode_angles(1), tracked.mode_angles(5)])
+    s = solve_pose(heights, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], tracked, joint_angles=A)
+    np.testing.assert_allclose(s.z, [s1.z[0], s5.z[0]], atol=1e-5)
+
+
+def test_yaw_invariance_on_rotationally_symmetric_terrain(tracked):
+    """Off-centre on a bowl: roll and pitch depend on the yaw relative to the radial direction only."""
+    hm = Heightmap.from_function(lambda X, Y: 0.12 * (X * X + Y * Y), (300, 300), 0.02)
+    R = 1.2
+    phi = 0.4  # heading relative to the radial direction
+    thetas = np.linspace(0, 2 * math.pi, 9)[:-1]
+    sol = solve_pose(hm, R * np.cos(thetas), R * np.sin(thetas), thetas + phi, tracked)
+    assert sol.converged.all()
+    assert np.ptp(sol.roll) < 0.5 * DEG and np.ptp(sol.pitch) < 0.5 * DEG
+    assert abs(sol.roll[0]) > 2 * DEG  # not trivially flat
+
+
+def test_no_point_below_terrain_beyond_tolerance(tracked):
+    """Independent check with Heightmap.sample (core bilinear) at the returned world points."""
+    hm = Heightmap({"elevation": _smooth_rough((128, 128), 0.08)}, 0.1, center=(3.0, -2.0))
+    rng = np.random.default_rng(3)
+    B = 200
+    x = rng.uniform(-2, 8, B)
+    y = rng.uniform(-7, 3, B)
+    yaw = rng.uniform(-math.pi, math.pi, B)
+    tol = 1e-3
+    sol = solve_pose(hm, x, y, yaw, tracked, tol=tol)
+    assert sol.converged.mean() > 0.95
+    h = hm.sample(sol.points_world[..., :2])
+    below = np.nanmax(h - sol.points_world[..., 2], axis=1)
+    assert np.all(below[sol.converged] <= tol + 1e-5)
+    assert np.all(sol.max_violation[sol.converged] <= tol)
+    np.testing.assert_allclose(below, sol.max_violation, atol=2e-5)
+    # every converged pose is supported: at least two contacts and the weight carried
+    assert np.all(sol.contact[sol.converged].sum(1) >= 2)
+
+
+def test_batched_equals_one_by_one_and_map_layouts(tracked):
+    z = _smooth_rough((80, 80), 0.05, seed=5)
+    rng = np.random.default_rng(4)
+    x, y, yaw = rng.uniform(-2, 2, 6), rng.uniform(-2, 2, 6), rng.uniform(-3, 3, 6)
+    batch = solve_pose(z[None], x, y, yaw, tracked)
+    for b in range(6):
+        one = solve_pose(z[None], x[b : b + 1], y[b : b + 1], yaw[b : b + 1], tracked)
+        assert abs(one.pitch[0] - batch.pitch[b]) < 1e-4 and abs(one.z[0] - batch.z[b]) < 1e-4
+    # one map per pose, shifted centres via a list of Heightmaps: same physics
+    hms = [Heightmap({"elevation": z}, 0.1, center=(10.0 * b, 0.0)) for b in range(6)]
+    per = solve_pose(hms, x + 10.0 * np.arange(6), y, yaw, tracked)
+    np.testing.assert_allclose(per.pitch, batch.pitch, atol=1e-4)
+    np.testing.assert_allclose(per.z, batch.z, atol=1e-4)
+    stack = solve_pose(torch.as_tensor(np.stack([z] * 6)), x, y, yaw, tracked)
+    np.testing.assert_allclose(stack.roll, batch.roll, atol=1e-5)
+
+
+def test_unknown_cells_are_free_and_float64(tracked):
+    z = np.zeros((64, 64), np.float32)
+    z[:, :32] = np.nan  # y < 0 unknown
+    sol = solve_pose(z[None], [0.0], [0.0], [0.0], tracked, dtype=torch.float64)
+    assert np.isnan(sol.heights[0][tracked.points[:, 1] < -0.16]).all()
+    assert not sol.contact[0][tracked.points[:, 1] < -0.16].any()
+
+
+def test_bad_input_raises_value_errors(tracked):
+    h = np.zeros((1, 32, 32), np.float32)
+    with pytest.raises(ValueError, match=r"x: expected finite values, found \[nan\]"):
+        solve_pose(h, [np.nan], [0.0], [0.0], tracked)
+    with pytest.raises(ValueError, match=r"yaw: expected finite values, found \[inf\]"):
+        solve_pose(h, [0.0], [0.0], [np.inf], tracked)
+    with pytest.raises(ValueError, match=r"y: expected shape \(2,\) like x, found \(3,\)"):
+        solve_pose(h, [0.0, 1.0], [0.0, 1.0, 2.0], [0.0, 0.0], tracked)
+    with pytest.raises(ValueError, match=r"heights: expected shape \(B, H, W\).*found \(1, 1, 2, 2\)"):
+        solve_pose(np.zeros((1, 1, 2, 2)), [0.0], [0.0], [0.0], tracked)
+    with pytest.raises(ValueError, match=r"heights: expected a batch of 1 or 2 maps.*found 3"):
+        solve_pose(np.zeros((3, 8, 8)), [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], tracked)
+    with pytest.raises(ValueError, match="heights: expected at least one known cell under the robot, found none"):
+        solve_pose(np.full((1, 32, 32), np.nan), [0.0], [0.0], [0.0], tracked)
+    with pytest.raises(ValueError, match="heights: expected at least one known cell.*poses \\[1\\]"):
+        solve_pose(h, [0.0, 50.0], [0.0, 0.0], [0.0, 0.0], tracked)  # second pose off the map
+    empty = copy.copy(tracked)
+    empty.points = np.zeros((0, 3))
+    with pytest.raises(ValueError, match=r"robot: expected a non-empty \(N, 3\) point set, found points of shape \(0, 3\)"):
+        solve_pose(h, [0.0], [0.0], [0.0], empty)
+    with pytest.raises(ValueError, match="robot: expected a RobotModel"):
+        solve_pose(h, [0.0], [0.0], [0.0], "tracked_flippers")
+    with pytest.raises(ValueError, match="tol: expected a positive"):
+        solve_pose(h, [0.0], [0.0], [0.0], tracked, tol=0)
