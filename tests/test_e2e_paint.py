@@ -163,6 +163,19 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
         decoded[mask_utils.decode(rle).astype(bool)] = a["category_id"]
     assert np.array_equal(decoded, server_mask)
 
+    # checking a painter: truth beside with IoU per class (same numbers as the API), proposal grid
+    page.check("#paint-truth")
+    page.wait_for_selector("#paint-iou tr[data-class=foot] td.iou", timeout=20_000)
+    cmp = httpx.get(f"http://127.0.0.1:{port}/api/sessions/wall/holds/arm/0/compare", timeout=30).json()
+    for k in ("foot", "hand", "both"):
+        shown = page.inner_text(f"#paint-iou tr[data-class={k}] td.iou")
+        assert shown == f"{cmp['iou'][k]:.3f}"
+    assert page.locator("#paint-view-truth").is_visible()
+    page.check("#paint-grid")
+    page.wait_for_function("window.__paint.proposal && window.__paint.proposal.version === 6", timeout=20_000)
+    prop = page.evaluate("window.__paint.proposal")
+    assert len(prop["centers"]) == 266 and any(prop["foot"]) and any(prop["hand"])
+
     # reload: the mask is as left, undo / redo still work
     painted = _local_mask(page)
     page.reload()
