@@ -62,3 +62,24 @@ def test_map_labels_match_world_truth(runs):
     m = lab > 0
     assert m.sum() > 200
     assert (lab[m] == terrain_class(X[m], Y[m])).mean() >= 0.95
+
+
+SAMPLE_DATA = __import__("pathlib").Path(__file__).resolve().parents[1] / "sample_data"
+SAMPLE_RUNS = sorted(p.parent.name for p in SAMPLE_DATA.glob("*/manifest.json"))
+
+
+@pytest.mark.parametrize("name", SAMPLE_RUNS or [pytest.param("none", marks=pytest.mark.skip(reason="sample_data/ holds no runs yet"))])
+def test_sample_data_accuracy(name):
+    """Every shipped simulated run with truth: >= 95 % of the propagated label pixels agree."""
+    reader = SessionReader(SAMPLE_DATA / name)
+    if reader.frame_truth_class() is None or not reader.cameras:
+        pytest.skip(f"{name}: no per-frame truth class or no camera")
+    tr = transitions_at_truth(reader)
+    res = propagate(reader, tr, PropagationConfig(), compare_truth=True, progress=False)
+    if res.pixel_accuracy() is None:
+        pytest.skip(f"{name}: no truth_image_class masks")
+    labelled = sum(s.n_labelled for s in res.images)
+    print(f"sample_data/{name}: {res.pixel_accuracy():.4f} of {labelled} labelled pixels agree "
+          f"({len(tr)} transitions, {len(res.footholds)} footholds, {len(res.images)} images)")
+    assert labelled > 0
+    assert res.pixel_accuracy() >= 0.95
