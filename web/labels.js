@@ -392,7 +392,9 @@ function withToken(url) {
 
 // ------------------------------------------------------------------ keys
 function onKey(e) {
-  if (!S.ready) return;
+  if (!S.ready || e.defaultPrevented) return;
+  // keys over (or in the enlarged) paint panel belong to the painter (1-3 = hold classes, ctrl+z)
+  if (document.querySelector("#paint-panel:hover, #paint-panel .expanded, #paint-panel.expanded")) return;
   const tgt = e.target;
   if (tgt && (tgt.tagName === "INPUT" || tgt.tagName === "SELECT" || tgt.tagName === "TEXTAREA" || tgt.isContentEditable)) return;
   const ctrl = e.ctrlKey || e.metaKey;
