@@ -254,6 +254,9 @@ CASES = [
 ]
 
 
+CONTENT_SCAN_CASES = {"ground_truth_inf"}
+
+
 def test_base_session_is_valid(base_session):
     assert validate_session(base_session) == []
 
@@ -274,11 +277,14 @@ def test_broken_session_gets_its_specific_problem(session, case):
     assert any(needle in _text(p) for p in hits), [_text(p) for p in hits]
     for p in hits:  # every problem names expected and found
         assert p.expected and p.found
-    # the same check on load
-    with pytest.raises(SessionError) as ei:
-        SessionReader(session)
-    assert any(p.file == file and p.field == field for p in ei.value.problems)
-    assert file in str(ei.value)
+    # the same check on load (the default skips only the value scan of the big arrays)
+    for mode in ("full",) + (() if case[0] in CONTENT_SCAN_CASES else (True,)):
+        with pytest.raises(SessionError) as ei:
+            SessionReader(session, validate=mode)
+        assert any(p.file == file and p.field == field for p in ei.value.problems)
+        assert file in str(ei.value)
+    if case[0] in CONTENT_SCAN_CASES:
+        SessionReader(session)  # opens: the big-array scan is left to `terrainstudio validate`
 
 
 def test_messages_are_distinct_across_cases(base_session, tmp_path):

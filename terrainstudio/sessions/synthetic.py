@@ -155,6 +155,16 @@ def _ray_march(origin: np.ndarray, dirs: np.ndarray, max_range: float, raster=No
     return np.where(hit & (first > 0), s, np.nan)
 
 
+def _robot_model(robot: str):
+    """The robot package's model of ``robot`` for its joint / mode / foot names, or None."""
+    try:
+        from terrainstudio.robots import load_robot
+
+        return load_robot(robot)
+    except Exception:  # noqa: BLE001 - the package may be absent or not know the name: store the name only
+        return None
+
+
 def make_synthetic_session(
     out_dir,
     name: str = "synthetic",
@@ -236,22 +246,39 @@ def make_synthetic_session(
     power = MASS * G * v * (cot + climb) + 40.0 + rng.normal(0, 2.0, N)
 
     kw: dict = {}
+    model = _robot_model(robot)
     n_feet = LEGGED.get(robot)
-    if n_feet is None:
+    if model is not None and len(getattr(model, "foot_names", []) or []) > 0:
+        n_feet = len(model.foot_names)
+    if model is not None and n_feet is None and not len(model.joint_names):
+        pass  # a rigid robot without joints: no joint or mode arrays
+    elif n_feet is None:
         hx, hy = _support_grad(xy[:, 0], xy[:, 1])
         slope = np.hypot(hx, hy)
         ahead = np.roll(slope, -10)
         mode = np.where(slope > 0.25, 4, np.where(ahead > slope + 0.05, 2, np.where(ahead < slope - 0.05, 3, 0))).astype(np.int32)
         ang_fh = FLIPPER_ANGLES[mode]
         joints = np.stack([ang_fh[:, 0], ang_fh[:, 0], ang_fh[:, 1], ang_fh[:, 1]], -1)
-        kw.update(joints=joints, joint_names=FLIPPER_JOINTS, flipper_mode=mode, mode_names=FLIPPER_MODES)
+        jn, mn = FLIPPER_JOINTS, FLIPPER_MODES
+        if model is not None and len(model.joint_names) == 4 and len(model.modes) == 5:
+            jn, mn = list(model.joint_names), list(model.modes)  # the robot package's names (same order: FL, FR, RL, RR)
+        kw.update(joints=joints, joint_names=jn, flipper_mode=mode, mode_names=mn)
     else:
         names = [f"{s}{side}" for s in ("front_", "middle_", "rear_")[: n_feet // 2] for side in ("left", "right")]
         if n_feet == 4:
             names = ["front_left", "front_right", "rear_left", "rear_right"]
         fx = np.linspace(0.35, -0.35, n_feet // 2).repeat(2)
         fy = np.tile([0.2, -0.2], n_feet // 2)
-        phase = (np.arange(N)[:, None] * dt * 2.0 + (np.arange(n_feet) % 2 + np.arange(n_feet) // 2 % 2)[None] * 0.5) % 1.0
+        leg_joints = [f"{n}_{j}" for n in names for j in ("hip", "thigh", "knee")]
+        if model is not None and len(model.foot_names) == n_feet:
+            names = list(model.foot_names)
+            fx, fy = np.asarray(model.foot_positions_nominal)[:, 0], np.asarray(model.foot_positions_nominal)[:, 1]
+            if len(model.joint_names) == 3 * n_feet:
+                leg_joints = list(model.joint_names)
+        right = np.asarray(fy) < 0
+        rank = np.array([np.sum((right == right[f]) & (np.asarray(fx) > fx[f] + 1e-9)) for f in range(n_feet)])
+        group = (rank + right) % 2  # trot (4 feet) / tripod (6 feet): alternate along each side and across
+        phase = (np.arange(N)[:, None] * dt * 2.0 + group[None] * 0.5) % 1.0
         contact = phase < 0.6
         c, sn = np.cos(true_pose[:, 5])[:, None], np.sin(true_pose[:, 5])[:, None]
         px = true_pose[:, 0:1] + c * fx - sn * fy
@@ -263,7 +290,7 @@ def make_synthetic_session(
         leg_j = np.stack([0.1 * np.sin(2 * np.pi * phase), 0.6 + 0.3 * np.cos(2 * np.pi * phase), -1.2 + 0.3 * np.sin(2 * np.pi * phase)], -1).reshape(N, -1)
         kw.update(
             joints=leg_j,
-            joint_names=[f"{n}_{j}" for n in names for j in ("hip", "thigh", "knee")],
+            joint_names=leg_joints,
             foot_force=force,
             foot_contact=contact,
             foot_names=names,
