@@ -196,12 +196,15 @@ def test_two_tabs_and_sigkill_after_acknowledged_stroke(server, browser):
     b = _open(browser, port)
     _stroke(a, [(100, 100), (200, 100)])
     _settle(a)
+    a.evaluate("window.__paint.poll = () => {}")  # A does not look at the server until it acts
     b.click("#paint-class-hand")
-    _stroke(b, [(150, 80), (150, 130)])  # crosses A's stroke; B has not seen it yet
+    _stroke(b, [(150, 80), (150, 130)])  # crosses A's stroke
     _settle(b)
     b.wait_for_function("window.__paint.version === 2 && window.__paint.stale === false")
-    # A picks up B's stroke (poll); neither overwrote the other: both strokes are in both tabs
-    a.wait_for_function("window.__paint.version === 2", timeout=20_000)
+    # A, unaware of B's stroke, presses undo: refused (409), told, reloaded -- B's stroke is kept
+    a.click("#paint-undo")
+    a.wait_for_function("window.__paint.version === 2 && window.__paint.queued === 0 && !window.__paint.stale", timeout=20_000)
+    assert "undo refused: another tab changed this image" in a.inner_text("#paint-status")
     time.sleep(0.3)
     server_mask, v = _server_mask(port)
     assert v == 2 and (server_mask == 1).sum() > 50 and (server_mask == 2).sum() > 50

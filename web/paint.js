@@ -189,9 +189,11 @@ class PaintPanel {
 
   status(text, bad = false) { this.$status.textContent = text; this.$status.className = "pp-status" + (bad ? " bad" : ""); }
   saveStatus() {
-    if (this.queued > 0) this.status(`saving ${this.queued}… (v${this.version})`);
-    else this.status(`saved · version ${this.version} · ${this.nActive ?? "?"} strokes`);
+    const note = this.notice && performance.now() - this.noticeAt < 8000 ? this.notice + " · " : "";
+    if (this.queued > 0) this.status(`${note}saving ${this.queued}… (v${this.version})`, !!note);
+    else this.status(`${note}saved · version ${this.version} · ${this.nActive ?? "?"} strokes`, !!note);
   }
+  tell(msg) { this.notice = msg; this.noticeAt = performance.now(); this.saveStatus(); }
   setClass(c) { this.cls = c; if (this.tool === "eraser") this.setTool("brush"); for (const k in this.$classes) this.$classes[k].classList.toggle("on", +k === c); }
   setTool(t) { this.tool = t; this.$brush.classList.toggle("on", t === "brush"); this.$eraser.classList.toggle("on", t === "eraser"); }
   setRadius(r) { this.radius = Math.max(0.5, Math.min(200, r)); this.$size.textContent = `r ${this.radius.toFixed(1)} px`; this.updateCursorSize(); }
@@ -283,8 +285,9 @@ class PaintPanel {
       if (this.queued === 0 && st.version !== this.version && !this.reloading) { this.reloading = true; await this.reloadMask(); this.reloading = false; return; }
       this.saveStatus();
     } catch (e) { /* transient */ }
-    if (this.$truth.checked) this.refreshIou();
-    if (this.$grid.checked) this.refreshGrid();
+    const key = `${this.cam}/${this.m}/${this.version}`;
+    if (this.$truth.checked && this._iouKey !== key) { this._iouKey = key; this.refreshIou(); }
+    if (this.$grid.checked && this._gridKey !== key) { this._gridKey = key; this.refreshGrid(); }
   }
 
   poll() { if (this.cam && this.queued === 0 && !this.stroke && document.visibilityState !== "hidden") this.refreshState(); }
@@ -390,7 +393,7 @@ class PaintPanel {
 
   enqueue(op) {
     this.queued++; this.saveStatus();
-    this.queue = this.queue.then(op).catch((e) => this.status(String(e.message || e), true)).finally(() => {
+    this.queue = this.queue.then(op).catch((e) => this.tell(String(e.message || e))).finally(() => {
       this.queued--;
       if (this.queued === 0) { if (this.stale) this.reloadMask(); else this.refreshState(); }
       this.saveStatus();
@@ -428,7 +431,7 @@ class PaintPanel {
         const r = await this.json(this.url(`/${encodeURIComponent(cam)}/${m}/${dir}`), { method: "POST", body: { base_version: this.version, client_id: this.clientId } });
         if (cam === this.cam && m === this.m) { this.version = r.version; this.stale = true; }
       } catch (e) {
-        if (e.status === 409) { this.stale = true; this.notice = `${dir} refused: another tab changed this image; reloaded — ${dir} again to apply`; throw new Error(this.notice); }
+        if (e.status === 409) { this.stale = true; throw new Error(`${dir} refused: another tab changed this image; reloaded — ${dir} again to apply`); }
         if (e.status === 400) throw new Error(`nothing to ${dir}`);
         throw e;
       }
