@@ -370,10 +370,10 @@ def test_map_picture_orientation_and_colorize_vs_loop():
         for c in range(4):
             assert pic[r, c] == h[2 - r, 3 - c]
     lut = colormap_lut("turbo")
-    v = np.array([[np.nan, -5.0, 0.0], [0.5, 1.0, 9.0]], np.float32)
+    v = np.array([[np.nan, -5.0, 0.0, 0.3], [0.5, 1.0, 9.0, 0.77]], np.float32)
     out = colorize(v, 0.0, 1.0, lut)
     for (r, c), x in np.ndenumerate(v):
-        want = (0, 0, 0) if np.isnan(x) else tuple(lut[int(np.clip(x, 0, 1) * 255)])
+        want = (0, 0, 0) if np.isnan(x) else tuple(lut[int(np.round(np.clip(x, 0, 1) * 255))])
         assert tuple(out[r, c]) == want
 
 

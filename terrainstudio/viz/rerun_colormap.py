@@ -75,20 +75,24 @@ def colorize(values: np.ndarray, vmin: float, vmax: float, lut: np.ndarray, nan_
         raise ValueError(f"vmin, vmax: expected finite numbers with vmax > vmin, found {vmin}, {vmax}")
     import cv2
 
-    v = np.array(values, np.float32)  # a copy: modified in place below
-    nan = ~np.isfinite(v)
-    v -= np.float32(vmin)
-    v *= np.float32(255.0 / (vmax - vmin))
-    np.clip(v, 0.0, 255.0, out=v)
-    v[nan] = 0.0
-    idx = v.astype(np.uint8)
-    shape = idx.shape
-    flat = idx.reshape(-1, 1) if idx.ndim != 2 else idx
-    rgb = cv2.applyColorMap(flat, np.ascontiguousarray(lut, np.uint8).reshape(256, 1, 3))
-    rgb = rgb.reshape(*shape, 3)
+    vals = np.asarray(values, np.float32)
+    shape = vals.shape
+    scale = 255.0 / (vmax - vmin)
+    # a contiguous copy with NaN -> vmin and everything below vmin raised to it (fmax); then one
+    # saturating C pass v * scale - vmin * scale -> uint8 (0..255, rounded to nearest)
+    v = np.array(vals, np.float32, order="C", copy=True)  # fast even from a reversed view
+    nan = np.isnan(v)
+    np.fmax(v, np.float32(vmin), out=v)
+    v = v.reshape(-1, shape[-1] if vals.ndim >= 2 else 1)
+    idx = cv2.convertScaleAbs(v, alpha=scale, beta=-vmin * scale)
+    rgb = cv2.applyColorMap(idx, np.ascontiguousarray(lut, np.uint8).reshape(256, 1, 3))
+    nan = nan.reshape(idx.shape)
     if nan.any():
-        rgb[nan] = nan_rgb
-    return rgb
+        if tuple(nan_rgb) == (0, 0, 0):
+            rgb = cv2.bitwise_and(rgb, rgb, mask=np.logical_not(nan).view(np.uint8))
+        else:
+            rgb = np.where(nan[..., None], np.asarray(nan_rgb, np.uint8), rgb)
+    return rgb.reshape(*shape, 3)
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:

@@ -87,6 +87,7 @@ class RerunLogConfig:
             most recently updated pose / map result).
         application_id, recording_id: rerun store identity (recording_id defaults to the session name).
         batch: images / maps per ``send_columns`` call.
+        workers: threads that colour-map and encode keyframe maps (OpenCV releases the GIL).
     """
 
     frames: tuple[int, int] | None = None
@@ -105,11 +106,12 @@ class RerunLogConfig:
     application_id: str = "terrainstudio"
     recording_id: str | None = None
     batch: int = 64
+    workers: int = field(default_factory=lambda: max(1, min(4, os.cpu_count() or 1)))
 
     def __post_init__(self) -> None:
         if self.depth not in ("encoded", "raw", "none"):
             raise ValueError(f"depth: expected 'encoded', 'raw' or 'none', found {self.depth!r}")
-        for name in ("image_every", "mesh_stride", "segmentation_stride", "batch"):
+        for name in ("image_every", "mesh_stride", "segmentation_stride", "batch", "workers"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected an integer >= 1, found {getattr(self, name)!r}")
         if self.max_meshes < 0 or self.lidar_every < 0:
@@ -604,84 +606,104 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
     poses = np.asarray(reader.poses, np.float64)
     s = cfg.segmentation_stride
 
-    for start in range(0, len(kf_sel), cfg.batch):
-        chunk = kf_sel[start : start + cfg.batch]
-        fr = kf_frames_all[chunk]
-        blobs: dict[str, list[bytes]] = {m: [] for m in layers}
-        seg_t: list[np.ndarray] = []
-        seg_l: list[np.ndarray] = []
-        mesh_rows: dict[str, list] = {m: [] for m in mesh_layers}
-        mesh_frames: list[int] = []
-        for kf, f in zip(chunk.tolist(), fr.tolist()):
-            maps = {}
-            for m in ("sparse", "ground_truth", "truth_support", "predicted_support"):
-                if m in layers or (m == "ground_truth") or (m in ("truth_support", "predicted_support") and "support_error" in layers):
-                    maps[m] = get[m](kf)
-            el = {m: _elev(h) for m, h in maps.items()}
-            for m in layers:
-                if m == "support_error":
-                    ref = el.get("truth_support") if el.get("truth_support") is not None else el.get("ground_truth")
-                    pred = el.get("predicted_support")
-                    if pred is None:  # not predicted at this keyframe: an all-unknown picture
-                        blobs[m].append(_unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality))
-                        continue
-                    rgb = colorize(map_picture_view(pred - ref), -err_span, err_span, diverging)
-                else:
-                    if el.get(m) is None:
-                        if m != "predicted_support":
-                            raise ValueError(f"keyframe {kf}: layer {m!r} is missing here but present at the first keyframe")
-                        blobs[m].append(_unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality))
-                        continue
-                    rgb = colorize(map_picture_view(el[m]), lo, hi, turbo)
-                blobs[m].append(encode_jpeg(rgb, cfg.jpeg_quality))
-            if seg_truth:
-                tc = reader.keyframe_truth_class(kf)
-                if tc is not None:
-                    seg_t.append(np.ascontiguousarray(map_picture_view(np.asarray(tc, np.uint8))[::s, ::s]))
-            if labels is not None and labels.map_mask is not None:
-                lm = labels.map_mask(kf)
-                if lm is not None:
-                    seg_l.append(np.ascontiguousarray(map_picture_view(np.asarray(lm, np.uint8))[::s, ::s]))
-            if kf in mesh_kf:
-                mesh_frames.append(f)
-                for m in mesh_layers:
-                    h = el.get(m)
-                    if h is None:
-                        continue
-                    hm = maps[m]
-                    verts, tris, known = heightmap_mesh(h, float(getattr(hm, "resolution", 0.1)), tuple(getattr(hm, "center", (0.0, 0.0))), cfg.mesh_stride)
-                    cols = colorize(verts[:, 2], lo, hi, turbo)
-                    cols[~known] = (90, 90, 90)
-                    if m not in tri_logged:
-                        rec.log(f"world/terrain/{m}", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris), static=True)
-                        tri_logged.add(m)
-                    mesh_rows[m].append((f, verts, cols))
-        ix = idx(fr)
+    def one_keyframe(kf: int, f: int) -> dict:
+        """Pictures, masks and meshes of one keyframe (pure; runs in worker threads: OpenCV and
+        numpy release the GIL)."""
+        maps = {}
+        for m in ("sparse", "ground_truth", "truth_support", "predicted_support"):
+            if m in layers or (m == "ground_truth") or (m in ("truth_support", "predicted_support") and "support_error" in layers):
+                maps[m] = get[m](kf)
+        el = {m: _elev(h) for m, h in maps.items()}
+        out: dict = {"blobs": {}, "seg_t": None, "seg_l": None, "mesh": {}}
         for m in layers:
-            rec.send_columns(f"maps/{m}", indexes=ix, columns=rr.EncodedImage.columns(blob=blobs[m], media_type=["image/jpeg"] * len(blobs[m])))
-            summary.n_map_images += len(blobs[m])
-        if seg_t and len(seg_t) == len(fr):
-            _send_segmentation(rec, rr, "maps/truth_class", ix, seg_t)
-        if seg_l and len(seg_l) == len(fr):
-            _send_segmentation(rec, rr, "maps/labels", ix, seg_l)
-        if mesh_frames:
-            mf = np.asarray(mesh_frames, np.int64)
-            p = poses[mf]
-            # robot-centric maps: origin at base_link, yaw-aligned, gravity-aligned
-            q = rpy_to_quat_xyzw(np.zeros(len(mf)), np.zeros(len(mf)), p[:, 5])
-            rec.send_columns("world/terrain", indexes=idx(mf), columns=rr.Transform3D.columns(translation=p[:, :3], quaternion=q))
-            for m, rows in mesh_rows.items():
-                if not rows:
+            if m == "support_error":
+                ref = el.get("truth_support") if el.get("truth_support") is not None else el.get("ground_truth")
+                pred = el.get("predicted_support")
+                if pred is None:  # not predicted at this keyframe: an all-unknown picture
+                    out["blobs"][m] = _unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality)
                     continue
-                V = np.concatenate([r[1] for r in rows])
-                C = np.concatenate([r[2] for r in rows])
-                rec.send_columns(
-                    f"world/terrain/{m}",
-                    indexes=idx(np.asarray([r[0] for r in rows], np.int64)),
-                    columns=rr.Mesh3D.columns(vertex_positions=V, vertex_colors=C).partition([len(r[1]) for r in rows]),
-                )
-                summary.n_meshes += len(rows)
-        prog.step("keyframe maps", len(chunk))
+                rgb = colorize(map_picture_view(pred - ref), -err_span, err_span, diverging)
+            else:
+                if el.get(m) is None:
+                    if m != "predicted_support":
+                        raise ValueError(f"keyframe {kf}: layer {m!r} is missing here but present at the first keyframe")
+                    out["blobs"][m] = _unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality)
+                    continue
+                rgb = colorize(map_picture_view(el[m]), lo, hi, turbo)
+            out["blobs"][m] = encode_jpeg(rgb, cfg.jpeg_quality)
+        if seg_truth:
+            tc = reader.keyframe_truth_class(kf)
+            if tc is not None:
+                out["seg_t"] = np.ascontiguousarray(map_picture_view(np.asarray(tc, np.uint8))[::s, ::s])
+        if labels is not None and labels.map_mask is not None:
+            lm = labels.map_mask(kf)
+            if lm is not None:
+                out["seg_l"] = np.ascontiguousarray(map_picture_view(np.asarray(lm, np.uint8))[::s, ::s])
+        if kf in mesh_kf:
+            for m in mesh_layers:
+                h = el.get(m)
+                if h is None:  # an empty mesh: nothing stale shown at this keyframe's pose
+                    out["mesh"][m] = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), None)
+                    continue
+                hm = maps[m]
+                verts, tris, known = heightmap_mesh(h, float(getattr(hm, "resolution", 0.1)), tuple(getattr(hm, "center", (0.0, 0.0))), cfg.mesh_stride)
+                cols = colorize(verts[:, 2], lo, hi, turbo)
+                cols[~known] = (90, 90, 90)
+                out["mesh"][m] = (verts, cols, tris)
+        return out
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
+    try:
+        for start in range(0, len(kf_sel), cfg.batch):
+            chunk = kf_sel[start : start + cfg.batch]
+            fr = kf_frames_all[chunk]
+            args = (chunk.tolist(), fr.tolist())
+            results = list(pool.map(one_keyframe, *args)) if pool is not None else [one_keyframe(k, f) for k, f in zip(*args)]
+            _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, tri_logged, summary)
+            prog.step("keyframe maps", len(chunk))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+
+
+def _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, tri_logged, summary) -> None:
+    blobs = {m: [r["blobs"][m] for r in results] for m in layers}
+    seg_t = [r["seg_t"] for r in results if r["seg_t"] is not None]
+    seg_l = [r["seg_l"] for r in results if r["seg_l"] is not None]
+    mesh_frames = [f for f, r in zip(fr.tolist(), results) if r["mesh"]]
+    mesh_rows = {m: [(f, *r["mesh"][m]) for f, r in zip(fr.tolist(), results) if m in r["mesh"]] for m in mesh_layers}
+    for m, rows in mesh_rows.items():
+        for row in rows:
+            if row[3] is not None and m not in tri_logged:
+                rec.log(f"world/terrain/{m}", rr.Mesh3D(vertex_positions=row[1], triangle_indices=row[3]), static=True)
+                tri_logged.add(m)
+    ix = idx(fr)
+    for m in layers:
+        rec.send_columns(f"maps/{m}", indexes=ix, columns=rr.EncodedImage.columns(blob=blobs[m], media_type=["image/jpeg"] * len(blobs[m])))
+        summary.n_map_images += len(blobs[m])
+    if seg_t and len(seg_t) == len(fr):
+        _send_segmentation(rec, rr, "maps/truth_class", ix, seg_t)
+    if seg_l and len(seg_l) == len(fr):
+        _send_segmentation(rec, rr, "maps/labels", ix, seg_l)
+    if mesh_frames:
+        mf = np.asarray(mesh_frames, np.int64)
+        p = poses[mf]
+        # robot-centric maps: origin at base_link, yaw-aligned, gravity-aligned
+        q = rpy_to_quat_xyzw(np.zeros(len(mf)), np.zeros(len(mf)), p[:, 5])
+        rec.send_columns("world/terrain", indexes=idx(mf), columns=rr.Transform3D.columns(translation=p[:, :3], quaternion=q))
+        for m, rows in mesh_rows.items():
+            if not rows:
+                continue
+            V = np.concatenate([r[1] for r in rows])
+            C = np.concatenate([r[2] for r in rows])
+            rec.send_columns(
+                f"world/terrain/{m}",
+                indexes=idx(np.asarray([r[0] for r in rows], np.int64)),
+                columns=rr.Mesh3D.columns(vertex_positions=V, vertex_colors=C).partition([len(r[1]) for r in rows]),
+            )
+            summary.n_meshes += sum(len(r[1]) > 0 for r in rows)
 
 
 _UNKNOWN_PICTURES: dict[tuple, bytes] = {}
