@@ -171,6 +171,11 @@ def read_class_png(path_or_bytes, shape: tuple[int, int] | None = None, name: st
             raise ValueError(f"{label}: expected a PNG file, found no such file")
     try:
         img = Image.open(src)
+    except Exception as exc:
+        raise ValueError(f"{label}: expected a PNG image, found an unreadable file ({exc})") from None
+    if shape is not None and tuple(img.size) != (shape[1], shape[0]):  # before decoding the pixels
+        raise ValueError(f"{label}: expected a {shape[1]} x {shape[0]} mask (the image's size), found {img.size[0]} x {img.size[1]}")
+    try:
         img.load()
     except Exception as exc:
         raise ValueError(f"{label}: expected a PNG image, found an unreadable file ({exc})") from None

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +95,9 @@ def coco_to_masks(coco: dict) -> dict[int, np.ndarray]:
             rle = mask_utils.frPyObjects(seg, H, W)
         else:
             rle = {"size": seg["size"], "counts": seg["counts"].encode("ascii") if isinstance(seg["counts"], str) else seg["counts"]}
-        img[mask_utils.decode(rle).astype(bool)] = cat
+        with warnings.catch_warnings():  # pycocotools' __array__ copy-keyword notice under numpy 2
+            warnings.simplefilter("ignore", DeprecationWarning)
+            img[mask_utils.decode(rle).astype(bool)] = cat
     return out
 
 

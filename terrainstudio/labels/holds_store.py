@@ -168,10 +168,11 @@ class HoldStore:
         q = "SELECT * FROM hold_strokes WHERE session=? AND camera=? AND image=?"
         if active_only:
             q += " AND active=1"
-        rows = self.store._conn().execute(q + " ORDER BY id", (session, camera, int(image))).fetchall()
-        dims = self.store._conn().execute(
-            "SELECT width, height FROM hold_masks WHERE session=? AND camera=? AND image=?", (session, camera, int(image))
-        ).fetchone()
+        with self.store.read() as conn:
+            rows = conn.execute(q + " ORDER BY id", (session, camera, int(image))).fetchall()
+            dims = conn.execute(
+                "SELECT width, height FROM hold_masks WHERE session=? AND camera=? AND image=?", (session, camera, int(image))
+            ).fetchone()
         out = []
         for r in rows:
             if r["tool"] == "import":
@@ -193,7 +194,8 @@ class HoldStore:
         if session is not None:
             q += " WHERE m.session=?"
             args = (session,)
-        rows = self.store._conn().execute(q + " ORDER BY m.session, m.camera, m.image", args).fetchall()
+        with self.store.read() as conn:
+            rows = conn.execute(q + " ORDER BY m.session, m.camera, m.image", args).fetchall()
         return [dict(r) for r in rows]
 
     # ------------------------------------------------------------------ writes
