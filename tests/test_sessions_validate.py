@@ -367,3 +367,25 @@ def test_validator_never_raises_on_odd_manifests(session):
         probs = validate_session(session)
         assert probs and all(p.severity in ("error", "warning") for p in probs)
         assert not any(p.field == "validator" for p in probs), probs
+
+
+def test_cli_info_data_folder_and_odd_paths(base_session, tmp_path):
+    from terrainstudio.cli import app
+
+    data = tmp_path / "data"
+    shutil.copytree(base_session, data / "a")
+    shutil.copytree(base_session, data / "b")
+    _pose_nan(data / "b")
+    r = CliRunner().invoke(app, ["info", str(data)])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "base" in r.output and "invalid session" in r.output and "terrainstudio validate" in r.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = CliRunner().invoke(app, ["validate", str(empty)])
+    assert r.exit_code == 1 and "no session found" in r.output
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    r = CliRunner().invoke(app, ["validate", str(f), "--json"])
+    assert r.exit_code == 1
+    rep = json.loads(r.output)
+    assert rep["sessions"][0]["problems"][0]["found"] == "a file"
