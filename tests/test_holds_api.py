@@ -169,3 +169,12 @@ def test_sigkill_after_acknowledged_stroke_keeps_it(wall):
         assert httpx.get(url + "/state", timeout=30).json()["can_undo"]
     finally:
         kill_hard(proc)
+
+
+def test_token_required_for_hold_routes(wall):
+    c = TestClient(create_app(wall, token="s3cret", start_viser=False))
+    assert c.get(f"{BASE}/arm/0/mask").status_code == 401
+    assert c.post(f"{BASE}/arm/0/strokes", json=_stroke([[10, 10]], 3)).status_code == 401
+    ok = c.get(f"{BASE}/arm/0/mask", headers={"Authorization": "Bearer s3cret"})
+    assert ok.status_code == 200 and len(ok.content) == 640 * 480
+    assert c.get(f"{BASE}/arm/0/image", params={"token": "s3cret"}).status_code == 200  # <img src> form
