@@ -12,7 +12,17 @@ from .rotations import (
     rpy_to_quat_wxyz,
     rpy_to_quat_xyzw,
 )
-from .sampling import sample_bilinear, sample_nearest, uv_to_world, world_to_uv
+
+_LAZY = {"sample_bilinear", "sample_nearest", "uv_to_world", "world_to_uv"}
+
+
+def __getattr__(name):  # torch is imported only when the torch sampling functions are used
+    if name in _LAZY:
+        from . import sampling
+
+        return getattr(sampling, name)
+    raise AttributeError(f"module 'terrainstudio.core' has no attribute {name!r}")
+
 
 __all__ = [
     "build_dem",

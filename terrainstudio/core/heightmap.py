@@ -31,10 +31,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from .rotations import rpy_to_matrix
-from .sampling import sample_bilinear, sample_nearest, world_to_uv
 
 __all__ = ["Heightmap", "HEIGHT_LAYERS", "CATEGORICAL_LAYERS", "ROBOT_CENTRIC_SHAPE", "ROBOT_CENTRIC_RESOLUTION"]
 
@@ -157,6 +155,10 @@ class Heightmap:
         ``mode`` is ``"bilinear"`` (NaN-aware, see :func:`terrainstudio.core.sampling.sample_bilinear`)
         or ``"nearest"``.
         """
+        import torch
+
+        from .sampling import sample_bilinear, sample_nearest
+
         xy = np.asarray(xy, np.float64)
         S = xy.shape[:-1]
         grid = torch.from_numpy(np.ascontiguousarray(self.layers[layer], dtype=np.float64))[None]
@@ -171,9 +173,11 @@ class Heightmap:
     def copy(self) -> "Heightmap":
         return Heightmap({k: v.copy() for k, v in self.layers.items()}, self.resolution, self.center, self.frame, dict(self.meta))
 
-    def to_torch(self, layer: str = "elevation", dtype=torch.float32) -> torch.Tensor:
-        """``(H, W)`` tensor of a layer."""
-        return torch.as_tensor(self.layers[layer], dtype=dtype)
+    def to_torch(self, layer: str = "elevation", dtype=None) -> "torch.Tensor":  # noqa: F821
+        """``(H, W)`` tensor of a layer (float32 unless ``dtype`` is given)."""
+        import torch
+
+        return torch.as_tensor(self.layers[layer], dtype=dtype or torch.float32)
 
     # ------------------------------------------------------------------ robot-centric crop
     def crop_robot_centric(

@@ -14,7 +14,6 @@ Example:
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 __all__ = [
     "rpy_to_matrix",
@@ -58,7 +57,7 @@ def rpy_to_matrix(roll, pitch, yaw) -> np.ndarray:
     return R
 
 
-def rpy_to_matrix_torch(roll: torch.Tensor, pitch: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+def rpy_to_matrix_torch(roll: "torch.Tensor", pitch: "torch.Tensor", yaw: "torch.Tensor") -> "torch.Tensor":
     """Differentiable batched version of :func:`rpy_to_matrix`.
 
     Args:
@@ -67,6 +66,8 @@ def rpy_to_matrix_torch(roll: torch.Tensor, pitch: torch.Tensor, yaw: torch.Tens
     Returns:
         ``(B, 3, 3)``.
     """
+    import torch
+
     cr, sr, cp, sp, cy, sy = roll.cos(), roll.sin(), pitch.cos(), pitch.sin(), yaw.cos(), yaw.sin()
     row0 = torch.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
     row1 = torch.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
