@@ -182,10 +182,10 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 # ------------------------------------------------------------------------------------ keyframe maps
 def _to_robot_centric(points_world: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points ``(P, 3)`` into the yaw- and gravity-aligned frame at ``pose (6,)``."""
+    """World points ``(P, 3)`` into the yaw- and gravity-aligned frame at ``pose (6,)``: ``(P, 3)``."""
     c, s = np.cos(pose[5]), np.sin(pose[5])
-    d = points_world - pose[:3]
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return (points_world - pose[:3]) @ R  # R^T d for row vectors
 
 
 def _cell_means(points_rc: np.ndarray, values: np.ndarray, shape, res: float, keep: np.ndarray) -> np.ndarray:
@@ -219,7 +219,8 @@ def keyframe_maps(
     """Robot-centric sparse input and dense ground truth of keyframe ``k``.
 
     Args:
-        points_world: ``(P, 3)`` lidar returns registered with the recorded poses, sorted by frame.
+        points_world: ``(P, 3)`` lidar returns registered with the recorded poses, sorted by frame
+            (float32 is fine and faster).
         point_frame: ``(P,)`` frame of each return (non-decreasing).
         scan_z: ``(P,)`` recorded base_link z of each return's frame (ceiling reference).
         pose: ``(N, 6)`` recorded poses; ``k``: the keyframe's frame.
@@ -231,19 +232,53 @@ def keyframe_maps(
     """
     from terrainstudio.core.dem import build_dem
 
-    half = 0.5 * float(np.hypot(*shape)) * res + res
-    near = (np.abs(points_world[:, 0] - pose[k, 0]) < half) & (np.abs(points_world[:, 1] - pose[k, 1]) < half)
-    idx = np.flatnonzero(near)
-    p_rc = _to_robot_centric(points_world[idx], pose[k])
-    rz = scan_z[idx] - pose[k, 2]
-    past = point_frame[idx] <= k
+    n_past = int(np.searchsorted(point_frame, k, side="right"))  # returns are sorted by frame
+    p_rc = _to_robot_centric(points_world, pose[k].astype(points_world.dtype))
+    rz = scan_z - np.asarray(pose[k, 2], scan_z.dtype)
     gt = build_dem(p_rc, res, shape, (0.0, 0.0), "base_link", ceiling=ceiling, robot_z=rz, statistic=statistic)
-    sp = build_dem(p_rc[past], res, shape, (0.0, 0.0), "base_link", ceiling=ceiling, robot_z=rz[past], statistic=statistic)
+    sp = build_dem(p_rc[:n_past], res, shape, (0.0, 0.0), "base_link", ceiling=ceiling, robot_z=rz[:n_past], statistic=statistic)
     feats = None
     if values is not None:
-        keep = past & (True if ceiling is None else (p_rc[:, 2] <= rz + ceiling))
-        feats = _cell_means(p_rc, values[idx], shape, res, keep)
+        keep = np.ones(n_past, bool) if ceiling is None else (p_rc[:n_past, 2] <= rz[:n_past] + ceiling)
+        feats = _cell_means(p_rc[:n_past], values[:n_past], shape, res, keep)
     return sp, gt, feats
+
+
+def truth_crops(world: World, poses: np.ndarray, shape=(256, 256), res: float = 0.1):
+    """Robot-centric crops of the true support and class map at ``poses (K, 6)`` (numpy, batched).
+
+    The same geometry as :meth:`terrainstudio.core.Heightmap.crop_robot_centric` (cell ``(i, j)``
+    centre ``p`` taken from the world at ``Rz(yaw) p + (x, y)``, heights minus ``z``): the support
+    bilinearly, the class by nearest cell; NaN / 0 outside the world.
+
+    Returns:
+        ``support (K, H, W) float32``, ``classes (K, H, W) int16``.
+    """
+    g = world.grid
+    Hm, Wm = shape
+    a = (np.arange(Hm) - (Hm - 1) / 2) * res
+    b = (np.arange(Wm) - (Wm - 1) / 2) * res
+    X, Y = np.meshgrid(a, b, indexing="ij")
+    sup_w, mat_w = world.support, world.grid.layers["material"]
+    H, W = g.shape
+    out_s = np.empty((len(poses), Hm, Wm), np.float32)
+    out_c = np.empty((len(poses), Hm, Wm), np.int16)
+    for n, (x, y, z, _, _, yaw) in enumerate(np.asarray(poses, float)):  # one crop per keyframe
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        u = (c * X - s_ * Y + x - g.center[0]) / g.resolution + (H - 1) / 2
+        v = (s_ * X + c * Y + y - g.center[1]) / g.resolution + (W - 1) / 2
+        inside = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
+        uc, vc = np.clip(u, 0, H - 1), np.clip(v, 0, W - 1)
+        i0 = np.minimum(np.floor(uc).astype(np.int64), H - 2)
+        j0 = np.minimum(np.floor(vc).astype(np.int64), W - 2)
+        du, dv = uc - i0, vc - j0
+        h = (sup_w[i0, j0] * (1 - du) * (1 - dv) + sup_w[i0 + 1, j0] * du * (1 - dv)
+             + sup_w[i0, j0 + 1] * (1 - du) * dv + sup_w[i0 + 1, j0 + 1] * du * dv)
+        out_s[n] = np.where(inside, h - z, np.nan)
+        ii = np.clip(np.floor(u + 0.5).astype(np.int64), 0, H - 1)
+        jj = np.clip(np.floor(v + 0.5).astype(np.int64), 0, W - 1)
+        out_c[n] = np.where(inside, mat_w[ii, jj], 0)
+    return out_s, out_c
 
 
 # ------------------------------------------------------------------------------------ noise models
@@ -384,17 +419,18 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
     allpts = np.concatenate(scans) if scans else np.zeros((0, 4), np.float32)
     pf = lidar_world[:, 3].astype(np.int64)
     Rr = rpy_to_matrix(rec[:, 3], rec[:, 4], rec[:, 5])
-    reg = np.einsum("nij,nj->ni", Rr[pf], allpts[:, :3].astype(np.float64)) + rec[pf, :3]
-    values = np.concatenate([allpts[:, 3:4].astype(np.float64), lidar_world[:, 4:7]], -1) if cfg.features else None
+    reg = (np.einsum("nij,nj->ni", Rr[pf], allpts[:, :3].astype(np.float64)) + rec[pf, :3]).astype(np.float32)
+    scan_z = rec[pf, 2].astype(np.float32)
+    values = np.concatenate([allpts[:, 3:4], lidar_world[:, 4:7]], -1).astype(np.float32) if cfg.features else None
     step = max(int(round(cfg.keyframe_interval_s * rate)), 1)
     kf = np.arange(step, N, step) if N > step else np.array([N - 1])
     maps = []
     for k in kf:  # one DEM pair per keyframe
-        sp, gt, fe = keyframe_maps(reg, pf, rec[pf, 2], rec, int(k), cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
+        sp, gt, fe = keyframe_maps(reg, pf, scan_z, rec, int(k), cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
         maps.append((int(k), sp, gt, fe))
-    # truth crops at the recorded poses (the keyframe frames), one batched crop per layer
-    sup_hm = world.support_heightmap()
-    truth_kf = [sup_hm.crop_robot_centric(rec[k, 0], rec[k, 1], rec[k, 2], rec[k, 5], cfg.map_shape, cfg.map_resolution) for k in kf]
+    # truth crops at the recorded poses (the keyframe frames)
+    ts_all, tc_all = truth_crops(world, rec[kf], cfg.map_shape, cfg.map_resolution)
+    truth_kf = [(Heightmap({"elevation": ts_all[n]}, cfg.map_resolution, (0.0, 0.0), "base_link"), tc_all[n]) for n in range(len(kf))]
     stage("keyframes")
 
     images = []
@@ -461,10 +497,9 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
         for k, scan in enumerate(scans):
             if len(scan):
                 w.add_lidar_scan(k, scan)
-        for (k, sp, gt, fe), ts in zip(maps, truth_kf):
+        for (k, sp, gt, fe), (ts, tc) in zip(maps, truth_kf):
             w.add_keyframe(
-                k, sp, gt, features=fe, truth_support=ts,
-                truth_class=np.asarray(ts.layers["material"], np.int16),
+                k, sp, gt, features=fe, truth_support=ts, truth_class=tc,
                 feature_names=FEATURE_NAMES if fe is not None else None,
             )
         if cam_cfg is not None and images:
