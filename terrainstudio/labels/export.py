@@ -17,7 +17,7 @@ Example:
     >>> ts = np.arange(5, dtype=np.int64) * 100
     >>> text = transitions_csv("run", [Transition(1, 100, 3)], ts, vocab)
     >>> print(text.splitlines()[1])
-    run,100,500,grass,3,1,4
+    run,100,401,grass,3,1,4
     >>> parse_transitions_csv(text, ts, vocab, session="run")
     [Transition(frame=1, t_ns=100, class_id=3)]
 """
