@@ -105,7 +105,7 @@ class PaintPanel {
     const headers = { ...(opts.headers || {}) };
     let body = opts.body;
     if (body !== undefined && typeof body !== "string") { body = JSON.stringify(body); headers["Content-Type"] = "application/json"; }
-    const r = await this.raw(path, { ...opts, headers, body }).catch((e) => { throw e; });
+    const r = await this.raw(path, { ...opts, headers, body });
     return r.json();
   }
 
