@@ -17,6 +17,7 @@ frames.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
@@ -127,18 +128,24 @@ def main() -> None:
             s = log_session(reader, out_dir / f"{label.replace(' ', '_')}.rrd", RerunLogConfig(with_derived=derived))
             res[label] = s
             print(f"{label:26s}: {s.n_frames} frames, {s.n_keyframes} keyframes ({s.n_map_images} map pictures, {s.n_meshes} meshes), "
-                  f"{sum(s.images.values())} images + {sum(s.depth_images.values())} depth: {s.seconds:6.2f} s, {s.bytes / 1e6:6.1f} MB "
-                  f"({s.n_frames / s.seconds:,.0f} frames/s)  target < 15 s, < 300 MB: "
-                  f"{'PASS' if s.seconds < 15 and s.bytes < 300e6 else 'FAIL'}")
+                  f"{sum(s.images.values())} images + {sum(s.depth_images.values())} depth: {s.seconds:6.2f} s wall, "
+                  f"{s.cpu_seconds:6.2f} s CPU (all threads), {s.bytes / 1e6:6.1f} MB ({s.n_frames / s.seconds:,.0f} frames/s)  "
+                  f"target < 15 s, < 300 MB: {'PASS' if s.seconds < 15 and s.bytes < 300e6 else 'FAIL'}")
+            print(f"{'':26s}  stages (wall s): {s.stage_seconds}")
+
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} (wall times stretch when other processes share the CPUs)")
 
         # baseline vs ours on the same first 1,000 frames
         n = min(1000, args.frames)
+        c0 = time.process_time()
         t_naive = naive_log(reader, out_dir / "naive.rrd", 0, n)
+        c_naive = time.process_time() - c0
         size_naive = (out_dir / "naive.rrd").stat().st_size
         ours = log_session(reader, out_dir / "ours_1k.rrd", RerunLogConfig(frames=(0, n), map_layers=("sparse", "ground_truth", "truth_support")))
-        print(f"baseline (rr.log per row, raw images), frames 0:{n}: {t_naive:6.2f} s, {size_naive / 1e6:6.1f} MB")
-        print(f"ours (send_columns, JPEG/PNG),         frames 0:{n}: {ours.seconds:6.2f} s, {ours.bytes / 1e6:6.1f} MB")
-        print(f"ratio baseline / ours: time x{t_naive / ours.seconds:.1f}, size x{size_naive / ours.bytes:.1f}")
+        print(f"baseline (rr.log per row, raw images), frames 0:{n}: {t_naive:6.2f} s wall, {c_naive:6.2f} s CPU, {size_naive / 1e6:6.1f} MB")
+        print(f"ours (send_columns, JPEG/PNG),         frames 0:{n}: {ours.seconds:6.2f} s wall, {ours.cpu_seconds:6.2f} s CPU, {ours.bytes / 1e6:6.1f} MB")
+        print(f"ratio baseline / ours: wall x{t_naive / ours.seconds:.1f}, CPU x{c_naive / ours.cpu_seconds:.1f}, size x{size_naive / ours.bytes:.1f}")
     finally:
         if args.keep:
             print(f"recordings kept in {out_dir}")

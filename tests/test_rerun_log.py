@@ -380,3 +380,23 @@ def test_map_picture_orientation_and_colorize_vs_loop():
 def test_blueprint_builds_without_cameras_or_maps():
     bp = build_blueprint([], [], has_predictions=False)
     assert bp is not None
+
+
+def test_failed_recording_leaves_no_file(reader, tmp_path):
+    class Broken:
+        """A reader whose keyframe maps cannot be read."""
+
+        def __init__(self, inner):
+            self._inner = inner
+
+        def __getattr__(self, name):
+            return getattr(self._inner, name)
+
+        def ground_truth_heightmap(self, kf):
+            if kf > 1:
+                raise OSError("disk gone")
+            return self._inner.ground_truth_heightmap(kf)
+
+    with pytest.raises(OSError, match="disk gone"):
+        log_session(Broken(reader), tmp_path / "broken.rrd", RerunLogConfig(frames=(0, 60)))
+    assert list(tmp_path.iterdir()) == []

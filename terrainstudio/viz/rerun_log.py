@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -140,6 +141,8 @@ class RerunLogSummary:
     with_predictions: bool = False
     bytes: int = 0
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    stage_seconds: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -313,7 +316,7 @@ def log_session(
     if out.suffix != ".rrd":
         raise ValueError(f"out: expected a path ending in .rrd, found {str(out)!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    t_start = _time.perf_counter()
+    t_start, c_start = _time.perf_counter(), _time.process_time()
 
     n = int(reader.n_frames)
     a, b = _check_range(cfg.frames, n) if cfg.frames is not None else (0, n)
@@ -347,29 +350,58 @@ def log_session(
     tmp = out.with_name(out.name + ".partial")
     rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or str(reader.name))
     rec.save(str(tmp), default_blueprint=blueprint)
+    pool = ThreadPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
     try:
         def idx(fr: np.ndarray):
             fr = np.asarray(fr, np.int64)
             return [rr.TimeColumn("frame", sequence=fr), rr.TimeColumn("time", timestamp=t_ns[fr].astype("datetime64[ns]"))]
 
+        clock = _StageClock(summary)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         _log_robot_and_series(rec, rr, reader, frames, idx, predictions, summary)
+        clock.lap("series")
         prog.step("trajectory and time series")
         _log_labels(rec, rr, reader, labels, a, b, idx, summary)
         _log_truth_world(rec, rr, reader, cfg)
+        clock.lap("labels_world")
         prog.step("labels")
-        _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions, labels, present_layers, summary, prog)
+        _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions, labels, present_layers, summary, prog, pool)
+        clock.lap("keyframes")
         for c in cameras:
-            _log_camera(rec, rr, reader, c, cam_sel[c], idx, cfg, labels, summary, prog)
+            _log_camera(rec, rr, reader, c, cam_sel[c], idx, cfg, labels, summary, prog, pool)
+        clock.lap("cameras")
         if cfg.lidar_every:
             _log_lidar(rec, rr, reader, a, b, idx, cfg)
+            clock.lap("lidar")
         rec.flush()
+        clock.lap("flush")
+        ok = True
+    except BaseException:
+        ok = False
+        raise
     finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
         rec.disconnect()
+        if not ok:  # no half-written recording is left behind
+            tmp.unlink(missing_ok=True)
     os.replace(tmp, out)
     summary.bytes = out.stat().st_size
     summary.seconds = _time.perf_counter() - t_start
+    summary.cpu_seconds = _time.process_time() - c_start
     return summary
+
+
+class _StageClock:
+    """Wall seconds per stage into ``summary.stage_seconds``."""
+
+    def __init__(self, summary: RerunLogSummary) -> None:
+        self.summary, self.t = summary, _time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = _time.perf_counter()
+        self.summary.stage_seconds[name] = round(now - self.t, 4)
+        self.t = now
 
 
 # ---------------------------------------------------------------------------------------------
@@ -575,7 +607,7 @@ def _elev(hm) -> np.ndarray | None:
     return np.asarray(hm.elevation if hasattr(hm, "elevation") else hm, np.float32)
 
 
-def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions, labels, layers, summary, prog) -> None:
+def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions, labels, layers, summary, prog, pool=None) -> None:
     if len(kf_sel) == 0:
         return
     get = _layer_getters(reader, predictions)
@@ -652,20 +684,13 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
                 out["mesh"][m] = (verts, cols, tris)
         return out
 
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = ThreadPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
-    try:
-        for start in range(0, len(kf_sel), cfg.batch):
-            chunk = kf_sel[start : start + cfg.batch]
-            fr = kf_frames_all[chunk]
-            args = (chunk.tolist(), fr.tolist())
-            results = list(pool.map(one_keyframe, *args)) if pool is not None else [one_keyframe(k, f) for k, f in zip(*args)]
-            _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, tri_logged, summary)
-            prog.step("keyframe maps", len(chunk))
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True)
+    for start in range(0, len(kf_sel), cfg.batch):
+        chunk = kf_sel[start : start + cfg.batch]
+        fr = kf_frames_all[chunk]
+        args = (chunk.tolist(), fr.tolist())
+        results = list(pool.map(one_keyframe, *args)) if pool is not None else [one_keyframe(k, f) for k, f in zip(*args)]
+        _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, tri_logged, summary)
+        prog.step("keyframe maps", len(chunk))
 
 
 def _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, tri_logged, summary) -> None:
@@ -768,7 +793,7 @@ def _depth_units(d: np.ndarray, depth_scale: float) -> np.ndarray:
     return np.clip(u, 0, 65535).astype(np.uint16)
 
 
-def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogConfig, labels, summary, prog) -> None:
+def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogConfig, labels, summary, prog, pool=None) -> None:
     info = reader.camera(cam)
     base = f"world/robot/{_slug(cam)}"
     T = np.asarray(info.T_base_camera, np.float64)
@@ -794,52 +819,57 @@ def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogCon
         rec.log(f"{base}/truth_holds", _annotation(rr, HOLD_CLASSES), static=True)
     if labels is not None and labels.hold_mask is not None:
         rec.log(f"{base}/holds", _annotation(rr, HOLD_CLASSES), static=True)
-    for start in range(0, len(ms), cfg.batch):
-        chunk = ms[start : start + cfg.batch]
-        fr = cf[chunk]
-        rgb = [_image_bytes(reader, cam, int(m), cfg.jpeg_quality) for m in chunk]
-        ix = idx(fr)
-        rec.send_columns(f"{base}/rgb", indexes=ix, columns=rr.EncodedImage.columns(blob=rgb, media_type=["image/jpeg"] * len(rgb)))
-        summary.images[cam] += len(rgb)
-        if cfg.depth != "none":
-            dfr, blobs, raws = [], [], []
-            for m, f in zip(chunk.tolist(), fr.tolist()):
-                if cfg.depth == "encoded":
-                    bb = _depth_png(reader, cam, m, depth_scale)
-                    if bb is not None:
-                        dfr.append(f)
-                        blobs.append(bb)
-                else:
-                    d = reader.depth(cam, m)
-                    if d is not None:
-                        dfr.append(f)
-                        raws.append(_depth_units(d, depth_scale))
-            if dfr:
-                dix = idx(np.asarray(dfr, np.int64))
-                if cfg.depth == "encoded":
-                    cols = rr.EncodedDepthImage.columns(blob=blobs, media_type=["image/png"] * len(blobs), meter=[meter] * len(blobs))
-                else:
-                    h, w = raws[0].shape
-                    fmt = rr.components.ImageFormat(width=w, height=h, channel_datatype="U16")
-                    buf = np.stack(raws).reshape(len(raws), -1).view(np.uint8)
-                    cols = rr.DepthImage.columns(buffer=buf, format=[fmt] * len(raws), meter=[meter] * len(raws))
-                rec.send_columns(f"{base}/depth", indexes=dix, columns=cols)
-                summary.depth_images[cam] += len(dfr)
+    mask_sources = [
+        (sub, fn)
         for sub, fn in (
             ("truth_class", getattr(reader, "truth_image_class", None) if has_truth_class else None),
             ("truth_holds", getattr(reader, "truth_holds", None)),
             ("labels", labels.image_mask if labels is not None else None),
             ("holds", labels.hold_mask if labels is not None else None),
-        ):
-            if fn is None:
-                continue
-            sfr, masks = [], []
-            for m, f in zip(chunk.tolist(), fr.tolist()):
-                mk = fn(cam, m)
-                if mk is not None:
-                    sfr.append(f)
-                    masks.append(np.ascontiguousarray(np.asarray(mk, np.uint8)))
+        )
+        if fn is not None
+    ]
+
+    def load(m: int) -> dict:
+        """Everything of image ``m`` (file reads and decodes: runs in worker threads)."""
+        out = {"rgb": _image_bytes(reader, cam, m, cfg.jpeg_quality), "depth": None, "masks": {}}
+        if cfg.depth == "encoded":
+            out["depth"] = _depth_png(reader, cam, m, depth_scale)
+        elif cfg.depth == "raw":
+            d = reader.depth(cam, m)
+            out["depth"] = None if d is None else _depth_units(d, depth_scale)
+        for sub, fn in mask_sources:
+            mk = fn(cam, m)
+            if mk is not None:
+                out["masks"][sub] = np.ascontiguousarray(np.asarray(mk, np.uint8))
+        return out
+
+    for start in range(0, len(ms), cfg.batch):
+        chunk = ms[start : start + cfg.batch]
+        fr = cf[chunk]
+        items = chunk.tolist()
+        res = list(pool.map(load, items)) if pool is not None else [load(m) for m in items]
+        ix = idx(fr)
+        rgb = [r["rgb"] for r in res]
+        rec.send_columns(f"{base}/rgb", indexes=ix, columns=rr.EncodedImage.columns(blob=rgb, media_type=["image/jpeg"] * len(rgb)))
+        summary.images[cam] += len(rgb)
+        dfr = [f for f, r in zip(fr.tolist(), res) if r["depth"] is not None]
+        dd = [r["depth"] for r in res if r["depth"] is not None]
+        if dfr:
+            dix = idx(np.asarray(dfr, np.int64))
+            if cfg.depth == "encoded":
+                cols = rr.EncodedDepthImage.columns(blob=dd, media_type=["image/png"] * len(dd), meter=[meter] * len(dd))
+            else:
+                h, w = dd[0].shape
+                fmt = rr.components.ImageFormat(width=w, height=h, channel_datatype="U16")
+                buf = np.stack(dd).reshape(len(dd), -1).view(np.uint8)
+                cols = rr.DepthImage.columns(buffer=buf, format=[fmt] * len(dd), meter=[meter] * len(dd))
+            rec.send_columns(f"{base}/depth", indexes=dix, columns=cols)
+            summary.depth_images[cam] += len(dfr)
+        for sub, _ in mask_sources:
+            sfr = [f for f, r in zip(fr.tolist(), res) if sub in r["masks"]]
             if sfr:
+                masks = [r["masks"][sub] for r in res if sub in r["masks"]]
                 _send_segmentation(rec, rr, f"{base}/{sub}", idx(np.asarray(sfr, np.int64)), masks)
         prog.step(f"camera {cam}", len(chunk))
 
