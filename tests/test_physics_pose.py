@@ -132,6 +132,12 @@ def test_no_point_below_terrain_beyond_tolerance(tracked):
     np.testing.assert_allclose(below, sol.max_violation, atol=2e-5)
     # every converged pose is supported: at least two contacts and the weight carried
     assert np.all(sol.contact[sol.converged].sum(1) >= 2)
+    np.testing.assert_allclose(sol.multipliers[sol.converged].sum(1), tracked.total_mass * 9.81, rtol=1e-3)
+    assert np.all(sol.multipliers >= 0)
+    # the weight rests on the contacts
+    lam = sol.multipliers[sol.converged]
+    off = np.where(sol.contact[sol.converged], 0.0, lam).sum(1)
+    assert np.all(off <= 0.02 * tracked.total_mass * 9.81)
 
 
 def test_batched_equals_one_by_one_and_map_layouts(tracked):

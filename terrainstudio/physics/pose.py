@@ -46,10 +46,10 @@ import torch
 
 from ._checks import batch_vector, body_points, check_robot
 from ._grid import PreparedGrid, heights_to_tensor
+from ._nnls import GRAVITY, nnls_dual
 
 __all__ = ["PoseSolution", "solve_pose", "GRAVITY"]
 
-GRAVITY = 9.81
 _TRACE = False  # debugging aid: print the first pose of each iteration
 DELTA = 0.1  # "touching" band as a fraction of tol
 
@@ -203,7 +203,6 @@ def solve_pose(
     P = torch.as_tensor(Pn, dtype=dtype)
     N = P.shape[1]
     w = torch.as_tensor(robot.masses / robot.masses.sum(), dtype=dtype)[None]  # (1, N)
-    weight = float(robot.masses.sum()) * GRAVITY
     all_idx = torch.arange(B)
     bt = _Batch(grid, P, xs, ys, yaws, None, all_idx, per_pose_map, radius, dtype)
 
@@ -326,6 +325,14 @@ def solve_pose(
         ],
         -1,
     )
+    # multipliers: the KKT inner problem (eq. 4) at the solution, solved exactly
+    cd = c.double()
+    known = torch.isfinite(cd)
+    D = torch.where(known, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
+    cpd = q[:, 2:3].double().cos()
+    Am = torch.stack([torch.ones_like(xpd), cpd * vd, -xpd], 1)  # (B, 3, N)
+    bm = torch.einsum("bkn,n->bk", Am, torch.as_tensor(robot.masses) * GRAVITY)
+    lam, _, _ = nnls_dual(Am, bm, D)
     return PoseSolution(
         x=xs,
         y=ys,
@@ -339,7 +346,7 @@ def solve_pose(
         max_violation=max_violation.double().numpy(),
         converged=converged.numpy(),
         iterations=it,
-        multipliers=(pen.double() * weight).numpy(),
+        multipliers=lam.numpy(),
     )
 
 

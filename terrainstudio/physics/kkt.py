@@ -1,0 +1,252 @@
+"""KKT-loss (doc 000 eq. 3, 4, Alg. 1): batched, exact inner NNLS, differentiable w.r.t. heights.
+
+For a pose ``phi = (alpha, t)`` and heights ``h``, with the robot's points ``z_i = [R(alpha) p_i + t]_z``,
+``d_i = h(x_i, y_i) - z_i`` (bilinear look-up) and ``a_i = d z_i / d(t_z, roll, pitch)`` (the only
+non-zero rows of ``d z_i / d(alpha, t)``: ``t_x``, ``t_y`` and yaw do not move ``z_i``),
+
+    L(phi, h) = min_{lambda >= 0} || b - A lambda ||^2 + sum_i (lambda_i d_i)^2   (eq. 4)
+                + C sum_i max(0, d_i)^2,                                        (eq. 3)
+
+with ``A = [a_1 ... a_N]`` (3 x N) and ``b = A m g`` (the stationarity residual
+``sum_i (m_i g - lambda_i) a_i`` lives in R^3: z-force, roll-torque, pitch-torque).
+
+**Inner problem, exactly.** It is a strictly convex NNLS in N unknowns whose dual has only three:
+with ``D_i = d_i^2``,
+
+    lambda_i(y) = max(0, a_i . y) / D_i,    y* = argmin_y  1/2 |y|^2 + 1/2 sum_i max(0, a_i . y)^2 / D_i - b . y,
+
+and ``y* = b - A lambda*`` is the stationarity residual itself. The dual is a smooth, strictly convex,
+piecewise-quadratic function of ``y in R^3``; it is minimised for the whole batch at once by
+semismooth Newton steps (3 x 3 systems ``I + sum_{active} a_i a_i^T / D_i``, closed form) with
+Armijo backtracking. On a piecewise quadratic the step is exact once the active set
+``{i : a_i . y > 0}`` is right, so the solve stops when no sample's active set changes (typically
+4-8 steps). No per-sample Python loop, no scipy. Points exactly on the terrain (``d_i = 0``) make
+``lambda_i`` unbounded by the regulariser; ``D_i`` is floored at ``d_floor^2`` (1e-6 m), which
+changes the optimum by at most ``sum lambda_i^2 d_floor^2`` (~1e-8 N^2 here). Points over unknown
+cells (NaN) are unconstrained: ``lambda_i = 0`` and no feasibility term.
+
+**Gradients (Alg. 1).** ``lambda*`` is detached and substituted into eq. 3. This is exact, not an
+approximation: the inner minimiser is unique (strict convexity) and the feasible set
+``lambda >= 0`` does not depend on ``h``, so by Danskin's (envelope) theorem the derivative of the
+min-value equals the partial derivative at fixed ``lambda*``. Hence, w.r.t. the heights,
+
+* ``complementarity = sum (lambda*_i d_i)^2`` carries gradient (through ``d_i``);
+* ``feasibility = C sum max(0, d_i)^2`` carries gradient (through ``d_i``);
+* ``stationarity = |b - A lambda*|^2`` carries **no** gradient w.r.t. the heights: at fixed
+  ``lambda*`` it depends on the pose and the robot only (its dependence on ``h`` through
+  ``lambda*`` is cancelled by the envelope theorem) — the reason the reference code detaches it.
+
+W.r.t. the poses (if they require grad) all three terms carry gradient (``A``, ``b``, ``z_i`` and the
+look-up positions move with the pose), again exact by the same argument.
+
+Example:
+    >>> import torch
+    >>> from terrainstudio.robots import load_robot
+    >>> robot = load_robot("kkt_reference")
+    >>> h = torch.zeros(1, 32, 32, requires_grad=True)
+    >>> poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0]])  # tracks exactly on the ground
+    >>> res = kkt_loss(h, poses, robot)
+    >>> bool(res.loss[0] < 1e-6 * res.b_norm2[0])
+    True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from terrainstudio.core import rpy_to_matrix_torch
+
+from ._checks import body_points, check_poses, check_robot
+from ._nnls import GRAVITY, nnls_dual
+
+__all__ = ["KKTResult", "kkt_loss", "nnls_dual", "sample_heights", "kkt_system"]
+
+D_FLOOR = 1e-6  # m: |d_i| below this counts as "on the terrain" in the inner problem
+
+
+@dataclass
+class KKTResult:
+    """Result of :func:`kkt_loss` (tensors, batch first).
+
+    Attributes:
+        loss: ``(B,)`` stationarity + complementarity + feasibility (differentiable).
+        multipliers: ``(B, N)`` the inner NNLS solution ``lambda*`` (N; detached).
+        stationarity: ``(B,)`` ``|b - A lambda*|^2`` (no gradient w.r.t. heights, see module doc).
+        complementarity: ``(B,)`` ``sum (lambda*_i d_i)^2``.
+        feasibility: ``(B,)`` ``C sum max(0, d_i)^2``.
+        d: ``(B, N)`` ``h_i - z_i`` (NaN where unknown).
+        b_norm2: ``(B,)`` ``|b|^2`` (the scale of the loss: the loss of the robot floating freely).
+        newton_iterations: dual Newton steps used.
+    """
+
+    loss: torch.Tensor
+    multipliers: torch.Tensor
+    stationarity: torch.Tensor
+    complementarity: torch.Tensor
+    feasibility: torch.Tensor
+    d: torch.Tensor
+    b_norm2: torch.Tensor
+    newton_iterations: int
+
+
+def sample_heights(heights: torch.Tensor, x: torch.Tensor, y: torch.Tensor, resolution: float, center: torch.Tensor) -> torch.Tensor:
+    """Differentiable NaN-aware bilinear look-up at world points (gathers only the needed cells).
+
+    Same semantics and continuous indices as :func:`terrainstudio.core.sampling.sample_bilinear`
+    / ``world_to_uv`` but without scanning the whole grid: unknown corners are left out, the known
+    weights renormalised; NaN outside the map or where all four corners are unknown.
+
+    Args:
+        heights: ``(M, H, W)``, M = 1 or B.
+        x, y: ``(B, N)`` world coordinates in the grid frame.
+        resolution: cell size (m).
+        center: ``(M, 2)`` or ``(1, 2)`` map centres.
+
+    Returns:
+        ``(B, N)`` heights, differentiable w.r.t. ``heights``, ``x`` and ``y``.
+    """
+    M, H, W = heights.shape
+    B = x.shape[0]
+    c = center.to(x.dtype)
+    u = (x - c[:, 0:1]) / resolution + (H - 1) / 2.0
+    v = (y - c[:, 1:2]) / resolution + (W - 1) / 2.0
+    inside = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
+    u0 = u.detach().floor()
+    v0 = v.detach().floor()
+    du = u - u0
+    dv = v - v0
+    i0 = u0.long()
+    j0 = v0.long()
+    flat = heights.reshape(M, H * W)
+    if M == 1 and B > 1:
+        flat = flat.expand(B, H * W)
+    num = torch.zeros_like(du)
+    den = torch.zeros_like(du)
+    for di, dj, wk in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
+        ii, jj = i0 + di, j0 + dj
+        ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        val = torch.gather(flat, 1, ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1))
+        ok = ok & torch.isfinite(val)
+        wk = torch.where(ok, wk, torch.zeros_like(wk))
+        num = num + wk * torch.where(ok, val, torch.zeros_like(val))
+        den = den + wk
+    good = inside & (den > 1e-9)
+    out = num / torch.where(good, den, torch.ones_like(den))
+    return torch.where(good, out, torch.full_like(out, float("nan")))
+
+
+def kkt_system(P: torch.Tensor, masses: torch.Tensor, poses: torch.Tensor):
+    """Posed points and the stationarity system of eq. 3.
+
+    Args:
+        P: ``(1 or B, N, 3)`` body-frame points.
+        masses: ``(N,)`` kg.
+        poses: ``(B, 6)`` ``[x, y, z, roll, pitch, yaw]``.
+
+    Returns:
+        ``(xw, yw, zw, A, b)``: world coordinates ``(B, N)`` each, ``A: (B, 3, N)`` rows
+        ``d z_i / d(t_z, roll, pitch)``, ``b = A m g: (B, 3)``.
+    """
+    roll, pitch, yaw = poses[:, 3], poses[:, 4], poses[:, 5]
+    R = rpy_to_matrix_torch(roll, pitch, yaw)  # (B, 3, 3)
+    W = torch.einsum("bij,bnj->bni", R, P.expand(poses.shape[0], -1, -1)) + poses[:, None, :3]
+    px, py, pz = P[..., 0], P[..., 1], P[..., 2]
+    cr, sr = roll.cos()[:, None], roll.sin()[:, None]
+    cp, sp = pitch.cos()[:, None], pitch.sin()[:, None]
+    a_roll = cp * (cr * py - sr * pz)
+    a_pitch = -cp * px - sp * (sr * py + cr * pz)
+    A = torch.stack([torch.ones_like(a_roll.expand_as(a_pitch)), a_roll.expand_as(a_pitch), a_pitch], 1)
+    b = torch.einsum("bkn,n->bk", A, masses * GRAVITY)
+    return W[..., 0], W[..., 1], W[..., 2], A, b
+
+
+def kkt_loss(
+    heights,
+    poses,
+    robot,
+    resolution: float = 0.1,
+    center=(0.0, 0.0),
+    C: float = 100.0,
+    joint_angles=None,
+) -> KKTResult:
+    """KKT-loss of heights for ground-truth poses (doc 000 eq. 3, 4, Alg. 1), batched.
+
+    Args:
+        heights: ``(B, H, W)`` tensor (or ``(1, H, W)`` shared by all poses); float32 or float64;
+            NaN = unknown. Gradients flow to it (and to any network that produced it).
+        poses: ``(B, 6)`` ``[x, y, z, roll, pitch, yaw]`` in the grid frame (for robot-centric maps:
+            x = y = yaw = 0 and z relative to base_link). May require grad.
+        robot: a :class:`~terrainstudio.robots.RobotModel` (its default configuration unless
+            ``joint_angles``: a mode, ``(J,)`` or ``(B, J)``).
+        resolution: cell size (m); center: ``(2,)`` or ``(B, 2)`` map centre(s).
+        C: weight of the primal-feasibility term (doc 000 uses 100).
+
+    Returns:
+        a :class:`KKTResult`. Which terms carry gradient and why: see the module docstring
+        (stationarity has none w.r.t. heights; complementarity and feasibility do; all exact by
+        Danskin's theorem with the detached inner minimiser).
+
+    Raises:
+        ValueError: wrong shapes, NaN / inf poses, an empty robot, a non-positive C, or a sample
+            with no known cell under the robot.
+    """
+    robot = check_robot(robot)
+    if not isinstance(heights, torch.Tensor):
+        heights = torch.as_tensor(np.asarray(heights))
+    if heights.dim() != 3 or not heights.dtype.is_floating_point or heights.shape[1] < 2 or heights.shape[2] < 2:
+        raise ValueError(f"heights: expected a floating (B, H, W) tensor with H, W >= 2, found {tuple(heights.shape)} {heights.dtype}")
+    dtype = heights.dtype
+    poses = check_poses(poses, None)
+    B = poses.shape[0]
+    if heights.shape[0] not in (1, B):
+        raise ValueError(f"heights: expected a batch of 1 or {B} maps to match poses (B = {B}), found {heights.shape[0]}")
+    if not (np.isfinite(C) and C > 0):
+        raise ValueError(f"C: expected a positive number, found {C!r}")
+    if not (np.isfinite(resolution) and resolution > 0):
+        raise ValueError(f"resolution: expected a positive number of metres, found {resolution!r}")
+    cen = torch.as_tensor(np.asarray(center, np.float64) if not isinstance(center, torch.Tensor) else center, dtype=dtype)
+    if cen.shape == (2,):
+        cen = cen[None]
+    if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
+        raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
+    poses = poses.to(dtype)
+    P = torch.as_tensor(body_points(robot, joint_angles, B), dtype=dtype)
+    m = torch.as_tensor(robot.masses, dtype=dtype)
+
+    xw, yw, zw, A, b = kkt_system(P, m, poses)
+    h = sample_heights(heights, xw, yw, resolution, cen)
+    known = torch.isfinite(h)
+    none = ~known.any(1)
+    if bool(none.any()):
+        bad = torch.nonzero(none).flatten()[:5].tolist()
+        raise ValueError(
+            f"heights: expected at least one known cell under the robot, found none (all NaN or outside the map) for samples {bad}"
+        )
+    d = h - zw  # (B, N), NaN where unknown
+    d0 = torch.where(known, d, torch.zeros_like(d))
+
+    # ---- inner NNLS (eq. 4), exact, float64, no gradient (Danskin)
+    with torch.no_grad():
+        dd = d0.detach().double()
+        D = torch.where(known, (dd * dd).clamp_min(D_FLOOR * D_FLOOR), torch.full_like(dd, float("inf")))
+        lam64, _, iters = nnls_dual(A.detach().double(), b.detach().double(), D)
+    lam = lam64.to(dtype)
+
+    resid = b - torch.einsum("bkn,bn->bk", A, lam)
+    stationarity = (resid * resid).sum(1)
+    complementarity = ((lam * d0) ** 2).sum(1)
+    feasibility = C * (d0.clamp_min(0.0) ** 2).sum(1)
+    loss = stationarity + complementarity + feasibility
+    return KKTResult(
+        loss=loss,
+        multipliers=lam,
+        stationarity=stationarity,
+        complementarity=complementarity,
+        feasibility=feasibility,
+        d=d.detach(),
+        b_norm2=(b.detach() ** 2).sum(1),
+        newton_iterations=iters,
+    )
