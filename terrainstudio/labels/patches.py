@@ -427,7 +427,8 @@ def extract_patches(
     stack[..., 2] = known
     P = cfg.patch_size
     samp = _sample_patches(stack, proposal, P)  # (N, P, P, 3)
-    inten = samp[..., 0]
+    n = len(proposal)
+    inten, dsum, w = samp[..., 0], samp[..., 1], samp[..., 2]
     if cfg.intensity == "minmax":
         inside = _inside_mask(proposal, P, grey.shape)
         big = np.float32(1e9)
@@ -436,17 +437,16 @@ def extract_patches(
         span = hi - lo
         inten = np.where(span > 1e-6, 2.0 * (inten - lo) / np.maximum(span, 1e-6) - 1.0, 0.0)
         inten = np.where(inside, inten, 0.0)
-    w = samp[..., 2]
-    ok = w > 1e-3
-    out = np.empty((len(proposal), 2, P, P), dtype=np.float32)
+    unknown = w <= 1e-3
+    out = np.empty((n, 2, P, P), dtype=np.float32)
     np.clip(inten, -1.0, 1.0, out=out[:, 0])
     d = out[:, 1]
-    np.divide(samp[..., 1], np.maximum(w, 1e-3) * np.float32(cfg.depth_range), out=d)
-    d[~ok] = 0.0
-    n_ok = ok.sum(axis=(1, 2), keepdims=True)
-    mean = (d.sum(axis=(1, 2), keepdims=True) / np.maximum(n_ok, 1)).astype(np.float32)
-    d -= mean
-    d[~ok] = 0.0
+    np.divide(dsum, np.maximum(w, 1e-3) * np.float32(cfg.depth_range), out=d)
+    np.copyto(d, 0.0, where=unknown)
+    n_ok = P * P - np.count_nonzero(unknown.reshape(n, -1), axis=1)
+    mean = (d.reshape(n, -1).sum(axis=1) / np.maximum(n_ok, 1)).astype(np.float32)
+    d -= mean[:, None, None]
+    np.copyto(d, 0.0, where=unknown)
     return out
 
 
