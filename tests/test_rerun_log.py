@@ -96,8 +96,12 @@ def recording(data_dir, reader, tmp_path_factory):
 def _read_rows(path: Path) -> dict[str, list[dict]]:
     """entity path -> rows (dicts of column name -> value), static rows marked with ``_static``."""
     rows: dict[str, list[dict]] = {}
+    import pyarrow as pa
+
     for chunk in RrdReader(path).stream():
-        for r in chunk.to_record_batch().to_pylist():
+        rb = chunk.to_record_batch()
+        cols = [c.cast(pa.int64()) if pa.types.is_timestamp(c.type) else c for c in rb.columns]  # exact ns
+        for r in pa.RecordBatch.from_arrays(cols, names=rb.schema.names).to_pylist():
             r["_static"] = chunk.is_static
             rows.setdefault(chunk.entity_path, []).append(r)
     return rows
@@ -126,7 +130,7 @@ def test_pose_at_frame_k_equals_session(recording, reader):
         R = Rotation.from_quat(r["Transform3D:quaternion"][0]).as_matrix()  # scipy: xyzw, like rerun
         np.testing.assert_allclose(R, rpy_to_matrix(*poses[k, 3:]), atol=1e-6)
     # the time timeline carries the session's timestamps
-    t = np.array([np.datetime64(r["time"], "ns").astype(np.int64) for r in rows])
+    t = np.array([r["time"] for r in rows], np.int64)  # ns
     np.testing.assert_array_equal(t, np.asarray(reader.timestamps)[RANGE[0] : RANGE[1]])
 
 
