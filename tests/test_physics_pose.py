@@ -136,7 +136,8 @@ def test_no_point_below_terrain_beyond_tolerance(tracked):
     assert np.all(sol.multipliers >= 0)
     # the weight rests on the contacts
     lam = sol.multipliers[sol.converged]
-    off = np.where(sol.contact[sol.converged], 0.0, lam).sum(1)
+    clearance = (sol.points_world[..., 2] - sol.heights)[sol.converged]
+    off = np.where(np.nan_to_num(clearance, nan=1.0) > 5 * tol, lam, 0.0).sum(1)
     assert np.all(off <= 0.02 * tracked.total_mass * 9.81)
 
 

@@ -247,19 +247,24 @@ def solve_pose(
         ar = cp * v_  # d z_i / d roll
         ap = -xp  # d z_i / d pitch
         m = (c > -delta).to(dtype)
-        mar, map_ = m * ar, m * ap
         r = w - rho * cpos
         g0, g1, g2 = r.sum(1), (r * ar).sum(1), (r * ap).sum(1)  # gradient of the merit
         # local model: points within delta of the terrain are treated as touching it
-        rm = w - rho * c * m
-        step = -_solve_sym3(
-            rho * m.sum(1) + eps, rho * mar.sum(1), rho * map_.sum(1),
-            rho * (mar * ar).sum(1) + eps, rho * (mar * ap).sum(1), rho * (map_ * ap).sum(1) + eps,
-            rm.sum(1), (rm * ar).sum(1), (rm * ap).sum(1),
-        )
+        # (two active-set passes: the second drops the touching points the first would pull down)
+        mm = m
+        for _pass in range(2):
+            mar, map_ = mm * ar, mm * ap
+            rm = w - rho * c * mm
+            step = -_solve_sym3(
+                rho * mm.sum(1) + eps, rho * mar.sum(1), rho * map_.sum(1),
+                rho * (mar * ar).sum(1) + eps, rho * (mar * ap).sum(1), rho * (map_ * ap).sum(1) + eps,
+                rm.sum(1), (rm * ar).sum(1), (rm * ap).sum(1),
+            )
+            dz = step[:, 0:1] + ar * step[:, 1:2] + ap * step[:, 2:3]  # linearised vertical motion
+            if _pass == 0:
+                mm = mm * (c - dz > 0).to(dtype)
         newton = step.abs().amax(1)
-        dz = step[:, 0:1] + ar * step[:, 1:2] + ap * step[:, 2:3]  # linearised vertical motion
-        pa = rho * (c - dz).clamp_min(0.0) * m  # contact forces of the local model's equilibrium
+        pa = rho * (c - dz).clamp_min(0.0) * mm  # contact forces of the local model's equilibrium
         scale = 1.0 / (step.abs() / step_max).amax(1, keepdim=True).clamp_min(1.0)  # keeps the direction
         step = step * scale
         dz = dz * scale
