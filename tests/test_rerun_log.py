@@ -50,6 +50,10 @@ def data_dir(tmp_path_factory) -> Path:
     store = LabelStore(d / "labels.sqlite")
     for f, c in TRANSITIONS:
         store.insert_transition(SESSION_ID, f, int(reader.timestamps[f]), c, None)
+    # terrain labels propagated into the images by the labels package (derived/labels/masks/...)
+    from terrainstudio.labels.propagate import propagate
+
+    propagate(reader, store.transitions(SESSION_ID), out_dir=d / SESSION_ID / "derived" / "labels", progress=False)
     # cached predictions in the infer cache layout (written by the infer cache itself)
     from terrainstudio.infer.cache import ResultCache
 
@@ -163,6 +167,21 @@ def test_images_decode_to_the_session_images(recording, reader):
     pin = [row for row in recording.rows["/world/robot/front"] if row.get("Pinhole:image_from_camera")]
     K = np.asarray(pin[0]["Pinhole:image_from_camera"][0]).reshape(3, 3).T  # rerun stores column-major
     np.testing.assert_allclose(K, reader.camera("front").K, atol=1e-5)
+
+
+def test_propagated_label_masks_are_segmentation_images(recording, reader, data_dir):
+    import cv2
+
+    cf = np.asarray(reader.camera_frames("front"))
+    rows = _temporal(recording.rows, "/world/robot/front/labels", "SegmentationImage:buffer")
+    mask_dir = data_dir / SESSION_ID / "derived" / "labels" / "masks" / "front"
+    written = sorted(int(p.stem) for p in mask_dir.glob("*.png"))
+    in_range = [m for m in written if RANGE[0] <= cf[m] < RANGE[1]]
+    assert in_range and [r["frame"] for r in rows] == [int(cf[m]) for m in in_range]
+    m = in_range[0]
+    ref = cv2.imread(str(mask_dir / f"{m:06d}.png"), cv2.IMREAD_UNCHANGED)
+    got = np.asarray(rows[0]["SegmentationImage:buffer"][0], np.uint8).reshape(ref.shape)
+    np.testing.assert_array_equal(got, ref)
 
 
 def test_each_label_class_colour_is_in_the_annotation_context(recording, data_dir):
@@ -404,3 +423,30 @@ def test_failed_recording_leaves_no_file(reader, tmp_path):
     with pytest.raises(OSError, match="disk gone"):
         log_session(Broken(reader), tmp_path / "broken.rrd", RerunLogConfig(frames=(0, 60)))
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("robot", ["quadruped", "tracked_flippers"])
+def test_synthetic_sessions_of_the_sessions_package(tmp_path, robot):
+    """Sessions from ``terrainstudio.sessions.synthetic`` (PNG images, lidar, other robots) log and read back."""
+    from terrainstudio.sessions.reader import SessionReader
+    from terrainstudio.sessions.synthetic import make_synthetic_session
+
+    path = make_synthetic_session(tmp_path, f"syn_{robot}", n_frames=40, n_keyframes=4, robot=robot, grid_shape=(64, 64), n_images=5,
+                                  image_size=(64, 48), lidar_points=64)
+    reader = SessionReader(path)
+    out = tmp_path / "syn.rrd"
+    s = log_session(reader, out, RerunLogConfig(lidar_every=2))
+    rows = _read_rows(out)
+    poses = np.asarray(reader.poses)
+    tr = _temporal(rows, "/world/robot", "Transform3D:translation")
+    assert len(tr) == reader.n_frames
+    np.testing.assert_allclose([r["Transform3D:translation"][0] for r in tr], poses[:, :3], atol=1e-5)
+    for cam in reader.cameras:
+        rgb = _temporal(rows, f"/world/robot/{cam}/rgb", "EncodedImage:blob")
+        assert [r["frame"] for r in rgb] == np.asarray(reader.camera_frames(cam)).tolist()
+        assert s.images[cam] == len(rgb)
+    lidar = _temporal(rows, "/world/robot/lidar", "Points3D:positions")
+    lf = np.asarray(reader.lidar_frames)[::2]
+    assert [r["frame"] for r in lidar] == lf.tolist()
+    np.testing.assert_allclose(np.asarray(lidar[0]["Points3D:positions"]), reader.lidar_scan(int(lf[0]))[:, :3], atol=1e-6)
+    assert len(_temporal(rows, "/maps/ground_truth", "EncodedImage:blob")) == len(reader.keyframe_indices)

@@ -149,7 +149,7 @@ def load_labels(label_store, session_id: str, reader=None) -> LabelData | None:
         pass
     if reader is not None and getattr(reader, "path", None) is not None:
         derived = Path(reader.path) / "derived"
-        folders = sorted({p.parent.parent for p in derived.glob("**/masks/*/*.png")}) if derived.is_dir() else []
+        folders = sorted({p.parent.parent.parent for p in derived.glob("**/masks/*/*.png")}) if derived.is_dir() else []
         if folders:
             data.image_mask = _mask_reader(folders)
     return data
