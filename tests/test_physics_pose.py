@@ -190,3 +190,26 @@ def test_bad_input_raises_value_errors(tracked):
         solve_pose(h, [0.0], [0.0], [0.0], "tracked_flippers")
     with pytest.raises(ValueError, match="tol: expected a positive"):
         solve_pose(h, [0.0], [0.0], [0.0], tracked, tol=0)
+
+
+def test_collision_query_matches_solution(tracked):
+    from terrainstudio.physics import collision_query
+
+    hm = Heightmap({"elevation": _smooth_rough((96, 96), 0.05, seed=8)}, 0.1, center=(1.0, 1.0))
+    rng = np.random.default_rng(6)
+    x, y, yaw = rng.uniform(-1, 3, 5), rng.uniform(-1, 3, 5), rng.uniform(-3, 3, 5)
+    sol = solve_pose(hm, x, y, yaw, tracked)
+    clr = collision_query(hm, sol.poses(), tracked)
+    assert isinstance(clr, np.ndarray) and clr.shape == (5, tracked.n_points)
+    np.testing.assert_allclose(clr, sol.points_world[..., 2] - sol.heights, atol=1e-4)
+    # tensor in, differentiable tensor out; lowering the robot by 1 cm lowers every clearance by 1 cm
+    t = torch.as_tensor(hm.elevation, dtype=torch.float64)[None].requires_grad_(True)
+    poses = torch.as_tensor(sol.poses())
+    ct = collision_query(t, poses, tracked, resolution=0.1, center=(1.0, 1.0))
+    ct.nansum().backward()
+    assert t.grad is not None and t.grad.abs().sum() > 0
+    lowered = poses.clone()
+    lowered[:, 2] -= 0.01
+    np.testing.assert_allclose(collision_query(hm, lowered, tracked), clr - 0.01, atol=1e-6)
+    with pytest.raises(ValueError, match=r"poses: expected shape \(B, 6\)"):
+        collision_query(hm, np.zeros((2, 3)), tracked)

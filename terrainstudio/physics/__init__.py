@@ -7,7 +7,8 @@
 * :func:`collision_query` — signed clearance of every robot point above the terrain.
 """
 
+from .collision import collision_query
 from .kkt import KKTResult, kkt_loss, nnls_dual
 from .pose import GRAVITY, PoseSolution, solve_pose
 
-__all__ = ["solve_pose", "PoseSolution", "kkt_loss", "KKTResult", "nnls_dual", "GRAVITY"]
+__all__ = ["solve_pose", "PoseSolution", "kkt_loss", "KKTResult", "collision_query", "nnls_dual", "GRAVITY"]
