@@ -50,6 +50,11 @@ def data_dir(tmp_path_factory) -> Path:
     store = LabelStore(d / "labels.sqlite")
     for f, c in TRANSITIONS:
         store.insert_transition(SESSION_ID, f, int(reader.timestamps[f]), c, None)
+    # a painted foothold stroke on image 4 of the front camera (the holds tables of the same store)
+    from terrainstudio.labels.holds_store import HoldStore
+
+    cam = reader.camera("front")
+    HoldStore(store).add_stroke(SESSION_ID, "front", 4, (cam.height, cam.width), "brush", 1, 3.0, [[10, 10], [30, 20]])
     # terrain labels propagated into the images by the labels package (derived/labels/masks/...)
     from terrainstudio.labels.propagate import propagate
 
@@ -182,6 +187,22 @@ def test_propagated_label_masks_are_segmentation_images(recording, reader, data_
     ref = cv2.imread(str(mask_dir / f"{m:06d}.png"), cv2.IMREAD_UNCHANGED)
     got = np.asarray(rows[0]["SegmentationImage:buffer"][0], np.uint8).reshape(ref.shape)
     np.testing.assert_array_equal(got, ref)
+
+
+def test_painted_holds_are_segmentation_images(recording, reader, data_dir):
+    from terrainstudio.labels.holds_store import HoldStore
+    from terrainstudio.labels.store import LabelStore
+
+    cf = np.asarray(reader.camera_frames("front"))
+    rows = _temporal(recording.rows, "/world/robot/front/holds", "SegmentationImage:buffer")
+    assert [r["frame"] for r in rows] == [int(cf[4])]
+    mask, _ = HoldStore(LabelStore(data_dir / "labels.sqlite")).mask(SESSION_ID, "front", 4)
+    got = np.asarray(rows[0]["SegmentationImage:buffer"][0], np.uint8).reshape(mask.shape)
+    np.testing.assert_array_equal(got, mask)
+    assert (mask == 1).sum() > 20
+    ctx = [r for r in recording.rows["/world/robot/front/holds"] if r.get("AnnotationContext:context")]
+    colors = {e["class_id"]: _argb_to_rgb(e["class_description"]["info"]["color"]) for e in ctx[0]["AnnotationContext:context"][0]}
+    assert colors == {1: (0, 0, 255), 2: (0, 255, 0), 3: (255, 0, 0)}  # doc 004: foot blue, hand green, both red
 
 
 def test_each_label_class_colour_is_in_the_annotation_context(recording, data_dir):
