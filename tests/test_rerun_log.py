@@ -205,6 +205,14 @@ def test_painted_holds_are_segmentation_images(recording, reader, data_dir):
     assert colors == {1: (0, 0, 255), 2: (0, 255, 0), 3: (255, 0, 0)}  # doc 004: foot blue, hand green, both red
 
 
+def test_labelled_footholds_are_class_points(recording, data_dir):
+    z = np.load(data_dir / SESSION_ID / "derived" / "labels" / "footholds.npz")
+    rows = [r for r in recording.rows["/world/labels/footholds"] if r.get("Points3D:positions")]
+    np.testing.assert_allclose(np.asarray(rows[0]["Points3D:positions"]), z["center"], atol=1e-5)
+    assert rows[0]["Points3D:class_ids"] == z["class_id"].tolist()
+    assert set(z["class_id"].tolist()) == {1, 3, 5}  # the transitions' classes (asphalt, grass, sand) reach the footholds
+
+
 def test_each_label_class_colour_is_in_the_annotation_context(recording, data_dir):
     from terrainstudio.labels.store import LabelStore
 

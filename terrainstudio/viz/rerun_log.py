@@ -18,6 +18,7 @@ What goes where (entity paths; all documented in docs/RERUN.md):
 * ``maps/<layer>`` every keyframe's robot-centric maps as colormapped JPEG images (sparse input,
   ground truth, truth support, predicted support, prediction error), seen from above with +x up;
   ``maps/truth_class`` / ``maps/labels`` as ``SegmentationImage``;
+* ``world/labels/footholds`` the labelled footholds / track contacts (``Points3D`` with class ids);
 * ``log/transitions`` terrain transitions (``TextLog``); ``log/truth_transitions`` the
   simulator's class changes;
 * ``plots/...`` ``Scalars`` time series: roll, pitch (degrees) and z ground truth vs predicted,
@@ -537,6 +538,9 @@ def _log_labels(rec, rr, reader, labels: LabelData | None, a, b, idx, summary) -
             texts = [f"frame {f}: {by_id[c].name if c in by_id else f'class {c}'}" for f, c in sel]
             rec.send_columns("log/transitions", indexes=idx(fr), columns=rr.TextLog.columns(text=texts, level=["INFO"] * len(texts)))
         summary.n_transitions = len(sel)
+        if labels.footholds is not None and len(labels.footholds[0]):
+            c, k = labels.footholds
+            rec.log("world/labels/footholds", rr.Points3D(c.astype(np.float32), class_ids=k.astype(np.uint16), radii=np.full(len(c), 0.05, np.float32)), static=True)
     # the simulator's per-frame truth class, as transitions
     fc = reader.frame_truth_class() if hasattr(reader, "frame_truth_class") else None
     if fc is not None:

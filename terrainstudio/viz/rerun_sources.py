@@ -39,6 +39,8 @@ class LabelData:
         hold_mask: ``(camera, m) -> (h, w) uint8 | None`` painted holds (0 none, 1 foot, 2 hand,
             3 both), or None.
         map_mask: ``keyframe position -> (H, W) uint8 class map | None``, or None.
+        footholds: ``(centers (F, 3) world, class_ids (F,))`` of the labelled footholds / track
+            contacts (``derived/labels/footholds.npz`` of ``labels.propagate``), or None.
     """
 
     classes: list[TerrainClass]
@@ -46,6 +48,7 @@ class LabelData:
     image_mask: Callable[[str, int], np.ndarray | None] | None = None
     hold_mask: Callable[[str, int], np.ndarray | None] | None = None
     map_mask: Callable[[int], np.ndarray | None] | None = None
+    footholds: tuple[np.ndarray, np.ndarray] | None = None
 
     def class_by_id(self) -> dict[int, TerrainClass]:
         return {c.id: c for c in self.classes}
@@ -152,6 +155,14 @@ def load_labels(label_store, session_id: str, reader=None) -> LabelData | None:
         folders = sorted({p.parent.parent.parent for p in derived.glob("**/masks/*/*.png")}) if derived.is_dir() else []
         if folders:
             data.image_mask = _mask_reader(folders)
+        fh = derived / "labels" / "footholds.npz"
+        if fh.is_file():
+            with np.load(fh, allow_pickle=False) as z:
+                centers = np.asarray(z["center"], np.float64)
+                cls = np.asarray(z["class_id"]).astype(np.int64)
+            if centers.ndim != 2 or centers.shape[1] != 3 or len(cls) != len(centers):
+                raise ValueError(f"{fh}: expected center (F, 3) and class_id (F,), found {centers.shape} and {cls.shape}")
+            data.footholds = (centers, cls)
     return data
 
 
