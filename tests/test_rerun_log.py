@@ -282,6 +282,11 @@ def test_time_series_values(recording, reader):
 def test_mass_points_follow_the_flipper_angles(recording, reader):
     rows = _temporal(recording.rows, "/world/robot/mass_points", "Points3D:positions")
     assert len(rows) > 1  # re-logged where the flippers moved
+    # nothing static on the same component would shadow them in the viewer
+    static = [r for r in recording.rows["/world/robot/mass_points"] if r["_static"]]
+    assert static and all(r.get("Points3D:positions") is None for r in static)
+    for ent, col in (("/world/terrain/ground_truth", "Mesh3D:vertex_positions"), ("/world/robot", "Transform3D:translation")):
+        assert all(r.get(col) is None for r in recording.rows[ent] if r["_static"]), ent
     robot = reader.robot()
     k = rows[-1]["frame"]
     J = np.asarray(reader.joints)[k]
@@ -479,3 +484,20 @@ def test_synthetic_sessions_of_the_sessions_package(tmp_path, robot):
     assert [r["frame"] for r in lidar] == lf.tolist()
     np.testing.assert_allclose(np.asarray(lidar[0]["Points3D:positions"]), reader.lidar_scan(int(lf[0]))[:, :3], atol=1e-6)
     assert len(_temporal(rows, "/maps/ground_truth", "EncodedImage:blob")) == len(reader.keyframe_indices)
+
+
+def test_tilting_camera_transform_per_image(tmp_path):
+    from terrainstudio.sessions.reader import SessionReader
+
+    path = write_rerun_test_session(tmp_path, "tilt", n_frames=30, image_every=5, tilting_camera=True)
+    reader = SessionReader(path)
+    log_session(reader, tmp_path / "tilt.rrd", RerunLogConfig(max_meshes=0))
+    rows = _read_rows(tmp_path / "tilt.rrd")["/world/robot/front"]
+    assert not any(r.get("Transform3D:mat3x3") for r in rows if r["_static"])  # would shadow the per-image ones
+    temporal = sorted((r for r in rows if not r["_static"] and r.get("Transform3D:mat3x3")), key=lambda r: r["frame"])
+    cf = np.asarray(reader.camera_frames("front"))
+    assert [r["frame"] for r in temporal] == cf.tolist()
+    for m, r in enumerate(temporal):
+        T = reader.camera_pose("front", m)
+        np.testing.assert_allclose(np.asarray(r["Transform3D:mat3x3"][0]).reshape(3, 3).T, T[:3, :3], atol=1e-6)  # column-major
+        np.testing.assert_allclose(r["Transform3D:translation"][0], T[:3, 3], atol=1e-6)

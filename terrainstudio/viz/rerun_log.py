@@ -433,26 +433,31 @@ def _log_robot_and_series(rec, rr, reader, frames, idx, predictions: Predictions
         pts = np.asarray(robot.points, np.float32)
         masses = np.asarray(robot.masses, np.float64)
         radii = (0.04 * np.cbrt(masses / max(masses.mean(), 1e-9))).astype(np.float32)
-        rec.log("world/robot/mass_points", rr.Points3D(pts, radii=radii, colors=[[220, 60, 60]]), static=True)
         joints = getattr(reader, "joints", None)
+        keep = None
         if joints is not None and len(getattr(robot, "joint_names", []) or []) > 0:
             J = np.asarray(joints, np.float64)[frames]
-            # re-log only where the joint angles moved (> 1 mrad) since the last logged frame
-            keep = [0]
-            last = J[0]
             dif = np.abs(np.diff(J, axis=0)).max(axis=1) if len(J) > 1 else np.zeros(0)
             if dif.size and dif.max() > 1e-3:
+                # re-log only where the joint angles moved (> 1 mrad) since the last logged frame
+                keep, last = [0], J[0]
                 for k in np.nonzero(dif > 1e-3)[0] + 1:  # loop over change points only
                     if np.abs(J[k] - last).max() > 1e-3:
                         keep.append(int(k))
                         last = J[k]
                 keep = np.asarray(keep)
-                P = np.asarray(robot.points_at(_joints_for_robot(J[keep], reader, robot)), np.float32)  # (B, N, 3)
-                rec.send_columns(
-                    "world/robot/mass_points",
-                    indexes=idx(frames[keep]),
-                    columns=rr.Points3D.columns(positions=P.reshape(-1, 3)).partition([P.shape[1]] * P.shape[0]),
-                )
+        if keep is None:
+            rec.log("world/robot/mass_points", rr.Points3D(pts, radii=radii, colors=[[220, 60, 60]]), static=True)
+        else:
+            # static data shadows temporal data of the same component in rerun: only the parts that
+            # never change are static, the positions are temporal
+            rec.log("world/robot/mass_points", rr.Points3D.from_fields(radii=radii, colors=[[220, 60, 60]]), static=True)
+            P = np.asarray(robot.points_at(_joints_for_robot(J[keep], reader, robot)), np.float32)  # (B, N, 3)
+            rec.send_columns(
+                "world/robot/mass_points",
+                indexes=idx(frames[keep]),
+                columns=rr.Points3D.columns(positions=P.reshape(-1, 3)).partition([P.shape[1]] * P.shape[0]),
+            )
 
     # time series
     deg = 180.0 / np.pi
@@ -706,7 +711,8 @@ def _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, 
     for m, rows in mesh_rows.items():
         for row in rows:
             if row[3] is not None and m not in tri_logged:
-                rec.log(f"world/terrain/{m}", rr.Mesh3D(vertex_positions=row[1], triangle_indices=row[3]), static=True)
+                # static: only the triangles (static components shadow temporal ones in rerun)
+                rec.log(f"world/terrain/{m}", rr.Mesh3D.from_fields(triangle_indices=row[3]), static=True)
                 tri_logged.add(m)
     ix = idx(fr)
     for m in layers:
@@ -801,13 +807,17 @@ def _log_camera(rec, rr, reader, cam: str, ms: np.ndarray, idx, cfg: RerunLogCon
     info = reader.camera(cam)
     base = f"world/robot/{_slug(cam)}"
     T = np.asarray(info.T_base_camera, np.float64)
-    rec.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+    per_image = False
     if len(ms) and hasattr(reader, "camera_pose"):
-        # tilting cameras (doc 004) record a transform per image: log those where they differ
+        # tilting cameras (doc 004) record a transform per image: then those are logged (temporal;
+        # a static transform would shadow them)
         Ts = np.stack([np.asarray(reader.camera_pose(cam, int(m)), np.float64) for m in ms])
         if not np.allclose(Ts, T[None], atol=1e-9):
+            per_image = True
             cf_ = np.asarray(reader.camera_frames(cam), np.int64)
             rec.send_columns(base, indexes=idx(cf_[ms]), columns=rr.Transform3D.columns(translation=Ts[:, :3, 3], mat3x3=Ts[:, :3, :3]))
+    if not per_image:
+        rec.log(base, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
     rec.log(base, rr.Pinhole(image_from_camera=np.asarray(info.K, np.float64), resolution=[int(info.width), int(info.height)], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5), static=True)
     depth_scale = float(getattr(info, "depth_scale", 0.001) or 0.001)
     meter = 1.0 / depth_scale  # depth units per metre

@@ -37,6 +37,7 @@ def write_rerun_test_session(
     rgb_format: str = "jpg",
     dt: float = 0.1,
     seed: int = 0,
+    tilting_camera: bool = False,
 ) -> Path:
     """Write the session and return its folder."""
     from terrainstudio.core import Heightmap
@@ -105,7 +106,14 @@ def write_rerun_test_session(
             depth[:2, :2] = np.nan
             holds = ((uu // 16) % 4).astype(np.uint8)
             tcls = np.where(vv > ih // 2, classes[k], 6).astype(np.uint8)
-            w.add_image("front", k, rgb, depth=depth, truth_holds=holds, truth_class=tcls)
+            extra = {}
+            if tilting_camera:  # doc 004: a camera tilting about its x axis, one transform per image
+                a = 0.02 * k
+                Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+                Tk = T.copy()
+                Tk[:3, :3] = T[:3, :3] @ Rx
+                extra = {"T_base_camera": Tk, "tilt": float(a)}
+            w.add_image("front", k, rgb, depth=depth, truth_holds=holds, truth_class=tcls, **extra)
         w.set_frame_truth_class(classes, MATERIAL_NAMES)
         gx = np.arange(-2.0, float(x.max()) + 14.0, 0.2)
         gy = np.arange(-14.0, 14.0, 0.2)
