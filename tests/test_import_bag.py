@@ -104,7 +104,10 @@ def test_roundtrip_keyframe_heightmaps(recording):
         plane = truth.slope * xw - z
         known = np.isfinite(gt.elevation)
         err = np.abs(gt.elevation[known] - plane[known])
-        assert err.max() <= truth.slope * 0.1 * 0.75 + 1e-4  # within a cell's height change
+        # world cells hold their highest point (up to half a cell uphill of the centre) and are
+        # resampled bilinearly at the robot-centric cell centres; at the edge of the coverage only
+        # a corner up to one cell away is known: within 1.5 cells' height change (docs/IMPORT.md)
+        assert err.max() <= truth.slope * 0.1 * 1.5 + 1e-4
     assert r.input_heightmap(0).known_fraction() < r.ground_truth_heightmap(0).known_fraction()
 
 

@@ -673,7 +673,7 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
                 p_base = pts[:, :3].astype(np.float64) @ T_bs[:3, :3].T + T_bs[:3, 3]
                 Tw = interpolate_transforms(fr.t, T_wb, [t])[0]
                 p_world = p_base @ Tw[:3, :3].T + Tw[:3, 3]
-                acc.add(t, p_world)
+                acc.add(t, p_world, robot_z=float(Tw[2, 3]))
                 Tk_inv = invert(T_wb[k])
                 p_k = p_world @ Tk_inv[:3, :3].T + Tk_inv[:3, 3]
                 out = np.empty((len(pts), 4), np.float32)

@@ -244,7 +244,7 @@ def import_clouds(
                     pts = pts[keep]
                     p_base = pts[:, :3] @ T_bs[:3, :3].T + T_bs[:3, 3]
                 p_world = p_base @ T_wb[k, :3, :3].T + T_wb[k, :3, 3]
-                acc.add(int(t[k]), p_world)
+                acc.add(int(t[k]), p_world, robot_z=float(pose[k, 2]))
                 w.add_lidar_scan(k, np.column_stack([p_base, pts[:, 3]]).astype(np.float32))
                 n_points += len(pts)
                 if progress is not None:
@@ -266,7 +266,7 @@ def import_clouds(
             t = np.array([0], np.int64)
             w.set_frames(t, pose)
             acc = ScanAccumulator(pose[0, :3])
-            acc.add(0, allp[:, :3])
+            acc.add(0, allp[:, :3], robot_z=z0)
             w.add_lidar_scan(0, np.column_stack([allp[:, :3] - pose[0, :3], allp[:, 3]]).astype(np.float32))
             n_points = len(allp)
             kfs = np.array([0], np.int64)

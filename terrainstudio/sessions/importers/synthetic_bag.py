@@ -102,6 +102,7 @@ def write_synthetic_bag(
     bad_cloud_fields: bool = False,
     pose_via_tf: bool = False,
     seed: int = 0,
+    bumps: float = 0.0,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -110,6 +111,8 @@ def write_synthetic_bag(
             ``mcap`` = ROS2 bag folder with MCAP storage).
         bad_cloud_fields: name the cloud fields a, b, c, d (no x / y / z) for the bad-input test.
         pose_via_tf: publish the poses as ``/tf`` odom -> base_link instead of an odometry topic.
+        bumps: amplitude [m] of bumps ``bumps * sin(2 x) * cos(1.5 y)`` added to the plane the lidar
+            sees (the robot still drives on the plane), for map-building tests on rough ground.
     """
     import cv2
     from rosbags.typesys import Stores, get_typestore
@@ -193,7 +196,7 @@ def write_synthetic_bag(
         a = rng.uniform(-np.pi, np.pi, cloud_points)
         gx = poses[k, 0] + r * np.cos(a)
         gy = poses[k, 1] + r * np.sin(a)
-        pw = np.column_stack([gx, gy, slope * gx])
+        pw = np.column_stack([gx, gy, slope * gx + bumps * np.sin(2 * gx) * np.cos(1.5 * gy)])
         T_lw = invert(T_wb[k] @ T_bl)
         ps = pw @ T_lw[:3, :3].T + T_lw[:3, 3]
         pts = np.column_stack([ps, rng.uniform(0, 100, cloud_points)]).astype(np.float32)
