@@ -120,19 +120,19 @@ def sample_heights(heights: torch.Tensor, x: torch.Tensor, y: torch.Tensor, reso
     dv = v - v0
     i0 = u0.long()
     j0 = v0.long()
-    flat = heights.reshape(M, H * W)
-    if M == 1 and B > 1:
-        flat = flat.expand(B, H * W)
-    num = torch.zeros_like(du)
-    den = torch.zeros_like(du)
-    for di, dj, wk in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
-        ii, jj = i0 + di, j0 + dj
-        ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-        val = torch.gather(flat, 1, ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1))
-        ok = ok & torch.isfinite(val)
-        wk = torch.where(ok, wk, torch.zeros_like(wk))
-        num = num + wk * torch.where(ok, val, torch.zeros_like(val))
-        den = den + wk
+    # the four corners in one gather (one zero-filled gradient buffer in backward)
+    ii = torch.stack([i0, i0 + 1, i0, i0 + 1], 1)  # (B, 4, N)
+    jj = torch.stack([j0, j0, j0 + 1, j0 + 1], 1)
+    ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+    idx = ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1)
+    if M > 1:
+        idx = idx + (torch.arange(M) * (H * W))[:, None, None]
+    val = heights.reshape(-1).take(idx)
+    ok = ok & torch.isfinite(val.detach())
+    wk = torch.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], 1)
+    wk = torch.where(ok, wk, torch.zeros_like(wk))
+    num = (wk * torch.where(ok, val, torch.zeros_like(val))).sum(1)
+    den = wk.sum(1)
     good = inside & (den > 1e-9)
     out = num / torch.where(good, den, torch.ones_like(den))
     return torch.where(good, out, torch.full_like(out, float("nan")))
