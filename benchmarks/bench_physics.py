@@ -161,7 +161,7 @@ def main() -> None:
                 f"-> {r['scipy_ms_per_pose'] / r['ms_per_pose']:.0f}x faster"
             )
     print("\nPose solver, one 256x256 rough map (sigma 5 cm), tracked_flippers")
-    for spacing in (0.085,):
+    for spacing in (0.095,):  # ~200 points
         r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, spacing)
         print(
             f"  N={r['N']} B={r['B']}: {r['poses_per_s']:.0f} poses/s (target >= 10000), converged {r['converged']:.3f}, "
