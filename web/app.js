@@ -124,10 +124,13 @@ class Plot {
       for (const line of s.lines) {
         g.strokeStyle = line.color; g.lineWidth = 1.2; g.beginPath(); let pen = false;
         const step = Math.max(1, Math.floor(line.values.length / (W * 2)));
+        const ok = (k) => k >= 0 && k < line.values.length && line.values[k] !== null && Number.isFinite(line.values[k]);
+        g.fillStyle = line.color;
         for (let k = 0; k < line.values.length; k += step) {
           const v = line.values[k];
-          if (v === null || !Number.isFinite(v)) { pen = false; continue; }
+          if (!ok(k)) { pen = false; continue; }
           const x = X(this.t[k]), y = Y(v);
+          if (!ok(k - step) && !ok(k + step)) g.fillRect(x - 2, y - 2, 4, 4);  // isolated value: a dot
           if (pen) g.lineTo(x, y); else { g.moveTo(x, y); pen = true; }
         }
         g.stroke();
@@ -174,9 +177,9 @@ async function initSession() {
     ws.onclose = () => { wsReady = false; setTimeout(connectWs, 1000); };
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
-      if (ev.type === "applied") { $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
+      if (ev.type === "applied") { if (!layersLoaded) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") showCell(ev.report);
-      else if (ev.type === "job") { refreshJobs(); refreshResults(); refreshLayers(); }
+      else if (ev.type === "job") { refreshJobs(); refreshResults(); layersLoaded = false; }
       else if (ev.type === "error") showStatus(ev.detail, true);
     };
   }
@@ -261,10 +264,13 @@ async function initSession() {
 
   // ---- layers
   const layerState = {};
+  let layersLoaded = false;
   async function refreshLayers() {
     const tab = await api(`/api/tabs/${tabId}/scene`);
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
+    if (!names.length) return;
+    layersLoaded = true;
     const tbody = $("#layers tbody"); tbody.innerHTML = "";
     const robotSel = $("#robot-map"); const cur = tab.state.robot_map; robotSel.innerHTML = "";
     for (const n of names) {

@@ -64,6 +64,7 @@ class Tab:
     closed: bool = False
     timings_ms: list = field(default_factory=list)
     last_seen: float = field(default_factory=time.time)
+    camera_session: str | None = None
 
 
 class ViewerManager:
@@ -165,8 +166,13 @@ class ViewerManager:
             client.scene.add_label("/hint", "open this view from a TerrainStudio session page", position=(0, 0, 0))
             return
         t = self.tab(tab_id)
+        try:
+            client.gui.configure_theme(control_layout="collapsible", dark_mode=True, show_logo=False, show_share_button=False)
+        except Exception:  # cosmetic only
+            pass
         with t.cond:
             t.client = client
+            t.camera_session = None
             t.scene = TabScene(client.scene, self.mesh_cache)
             t.applied_version = -1
 
@@ -255,6 +261,9 @@ class ViewerManager:
                 if fresh:
                     summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results)
                     summary["version"] = version
+                    if getattr(t, "camera_session", None) != state.session_id and t.client is not None:
+                        self._frame_camera(t.client, np.asarray(reader.poses[state.frame], float))
+                        t.camera_session = state.session_id
                     t.error = None
                     idle_done = False
                 else:
@@ -285,6 +294,18 @@ class ViewerManager:
                                 "update_ms": summary.get("update_ms"), "error": t.error})
             if fresh:
                 time.sleep(0.0)  # let a newer state in before the idle work starts
+
+    @staticmethod
+    def _frame_camera(client, pose: np.ndarray) -> None:
+        """Look at the robot from behind and above (once per session and tab)."""
+        c, s_ = np.cos(pose[5]), np.sin(pose[5])
+        eye = pose[:3] + np.array([-7.0 * c + 3.0 * s_, -7.0 * s_ - 3.0 * c, 6.0])
+        try:
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.position = tuple(eye)
+            client.camera.look_at = tuple(pose[:3])
+        except Exception:
+            pass
 
     def stop(self) -> None:
         for t in self.tabs():
