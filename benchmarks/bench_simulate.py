@@ -37,7 +37,7 @@ def main() -> None:
     print(f"simulate {args.world}: {args.duration:.0f} s at {args.rate:g} Hz = {N} frames, {len(res.keyframes)} keyframes, "
           f"{len(res.lidar_world)} lidar returns, {size / 1e6:.1f} MB")
     for k, v in res.timings.items():
-        print(f"  {k:10s} {v:7.2f} s")
+        print(f"  {k:10s} {v:7.2f} s wall  {res.cpu_timings.get(k, float('nan')):7.2f} s CPU")
     print(f"total {total:.1f} s wall, {cpu:.1f} s CPU (all threads)  (target 60 s: ratio {total / 60.0:.2f}; {'PASS' if total < 60 else 'FAIL'})")
     print("  (on a shared machine the wall time includes waiting for the CPU; CPU time / cores is the unloaded estimate)")
 

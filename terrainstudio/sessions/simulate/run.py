@@ -103,7 +103,7 @@ class SimResult:
         joints: ``(N, J)`` or ``None``.
         lidar_world: ``(P, 7)`` true world positions of the returns, their frame index, colour.
         keyframes: ``(K,)`` frame indices.
-        timings: seconds per stage.
+        timings: wall seconds per stage; cpu_timings: CPU seconds (all threads) per stage.
     """
 
     path: Path
@@ -118,6 +118,7 @@ class SimResult:
     lidar_world: np.ndarray
     keyframes: np.ndarray
     timings: dict[str, float]
+    cpu_timings: dict[str, float] = field(default_factory=dict)
 
 
 def _rngs(seed: int):
@@ -232,6 +233,13 @@ def keyframe_maps(
     """
     from terrainstudio.core.dem import build_dem
 
+    half = np.float32(0.5 * float(np.hypot(*shape)) * res + res)  # circumscribed half-width of the map
+    px, py = points_world[:, 0], points_world[:, 1]
+    near = (np.abs(px - np.float32(pose[k, 0])) < half) & (np.abs(py - np.float32(pose[k, 1])) < half)
+    if near.mean() < 0.8:  # worth a gather only when it drops much
+        idx = np.flatnonzero(near)
+        points_world, point_frame, scan_z = points_world[idx], point_frame[idx], scan_z[idx]
+        values = None if values is None else values[idx]
     n_past = int(np.searchsorted(point_frame, k, side="right"))  # returns are sorted by frame
     p_rc = _to_robot_centric(points_world, pose[k].astype(points_world.dtype))
     rz = scan_z - np.asarray(pose[k, 2], scan_z.dtype)
@@ -371,13 +379,15 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
     if cfg.keyframe_interval_s <= 0:
         raise ValueError(f"keyframe_interval_s: expected a positive number of seconds, found {cfg.keyframe_interval_s}")
     timings: dict[str, float] = {}
-    tic = time.perf_counter()
+    cpu_timings: dict[str, float] = {}
+    tic, ctic = time.perf_counter(), time.process_time()
 
     def stage(name: str) -> None:
-        nonlocal tic
-        now = time.perf_counter()
+        nonlocal tic, ctic
+        now, cnow = time.perf_counter(), time.process_time()
         timings[name] = now - tic
-        tic = now
+        cpu_timings[name] = cnow - ctic
+        tic, ctic = now, cnow
         if progress is not None:
             progress(name)
 
@@ -422,11 +432,19 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
     reg = (np.einsum("nij,nj->ni", Rr[pf], allpts[:, :3].astype(np.float64)) + rec[pf, :3]).astype(np.float32)
     scan_z = rec[pf, 2].astype(np.float32)
     values = np.concatenate([allpts[:, 3:4], lidar_world[:, 4:7]], -1).astype(np.float32) if cfg.features else None
+    if world.ceiling_m is not None:
+        # ceiling removal does not depend on the keyframe (z - z_k > (z_scan - z_k) + c  <=>  z > z_scan + c):
+        # drop those returns once instead of in every keyframe's DEM (build_dem still applies the same rule)
+        below = reg[:, 2] <= scan_z + np.float32(world.ceiling_m)
+        reg, scan_z, pf_kf = reg[below], scan_z[below], pf[below]
+        values = None if values is None else values[below]
+    else:
+        pf_kf = pf
     step = max(int(round(cfg.keyframe_interval_s * rate)), 1)
     kf = np.arange(step, N, step) if N > step else np.array([N - 1])
     maps = []
     for k in kf:  # one DEM pair per keyframe
-        sp, gt, fe = keyframe_maps(reg, pf, scan_z, rec, int(k), cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
+        sp, gt, fe = keyframe_maps(reg, pf_kf, scan_z, rec, int(k), cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
         maps.append((int(k), sp, gt, fe))
     # truth crops at the recorded poses (the keyframe frames)
     ts_all, tc_all = truth_crops(world, rec[kf], cfg.map_shape, cfg.map_resolution)
@@ -516,4 +534,4 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
         w.manifest["simulator"]["hold_class_names"] = HOLD_CLASS_NAMES
         path = w.close()
     stage("write")
-    return SimResult(path, world, robot, pose, rec, contact, pts_world, viol, drive.joints, lidar_world, kf, timings)
+    return SimResult(path, world, robot, pose, rec, contact, pts_world, viol, drive.joints, lidar_world, kf, timings, cpu_timings)
