@@ -1,0 +1,164 @@
+"""Viewer benchmark: frame change -> the tab's viser scene updated (server side), 256 x 256 maps.
+
+Prints, for a synthetic session with doc 000's 256 x 256 x 0.1 m keyframe maps:
+
+* per-frame update time (median / p95) of :meth:`TabScene.apply` for frame steps inside a keyframe,
+  for keyframe changes with a cold mesh cache, and for keyframe changes after the idle prefetch;
+* the baseline measured in the same run: a naive update that rebuilds and re-sends every map mesh
+  on every frame (no cache, no node reuse), and the ratio;
+* 10 Hz playback: a producer requests frame k at t = k / 10 s, a latest-wins worker applies what is
+  newest (as the server's tab worker does, idle prefetch included); the worst lag (frames) and the
+  number of frames skipped.
+
+Run: ``python benchmarks/bench_viewer.py [--frames 120]``. The solver robot is off here (it is
+idle work off the frame path; its cost is the physics solver's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--keyframe-every", type=int, default=10)
+    args = ap.parse_args()
+
+    import viser
+
+    from terrainstudio.infer.jobs import JobManager
+    from terrainstudio.server.state import SessionCache
+    from terrainstudio.sessions.synthetic import make_synthetic_session
+    from terrainstudio.viz.scene import MeshCache, TabScene, ViewState
+
+    tmp = tempfile.mkdtemp()
+    n_kf = max(1, args.frames // args.keyframe_every)
+    make_synthetic_session(tmp, "bench", n_frames=args.frames, n_keyframes=n_kf, grid_shape=(256, 256),
+                           n_images=6, image_size=(320, 240), lidar_points=2000)
+    sc = SessionCache(tmp)
+    reader = sc.get("bench")
+    robot = reader.robot()
+    jobs = JobManager(sc)
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    kfi = np.asarray(reader.keyframe_indices)
+
+    def state(k):
+        st = ViewState(session_id="bench", frame=int(k), show_solver=False)
+        st.style("input")
+        st.style("ground_truth")
+        return st
+
+    # warm-up (imports, first GLB export)
+    scene = TabScene(srv.scene, MeshCache())
+    scene.apply(state(0), reader, robot, jobs=jobs)
+
+    inner, kf_cold, kf_warm = [], [], []
+    scene = TabScene(srv.scene, MeshCache())
+    scene.apply(state(0), reader, robot, jobs=jobs)
+    for k in range(1, args.frames):
+        st = state(k)
+        t0 = time.perf_counter()
+        scene.apply(st, reader, robot, jobs=jobs)
+        dt = (time.perf_counter() - t0) * 1e3
+        (kf_cold if k in kfi else inner).append(dt)
+    # keyframe changes after the idle prefetch of the next keyframe's meshes
+    scene = TabScene(srv.scene, MeshCache())
+    scene.apply(state(0), reader, robot, jobs=jobs)
+    for k in kfi[1:]:
+        scene.apply(state(k - 1), reader, robot, jobs=jobs)
+        scene.prefetch(state(k - 1), reader, jobs)
+        t0 = time.perf_counter()
+        scene.apply(state(k), reader, robot, jobs=jobs)
+        kf_warm.append((time.perf_counter() - t0) * 1e3)
+
+    # baseline: rebuild + re-send every visible map mesh every frame
+    from terrainstudio.viz.scene import build_map_glb, map_colors
+    from terrainstudio.viz.scene_data import FrameMaps
+
+    naive = []
+    for k in range(0, min(args.frames, 30)):
+        t0 = time.perf_counter()
+        fm = FrameMaps.load(reader, k, jobs=jobs, session_id="bench")
+        vr = TabScene._color_range(fm)
+        for name in ("input", "ground_truth"):
+            pm = fm.maps[name]
+            glb, _ = build_map_glb(pm, map_colors(pm, "height", vr, fm.maps["ground_truth"]), 1.0)
+            srv.scene.add_glb(f"/naive/{name}", glb_data=glb, position=tuple(pm.position))
+        scene.apply(state(k), reader, robot, jobs=jobs)  # the rest of the scene as usual
+        naive.append((time.perf_counter() - t0) * 1e3)
+    srv.scene.remove_by_name("/naive") if hasattr(srv.scene, "remove_by_name") else None
+
+    # 10 Hz playback with a latest-wins worker (idle prefetch between frames)
+    scene = TabScene(srv.scene, MeshCache())
+    scene.apply(state(0), reader, robot, jobs=jobs)
+    latest = {"k": 0}
+    applied = []
+    cond = threading.Condition()
+    done = threading.Event()
+
+    def worker():
+        last = 0
+        prefetched = -1
+        while not done.is_set():
+            with cond:
+                while latest["k"] == last and not done.is_set():
+                    if prefetched != last:
+                        break
+                    cond.wait(0.05)
+                k = latest["k"]
+            if k != last:
+                scene.apply(state(k), reader, robot, jobs=jobs)
+                applied.append((time.perf_counter(), k))
+                last = k
+            elif prefetched != last:
+                scene.prefetch(state(last), reader, jobs)
+                prefetched = last
+
+    th = threading.Thread(target=worker, daemon=True)
+    th.start()
+    t_start = time.perf_counter()
+    requested = []
+    for k in range(1, args.frames):
+        target = t_start + k / 10.0
+        time.sleep(max(0.0, target - time.perf_counter()))
+        with cond:
+            latest["k"] = k
+            cond.notify_all()
+        requested.append((time.perf_counter(), k))
+    time.sleep(0.5)
+    done.set()
+    th.join(5)
+    shown = {k for _, k in applied}
+    skipped = sum(1 for _, k in requested if k not in shown)
+    # lag: at each request time, how many frames behind the newest applied frame is
+    ap_t = np.array([t for t, _ in applied])
+    ap_k = np.array([k for _, k in applied])
+    lags = []
+    for t, k in requested:
+        i = np.searchsorted(ap_t, t + 0.1, side="right") - 1  # what is on screen 100 ms after the request
+        lags.append(k - (ap_k[i] if i >= 0 else 0))
+    jobs.shutdown()
+
+    def q(a, p):
+        return float(np.percentile(a, p)) if len(a) else float("nan")
+
+    print(f"256x256 maps, {args.frames} frames, {n_kf} keyframes, robot {robot.name} ({len(robot.points)} points)")
+    print(f"frame step inside a keyframe:      median {q(inner, 50):7.1f} ms  p95 {q(inner, 95):7.1f} ms  (n={len(inner)})")
+    print(f"keyframe change, cold mesh cache:  median {q(kf_cold, 50):7.1f} ms  p95 {q(kf_cold, 95):7.1f} ms  (n={len(kf_cold)})")
+    print(f"keyframe change, after prefetch:   median {q(kf_warm, 50):7.1f} ms  p95 {q(kf_warm, 95):7.1f} ms  (n={len(kf_warm)})")
+    print(f"baseline (rebuild all meshes):     median {q(naive, 50):7.1f} ms  p95 {q(naive, 95):7.1f} ms")
+    print(f"ratio baseline / ours (frame step, median): {q(naive, 50) / max(q(inner, 50), 1e-9):.1f}x")
+    print(f"10 Hz playback: {len(requested)} frames requested, {skipped} skipped, worst lag {max(lags)} frame(s) "
+          f"100 ms after the request, mean lag {np.mean(lags):.2f}; target < 100 ms per update: "
+          f"{'met' if q(inner, 95) < 100 and q(kf_warm, 95) < 100 else 'NOT met'}")
+    srv.stop()
+
+
+if __name__ == "__main__":
+    main()
