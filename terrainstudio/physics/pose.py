@@ -225,7 +225,6 @@ def solve_pose(
     bt.zref = zref
 
     q = torch.cat([torch.zeros_like(zref), roll, pitch], 1)  # (B, 3): (z - zref, roll, pitch)
-    pen = torch.zeros((B, N), dtype=dtype)
     converged = torch.zeros(B, dtype=torch.bool)
     eps = rho * 1e-4
     delta = DELTA * tol
@@ -234,7 +233,6 @@ def solve_pose(
 
     work = all_idx
     qa = q.clone()
-    pa = pen.clone()
     it = 0
     for it in range(1, int(max_iters) + 1):
         # 1. re-establish the point-cell correspondences at the current pose
@@ -262,9 +260,11 @@ def solve_pose(
             )
             dz = step[:, 0:1] + ar * step[:, 1:2] + ap * step[:, 2:3]  # linearised vertical motion
             if _pass == 0:
-                mm = mm * (c - dz > 0).to(dtype)
+                pull = (mm > 0) & (c - dz <= 0)
+                if not bool(pull.any()):
+                    break
+                mm = mm * (~pull).to(dtype)
         newton = step.abs().amax(1)
-        pa = rho * (c - dz).clamp_min(0.0) * mm  # contact forces of the local model's equilibrium
         scale = 1.0 / (step.abs() / step_max).amax(1, keepdim=True).clamp_min(1.0)  # keeps the direction
         step = step * scale
         dz = dz * scale
@@ -297,21 +297,19 @@ def solve_pose(
         viol = c.amax(1)
         done = (viol <= tol) & (newton <= step_tol)
         if _TRACE:
-            print(it, "q", qa[:1].tolist(), "g", [g0[0].item(), g1[0].item(), g2[0].item()], "step", step[:1].tolist(), "newton", newton[:1].tolist(), "viol", viol[:1].tolist(), "pisum", pa.sum(1)[:1].tolist())
+            print(it, "q", qa[:1].tolist(), "g", [g0[0].item(), g1[0].item(), g2[0].item()], "step", step[:1].tolist(), "newton", newton[:1].tolist(), "viol", viol[:1].tolist())
         qa = qa + torch.where(done[:, None], torch.zeros_like(step), step)
         if bool(done.any()):
             q[work] = qa
-            pen[work] = pa
             converged[work[done]] = True
             keep = ~done
             if not bool(keep.any()):
                 break
             if int(keep.sum()) <= 0.75 * len(work):  # compact the working set
                 work = work[keep]
-                qa, pa = qa[keep], pa[keep]
+                qa = qa[keep]
                 bt = _Batch(grid, P, xs, ys, yaws, zref, work, per_pose_map, radius, dtype)
     q[work] = qa
-    pen[work] = pa
 
     # ---------------------------------------------------------------- final evaluation
     bt = _Batch(grid, P, xs, ys, yaws, zref, all_idx, per_pose_map, radius, dtype)
