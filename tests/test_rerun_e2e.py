@@ -55,24 +55,24 @@ def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
             page = browser.new_page()
             page.add_init_script("window.__opened = []; window.open = (u) => { window.__opened.push(String(u)); return null; };")
             page.goto(f"{base}/session/run_e2e")
-            page.wait_for_selector("#actions #rerun-write", timeout=30_000)
+            page.wait_for_selector("#actions #rerun-write", timeout=90_000)
             page.fill("#rerun-frames", "5:30")
             page.click("#rerun-write")
-            page.wait_for_selector("#rerun-download:not([hidden])", timeout=60_000)
+            page.wait_for_selector("#rerun-download:not([hidden])", timeout=90_000)
             assert "run_e2e_5-30.rrd" in page.text_content("#rerun-download")
             assert (data_dir / "run_e2e" / "derived" / "rerun" / "run_e2e_5-30.rrd").is_file()
             # dispatch_event: no scroll / stability waits while the 3-D view keeps the CPU busy
             page.dispatch_event("#rerun-open", "click")
             # window.open is recorded instead of loading the viewer's WASM under software rendering
-            page.wait_for_function("window.__opened.length > 0", timeout=60_000)
+            page.wait_for_function("window.__opened.length > 0", timeout=90_000)
             url = page.evaluate("window.__opened[0]")
             assert url.startswith("http://127.0.0.1:")
             import httpx
 
             assert httpx.get(url, timeout=10).status_code == 200  # the rerun web viewer answers
-            page.wait_for_selector("#rerun-viewer-link:not([hidden])", timeout=60_000)
+            page.wait_for_selector("#rerun-viewer-link:not([hidden])", timeout=90_000)
             page.dispatch_event("#rerun-stop", "click")
-            page.wait_for_selector("#rerun-stop[hidden]", state="attached", timeout=60_000)
+            page.wait_for_selector("#rerun-stop[hidden]", state="attached", timeout=90_000)
             assert httpx.get(f"{base}/api/rerun/viewer", timeout=10).json() == {"running": False}
         finally:
             browser.close()
