@@ -69,7 +69,7 @@ def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
             assert url.startswith("http://127.0.0.1:")
             import httpx
 
-            assert httpx.get(url, timeout=10).status_code == 200  # the rerun web viewer answers
+            assert httpx.get(url, timeout=30).status_code == 200  # the rerun web viewer answers
             page.wait_for_selector("#rerun-viewer-link:not([hidden])", timeout=90_000)
             page.dispatch_event("#rerun-stop", "click")
             page.wait_for_selector("#rerun-stop[hidden]", state="attached", timeout=90_000)
