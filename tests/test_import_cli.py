@@ -77,3 +77,19 @@ def test_cli_dem_and_clouds(tmp_path):
     (tmp_path / "p.csv").write_text("a.bin,0,0,0,0,0,0\n")
     res = runner.invoke(app, ["import", "clouds", str(tmp_path / "c"), "--poses", str(tmp_path / "p.csv"), "--out", str(tmp_path / "s")])
     assert res.exit_code == 2 and "found 7" in res.output
+
+
+def test_cli_depth_pair(tmp_path):
+    from terrainstudio.sessions import SessionReader
+    from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+
+    path = tmp_path / "d.bag"
+    write_synthetic_bag(path, "ros1", duration_s=0.6, cloud_points=100, depth="16UC1", depth_camera="separate")
+    res = runner.invoke(app, ["import", "inspect", str(path)])
+    assert "--image-topic (depth 16UC1)" in res.output
+    res = runner.invoke(app, ["import", "bag", str(path), "--out", str(tmp_path / "s"), "--name", "dp", "--depth-pair", "/depth_cam/image_raw=/front/image_raw", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    r = SessionReader(tmp_path / "s" / "dp")
+    assert sorted(r.cameras) == ["front", "rear"] and r.depth("front", 0) is not None
+    res = runner.invoke(app, ["import", "bag", str(path), "--out", str(tmp_path / "s"), "--depth-pair", "/depth_cam/image_raw", "--no-progress"])
+    assert res.exit_code == 2 and "--depth-pair: expected DEPTH_TOPIC=COLOUR_TOPIC" in res.output

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -39,15 +40,19 @@ from .geometry import (
     nearest_index,
     pose_from_transform,
     quat_xyzw_to_matrix,
+    register_depth,
     transform_from_pose,
     transform_from_xyz_quat,
 )
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
 from .rosmsg import (
-    DEPTH_ENCODINGS,
     SUPPORTED_TYPES,
+    compressed_depth_to_depth,
     compressed_to_rgb,
+    depth_to_gray,
+    image_to_depth,
     image_to_rgb,
+    is_depth_message,
     pointcloud2_to_xyzi,
     stamp_ns,
     strip_frame,
@@ -84,6 +89,10 @@ class BagImportConfig:
         cloud_tolerance_s, image_tolerance_s: the same for clouds and images.
         frame_rate_hz: thin the frames to at most this rate (None = every pose sample).
         image_every: keep every n-th image of each camera.
+        depth_tolerance_s: a colour image takes the depth image nearest in time within this.
+        depth_pairs: depth topic -> colour topic it belongs to (``None``: a depth-only camera);
+            by default a depth topic pairs with the colour topic of the same frame_id, else the
+            only colour topic when there is one colour and one depth topic.
         map: keyframe heightmap settings.
     """
 
@@ -108,6 +117,8 @@ class BagImportConfig:
     image_tolerance_s: float = 0.1
     frame_rate_hz: float | None = None
     image_every: int = 1
+    depth_tolerance_s: float = 0.05
+    depth_pairs: dict[str, str | None] = field(default_factory=dict)
     map: MapConfig = field(default_factory=MapConfig)
 
     @classmethod
@@ -157,7 +168,7 @@ class BagImportConfig:
         for key, allowed in (("pose_source", ("auto", "odom", "tf")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag"))):
             if getattr(self, key) not in allowed:
                 raise ImporterError(f"{key}: expected one of {allowed}, found {getattr(self, key)!r}")
-        for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s"):
+        for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s", "depth_tolerance_s"):
             if not (getattr(self, key) > 0):
                 raise ImporterError(f"{key}: expected a positive number of seconds, found {getattr(self, key)}")
         if self.imu_mount_rpy is not None and len(self.imu_mount_rpy) != 3:
@@ -165,6 +176,8 @@ class BagImportConfig:
         for k, v in self.sensor_extrinsics.items():
             if len(v) != 6:
                 raise ImporterError(f"sensor_extrinsics.{k}: expected [x, y, z, roll, pitch, yaw], found {v}")
+        if not isinstance(self.depth_pairs, dict) or not all(isinstance(k, str) and (v is None or isinstance(v, str)) for k, v in self.depth_pairs.items()):
+            raise ImporterError(f"depth_pairs: expected a mapping depth topic -> colour topic (or null), found {self.depth_pairs!r}")
         if int(self.image_every) < 1:
             raise ImporterError(f"image_every: expected an integer >= 1, found {self.image_every}")
         self.map.check()
@@ -233,7 +246,8 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
 
     Returns:
         ``{"path", "format", "start_ns", "end_ns", "duration_s", "messages", "topics": [{"topic",
-        "type", "count", "rate_hz", "frame_id", "role"}]}`` (``role``: which importer option takes
+        "type", "count", "rate_hz", "frame_id", "encoding", "role"}]}`` (``encoding``: of the first
+        image of an Image / CompressedImage topic, e.g. ``16UC1`` for depth) (``role``: which importer option takes
         the topic, or None for unsupported types).
     """
     p = Path(path)
@@ -245,6 +259,7 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
         last: dict[str, int] = {}
         count: dict[str, int] = {}
         frame_id: dict[str, str | None] = {}
+        encoding: dict[str, str | None] = {}
         done = 0
         for conn, t, raw in _iter_messages(reader, conns, p):
             tp = conn.topic
@@ -257,6 +272,8 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
                     msg = reader.deserialize(raw, conn.msgtype)
                     hdr = getattr(msg, "header", None)
                     frame_id[tp] = strip_frame(hdr.frame_id) if hdr is not None else None
+                    enc = getattr(msg, "encoding", None) if conn.msgtype.endswith("/Image") else getattr(msg, "format", None) if conn.msgtype.endswith("CompressedImage") else None
+                    encoding[tp] = str(enc) if enc is not None else None
                 except Exception:  # unknown type: inspect still lists it
                     frame_id[tp] = None
             done += 1
@@ -273,6 +290,7 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
                 "count": n,
                 "rate_hz": (n - 1) / dt if n > 1 and dt > 0 else None,
                 "frame_id": frame_id.get(tp),
+                "encoding": encoding.get(tp),
                 "role": roles.get(info.msgtype),
             })
         out = {
@@ -547,7 +565,7 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
 # ---------------------------------------------------------------------- pass 2
 def _camera_name(topic: str) -> str:
     parts = [p for p in topic.strip("/").split("/") if p]
-    while len(parts) > 1 and parts[-1] in ("compressed", "image_raw", "image_color", "image_rect", "image_rect_color", "image", "raw"):
+    while len(parts) > 1 and parts[-1] in ("compressed", "compressedDepth", "image_raw", "image_color", "image_rect", "image_rect_color", "image_rect_raw", "image", "raw"):
         parts.pop()
     name = re.sub(r"[^A-Za-z0-9_-]+", "_", "_".join(parts)) or "camera"
     return name.lstrip(".") or "camera"
@@ -563,14 +581,212 @@ def _sensor_T(frame_id: str, topic: str, t_ns: int, st: _Pass1, cfg: BagImportCo
     return None if T is None else T[0]
 
 
-def _camera_info_for(image_topic: str, infos: dict) -> dict | None:
+def _image_ns(image_topic: str) -> str:
     ns = image_topic.rstrip("/").rsplit("/", 1)[0]
-    if image_topic.endswith("/compressed"):
+    if image_topic.endswith(("/compressed", "/compressedDepth")):
         ns = ns.rsplit("/", 1)[0]
+    return ns
+
+
+def _camera_info_for(image_topic: str, infos: dict, strict: bool = False) -> dict | None:
+    """The CameraInfo of an image topic's namespace (else the only one there is, unless ``strict``)."""
+    ns = _image_ns(image_topic)
     for tp, info in infos.items():
         if tp.rsplit("/", 1)[0] == ns:
             return info
-    return next(iter(infos.values())) if len(infos) == 1 else None
+    return next(iter(infos.values())) if len(infos) == 1 and not strict else None
+
+
+def _intrinsics(tp: str, size: tuple[int, int], infos: dict) -> tuple[np.ndarray, str | None]:
+    """``K`` of a camera from its CameraInfo (same size), else nominal ``fx = fy = max(w, h)`` and a warning."""
+    h, wd = size
+    info = _camera_info_for(tp, infos)
+    if info is not None and (info["width"], info["height"]) == (wd, h):
+        return info["K"], None
+    return np.array([[max(wd, h), 0, wd / 2], [0, max(wd, h), h / 2], [0, 0, 1.0]]), f"{tp}: no matching CameraInfo ({wd}x{h}): nominal intrinsics fx = fy = {max(wd, h)} px"
+
+
+# ---------------------------------------------------------------------- depth images
+_MAX_DEPTH_M = 65.535  # the session's 16-bit millimetre PNG
+
+
+def _decode_depth(msg, msgtype: str, tp: str) -> np.ndarray:
+    return compressed_depth_to_depth(msg, tp) if msgtype.endswith("CompressedImage") else image_to_depth(msg, tp)
+
+
+@dataclass
+class _DepthPair:
+    colour: str | None  # the colour topic it is attached to; None: a depth-only camera
+    gray_max: float | None = None  # depth-only camera: depth shown as black (fixed at the first image)
+
+
+@dataclass
+class _ImagePlan:
+    """Which image topics are depth, which colour topic each depth topic belongs to, and how."""
+
+    depth: dict = field(default_factory=dict)  # depth topic -> _DepthPair
+    colour_depth: dict = field(default_factory=dict)  # colour topic -> depth topic
+    colour_mode: dict = field(default_factory=dict)  # colour topic -> "aligned" | "registered"
+    converter: dict = field(default_factory=dict)  # colour topic -> depth image -> depth in the colour camera
+    K: dict = field(default_factory=dict)  # topic -> (3, 3) intrinsics decided up front
+
+
+def _peek(reader, conn, path: Path):
+    """The first message of a connection, deserialised (None when it has none)."""
+    it = _iter_messages(reader, [conn], path)
+    try:
+        for c, _, raw in it:
+            return _deserialize(reader, raw, c, path)
+    finally:
+        it.close()
+    return None
+
+
+def _plan_images(reader, topics: "_Topics", cfg: BagImportConfig, path: Path, st: "_Pass1", warnings: list) -> _ImagePlan:
+    """Look at the first message of every image topic and pair depth topics with colour ones.
+
+    A depth topic belongs to the colour topic named in ``depth_pairs``, else to the colour topic
+    with the same frame_id (among several: the one of the same size, then the one under the same
+    first namespace component), else to the only colour topic when the recording has one colour
+    and one depth topic. It is *aligned* when it has the
+    colour camera's frame and size (used pixel for pixel), else *registered*: re-projected into the
+    colour camera with its own CameraInfo and the tf between the two optical frames. A depth topic
+    without a colour partner (or that cannot be registered) becomes a depth-only camera.
+    """
+    plan = _ImagePlan()
+    info: dict[str, dict] = {}
+    for conn in reader.connections:
+        if conn.topic not in topics.image or conn.topic in info:
+            continue
+        msg = _peek(reader, conn, path)
+        if msg is None:
+            continue
+        depth = is_depth_message(msg, conn.msgtype)
+        if depth:
+            size = _decode_depth(msg, conn.msgtype, conn.topic).shape
+        elif conn.msgtype.endswith("CompressedImage"):
+            size = compressed_to_rgb(msg, conn.topic).shape[:2]
+        else:
+            size = (int(msg.height), int(msg.width))
+        info[conn.topic] = {"depth": depth, "frame_id": strip_frame(msg.header.frame_id), "size": tuple(size), "t": _msg_time(msg, 0, cfg)}
+    colour = [tp for tp in topics.image if tp in info and not info[tp]["depth"]]
+    depth_topics = [tp for tp in topics.image if tp in info and info[tp]["depth"]]
+    for tp in cfg.depth_pairs:
+        if tp not in depth_topics:
+            raise ImporterError(f"{path}: depth_pairs.{tp}: expected a depth image topic among {depth_topics}, found {'a colour topic' if tp in colour else 'no such image topic'}")
+    for d in depth_topics:
+        di = info[d]
+        if d in cfg.depth_pairs:
+            c = cfg.depth_pairs[d]
+            if c is not None and c not in colour:
+                raise ImporterError(f"{path}: depth_pairs.{d}: expected a colour image topic among {colour}, found {c!r}")
+        else:
+            same = [c for c in colour if info[c]["frame_id"] and info[c]["frame_id"] == di["frame_id"]]
+            if len(same) > 1:
+                same = [c for c in same if info[c]["size"] == di["size"]] or same
+            if len(same) > 1:  # e.g. /front/image_raw for /front/depth/image_raw
+                root = d.strip("/").split("/")[0]
+                same = [c for c in same if c.strip("/").split("/")[0] == root] or same
+            if len(same) > 1:
+                raise ImporterError(f"{path}: {d}: expected one colour topic with frame_id {di['frame_id']!r} to attach the depth to, found {same}; name it in depth_pairs")
+            c = same[0] if same else (colour[0] if len(colour) == 1 and len(depth_topics) == 1 else None)
+        if c is not None and c in plan.colour_depth:
+            raise ImporterError(f"{path}: {d}: expected one depth topic per colour topic, found {plan.colour_depth[c]} and {d} both for {c}; set depth_pairs")
+        if c is None:
+            plan.depth[d] = _DepthPair(None)
+            warnings.append(f"{d}: depth images without a colour camera: imported as camera {_camera_name(d)!r} (grey picture of the depth)")
+            continue
+        ci = info[c]
+        K_c, how = _intrinsics(c, ci["size"], st.camera_info)
+        if ci["frame_id"] == di["frame_id"] and ci["size"] == di["size"]:
+            plan.depth[d], plan.colour_depth[c], plan.colour_mode[c] = _DepthPair(c), d, "aligned"
+            plan.converter[c] = lambda depth: depth
+            continue
+        # registration: the depth camera's own intrinsics and the transform between the cameras
+        dinfo = _camera_info_for(d, st.camera_info, strict=True)
+        T_bc = _sensor_T(ci["frame_id"], c, ci["t"], st, cfg)
+        T_bd = _sensor_T(di["frame_id"], d, di["t"], st, cfg)
+        why = None
+        if how is not None:
+            why = f"no CameraInfo for {c}"
+        elif dinfo is None or (dinfo["width"], dinfo["height"]) != (di["size"][1], di["size"][0]):
+            why = f"no CameraInfo of {di['size'][1]}x{di['size'][0]} in the namespace of {d}"
+        elif T_bc is None or T_bd is None:
+            why = f"no transform between {ci['frame_id']!r} and {di['frame_id']!r}"
+        if why is not None:
+            plan.depth[d] = _DepthPair(None)
+            warnings.append(f"{d}: depth cannot be registered to {c} ({why}): imported as camera {_camera_name(d)!r}")
+            continue
+        T_cd = invert(T_bc) @ T_bd
+        K_d = dinfo["K"]
+        plan.depth[d], plan.colour_depth[c], plan.colour_mode[c] = _DepthPair(c), d, "registered"
+        plan.K[c] = K_c
+        plan.converter[c] = lambda depth, K_d=K_d, K_c=K_c, T_cd=T_cd, size=ci["size"]: register_depth(depth, K_d, K_c, T_cd, size)
+    return plan
+
+
+class _DepthMatcher:
+    """Pairs a colour stream with the depth image nearest in time (within ``tol_ns``) while both
+    stream by: a colour image waits until a depth image stamped at or after it has arrived (no
+    nearer one can follow, stamps being in order per topic), or until the stream is ``_WAIT_NS``
+    past it. Depth images are kept only as long as a coming colour image may still want them.
+    """
+
+    _WAIT_NS = 1_000_000_000
+
+    def __init__(self, tol_ns: int, convert) -> None:
+        self.tol = int(tol_ns)
+        self.convert = convert
+        self.depths: deque = deque()  # (t, depth)
+        self.pending: deque = deque()  # (k, t, frame_id, rgb)
+        self.last_depth_t: int | None = None
+        self.last_colour_t: int | None = None
+        self.now = -(1 << 62)
+        self.matched = 0
+        self.unmatched = 0
+
+    def add_colour(self, k: int, t: int, frame_id: str, rgb: np.ndarray) -> list:
+        self.pending.append((k, t, frame_id, rgb))
+        self.last_colour_t = t
+        self.now = max(self.now, t)
+        return self._resolve(False)
+
+    def add_depth(self, t: int, depth: np.ndarray) -> list:
+        self.depths.append((t, depth))
+        self.last_depth_t = t if self.last_depth_t is None else max(self.last_depth_t, t)
+        self.now = max(self.now, t)
+        out = self._resolve(False)
+        # drop depth images no coming colour image can use (those come at or after last_colour_t)
+        keep_from = max(self.last_colour_t if self.last_colour_t is not None else self.now - self._WAIT_NS, self.now - self._WAIT_NS) - self.tol
+        if self.pending:
+            keep_from = min(keep_from, self.pending[0][1] - self.tol)
+        while self.depths and self.depths[0][0] < keep_from:
+            self.depths.popleft()
+        return out
+
+    def flush(self) -> list:
+        return self._resolve(True)
+
+    def _resolve(self, final: bool) -> list:
+        out = []
+        while self.pending:
+            k, t, frame_id, rgb = self.pending[0]
+            ready = self.last_depth_t is not None and self.last_depth_t >= t
+            if not (final or ready or self.now - t > self.tol + self._WAIT_NS):
+                break
+            best, best_dt = None, self.tol + 1
+            for td, depth in self.depths:
+                dt = abs(td - t)
+                if dt < best_dt:
+                    best, best_dt = depth, dt
+            self.pending.popleft()
+            if best is None:
+                self.unmatched += 1
+                out.append((k, t, frame_id, rgb, None))
+            else:
+                self.matched += 1
+                out.append((k, t, frame_id, rgb, self.convert(best)))
+        return out
 
 
 def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: Progress | None = None, overwrite: bool = False) -> Path:
@@ -619,6 +835,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
                     "imu_joints": f"nearest sample within {cfg.tolerance_s} s (NaN beyond)",
                     "clouds": f"nearest frame within {cfg.cloud_tolerance_s} s; points moved with the pose interpolated at the cloud stamp",
                     "images": f"nearest frame within {cfg.image_tolerance_s} s",
+                    "depth": f"each colour image takes the depth image nearest in time within {cfg.depth_tolerance_s} s (NaN depth when none); aligned = same frame and size, registered = re-projected with the depth CameraInfo and tf",
                     "time_source": cfg.time_source,
                     **fr.notes,
                 },
@@ -649,6 +866,43 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
             pts = np.concatenate(pending["chunks"])
             w.add_lidar_scan(pending["k"], pts)
         pending["k"], pending["chunks"] = None, []
+
+    plan = _plan_images(reader, topics, cfg, path, st, warnings)
+    matchers = {c: _DepthMatcher(int(cfg.depth_tolerance_s * 1e9), plan.converter[c]) for c in plan.colour_depth}
+    counts["depth"] = {}
+
+    def write_image(tp: str, k: int, t: int, frame_id: str, rgb: np.ndarray, depth: np.ndarray | None) -> None:
+        if tp not in cams:
+            name = _camera_name(tp)
+            if any(c.get("name") == name for c in cams.values()):
+                name = f"{name}_{len(cams)}"
+            h, wd = rgb.shape[:2]
+            K = plan.K.get(tp)
+            if K is None:
+                K, how = _intrinsics(tp, (h, wd), st.camera_info)
+                if how:
+                    warnings.append(how)
+            T_bc = _sensor_T(frame_id, tp, t, st, cfg)
+            if T_bc is None or (frame_id == cfg.base_frame and tp not in cfg.sensor_extrinsics):
+                T_bc = _OPTICAL_FORWARD
+                warnings.append(f"{tp}: no transform {cfg.base_frame} -> {frame_id}: camera assumed at base_link looking forward")
+            w.add_camera(name, K, wd, h, T_bc)
+            cams[tp] = {"name": name, "size": (h, wd), "depth": tp in matchers or tp in plan.depth}
+        cam = cams[tp]
+        if rgb.shape[:2] != cam["size"]:
+            raise ImporterError(f"{path}: {tp}: expected images of {cam['size'][1]}x{cam['size'][0]} like the first, found {rgb.shape[1]}x{rgb.shape[0]}")
+        if cam["depth"]:
+            if depth is None:
+                depth = np.full(cam["size"], np.nan, np.float32)
+            elif depth.shape != cam["size"]:
+                src = plan.colour_depth.get(tp, tp)
+                raise ImporterError(f"{path}: {src}: expected depth images of {cam['size'][1]}x{cam['size'][0]} like camera {cam['name']}, found {depth.shape[1]}x{depth.shape[0]}")
+            far = depth > _MAX_DEPTH_M
+            if far.any():
+                depth = np.where(far, np.nan, depth)
+                counts["depth_beyond_max"] = counts.get("depth_beyond_max", 0) + int(far.sum())
+        w.add_image(cam["name"], k, rgb, depth=depth if cam["depth"] else None)
+        counts["images"][cam["name"]] = counts["images"].get(cam["name"], 0) + 1
 
     done = 0
     for conn, bag_t, raw in _iter_messages(reader, conns, path):
@@ -685,52 +939,47 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
                 pending["chunks"].append(out)
                 counts["clouds"] += 1
                 counts["points"] += int(len(out))
-        else:
-            n_seen = seen_per_topic.get(tp, 0)
-            seen_per_topic[tp] = n_seen + 1
-            if n_seen % int(cfg.image_every):
-                pass
-            else:
-                k = int(nearest_index(fr.t, [t], tol_i)[0])
-                if conn.msgtype.endswith("CompressedImage"):
-                    rgb = compressed_to_rgb(msg, tp)
-                elif str(msg.encoding) in DEPTH_ENCODINGS:
-                    if tp not in cams:
-                        warnings.append(f"{tp}: depth image encoding {msg.encoding!r}: depth-only topics are not imported")
-                        cams[tp] = {"skip": True}
-                    rgb = None
-                else:
-                    rgb = image_to_rgb(msg, tp)
-                if rgb is not None and not cams.get(tp, {}).get("skip"):
+        elif tp in plan.depth:
+            pair = plan.depth[tp]
+            depth = _decode_depth(msg, conn.msgtype, tp)
+            if pair.colour is not None:
+                for item in matchers[pair.colour].add_depth(t, depth):
+                    write_image(pair.colour, *item)
+            else:  # a depth-only camera
+                n_seen = seen_per_topic.get(tp, 0)
+                seen_per_topic[tp] = n_seen + 1
+                if n_seen % int(cfg.image_every) == 0:
+                    k = int(nearest_index(fr.t, [t], tol_i)[0])
                     if k < 0:
                         counts["images_skipped"] += 1
                     else:
-                        if tp not in cams:
-                            name = _camera_name(tp)
-                            if any(c.get("name") == name for c in cams.values()):
-                                name = f"{name}_{len(cams)}"
-                            h, wd = rgb.shape[:2]
-                            info = _camera_info_for(tp, st.camera_info)
-                            if info is not None and (info["width"], info["height"]) == (wd, h):
-                                K = info["K"]
-                            else:
-                                K = np.array([[max(wd, h), 0, wd / 2], [0, max(wd, h), h / 2], [0, 0, 1.0]])
-                                warnings.append(f"{tp}: no matching CameraInfo ({wd}x{h}): nominal intrinsics fx = fy = {max(wd, h)} px")
-                            T_bc = _sensor_T(frame_id, tp, t, st, cfg)
-                            if T_bc is None or (frame_id == cfg.base_frame and tp not in cfg.sensor_extrinsics):
-                                T_bc = _OPTICAL_FORWARD
-                                warnings.append(f"{tp}: no transform {cfg.base_frame} -> {frame_id}: camera assumed at base_link looking forward")
-                            w.add_camera(name, K, wd, h, T_bc)
-                            cams[tp] = {"name": name, "size": (h, wd)}
-                        cam = cams[tp]
-                        if rgb.shape[:2] != cam["size"]:
-                            raise ImporterError(f"{path}: {tp}: expected images of {cam['size'][1]}x{cam['size'][0]} like the first, found {rgb.shape[1]}x{rgb.shape[0]}")
-                        w.add_image(cam["name"], k, rgb)
-                        counts["images"][cam["name"]] = counts["images"].get(cam["name"], 0) + 1
+                        if pair.gray_max is None:
+                            finite = depth[np.isfinite(depth)]
+                            pair.gray_max = float(np.percentile(finite, 99)) if finite.size else 10.0
+                        write_image(tp, k, t, frame_id, depth_to_gray(depth, pair.gray_max), depth)
+        else:
+            n_seen = seen_per_topic.get(tp, 0)
+            seen_per_topic[tp] = n_seen + 1
+            if n_seen % int(cfg.image_every) == 0:
+                k = int(nearest_index(fr.t, [t], tol_i)[0])
+                rgb = compressed_to_rgb(msg, tp) if conn.msgtype.endswith("CompressedImage") else image_to_rgb(msg, tp)
+                if k < 0:
+                    counts["images_skipped"] += 1
+                elif tp in matchers:
+                    for item in matchers[tp].add_colour(k, t, frame_id, rgb):
+                        write_image(tp, *item)
+                else:
+                    write_image(tp, k, t, frame_id, rgb, None)
         done += 1
         if progress is not None and done % 50 == 0:
             progress("pass 2: clouds, images", done, total)
     flush()
+    for tp, m in matchers.items():
+        for item in m.flush():
+            write_image(tp, *item)
+        cam = cams.get(tp)
+        if cam is not None:
+            counts["depth"][cam["name"]] = {"matched": m.matched, "without_depth": m.unmatched, "mode": plan.colour_mode[tp], "depth_topic": plan.colour_depth[tp]}
     if progress is not None:
         progress("pass 2: clouds, images", total, total)
     return acc, counts

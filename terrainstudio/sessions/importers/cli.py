@@ -76,6 +76,7 @@ def bag_cmd(
     image_topic: Optional[List[str]] = typer.Option(None, "--image-topic", help="Image / CompressedImage topic (repeatable)"),
     camera_info_topic: Optional[List[str]] = typer.Option(None, "--camera-info-topic", help="CameraInfo topic (repeatable)"),
     joint_topic: Optional[str] = typer.Option(None, "--joint-topic", help="sensor_msgs/JointState topic"),
+    depth_pair: Optional[List[str]] = typer.Option(None, "--depth-pair", help="DEPTH_TOPIC=COLOUR_TOPIC: attach a depth stream to a colour camera ('DEPTH_TOPIC=' for a depth-only camera; repeatable)"),
     pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | auto"),
     map_frame: Optional[str] = typer.Option(None, "--map-frame", help="tf world frame (pose source tf)"),
     base_frame: Optional[str] = typer.Option(None, "--base-frame", help="tf robot body frame"),
@@ -102,6 +103,11 @@ def bag_cmd(
                 cfg.imu_mount_rpy = [float(v) for v in imu_mount_rpy.split(",")]
             except ValueError:
                 raise ImporterError(f"--imu-mount-rpy: expected 'roll,pitch,yaw' in rad, found {imu_mount_rpy!r}") from None
+        for pair in depth_pair or []:
+            if "=" not in pair:
+                raise ImporterError(f"--depth-pair: expected DEPTH_TOPIC=COLOUR_TOPIC, found {pair!r}")
+            d, c = pair.split("=", 1)
+            cfg.depth_pairs[d] = c or None
         if keyframe_spacing is not None:
             cfg.map.keyframe_spacing = keyframe_spacing
         cfg.check()
@@ -191,7 +197,10 @@ def inspect_cmd(
     opt = {"cloud": "--cloud-topic", "odom": "--odom-topic", "imu": "--imu-topic", "image": "--image-topic", "camera_info": "--camera-info-topic", "joint": "--joint-topic", "tf": "(tf)"}
     for t in info["topics"]:
         rate = f"{t['rate_hz']:.2f}" if t["rate_hz"] else "-"
-        typer.echo(f"{t['topic']:<{w}}  {(t['type'] or '?'):<{wt}}  {t['count']:>7}  {rate:>8}  {(t['frame_id'] or '-'):<16}  {opt.get(t['role'], 'not imported')}")
+        use = opt.get(t["role"], "not imported")
+        if t.get("encoding") in ("16UC1", "32FC1") or "compresseddepth" in str(t.get("encoding")).lower():
+            use += f" (depth {t['encoding']})"
+        typer.echo(f"{t['topic']:<{w}}  {(t['type'] or '?'):<{wt}}  {t['count']:>7}  {rate:>8}  {(t['frame_id'] or '-'):<16}  {use}")
 
 
 def register(app: typer.Typer) -> None:

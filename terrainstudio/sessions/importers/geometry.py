@@ -17,6 +17,7 @@ import numpy as np
 from terrainstudio.core.rotations import matrix_to_rpy, quat_wxyz_to_matrix, rpy_to_matrix
 
 __all__ = [
+    "register_depth",
     "transform_from_xyz_quat",
     "transform_from_pose",
     "pose_from_transform",
@@ -160,3 +161,36 @@ def nearest_index(t_ref, t_query, tolerance_ns: int | None) -> np.ndarray:
     if tolerance_ns is not None:
         pick = np.where(np.abs(t_ref[pick] - tq) <= tolerance_ns, pick, -1)
     return pick.astype(np.int64)
+
+
+def register_depth(depth: np.ndarray, K_depth: np.ndarray, K_colour: np.ndarray, T_colour_depth: np.ndarray, colour_shape: tuple[int, int]) -> np.ndarray:
+    """Depth image of one camera re-rendered into another (registration, e.g. a RealSense depth
+    stream into its colour camera): every known depth pixel is back-projected, moved, and
+    projected into the colour camera; where several land on one pixel the nearest wins (z-buffer).
+
+    Args:
+        depth: ``(h, w)`` float32 z-depth [m] of the depth camera, NaN unknown.
+        K_depth, K_colour: ``(3, 3)`` pinhole intrinsics (pixel centres at integer coordinates).
+        T_colour_depth: ``(4, 4)`` maps depth-optical points to colour-optical points.
+        colour_shape: ``(H, W)`` of the colour image.
+
+    Returns:
+        ``(H, W)`` float32 z-depth in the colour camera, NaN where nothing projects (a depth image
+        of lower resolution leaves holes; they are not filled).
+    """
+    d = np.asarray(depth, np.float32)
+    v, u = np.nonzero(np.isfinite(d) & (d > 0))
+    z = d[v, u].astype(np.float64)
+    x = (u - K_depth[0, 2]) / K_depth[0, 0] * z
+    y = (v - K_depth[1, 2]) / K_depth[1, 1] * z
+    p = np.column_stack([x, y, z]) @ np.asarray(T_colour_depth)[:3, :3].T + np.asarray(T_colour_depth)[:3, 3]
+    front = p[:, 2] > 1e-6
+    p = p[front]
+    uc = np.floor(K_colour[0, 0] * p[:, 0] / p[:, 2] + K_colour[0, 2] + 0.5).astype(np.int64)
+    vc = np.floor(K_colour[1, 1] * p[:, 1] / p[:, 2] + K_colour[1, 2] + 0.5).astype(np.int64)
+    H, W = colour_shape
+    inside = (uc >= 0) & (uc < W) & (vc >= 0) & (vc < H)
+    out = np.full(H * W, np.inf)
+    np.minimum.at(out, vc[inside] * W + uc[inside], p[inside, 2])
+    out[np.isinf(out)] = np.nan
+    return out.reshape(H, W).astype(np.float32)

@@ -15,6 +15,9 @@ __all__ = [
     "image_to_rgb",
     "image_to_depth",
     "compressed_to_rgb",
+    "compressed_depth_to_depth",
+    "is_depth_message",
+    "depth_to_gray",
     "strip_frame",
     "SUPPORTED_TYPES",
 ]
@@ -116,7 +119,7 @@ _RGB_ENCODINGS = {
     "8UC1": (np.uint8, 1, None),
     "mono16": (np.uint16, 1, None),
 }
-DEPTH_ENCODINGS = ("16UC1", "32FC1", "mono16")
+DEPTH_ENCODINGS = ("16UC1", "32FC1")  # REP 118: uint16 millimetres, float32 metres (z along the optical axis)
 
 
 def image_to_rgb(msg, topic: str) -> np.ndarray:
@@ -136,8 +139,8 @@ def image_to_rgb(msg, topic: str) -> np.ndarray:
 def image_to_depth(msg, topic: str) -> np.ndarray:
     """Depth ``sensor_msgs/Image`` (16UC1 mm or 32FC1 m) -> ``(h, w)`` float32 m, NaN unknown."""
     enc = str(msg.encoding)
-    if enc in ("16UC1", "mono16"):
-        d = _image_array(msg, topic, np.uint16, 1).astype(np.float32) * 0.001
+    if enc == "16UC1":
+        d = _image_array(msg, topic, np.uint16, 1).astype(np.float32) * np.float32(0.001)
     elif enc == "32FC1":
         d = _image_array(msg, topic, np.float32, 1).astype(np.float32)
     else:
@@ -155,3 +158,53 @@ def compressed_to_rgb(msg, topic: str) -> np.ndarray:
     if img is None:
         raise ImporterError(f"{topic}: expected JPEG or PNG data in a CompressedImage (format {msg.format!r}), found {len(buf)} undecodable bytes")
     return np.ascontiguousarray(img[..., ::-1])
+
+
+def is_depth_message(msg, msgtype: str) -> bool:
+    """A depth image: ``Image`` with encoding 16UC1 / 32FC1, or a ``CompressedImage`` of the
+    compressed_depth_image_transport (format ``"<enc>; compressedDepth[ png|rvl]"``)."""
+    if msgtype.endswith("CompressedImage"):
+        return "compresseddepth" in str(msg.format).lower()
+    return str(msg.encoding) in DEPTH_ENCODINGS
+
+
+def compressed_depth_to_depth(msg, topic: str) -> np.ndarray:
+    """compressed_depth_image_transport ``CompressedImage`` -> ``(h, w)`` float32 m, NaN unknown.
+
+    The data is a 12-byte header (int32 format, float32 ``depthQuantA``, ``depthQuantB``) and a PNG:
+    for ``16UC1`` the millimetres themselves; for ``32FC1`` a quantised inverse depth ``q``
+    (``depth = A / (q - B)``, ``q = 0`` unknown). The ``rvl`` codec is not supported.
+    """
+    import cv2
+
+    fmt = str(msg.format)
+    enc = fmt.split(";", 1)[0].strip()
+    codec = fmt.split(";", 1)[1].strip().lower() if ";" in fmt else "compresseddepth png"
+    if "rvl" in codec:
+        raise ImporterError(f"{topic}: expected compressedDepth png data, found format {fmt!r} (the rvl codec is not supported)")
+    if enc not in DEPTH_ENCODINGS:
+        raise ImporterError(f"{topic}: expected a compressedDepth encoding among {DEPTH_ENCODINGS}, found format {fmt!r}")
+    buf = np.asarray(msg.data, np.uint8)
+    if len(buf) <= 12:
+        raise ImporterError(f"{topic}: expected a 12-byte compressedDepth header and PNG data, found {len(buf)} bytes")
+    qa, qb = np.frombuffer(buf[4:12].tobytes(), "<f4")
+    img = cv2.imdecode(buf[12:], cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 2 or img.dtype != np.uint16:
+        raise ImporterError(f"{topic}: expected a 16-bit single-channel PNG after the compressedDepth header, found {'undecodable data' if img is None else f'{img.dtype} {img.shape}'}")
+    if enc == "16UC1":
+        d = img.astype(np.float32) * np.float32(0.001)
+    else:
+        q = img.astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.float32(qa) / (q - np.float32(qb))
+        d[img == 0] = np.nan
+    d[~(np.isfinite(d) & (d > 0))] = np.nan
+    return d
+
+
+def depth_to_gray(depth: np.ndarray, max_depth: float) -> np.ndarray:
+    """``(h, w)`` metres -> ``(h, w, 3)`` uint8 grey (near bright, ``max_depth`` and unknown black),
+    the picture of a depth-only camera."""
+    v = np.clip(1.0 - np.nan_to_num(depth, nan=max_depth) / max_depth, 0.0, 1.0)
+    g = np.round(v * 255).astype(np.uint8)
+    return np.repeat(g[..., None], 3, axis=2)

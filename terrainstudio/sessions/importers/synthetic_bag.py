@@ -21,7 +21,9 @@ from .geometry import invert, transform_from_pose
 
 __all__ = ["SyntheticBagTruth", "write_synthetic_bag", "T_BASE_LIDAR", "IMU_MOUNT_RPY"]
 
-T_BASE_LIDAR = (0.2, 0.0, 0.5, 0.0, 0.0, 0.3)  # x, y, z, roll, pitch, yaw of the lidar in base_link
+T_BASE_LIDAR = (0.2, 0.0, 0.5, 0.0, 0.0, 0.3)
+CAMERA_POSE = (0.3, 0.0, 0.4, -np.pi / 2, 0.0, -np.pi / 2)  # optical frame looking along base_link x
+DEPTH_CAMERA_POSE = (0.3, 0.05, 0.4, -np.pi / 2, 0.0, -np.pi / 2)  # "separate" depth camera: 5 cm left  # x, y, z, roll, pitch, yaw of the lidar in base_link
 IMU_MOUNT_RPY = (np.pi / 2, 0.0, -np.pi / 2)  # like the Husky bag: +90 deg about x, -90 deg about z
 T0_NS = 1_700_000_000_000_000_000
 
@@ -46,6 +48,9 @@ class SyntheticBagTruth:
     joints: np.ndarray = None  # (N, 2)
     joint_names: tuple = ("flipper_front_left", "flipper_front_right")
     slope: float = 0.1
+    depth_front: list = field(default_factory=list)  # (h, w) float32 true z-depth [m] of camera "front", NaN: no ground
+    depth_written: list = field(default_factory=list)  # (h', w') float32 depth as published (the depth camera's)
+    K_depth: np.ndarray = None
 
 
 def _stamp(store, t_ns: int):
@@ -89,6 +94,51 @@ def _cloud_msg(store, t_ns, frame, pts: np.ndarray, ros1: bool, fields=("x", "y"
     )
 
 
+def _ground_depth(T_wc: np.ndarray, K: np.ndarray, size: tuple[int, int], slope: float, max_depth: float = 20.0) -> np.ndarray:
+    """``(h, w)`` float32 z-depth of the plane ``z = slope x`` seen by a pinhole camera at ``T_wc``
+    (optical frame -> world); NaN where the ray misses it (sky) or beyond ``max_depth``."""
+    h, w = size
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    d_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    d_w = d_c @ T_wc[:3, :3].T
+    nrm = np.array([-slope, 0.0, 1.0])
+    o = T_wc[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = -(nrm @ o) / (d_w @ nrm)
+    s[~(s > 0) | (s > max_depth)] = np.nan  # along d_c, whose optical z is 1: s is the z-depth
+    return s.astype(np.float32)
+
+
+def _depth_msg(store, t_ns: int, frame: str, depth: np.ndarray, kind: str, ros1: bool):
+    """A depth image message: Image 16UC1 (mm) / 32FC1 (m), or a compressedDepth CompressedImage."""
+    import cv2
+
+    T = store.types
+    h, w = depth.shape
+    hdr = _header(store, t_ns, frame, ros1)
+    if kind == "16UC1":
+        mm = np.where(np.isfinite(depth), np.round(np.nan_to_num(depth) * 1000), 0).astype("<u2")
+        return T["sensor_msgs/msg/Image"](header=hdr, height=h, width=w, encoding="16UC1", is_bigendian=0, step=2 * w, data=np.frombuffer(mm.tobytes(), np.uint8).copy())
+    if kind == "32FC1":
+        f = depth.astype("<f4")
+        return T["sensor_msgs/msg/Image"](header=hdr, height=h, width=w, encoding="32FC1", is_bigendian=0, step=4 * w, data=np.frombuffer(f.tobytes(), np.uint8).copy())
+    if kind == "compressed16":
+        mm = np.where(np.isfinite(depth), np.round(np.nan_to_num(depth) * 1000), 0).astype(np.uint16)
+        head = np.array([0], "<i4").tobytes() + np.array([0.0, 0.0], "<f4").tobytes()
+        ok, buf = cv2.imencode(".png", mm)
+        return T["sensor_msgs/msg/CompressedImage"](header=hdr, format="16UC1; compressedDepth png", data=np.frombuffer(head + buf.tobytes(), np.uint8).copy())
+    if kind == "compressed32":
+        # compressed_depth_image_transport's inverse-depth quantisation (depth_max 10 m, quantisation 100)
+        qa = np.float32(100.0 * (100.0 + 1.0))
+        qb = np.float32(1.0 - qa / 10.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = np.where(np.isfinite(depth) & (depth < 10.0), qa / depth + qb, 0)
+        head = np.array([0], "<i4").tobytes() + np.array([qa, qb], "<f4").tobytes()
+        ok, buf = cv2.imencode(".png", q.astype(np.uint16))
+        return T["sensor_msgs/msg/CompressedImage"](header=hdr, format="32FC1; compressedDepth png", data=np.frombuffer(head + buf.tobytes(), np.uint8).copy())
+    raise ValueError(f"depth: expected 16UC1, 32FC1, compressed16 or compressed32, found {kind!r}")
+
+
 def write_synthetic_bag(
     path,
     fmt: str = "ros1",
@@ -103,6 +153,10 @@ def write_synthetic_bag(
     pose_via_tf: bool = False,
     seed: int = 0,
     bumps: float = 0.0,
+    depth: str | None = None,
+    depth_camera: str = "aligned",
+    imu_mount_rpy: tuple | None = None,
+    imu_in_tf: bool = True,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -111,6 +165,13 @@ def write_synthetic_bag(
             ``mcap`` = ROS2 bag folder with MCAP storage).
         bad_cloud_fields: name the cloud fields a, b, c, d (no x / y / z) for the bad-input test.
         pose_via_tf: publish the poses as ``/tf`` odom -> base_link instead of an odometry topic.
+        depth: publish depth images with the front camera: ``"16UC1"`` (mm), ``"32FC1"`` (m),
+            ``"compressed16"`` / ``"compressed32"`` (compressed_depth_image_transport PNG).
+        depth_camera: ``"aligned"`` (``/front/depth/image_raw``, the colour camera's frame and
+            size) or ``"separate"`` (``/depth_cam/image_raw``, its own frame 5 cm to the left,
+            other intrinsics, its own CameraInfo): the ground plane as seen by that camera.
+        imu_mount_rpy: the IMU's mounting (default :data:`IMU_MOUNT_RPY`).
+        imu_in_tf: publish the IMU mounting in /tf_static (else the IMU frame is unknown).
         bumps: amplitude [m] of bumps ``bumps * sin(2 x) * cos(1.5 y)`` added to the plane the lidar
             sees (the robot still drives on the plane), for map-building tests on rough ground.
     """
@@ -140,16 +201,17 @@ def write_synthetic_bag(
     twist = np.column_stack([np.ones(n), np.zeros(n), np.full(n, 0.1)])
     T_wb = transform_from_pose(poses)
     T_bl = transform_from_pose(np.asarray(T_BASE_LIDAR))
-    R_bi = rpy_to_matrix(*IMU_MOUNT_RPY)
+    mount = tuple(IMU_MOUNT_RPY if imu_mount_rpy is None else imu_mount_rpy)
+    R_bi = rpy_to_matrix(*mount)
 
     truth = SyntheticBagTruth(path=p, t_ns=t, poses=poses, twist=twist, imu_t=np.zeros(0), imu_base=np.zeros((0, 6)), cloud_t=np.zeros(0), slope=slope)
     msgs: list[tuple[int, str, object]] = []
     # static tf
     tf_static = T["tf2_msgs/msg/TFMessage"](transforms=[
         _tf_stamped(store, int(t[0]), "base_link", "lidar", np.asarray(T_BASE_LIDAR), ros1),
-        _tf_stamped(store, int(t[0]), "base_link", "imu_link", np.r_[0.0, 0.0, 0.1, IMU_MOUNT_RPY], ros1),
-        _tf_stamped(store, int(t[0]), "base_link", "camera_optical", np.array([0.3, 0.0, 0.4, -np.pi / 2, 0.0, -np.pi / 2]), ros1),
-    ])
+        _tf_stamped(store, int(t[0]), "base_link", "camera_optical", np.array(CAMERA_POSE), ros1),
+        _tf_stamped(store, int(t[0]), "base_link", "depth_optical", np.array(DEPTH_CAMERA_POSE), ros1),
+    ] + ([_tf_stamped(store, int(t[0]), "base_link", "imu_link", np.r_[0.0, 0.0, 0.1, mount], ros1)] if imu_in_tf else []))
     msgs.append((int(t[0]), "/tf_static", tf_static))
     cov = np.zeros(36)
     for k in range(n):
@@ -210,7 +272,25 @@ def write_synthetic_bag(
     istep = max(1, int(round(odom_hz / image_hz)))
     img_idx = np.arange(0, n, istep)
     truth.image_t = t[img_idx]
+    K_d = np.array([[42.0, 0, w / 2 - 1.5], [0, 42.0, h / 2 + 1.0], [0, 0, 1]])
+    truth.K_depth = K_d
+    depth_topic = "/front/depth/image_raw" if depth_camera == "aligned" else "/depth_cam/image_raw"
+    if depth is not None and depth.startswith("compressed"):
+        depth_topic += "/compressedDepth"
     for k in img_idx:
+        if depth is not None:
+            truth.depth_front.append(_ground_depth(T_wb[k] @ transform_from_pose(np.array(CAMERA_POSE)), K, (h, w), slope))
+            sep = depth_camera != "aligned"
+            d = _ground_depth(T_wb[k] @ transform_from_pose(np.array(DEPTH_CAMERA_POSE)), K_d, (h, w), slope) if sep else truth.depth_front[-1]
+            truth.depth_written.append(d)
+            frame = "depth_optical" if sep else "camera_optical"
+            msgs.append((int(t[k]) + 1_000_000, depth_topic, _depth_msg(store, int(t[k]) + 1_000_000, frame, d, depth, ros1)))
+            if sep:
+                kw = dict(header=_header(store, int(t[k]), "depth_optical", ros1), height=h, width=w, distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                          roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+                mats = {"D": np.zeros(5), "K": K_d.reshape(-1), "R": np.eye(3).reshape(-1), "P": np.c_[K_d, np.zeros(3)].reshape(-1)}
+                kw.update({(k_ if ros1 else k_.lower()): v for k_, v in mats.items()})
+                msgs.append((int(t[k]), "/depth_cam/camera_info", T["sensor_msgs/msg/CameraInfo"](**kw)))
         rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         truth.images.append(rgb)
         im = T["sensor_msgs/msg/Image"](header=_header(store, int(t[k]), "camera_optical", ros1), height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w, data=rgb.reshape(-1).copy())
@@ -234,7 +314,10 @@ def write_synthetic_bag(
     msgs.sort(key=lambda m_: m_[0])
     types = {"/tf_static": "tf2_msgs/msg/TFMessage", "/tf": "tf2_msgs/msg/TFMessage", "/odom": "nav_msgs/msg/Odometry", "/imu/data": "sensor_msgs/msg/Imu",
              "/lidar/points": "sensor_msgs/msg/PointCloud2", "/front/image_raw": "sensor_msgs/msg/Image", "/front/camera_info": "sensor_msgs/msg/CameraInfo",
-             "/rear/image_raw/compressed": "sensor_msgs/msg/CompressedImage", "/joint_states": "sensor_msgs/msg/JointState"}
+             "/rear/image_raw/compressed": "sensor_msgs/msg/CompressedImage", "/joint_states": "sensor_msgs/msg/JointState",
+             "/depth_cam/camera_info": "sensor_msgs/msg/CameraInfo"}
+    if depth is not None:
+        types[depth_topic] = "sensor_msgs/msg/CompressedImage" if depth.startswith("compressed") else "sensor_msgs/msg/Image"
     used = sorted({m_[1] for m_ in msgs})
     if ros1:
         from rosbags.rosbag1 import Writer
