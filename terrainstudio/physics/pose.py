@@ -152,7 +152,7 @@ def solve_pose(
     resolution: float = 0.1,
     center=(0.0, 0.0),
     tol: float = 1e-3,
-    max_iters: int = 100,
+    max_iters: int = 50,
     rho: float = 1e4,
     dtype: torch.dtype = torch.float32,
 ) -> PoseSolution:
