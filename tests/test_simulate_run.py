@@ -68,7 +68,8 @@ def test_true_pose_rests_on_true_support(runs, name):
         f"{name}: a robot point lies {-np.nanmin(gap):.3f} m below the true support at frame {worst} "
         f"(solver max_violation there {res.max_violation[worst]:.3f} m)")
     assert np.all(np.abs(gap[res.contact]) <= 0.01), f"{name}: a support point is off the support by {np.abs(gap[res.contact]).max():.3f} m"
-    assert np.all(res.contact.sum(1) >= 1), f"{name}: a frame without support points"
+    lowest = np.nanmin(gap, axis=1)
+    assert np.all(lowest <= 0.01), f"{name}: the robot floats {lowest.max():.3f} m above the support at frame {int(np.argmax(lowest))}"
     # the recorded pose differs from the true one by the SLAM error only (centimetres)
     d = np.abs(res.recorded_pose[:, :3] - res.true_pose[:, :3])
     assert 0.0 < d.max() < 0.1

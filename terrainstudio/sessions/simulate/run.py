@@ -86,7 +86,7 @@ class SimConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     map_shape: tuple[int, int] = (256, 256)
     map_resolution: float = 0.1
-    statistic: str = "mean"
+    statistic: str = "max"
     jpeg_quality: int = 90
 
 
@@ -214,7 +214,7 @@ def keyframe_maps(
     shape=(256, 256),
     res: float = 0.1,
     ceiling: float | None = None,
-    statistic: str = "mean",
+    statistic: str = "max",
     values: np.ndarray | None = None,
 ):
     """Robot-centric sparse input and dense ground truth of keyframe ``k``.
@@ -291,8 +291,8 @@ def truth_crops(world: World, poses: np.ndarray, shape=(256, 256), res: float = 
 
 # ------------------------------------------------------------------------------------ noise models
 def slam_pose(true_pose: np.ndarray, t_s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Recorded pose ``(N, 6)``: the true pose plus a smooth SLAM-like error (2 cm, 1 cm z, 0.3/0.5 deg)."""
-    std = np.array([0.02, 0.02, 0.01, np.radians(0.3), np.radians(0.3), np.radians(0.5)])
+    """Recorded pose ``(N, 6)``: the true pose plus a smooth SLAM-like error (2 cm, 1 cm z, 0.1/0.3 deg)."""
+    std = np.array([0.02, 0.02, 0.01, np.radians(0.1), np.radians(0.1), np.radians(0.3)])
     err = np.stack([_smooth(t_s, rng, s, 15.0) for s in std], -1)
     err += rng.normal(0.0, 1.0, err.shape) * std * 0.1
     out = true_pose + err
@@ -492,7 +492,7 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
             "rate_hz": rate,
             "keyframe_interval_s": float(cfg.keyframe_interval_s),
             "statistic": cfg.statistic,
-            "pose_noise": "recorded pose = true pose + smooth SLAM-like error (2 cm xy, 1 cm z, 0.3 deg roll/pitch, 0.5 deg yaw)",
+            "pose_noise": "recorded pose = true pose + smooth SLAM-like error (2 cm xy, 1 cm z, 0.1 deg roll/pitch, 0.3 deg yaw)",
             "keyframe_frame": "robot-centric maps are built at the recorded pose of the keyframe",
         }
         mode_names = None
