@@ -102,23 +102,22 @@ def main() -> None:
     cond = threading.Condition()
     done = threading.Event()
 
+    from concurrent.futures import ThreadPoolExecutor
+
+    idle = ThreadPoolExecutor(max_workers=1)  # as the server: prefetch off the frame path
+
     def worker():
         last = 0
-        prefetched = -1
         while not done.is_set():
             with cond:
                 while latest["k"] == last and not done.is_set():
-                    if prefetched != last:
-                        break
                     cond.wait(0.05)
                 k = latest["k"]
             if k != last:
                 scene.apply(state(k), reader, robot, jobs=jobs)
                 applied.append((time.perf_counter(), k))
                 last = k
-            elif prefetched != last:
-                scene.prefetch(state(last), reader, jobs)
-                prefetched = last
+                idle.submit(scene.prefetch, state(k), reader, jobs)
 
     th = threading.Thread(target=worker, daemon=True)
     th.start()
@@ -142,7 +141,7 @@ def main() -> None:
     lags = []
     for t, k in requested:
         i = np.searchsorted(ap_t, t + 0.1, side="right") - 1  # what is on screen 100 ms after the request
-        lags.append(k - (ap_k[i] if i >= 0 else 0))
+        lags.append(max(0, k - (ap_k[i] if i >= 0 else 0)))
     jobs.shutdown()
 
     def q(a, p):

@@ -81,6 +81,10 @@ class ViewerManager:
         self._tabs: dict[str, Tab] = {}
         self._lock = threading.Lock()
         self._robots: dict[str, Any] = {}
+        self._solved: dict = {}  # (session, map, frame) -> ((roll, pitch, z_world), max_violation)
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._idle = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ts-viewer-idle")
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         if jobs is not None:
@@ -241,49 +245,39 @@ class ViewerManager:
             self._robots[key] = r
         return r
 
+    def _solved_lookup(self, session_id: str):
+        def lookup(map_name: str, frame: int):
+            return self._solved.get((session_id, map_name, int(frame)))
+        return lookup
+
     def _work(self, t: Tab) -> None:
-        """Apply the latest state; when idle, solve the solver robot's pose and prefetch the next
-        keyframe's meshes (both skipped as soon as a newer state arrives)."""
-        idle_done = True
+        """Apply the latest state. Idle work runs on a background thread, off the frame path: after
+        0.4 s without a newer state the solver robot's pose is solved for the frame shown (then the
+        state is re-applied, cheaply, to show it), and the next keyframe's meshes are prefetched."""
         while True:
             with t.cond:
                 while not t.closed and (t.client is None or t.scene is None or t.state.session_id is None
-                                        or (t.applied_version >= t.version and idle_done)):
+                                        or t.applied_version >= t.version):
                     t.cond.wait(5.0)
                 if t.closed:
                     return
                 version, state, scene = t.version, _copy_state(t.state), t.scene
-                fresh = t.applied_version < version
             try:
                 reader = self.sessions.get(state.session_id)
                 robot = self.robot_for(reader)
                 pose_results = self.jobs.cached_poses(reader) if self.jobs is not None else None
-                if fresh:
-                    summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results)
-                    summary["version"] = version
-                    if getattr(t, "camera_session", None) != state.session_id and t.client is not None:
-                        self._frame_camera(t.client, np.asarray(reader.poses[state.frame], float))
-                        t.camera_session = state.session_id
-                    t.error = None
-                    idle_done = False
-                else:
-                    # idle work for the state last applied
-                    idle_done = True
-                    sol = scene.update_solver(state, reader, robot, pose_results)
-                    if t.version == version:
-                        scene.prefetch(state, reader, self.jobs)
-                    summary = dict(scene.summary)
-                    summary["version"] = version
-                    with t.cond:
-                        t.summary = summary
-                    if sol is not None:
-                        self.push_event(t, {"type": "solver", "frame": state.frame, "solver": sol})
-                    continue
+                summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results,
+                                      solved=self._solved_lookup(state.session_id))
+                summary["version"] = version
+                t.error = None
+                if t.camera_session != state.session_id and t.client is not None:
+                    self._frame_camera(t.client, np.asarray(reader.poses[state.frame], float))
+                    t.camera_session = state.session_id
+                self._idle.submit(self._idle_work, t, version, state, scene, reader, robot)
             except Exception as exc:
                 log.error("tab %s: scene update failed:\n%s", t.id, traceback.format_exc())
                 summary = dict(t.summary)
                 t.error = f"{type(exc).__name__}: {exc}"
-                idle_done = True
             with t.cond:
                 t.summary = summary
                 t.timings_ms.append(summary.get("update_ms", float("nan")))
@@ -292,8 +286,31 @@ class ViewerManager:
                 t.cond.notify_all()
             self.push_event(t, {"type": "applied", "frame": state.frame, "version": version,
                                 "update_ms": summary.get("update_ms"), "error": t.error})
-            if fresh:
-                time.sleep(0.0)  # let a newer state in before the idle work starts
+
+    def _idle_work(self, t: Tab, version: int, state, scene, reader, robot) -> None:
+        time.sleep(0.4)
+        if t.version != version or t.closed:
+            return  # a newer state arrived: this frame is history
+        try:
+            scene.prefetch(state, reader, self.jobs)
+            need = scene.solver_inputs(state)
+            if need is None or t.version != version:
+                return
+            pm, frame = need
+            from terrainstudio.viz.scene import solve_on_map
+
+            res = solve_on_map(pm, reader, robot, frame)
+            if res is None:
+                return
+            self._solved[(state.session_id, pm.name, int(frame))] = res
+            while len(self._solved) > 2000:
+                self._solved.pop(next(iter(self._solved)))
+            with t.cond:
+                if t.version == version:  # still on that frame: re-apply to show the solver robot
+                    t.version += 1
+                    t.cond.notify_all()
+        except Exception:
+            log.error("tab %s: idle work failed:\n%s", t.id, traceback.format_exc())
 
     @staticmethod
     def _frame_camera(client, pose: np.ndarray) -> None:
@@ -312,6 +329,7 @@ class ViewerManager:
             with t.cond:
                 t.closed = True
                 t.cond.notify_all()
+        self._idle.shutdown(wait=False, cancel_futures=True)
         try:
             self.server.stop()
         except Exception:

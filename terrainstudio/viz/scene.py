@@ -35,7 +35,7 @@ from terrainstudio.core.rotations import matrix_to_rpy
 from .scene_colors import apply_colormap, error_colors
 from .scene_data import FrameMaps, PlacedMap, clearance_flags, heightmap_mesh, intersect_ray_mesh, robot_points_world
 
-__all__ = ["LayerStyle", "ViewState", "TabScene", "MeshCache", "build_map_glb", "map_colors", "pose_map_source"]
+__all__ = ["LayerStyle", "ViewState", "TabScene", "MeshCache", "build_map_glb", "map_colors", "pose_map_source", "solve_on_map"]
 
 COLOR_COLLISION = (230, 40, 40)
 COLOR_CONTACT = (60, 230, 90)
@@ -204,12 +204,14 @@ class TabScene:
         self._lidar_frame = None
 
     # ----------------------------------------------------------------- main update
-    def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None, solve_now: bool = False) -> dict:
+    def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None, solve_now: bool = False,
+              solved=None) -> dict:
         """Bring the scene to ``state`` (frame, layers, options). Returns the scene summary.
 
         The solver robot comes from the cached ``pose`` results when that frame was solved;
-        otherwise it is solved here only with ``solve_now`` (the solver takes seconds on a busy
-        CPU), else hidden and marked ``pending`` until :meth:`update_solver` runs.
+        otherwise from ``solved(map_name, frame) -> ((roll, pitch, z_world), max_violation) | None``
+        (poses solved off the frame path by the server), else solved here with ``solve_now`` (the
+        solver takes seconds on a busy CPU), else hidden and marked ``pending``.
         """
         t0 = time.perf_counter()
         k = int(state.frame)
@@ -225,7 +227,7 @@ class TabScene:
             self._apply_maps(state, fm, vr)
         maps_ms = (time.perf_counter() - t0) * 1e3
         robot_summary = self._apply_robot(state, reader, robot, fm, pose, k)
-        solver_summary = self._apply_solver(state, reader, robot, fm, k, pose_results, solve_now)
+        solver_summary = self._apply_solver(state, reader, robot, fm, k, pose_results, solve_now, solved)
         self._apply_trajectories(state, reader, pose_results)
         lidar_summary = self._apply_lidar(state, reader, poses, k)
         cam_summary = self._apply_cameras(state, reader, poses, k)
@@ -365,7 +367,7 @@ class TabScene:
         self.summary["solver"] = sol
         return sol
 
-    def _apply_solver(self, state, reader, robot, fm, k, pose_results, solve_now: bool = False) -> dict | None:
+    def _apply_solver(self, state, reader, robot, fm, k, pose_results, solve_now: bool = False, solved=None) -> dict | None:
         """Second robot at the solver's pose on the robot map: from the cached ``pose`` results
         when that frame was solved, else solved now for this frame."""
         h = self._robot_handles.get("solver")
@@ -381,6 +383,10 @@ class TabScene:
         if pr is not None and pr["done"][k]:
             rpz = (float(pr["roll"][k]), float(pr["pitch"][k]), float(pr["z_world"][k]))
             viol = float(pr["max_violation"][k])
+        elif solved is not None and solved(pm.name, k) is not None:
+            origin = "solved"
+            solve_ms = None
+            rpz, viol = solved(pm.name, k)
         else:
             if not solve_now:
                 if h is not None:
@@ -388,7 +394,7 @@ class TabScene:
                 return {"status": "pending", "map": pm.name}
             origin = "solved"
             t0 = time.perf_counter()
-            sol = _solve_on_map(pm, reader, robot, k)
+            sol = solve_on_map(pm, reader, robot, k)
             solve_ms = (time.perf_counter() - t0) * 1e3
             if sol is None:
                 if h is not None:
@@ -412,6 +418,15 @@ class TabScene:
         return {"status": "shown", "origin": origin, "map": pm.name, "frame": k, "position": [float(v) for v in pose[:3]],
                 "rpy": [float(v) for v in pose[3:]], "max_violation": viol,
                 "solve_ms": solve_ms if origin == "solved" else None}
+
+    def solver_inputs(self, state: ViewState):
+        """``(map, frame)`` the solver robot waits for (None when it is shown or off)."""
+        fm = self.frame_maps
+        sol = self.summary.get("solver") if self.summary else None
+        if fm is None or not sol or sol.get("status") != "pending":
+            return None
+        pm = self._robot_map(state, fm)
+        return (pm, fm.frame) if pm is not None else None
 
     def _apply_trajectories(self, state, reader, pose_results) -> None:
         pred = (pose_results or {}).get(pose_map_source(state.robot_map))
@@ -554,7 +569,7 @@ def _robot_points(robot, reader, k: int) -> np.ndarray:
     return np.asarray(robot.points, float)
 
 
-def _solve_on_map(pm: PlacedMap, reader, robot, k: int):
+def solve_on_map(pm: PlacedMap, reader, robot, k: int):
     """``((roll, pitch, z_world), max_violation)`` of the solver on map ``pm`` at frame ``k`` (or None)."""
     try:
         from terrainstudio.physics import solve_pose
