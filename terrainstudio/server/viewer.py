@@ -316,7 +316,7 @@ class ViewerManager:
     def _frame_camera(client, pose: np.ndarray) -> None:
         """Look at the robot from behind and above (once per session and tab)."""
         c, s_ = np.cos(pose[5]), np.sin(pose[5])
-        eye = pose[:3] + np.array([-7.0 * c + 3.0 * s_, -7.0 * s_ - 3.0 * c, 6.0])
+        eye = pose[:3] + np.array([-4.0 * c + 2.0 * s_, -4.0 * s_ - 2.0 * c, 3.0])
         try:
             client.camera.up_direction = (0.0, 0.0, 1.0)
             client.camera.position = tuple(eye)
