@@ -33,7 +33,8 @@ def server(tmp_path_factory):
     from terrainstudio.server.app import create_app
 
     d = tmp_path_factory.mktemp("labels_e2e")
-    make_striped_session(d, "walk", n_frames=400, image_every=20)  # 40 s at 10 Hz
+    # 150 s at 10 Hz: at 8x the run lasts ~19 s, so the 8 presses land while it plays even on a loaded machine
+    make_striped_session(d, "walk", n_frames=1500, image_every=75)
     app = create_app(d, viser_port=0)
     port = _free_port()
     srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
