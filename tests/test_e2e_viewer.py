@@ -210,3 +210,44 @@ def test_two_tabs_show_their_own_frames(server, browser, data_dir):
     assert pages[0].evaluate("window.TS.frame") == 5
     for p in pages:
         p.close()
+
+
+def test_token_protected_viewer_works_through_the_proxy(data_dir, browser):
+    """With a token (as when bound to non-loopback) the page, its API calls, the viser iframe and
+    both WebSockets work with ?token= once, and nothing works without it."""
+    import uvicorn
+
+    from terrainstudio.server import create_app
+
+    app = create_app(data_dir, token="e2e-token")
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio"))
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    while not srv.started:
+        time.sleep(0.1)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        assert httpx.get(base + "/viser/abcd1234/").status_code == 401
+        assert httpx.get(base + "/api/sessions").status_code == 401
+        page = browser.new_page()
+        page.set_default_timeout(120000)
+        page.goto(base + "/?token=e2e-token")
+        page.click("a.session-link")
+        page.wait_for_function("window.TS && window.TS.nFrames === 60")
+        tab = page.evaluate("window.TS.tabId")
+        h = {"Authorization": "Bearer e2e-token"}
+        t0 = time.time()
+        while time.time() - t0 < 120:
+            r = httpx.get(f"{base}/api/tabs/{tab}/scene", headers=h, timeout=10).json()
+            if r["connected"] and r.get("scene"):
+                break
+            time.sleep(0.5)
+        assert r["connected"] and r["scene"]["frame"] == 0
+        page.close()
+    finally:
+        srv.should_exit = True
+        th.join(10)
