@@ -183,20 +183,31 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 # ------------------------------------------------------------------------------------ keyframe maps
 def _to_robot_centric(points_world: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points ``(P, 3)`` into the yaw- and gravity-aligned frame at ``pose (6,)``: ``(P, 3)``."""
-    c, s = np.cos(pose[5]), np.sin(pose[5])
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return (points_world - pose[:3]) @ R  # R^T d for row vectors
+    """World points ``(P, 3)`` into the yaw- and gravity-aligned frame at ``pose (6,)``: ``(P, 3)``.
+
+    ``[c s 0; -s c 0; 0 0 1] (p - t)`` written out (a ``(P, 3) @ (3, 3)`` matmul is several times
+    slower for float32 here); keeps the points' dtype.
+    """
+    dt = points_world.dtype
+    c, s = dt.type(np.cos(pose[5])), dt.type(np.sin(pose[5]))
+    dx = points_world[:, 0] - dt.type(pose[0])
+    dy = points_world[:, 1] - dt.type(pose[1])
+    out = np.empty_like(points_world[:, :3])
+    np.multiply(dx, c, out=out[:, 0])
+    out[:, 0] += s * dy
+    np.multiply(dy, c, out=out[:, 1])
+    out[:, 1] -= s * dx
+    np.subtract(points_world[:, 2], dt.type(pose[2]), out=out[:, 2])
+    return out
 
 
-def _cell_means(points_rc: np.ndarray, values: np.ndarray, shape, res: float, keep: np.ndarray) -> np.ndarray:
-    """Per-cell means ``(C, H, W)`` of ``values (P, C)`` (NaN where empty), for points ``keep``."""
+def _cell_means(points_rc: np.ndarray, values: np.ndarray, shape, res: float, count: np.ndarray) -> np.ndarray:
+    """Per-cell means ``(C, H, W)`` of ``values (P, C)`` (NaN where empty); ``count (H, W)`` per cell."""
     from terrainstudio.core.dem import bin_points
 
     H, W = shape
     flat = bin_points(points_rc, res, shape)
-    flat = np.where(keep, flat, H * W)
-    cnt = np.bincount(flat, minlength=H * W + 1)[: H * W]
+    cnt = count.reshape(-1).astype(np.float64)
     out = np.empty((values.shape[1], H, W), np.float32)
     with np.errstate(invalid="ignore", divide="ignore"):
         for c in range(values.shape[1]):  # a few channels
@@ -223,7 +234,8 @@ def keyframe_maps(
         points_world: ``(P, 3)`` lidar returns registered with the recorded poses, sorted by frame
             (float32 is fine and faster).
         point_frame: ``(P,)`` frame of each return (non-decreasing).
-        scan_z: ``(P,)`` recorded base_link z of each return's frame (ceiling reference).
+        scan_z: ``(P,)`` recorded base_link z of each return's frame (ceiling reference: a return
+            is dropped when it lies more than ``ceiling`` above the robot of its own scan).
         pose: ``(N, 6)`` recorded poses; ``k``: the keyframe's frame.
         values: ``(P, C)`` per-point feature values (or ``None``).
 
@@ -240,15 +252,20 @@ def keyframe_maps(
         idx = np.flatnonzero(near)
         points_world, point_frame, scan_z = points_world[idx], point_frame[idx], scan_z[idx]
         values = None if values is None else values[idx]
+    if ceiling is not None:
+        # ceiling removal does not depend on the keyframe: z - z_k > (z_scan - z_k) + c  <=>  z > z_scan + c
+        below = points_world[:, 2] <= scan_z + scan_z.dtype.type(ceiling)
+        if not below.all():
+            idx = np.flatnonzero(below)
+            points_world, point_frame, scan_z = points_world[idx], point_frame[idx], scan_z[idx]
+            values = None if values is None else values[idx]
     n_past = int(np.searchsorted(point_frame, k, side="right"))  # returns are sorted by frame
-    p_rc = _to_robot_centric(points_world, pose[k].astype(points_world.dtype))
-    rz = scan_z - np.asarray(pose[k, 2], scan_z.dtype)
-    gt = build_dem(p_rc, res, shape, (0.0, 0.0), "base_link", ceiling=ceiling, robot_z=rz, statistic=statistic)
-    sp = build_dem(p_rc[:n_past], res, shape, (0.0, 0.0), "base_link", ceiling=ceiling, robot_z=rz[:n_past], statistic=statistic)
+    p_rc = _to_robot_centric(points_world, pose[k])
+    gt = build_dem(p_rc, res, shape, (0.0, 0.0), "base_link", statistic=statistic)
+    sp = build_dem(p_rc[:n_past], res, shape, (0.0, 0.0), "base_link", statistic=statistic)
     feats = None
     if values is not None:
-        keep = np.ones(n_past, bool) if ceiling is None else (p_rc[:n_past, 2] <= rz[:n_past] + ceiling)
-        feats = _cell_means(p_rc[:n_past], values[:n_past], shape, res, keep)
+        feats = _cell_means(p_rc[:n_past], values[:n_past], shape, res, sp.layers["count"])
     return sp, gt, feats
 
 
@@ -432,14 +449,11 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
     reg = (np.einsum("nij,nj->ni", Rr[pf], allpts[:, :3].astype(np.float64)) + rec[pf, :3]).astype(np.float32)
     scan_z = rec[pf, 2].astype(np.float32)
     values = np.concatenate([allpts[:, 3:4], lidar_world[:, 4:7]], -1).astype(np.float32) if cfg.features else None
-    if world.ceiling_m is not None:
-        # ceiling removal does not depend on the keyframe (z - z_k > (z_scan - z_k) + c  <=>  z > z_scan + c):
-        # drop those returns once instead of in every keyframe's DEM (build_dem still applies the same rule)
-        below = reg[:, 2] <= scan_z + np.float32(world.ceiling_m)
+    pf_kf = pf
+    if world.ceiling_m is not None:  # the same (keyframe-independent) rule as keyframe_maps, applied once
+        below = reg[:, 2] <= scan_z + scan_z.dtype.type(world.ceiling_m)
         reg, scan_z, pf_kf = reg[below], scan_z[below], pf[below]
         values = None if values is None else values[below]
-    else:
-        pf_kf = pf
     step = max(int(round(cfg.keyframe_interval_s * rate)), 1)
     kf = np.arange(step, N, step) if N > step else np.array([N - 1])
     maps = []
