@@ -93,3 +93,12 @@ def test_cli_depth_pair(tmp_path):
     assert sorted(r.cameras) == ["front", "rear"] and r.depth("front", 0) is not None
     res = runner.invoke(app, ["import", "bag", str(path), "--out", str(tmp_path / "s"), "--depth-pair", "/depth_cam/image_raw", "--no-progress"])
     assert res.exit_code == 2 and "--depth-pair: expected DEPTH_TOPIC=COLOUR_TOPIC" in res.output
+
+
+def test_cli_imu_mount(bag, tmp_path):
+    res = runner.invoke(app, ["import", "inspect", str(bag)])
+    assert "IMU mounting estimate (/imu/data, frame imu_link): --imu-mount-rpy" in res.output
+    res = runner.invoke(app, ["import", "bag", str(bag), "--out", str(tmp_path), "--name", "auto", "--imu-mount", "auto", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["import", "bag", str(bag), "--out", str(tmp_path), "--imu-mount", "guess", "--no-progress"])
+    assert res.exit_code == 2 and "imu_mount: expected one of ('tf', 'auto'), found 'guess'" in res.output

@@ -52,6 +52,26 @@ def test_husky_bag_imports_level(husky):
     assert 0.2 < speed < 1.5
 
 
+def test_husky_imu_mount_estimate_near_documented(husky, tmp_path):
+    """The Husky does not start still (it drives off at 0.18 m/s from the first message), so
+    gravity and the yaw come from the whole-run fit against odometry; the estimate is within a few
+    degrees of PROVENANCE.md's 1.5708, 0, -1.5708, and --imu-mount auto imports the run level."""
+    from terrainstudio.core.rotations import rpy_to_matrix
+
+    bag, _ = husky
+    est = inspect_bag(bag)["imu_mount_estimate"]
+    assert est is not None and est["imu_topic"] == "/imu/data" and est["yaw_observable"]
+    assert est["static_s"] == 0.0  # no still start in this bag
+    R_est, R_doc = rpy_to_matrix(*est["rpy"]), rpy_to_matrix(*HUSKY_IMU_MOUNT)
+    up_err = np.degrees(np.arccos(np.clip((R_est.T @ [0, 0, 1]) @ (R_doc.T @ [0, 0, 1]), -1, 1)))
+    total = np.degrees(np.arccos(np.clip((np.trace(R_est.T @ R_doc) - 1) / 2, -1, 1)))
+    assert up_err < 2.0 and total < 8.0, (est["rpy"], up_err, total)
+    r = SessionReader(import_bag(bag, tmp_path, BagImportConfig(name="auto", imu_mount="auto", frame_rate_hz=2.0)))
+    assert r.manifest["source"]["alignment"]["imu_mount"].startswith("estimated")
+    roll, pitch = np.degrees(r.poses[:, 3]), np.degrees(r.poses[:, 4])
+    assert np.percentile(np.abs(roll), 95) < 3 and np.percentile(np.abs(pitch), 95) < 3
+
+
 def test_husky_without_mounting_is_not_level(realdata, husky, tmp_path):
     """The check above is not vacuous: ignoring the mounting gives ~90 deg roll."""
     bag, _ = husky

@@ -44,6 +44,7 @@ from .geometry import (
     transform_from_pose,
     transform_from_xyz_quat,
 )
+from .imu_mount import estimate_imu_mount
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
 from .rosmsg import (
     SUPPORTED_TYPES,
@@ -81,7 +82,9 @@ class BagImportConfig:
         map_frame, base_frame: the tf frames of the world and of the robot body.
         roll_pitch_from: ``"pose"``, ``"imu"`` or ``"auto"`` (IMU when the poses are planar).
         imu_mount_rpy: rotation of the IMU in base_link ``[roll, pitch, yaw]`` rad (``R_base_imu``);
-            None = from tf (base_frame -> the IMU's frame_id), else identity.
+            None = from tf (base_frame -> the IMU's frame_id), else per ``imu_mount``.
+        imu_mount: ``"tf"`` (no rotation when neither the config nor tf gives one) or ``"auto"``
+            (then estimated from gravity and the robot's accelerations, see ``imu_mount.py``).
         sensor_extrinsics: frame_id or topic -> ``[x, y, z, roll, pitch, yaw]`` of the sensor in
             base_link, for sensors tf does not connect.
         time_source: ``"header"`` (message stamps; bag time when a stamp is zero) or ``"bag"``.
@@ -110,6 +113,7 @@ class BagImportConfig:
     base_frame: str = "base_link"
     roll_pitch_from: str = "auto"
     imu_mount_rpy: list[float] | None = None
+    imu_mount: str = "tf"
     sensor_extrinsics: dict[str, list[float]] = field(default_factory=dict)
     time_source: str = "header"
     tolerance_s: float = 0.05
@@ -165,7 +169,7 @@ class BagImportConfig:
         return cls.from_dict(d, str(p))
 
     def check(self) -> "BagImportConfig":
-        for key, allowed in (("pose_source", ("auto", "odom", "tf")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag"))):
+        for key, allowed in (("pose_source", ("auto", "odom", "tf")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag")), ("imu_mount", ("tf", "auto"))):
             if getattr(self, key) not in allowed:
                 raise ImporterError(f"{key}: expected one of {allowed}, found {getattr(self, key)!r}")
         for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s", "depth_tolerance_s"):
@@ -246,8 +250,10 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
 
     Returns:
         ``{"path", "format", "start_ns", "end_ns", "duration_s", "messages", "topics": [{"topic",
-        "type", "count", "rate_hz", "frame_id", "encoding", "role"}]}`` (``encoding``: of the first
-        image of an Image / CompressedImage topic, e.g. ``16UC1`` for depth) (``role``: which importer option takes
+        "type", "count", "rate_hz", "frame_id", "encoding", "role"}], "imu_mount_estimate"}``
+        (``encoding``: of the first image of an Image / CompressedImage topic, e.g. ``16UC1`` for
+        depth; ``imu_mount_estimate``: the IMU mounting estimated from gravity and the robot's
+        accelerations (see ``imu_mount.py``; used by ``import bag --imu-mount auto``), or None) (``role``: which importer option takes
         the topic, or None for unsupported types).
     """
     p = Path(path)
@@ -260,9 +266,29 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
         count: dict[str, int] = {}
         frame_id: dict[str, str | None] = {}
         encoding: dict[str, str | None] = {}
+        imu_topics = [c.topic for c in conns if c.msgtype in SUPPORTED_TYPES["imu"]]
+        odom_topics = [c.topic for c in conns if c.msgtype in SUPPORTED_TYPES["odom"]]
+        mount_imu = imu_topics[0] if len(set(imu_topics)) == 1 else None
+        mount_odom = odom_topics[0] if len(set(odom_topics)) == 1 else None
+        st = _Pass1()  # IMU and odometry samples for the mounting estimate
         done = 0
         for conn, t, raw in _iter_messages(reader, conns, p):
             tp = conn.topic
+            if tp in (mount_imu, mount_odom):
+                try:
+                    m = reader.deserialize(raw, conn.msgtype)
+                    ts = stamp_ns(m.header.stamp) or int(t)
+                    if tp == mount_imu:
+                        st.imu_t.append(ts)
+                        st.imu_acc.append(_xyz(m.linear_acceleration))
+                        st.imu_gyro.append(_xyz(m.angular_velocity))
+                        st.imu_frame = st.imu_frame or strip_frame(m.header.frame_id)
+                    else:
+                        tw = m.twist.twist
+                        st.odom_t.append(ts)
+                        st.odom_twist.append([float(tw.linear.x), float(tw.linear.y), float(tw.angular.z)])
+                except Exception:  # inspect lists what it can
+                    pass
             first.setdefault(tp, t)
             last[tp] = t
             count[tp] = count.get(tp, 0) + 1
@@ -302,6 +328,8 @@ def inspect_bag(path, progress: Progress | None = None) -> dict:
             "messages": total,
             "topics": topics,
         }
+        est = _imu_mount_estimate(st) if mount_imu else None
+        out["imu_mount_estimate"] = None if est is None else {"imu_topic": mount_imu, "imu_frame": st.imu_frame, "odom_topic": mount_odom if st.odom_t else None, **est.as_dict()}
     finally:
         reader.close()
     return out
@@ -477,13 +505,31 @@ class _Frames:
     notes: dict
 
 
-def _imu_mount(st: _Pass1, cfg: BagImportConfig) -> tuple[np.ndarray, str]:
+def _imu_mount_estimate(st: _Pass1):
+    """:func:`estimate_imu_mount` on the pass-1 IMU (and odometry twist) samples."""
+    if not st.imu_t:
+        return None
+    it, ia, ig = _sort_unique(np.asarray(st.imu_t, np.int64), np.asarray(st.imu_acc, float), np.asarray(st.imu_gyro, float))
+    ot = tw = None
+    if st.odom_t:
+        ot, tw = _sort_unique(np.asarray(st.odom_t, np.int64), np.asarray(st.odom_twist, float))
+    return estimate_imu_mount(it, ia, ig, ot, tw)
+
+
+def _imu_mount(st: _Pass1, cfg: BagImportConfig, notes: dict | None = None) -> tuple[np.ndarray, str]:
     if cfg.imu_mount_rpy is not None:
         return rpy_to_matrix(*cfg.imu_mount_rpy), "config imu_mount_rpy"
     if st.imu_frame and st.imu_frame != cfg.base_frame:
         T = st.tf.lookup(cfg.base_frame, st.imu_frame, [st.imu_t[0]] if st.imu_t else [0])
         if T is not None:
             return T[0, :3, :3], f"tf {cfg.base_frame} -> {st.imu_frame}"
+    if cfg.imu_mount == "auto":
+        est = _imu_mount_estimate(st)
+        if est is not None:
+            if notes is not None:
+                notes["imu_mount_estimate"] = est.as_dict()
+            return est.R, "estimated (--imu-mount auto): " + est.note
+        return np.eye(3), "identity: --imu-mount auto found nothing to estimate from (no still start, no odometry)"
     return np.eye(3), "identity (IMU frame = base_link)"
 
 
@@ -527,7 +573,7 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
     imu = None
     if st.imu_t:
         it, iq, ia, ig = _sort_unique(np.asarray(st.imu_t, np.int64), np.asarray(st.imu_q), np.asarray(st.imu_acc), np.asarray(st.imu_gyro))
-        R_bi, mount_how = _imu_mount(st, cfg)
+        R_bi, mount_how = _imu_mount(st, cfg, notes)
         notes["imu_mount"] = mount_how
         idx = nearest_index(it, t, int(cfg.tolerance_s * 1e9))
         ok = idx >= 0

@@ -81,6 +81,7 @@ def bag_cmd(
     map_frame: Optional[str] = typer.Option(None, "--map-frame", help="tf world frame (pose source tf)"),
     base_frame: Optional[str] = typer.Option(None, "--base-frame", help="tf robot body frame"),
     imu_mount_rpy: Optional[str] = typer.Option(None, "--imu-mount-rpy", help="IMU rotation in base_link 'roll,pitch,yaw' rad (else tf)"),
+    imu_mount: Optional[str] = typer.Option(None, "--imu-mount", help="'auto': without --imu-mount-rpy and tf, estimate the IMU mounting from gravity and the robot's accelerations (see import inspect); 'tf' (default): else identity"),
     frame_rate: Optional[float] = typer.Option(None, "--frame-rate", help="thin frames to at most this rate [Hz]"),
     keyframe_spacing: Optional[float] = typer.Option(None, "--keyframe-spacing", help="metres of path between keyframes"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing session of that name"),
@@ -92,7 +93,7 @@ def bag_cmd(
 
     try:
         cfg = BagImportConfig.from_yaml(config) if config else BagImportConfig()
-        for key, val in (("name", name), ("robot", robot), ("odom_topic", odom_topic), ("imu_topic", imu_topic), ("joint_topic", joint_topic), ("pose_source", pose_source), ("map_frame", map_frame), ("base_frame", base_frame), ("frame_rate_hz", frame_rate)):
+        for key, val in (("imu_mount", imu_mount), ("name", name), ("robot", robot), ("odom_topic", odom_topic), ("imu_topic", imu_topic), ("joint_topic", joint_topic), ("pose_source", pose_source), ("map_frame", map_frame), ("base_frame", base_frame), ("frame_rate_hz", frame_rate)):
             if val is not None:
                 setattr(cfg, key, val)
         for key, val in (("cloud_topics", cloud_topic), ("image_topics", image_topic), ("camera_info_topics", camera_info_topic)):
@@ -201,6 +202,11 @@ def inspect_cmd(
         if t.get("encoding") in ("16UC1", "32FC1") or "compresseddepth" in str(t.get("encoding")).lower():
             use += f" (depth {t['encoding']})"
         typer.echo(f"{t['topic']:<{w}}  {(t['type'] or '?'):<{wt}}  {t['count']:>7}  {rate:>8}  {(t['frame_id'] or '-'):<16}  {use}")
+    est = info.get("imu_mount_estimate")
+    if est is not None:
+        r, p_, y = est["rpy"]
+        typer.echo(f"IMU mounting estimate ({est['imu_topic']}, frame {est['imu_frame'] or '-'}): --imu-mount-rpy {r:.4f},{p_:.4f},{y:.4f}" + ("" if est["yaw_observable"] else " (yaw unobservable, 0 assumed)") + " -- used by --imu-mount auto when tf gives none")
+        typer.echo(f"  {est['note']}")
 
 
 def register(app: typer.Typer) -> None:

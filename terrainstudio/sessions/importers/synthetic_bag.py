@@ -30,7 +30,8 @@ T0_NS = 1_700_000_000_000_000_000
 
 @dataclass
 class SyntheticBagTruth:
-    """What was written (frame = odometry message)."""
+    """What was written (frame = odometry message). The IMU's specific force includes the robot's
+    forward and centripetal accelerations."""
 
     path: Path
     t_ns: np.ndarray  # (N,) odometry stamps
@@ -157,6 +158,8 @@ def write_synthetic_bag(
     depth_camera: str = "aligned",
     imu_mount_rpy: tuple | None = None,
     imu_in_tf: bool = True,
+    static_s: float = 0.0,
+    slope: float = 0.1,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -172,6 +175,9 @@ def write_synthetic_bag(
             other intrinsics, its own CameraInfo): the ground plane as seen by that camera.
         imu_mount_rpy: the IMU's mounting (default :data:`IMU_MOUNT_RPY`).
         imu_in_tf: publish the IMU mounting in /tf_static (else the IMU frame is unknown).
+        static_s: the robot stands still this long, then speeds up to 1 m/s over 2 s (0: it
+            drives at 1 m/s from the start); it turns at 0.1 rad/s per m/s.
+        slope: of the ground plane ``z = slope * x``.
         bumps: amplitude [m] of bumps ``bumps * sin(2 x) * cos(1.5 y)`` added to the plane the lidar
             sees (the robot still drives on the plane), for map-building tests on rough ground.
     """
@@ -190,15 +196,17 @@ def write_synthetic_bag(
     n = int(round(duration_s * odom_hz))
     t = T0_NS + np.round(np.arange(n) / odom_hz * 1e9).astype(np.int64)
     s = (t - T0_NS) * 1e-9
-    slope = 0.1
-    yaw = 0.1 * s
-    x = np.cumsum(np.r_[0.0, np.diff(s)] * np.cos(yaw))
-    y = np.cumsum(np.r_[0.0, np.diff(s)] * np.sin(yaw))
+    speed_of = lambda s_: np.clip((s_ - static_s) / 2.0, 0.0, 1.0) if static_s > 0 else np.ones_like(s_)  # noqa: E731
+    accel_of = lambda s_: np.where((s_ > static_s) & (s_ < static_s + 2.0), 0.5, 0.0) if static_s > 0 else np.zeros_like(s_)  # noqa: E731
+    speed = speed_of(s)
+    yaw = np.cumsum(np.r_[0.0, np.diff(s)] * 0.1 * speed) if static_s > 0 else 0.1 * s  # turning while moving
+    x = np.cumsum(np.r_[0.0, np.diff(s)] * speed * np.cos(yaw))
+    y = np.cumsum(np.r_[0.0, np.diff(s)] * speed * np.sin(yaw))
     # robot on the plane z = slope x: pitch from the slope along the heading, roll across it
     pitch = -np.arctan(slope * np.cos(yaw))
     roll = np.arctan(slope * np.sin(yaw) * np.cos(pitch))
     poses = np.column_stack([x, y, slope * x + 0.3, roll, pitch, yaw])
-    twist = np.column_stack([np.ones(n), np.zeros(n), np.full(n, 0.1)])
+    twist = np.column_stack([speed, np.zeros(n), 0.1 * speed])
     T_wb = transform_from_pose(poses)
     T_bl = transform_from_pose(np.asarray(T_BASE_LIDAR))
     mount = tuple(IMU_MOUNT_RPY if imu_mount_rpy is None else imu_mount_rpy)
@@ -232,10 +240,13 @@ def write_synthetic_bag(
 
     Twi = interpolate_transforms(t, T_wb, ti)
     imu_base = np.zeros((m, 6))
+    si = (ti - T0_NS) * 1e-9
+    v_i, a_i = speed_of(si), accel_of(si)
     for j in range(m):
         Rwb = Twi[j, :3, :3]
-        acc_b = Rwb.T @ np.array([0.0, 0.0, 9.81])
-        gyr_b = np.array([0.0, 0.0, 0.1])
+        # specific force: gravity reaction + forward acceleration + centripetal (v * wz)
+        acc_b = Rwb.T @ np.array([0.0, 0.0, 9.81]) + np.array([a_i[j], v_i[j] * 0.1 * v_i[j], 0.0])
+        gyr_b = np.array([0.0, 0.0, 0.1 * v_i[j]])
         imu_base[j] = np.r_[acc_b, gyr_b]
         Rwi = Rwb @ R_bi
         from .geometry import _matrix_to_wxyz
