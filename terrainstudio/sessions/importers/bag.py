@@ -868,6 +868,8 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
             acc, counts = _pass2(reader, topics, cfg, p, st, fr, w, warnings, progress)
             if acc.n_scans:
                 kfs = select_keyframes(fr.t, fr.pose, cfg.map)
+                if progress is not None:
+                    progress("keyframe heightmaps", 0, len(kfs))  # the world DEMs are built first
                 for k, sparse, gt in keyframe_maps(acc, fr.t, fr.pose, kfs, cfg.map, progress=(lambda n: progress("keyframe heightmaps", n, len(kfs))) if progress else None):
                     w.add_keyframe(k, sparse, gt)
                 counts["keyframes"] = int(len(kfs))

@@ -270,6 +270,8 @@ def import_clouds(
             w.add_lidar_scan(0, np.column_stack([allp[:, :3] - pose[0, :3], allp[:, 3]]).astype(np.float32))
             n_points = len(allp)
             kfs = np.array([0], np.int64)
+        if progress is not None:
+            progress("keyframe heightmaps", 0, len(kfs))  # the world DEMs are built first
         for k, sparse, gt in keyframe_maps(acc, t, pose, kfs, cfg, progress=(lambda n: progress("keyframe heightmaps", n, len(kfs))) if progress else None):
             w.add_keyframe(k, sparse, gt)
         w.manifest["source"] = {
