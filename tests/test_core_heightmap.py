@@ -143,3 +143,19 @@ def test_crop_outside_world_is_unknown_and_labels_nearest():
     assert np.isnan(crop.elevation[0, 0]) and np.isfinite(crop.elevation[20, 20])
     assert crop.layers["label"].dtype == np.uint8
     assert crop.layers["label"][25, 20] == 3 and crop.layers["label"][15, 20] == 0
+
+
+def test_numpy_sampling_equals_torch_sampling_with_holes():
+    rng = np.random.default_rng(5)
+    hm = Heightmap({"elevation": rng.normal(size=(30, 40)).astype(np.float32)}, 0.1, center=(0.3, -0.2))
+    hm.elevation[rng.random((30, 40)) < 0.3] = np.nan
+    xy = rng.uniform([-2, -2.5], [2.6, 2.2], size=(2000, 2))  # inside, near edges and outside
+    ours = hm.sample(xy)
+    grid = torch.tensor(hm.elevation, dtype=torch.float64)[None]
+    ref = sample_bilinear(grid, torch.tensor(hm.world_to_uv(xy))[None])[0].numpy()
+    np.testing.assert_array_equal(np.isnan(ours), np.isnan(ref))
+    np.testing.assert_allclose(ours[~np.isnan(ours)], ref[~np.isnan(ref)], atol=1e-6)
+    near = hm.sample(xy, mode="nearest")
+    ref_n = sample_nearest(grid, torch.tensor(hm.world_to_uv(xy))[None])[0].numpy()
+    np.testing.assert_array_equal(np.isnan(near), np.isnan(ref_n))
+    np.testing.assert_allclose(near[~np.isnan(near)], ref_n[~np.isnan(ref_n)])

@@ -152,19 +152,43 @@ class Heightmap:
     def sample(self, xy, layer: str = "elevation", mode: str = "bilinear") -> np.ndarray:
         """Sample ``layer`` at points ``xy: (*S, 2)``; NaN outside the map or where unknown.
 
-        ``mode`` is ``"bilinear"`` (NaN-aware, see :func:`terrainstudio.core.sampling.sample_bilinear`)
-        or ``"nearest"``.
+        ``mode`` is ``"bilinear"`` (NaN-aware: unknown corners are left out and the known corners'
+        weights renormalised, exactly as :func:`terrainstudio.core.sampling.sample_bilinear`, which is
+        the batched differentiable torch version) or ``"nearest"``. Pure numpy, float64.
         """
-        import torch
-
-        from .sampling import sample_bilinear, sample_nearest
-
+        if mode not in ("bilinear", "nearest"):
+            raise ValueError(f"mode: expected 'bilinear' or 'nearest', found {mode!r}")
         xy = np.asarray(xy, np.float64)
         S = xy.shape[:-1]
-        grid = torch.from_numpy(np.ascontiguousarray(self.layers[layer], dtype=np.float64))[None]
-        uv = torch.from_numpy(self.world_to_uv(xy.reshape(1, -1, 2)))
-        fn = sample_bilinear if mode == "bilinear" else sample_nearest
-        return fn(grid, uv)[0].numpy().reshape(S)
+        grid = np.asarray(self.layers[layer], np.float64)
+        H, W = grid.shape
+        uv = self.world_to_uv(xy.reshape(-1, 2))
+        u, v = uv[:, 0], uv[:, 1]
+        if mode == "nearest":
+            i = np.floor(u + 0.5).astype(np.int64)
+            j = np.floor(v + 0.5).astype(np.int64)
+            inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+            out = np.full(u.shape, np.nan)
+            out[inside] = grid[i[inside], j[inside]]
+            return out.reshape(S)
+        u0 = np.floor(u).astype(np.int64)
+        v0 = np.floor(v).astype(np.int64)
+        du, dv = u - u0, v - v0
+        num = np.zeros_like(u)
+        den = np.zeros_like(u)
+        for di, dj, w in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
+            ii, jj = u0 + di, v0 + dj
+            inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+            val = grid[np.clip(ii, 0, H - 1), np.clip(jj, 0, W - 1)]
+            ok = inside & np.isfinite(val)
+            wk = np.where(ok, w, 0.0)
+            num += wk * np.where(ok, val, 0.0)
+            den += wk
+        in_map = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
+        good = in_map & (den > 1e-9)
+        out = np.full(u.shape, np.nan)
+        out[good] = num[good] / den[good]
+        return out.reshape(S)
 
     def known_fraction(self, layer: str = "elevation") -> float:
         """Fraction of cells whose ``layer`` value is known (finite)."""
