@@ -71,7 +71,8 @@ def resolve_indices(reader, method: InferenceMethod, frames) -> np.ndarray:
 
     ``frames`` is ``"all"`` (every frame / every keyframe), ``"keyframes"`` (pose at keyframe
     frames only), an int (one frame) or a list of frame indices. Map methods work on keyframes:
-    frame indices are turned into the keyframes in force at them.
+    frame indices are turned into the keyframes in force at them. Frames before the first keyframe
+    are left out (no map is in force there); a session without keyframes raises ValueError.
     """
     N = int(reader.n_frames)
     kfi = np.asarray(reader.keyframe_indices, int)
@@ -90,9 +91,17 @@ def resolve_indices(reader, method: InferenceMethod, frames) -> np.ndarray:
         if bad.size:
             raise ValueError(f"frames: expected indices in [0, {N - 1}], found {bad[:5].tolist()}")
         f = np.unique(f.astype(int))
+    if kfi.size == 0:
+        raise ValueError(
+            f"session {getattr(reader, 'name', '?')!r}: method {method.name!r} expected keyframe heightmaps, found none"
+            " (a session recorded without point clouds or maps has no keyframes)")
+    # every method works on keyframe maps: frames before the first keyframe have none
+    kf_of = np.searchsorted(kfi, f, side="right") - 1
+    if not (kf_of >= 0).any():
+        raise ValueError(f"frames: expected frames at or after the first keyframe (frame {int(kfi[0])}), found {f[:5].tolist()}")
     if method.kind == "map":
-        return np.unique([int(reader.keyframe_for_frame(int(k))) for k in f]).astype(int)
-    return f.astype(int)
+        return np.unique(kf_of[kf_of >= 0]).astype(int)
+    return f[kf_of >= 0].astype(int)
 
 
 class JobManager:

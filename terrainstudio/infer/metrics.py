@@ -56,11 +56,17 @@ def heightmap_errors(pred, gt, limit: float = GT_HEIGHT_LIMIT) -> tuple[np.ndarr
 
 
 def _gt_pose_in_kf_frames(reader) -> tuple[np.ndarray, np.ndarray]:
-    """``(gt (N, 3) [roll, pitch, z_rel], kf_of (N,))``."""
-    poses = np.asarray(reader.poses, float)
+    """``(gt (N, 3) [roll, pitch, z_rel], kf_of (N,))``.
+
+    ``kf_of`` is the latest keyframe at or before each frame (frames before the first keyframe use
+    keyframe 0). A session without keyframes (e.g. an import without point clouds) has no map to
+    be relative to: ``kf_of`` is -1 and ``z_rel`` NaN for every frame.
+    """
+    poses = np.asarray(reader.poses, float).reshape(-1, 6)
     N = len(poses)
-    kfi = np.asarray(reader.keyframe_indices, int)
-    # latest keyframe at or before each frame (frames before the first keyframe use keyframe 0)
+    kfi = np.asarray(reader.keyframe_indices, int).reshape(-1)
+    if kfi.size == 0:
+        return np.stack([poses[:, 3], poses[:, 4], np.full(N, np.nan)], -1), np.full(N, -1, int)
     kf_of = np.clip(np.searchsorted(kfi, np.arange(N), side="right") - 1, 0, len(kfi) - 1)
     z_rel = poses[:, 2] - poses[kfi[kf_of], 2]
     return np.stack([poses[:, 3], poses[:, 4], z_rel], -1), kf_of
@@ -110,7 +116,11 @@ def table_i(reader, map_results: dict, pose_results: dict, limit: float = GT_HEI
             cnt = {}
             pr = pose_results.get(col)
             if pr is not None:
-                sel = np.asarray(pr["done"], bool) & kf_sel[kf_of]
+                in_block = kf_sel[kf_of] & (kf_of >= 0) if K else np.zeros(len(kf_of), bool)
+                done_p = np.asarray(pr["done"], bool)
+                if done_p.shape != kf_of.shape:
+                    raise ValueError(f"pose_results[{col!r}]['done']: expected {kf_of.shape} (one per frame), found {done_p.shape}")
+                sel = done_p & in_block
                 for c, key in enumerate(("roll", "pitch", "z")):
                     blocks[block][key][col] = rms(np.asarray(pr[key], float)[sel] - gt_pose[sel, c])
                 cnt["frames"] = int(sel.sum())
@@ -120,7 +130,10 @@ def table_i(reader, map_results: dict, pose_results: dict, limit: float = GT_HEI
             mr = map_results.get(col)
             if mr is not None:
                 maps, done = mr
-                sel = np.asarray(done, bool) & kf_sel
+                done = np.asarray(done, bool)
+                if done.shape != kf_sel.shape:
+                    raise ValueError(f"map_results[{col!r}] done: expected {kf_sel.shape} (one per keyframe), found {done.shape}")
+                sel = done & kf_sel
                 if sel.any():
                     if gt_maps is None:
                         gt_maps = np.stack([reader.ground_truth_heightmap(k).elevation for k in range(K)]).astype(np.float32)

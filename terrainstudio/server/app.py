@@ -86,7 +86,11 @@ def create_app(
     if start_viser:
         from .viewer import ViewerManager
 
-        state.viz = ViewerManager(state.sessions, viser_port=viser_port, jobs=state.jobs)
+        def _label_classes():
+            store = state.label_store
+            return store.classes() if store is not None else []
+
+        state.viz = ViewerManager(state.sessions, viser_port=viser_port, jobs=state.jobs, label_classes=_label_classes)
 
     @contextlib.asynccontextmanager
     async def lifespan(_app):

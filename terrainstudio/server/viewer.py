@@ -70,11 +70,15 @@ class Tab:
 class ViewerManager:
     """Owns the viser server, the tabs and their workers."""
 
-    def __init__(self, sessions, viser_port: int = 0, jobs=None):
+    def __init__(self, sessions, viser_port: int = 0, jobs=None, label_classes=None):
+        """``label_classes``: ``() -> [TerrainClass | {id, color}]``, the terrain-class vocabulary
+        that colours the label overlay (read at most every 2 s, and on :meth:`refresh_session`)."""
         import viser
 
         self.sessions = sessions
         self.jobs = jobs
+        self._label_classes_fn = label_classes
+        self._label_classes: tuple[float, list] = (0.0, [])
         self.server = viser.ViserServer(host="127.0.0.1", port=viser_port, verbose=False)
         self.port = int(self.server.get_port())
         self.mesh_cache = MeshCache()
@@ -222,6 +226,37 @@ class ViewerManager:
             self.push_event(t, {"type": "click", "report": rep})
         return rep
 
+    def label_classes(self, max_age: float = 2.0) -> list:
+        """The vocabulary (cached for ``max_age`` s; [] without a label store)."""
+        t, cl = self._label_classes
+        if self._label_classes_fn is not None and time.time() - t > max_age:
+            try:
+                cl = list(self._label_classes_fn() or [])
+            except Exception:  # a broken label store must not break the 3D view
+                log.error("label classes:\n%s", traceback.format_exc())
+                cl = []
+            self._label_classes = (time.time(), cl)
+        return cl
+
+    def refresh_session(self, session_id: str, reason: str = "labels") -> int:
+        """Re-apply the scene of every tab showing ``session_id`` (e.g. after a label propagation
+        rewrote ``derived/labels``) and tell their pages (event ``{"type": reason}``). Returns the
+        number of tabs refreshed."""
+        try:
+            sid = self.sessions.canonical_id(session_id)
+        except Exception:
+            sid = session_id
+        self._label_classes = (0.0, self._label_classes[1])  # the vocabulary may have changed too
+        n = 0
+        for t in self.tabs():
+            if t.state.session_id == sid:
+                with t.cond:
+                    t.version += 1
+                    t.cond.notify_all()
+                self.push_event(t, {"type": reason, "session_id": sid})
+                n += 1
+        return n
+
     def _on_job_done(self, job) -> None:
         for t in self.tabs():
             if t.state.session_id == job.session_id:
@@ -267,7 +302,7 @@ class ViewerManager:
                 robot = self.robot_for(reader)
                 pose_results = self.jobs.cached_poses(reader) if self.jobs is not None else None
                 summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results,
-                                      solved=self._solved_lookup(state.session_id))
+                                      solved=self._solved_lookup(state.session_id), label_classes=self.label_classes())
                 summary["version"] = version
                 t.error = None
                 if t.camera_session != state.session_id and t.client is not None:

@@ -12,7 +12,11 @@ tabs show two different frames. Node names (stable, so updates replace nodes in 
 * ``/robot/solver`` -- mass points at the pose the core solver finds on the robot map (orange);
 * ``/traj/gt``, ``/traj/odom``, ``/traj/pred`` -- trajectories as line segments;
 * ``/lidar`` -- the latest lidar scan at or before the frame (body frame + node pose);
-* ``/camera/<name>`` -- camera frustum with the image in force.
+* ``/camera/<name>`` -- camera frustum with the image in force;
+* ``/labels/cells`` -- the propagated terrain labels: every labelled cell of the world label map
+  as a quad in its class colour, draped on the shown terrain (layer ``labels``: visible, opacity),
+  and ``/labels/footholds`` -- the propagated footholds as class-coloured points (see
+  :mod:`terrainstudio.viz.scene_labels`); reloaded when the propagation rewrites its files.
 
 The meshes are the only heavy messages; their GLB bytes are cached (:class:`MeshCache`) by
 (session, keyframe, map, colour mode, opacity), so replaying is mostly node-pose updates.
@@ -34,6 +38,7 @@ from terrainstudio.core.rotations import matrix_to_rpy
 
 from .scene_colors import apply_colormap, error_colors
 from .scene_data import FrameMaps, PlacedMap, clearance_flags, heightmap_mesh, intersect_ray_mesh, robot_points_world
+from .scene_labels import class_color_lut, label_cells_mesh, load_label_overlay
 
 __all__ = ["LayerStyle", "ViewState", "TabScene", "MeshCache", "build_map_glb", "map_colors", "pose_map_source", "solve_on_map"]
 
@@ -42,6 +47,8 @@ COLOR_CONTACT = (60, 230, 90)
 COLOR_FREE = (170, 175, 185)
 COLOR_SOLVER = (255, 150, 20)
 TRAJ_COLORS = {"gt": (80, 220, 120), "odom": (90, 160, 255), "pred": (255, 150, 20)}
+LABELS_LAYER = "labels"  # the layer name of the label overlay in ViewState.layers
+LABEL_LIFT = 0.03  # m above the terrain it is draped on
 
 
 @dataclass
@@ -68,8 +75,9 @@ class ViewState:
 
     def style(self, name: str) -> LayerStyle:
         if name not in self.layers:
-            # default: ground truth and predictions opaque, the sparse input semi-transparent
-            self.layers[name] = LayerStyle(visible=name != "truth_support", opacity=0.6 if name == "input" else 1.0)
+            # default: ground truth and predictions opaque, the sparse input and the labels semi-transparent
+            opacity = {"input": 0.6, LABELS_LAYER: 0.75}.get(name, 1.0)
+            self.layers[name] = LayerStyle(visible=name != "truth_support", opacity=opacity)
         return self.layers[name]
 
     def to_json(self) -> dict:
@@ -176,6 +184,8 @@ class TabScene:
         self.summary: dict = {}
         self.frame_maps: FrameMaps | None = None
         self._click_marker = None
+        self._labels: dict = {}  # "cells", "feet": handles; "cells_key", "feet_key", "cells_info"
+        self._label_cache: dict = {}
         self._init_static()
 
     def _init_static(self) -> None:
@@ -202,16 +212,27 @@ class TabScene:
                 setattr(self, f"_traj_{name}", None)
         self._traj_key = None
         self._lidar_frame = None
+        self._clear_labels()
+        self._label_cache = {}
+
+    def _clear_labels(self) -> None:
+        for k in ("cells", "feet"):
+            h = self._labels.pop(k, None)
+            if h is not None:
+                h.remove()
+        self._labels.clear()
 
     # ----------------------------------------------------------------- main update
     def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None, solve_now: bool = False,
-              solved=None) -> dict:
+              solved=None, label_classes=None) -> dict:
         """Bring the scene to ``state`` (frame, layers, options). Returns the scene summary.
 
         The solver robot comes from the cached ``pose`` results when that frame was solved;
         otherwise from ``solved(map_name, frame) -> ((roll, pitch, z_world), max_violation) | None``
         (poses solved off the frame path by the server), else solved here with ``solve_now`` (the
         solver takes seconds on a busy CPU), else hidden and marked ``pending``.
+        ``label_classes``: the terrain-class vocabulary (objects / dicts with ``id``, ``color``) that
+        colours the label overlay.
         """
         t0 = time.perf_counter()
         k = int(state.frame)
@@ -231,6 +252,7 @@ class TabScene:
         self._apply_trajectories(state, reader, pose_results)
         lidar_summary = self._apply_lidar(state, reader, poses, k)
         cam_summary = self._apply_cameras(state, reader, poses, k)
+        labels_summary = self._apply_labels(state, reader, fm, label_classes)
         self.summary = {
             "session_id": state.session_id,
             "frame": k,
@@ -241,6 +263,7 @@ class TabScene:
             "solver": solver_summary,
             "lidar": lidar_summary,
             "cameras": cam_summary,
+            "labels": labels_summary,
             "color_range": list(vr),
             "robot_map": state.robot_map,
             "maps_ms": maps_ms,
@@ -265,9 +288,12 @@ class TabScene:
     def prefetch(self, state: ViewState, reader, jobs=None) -> int:
         """Build (into the shared cache) the visible meshes of the next keyframe; returns how many."""
         kfi = np.asarray(reader.keyframe_indices, int)
-        if self.frame_maps is None or self.frame_maps.keyframe + 1 >= len(kfi):
+        if self.frame_maps is None:
             return 0
-        nxt = FrameMaps.load(reader, int(kfi[self.frame_maps.keyframe + 1]), jobs=jobs, session_id=state.session_id)
+        nk = 0 if self.frame_maps.keyframe is None else self.frame_maps.keyframe + 1
+        if nk >= len(kfi):
+            return 0
+        nxt = FrameMaps.load(reader, int(kfi[nk]), jobs=jobs, session_id=state.session_id)
         vr = self._color_range(nxt)
         gt = nxt.maps.get("ground_truth")
         n = 0
@@ -285,7 +311,9 @@ class TabScene:
     @staticmethod
     def _color_range(fm: FrameMaps) -> tuple[float, float]:
         """Shared colour range of a frame: robust range (2-98 %) of the ground truth in world z."""
-        ref = fm.maps.get("ground_truth") or next(iter(fm.maps.values()))
+        ref = fm.maps.get("ground_truth") or next(iter(fm.maps.values()), None)
+        if ref is None:  # no map at this frame (before the first keyframe, or none in the session)
+            return (0.0, 1.0)
         zz = ref.hm.elevation[np.isfinite(ref.hm.elevation)]
         vr = (float(np.percentile(zz, 2)) + float(ref.position[2]), float(np.percentile(zz, 98)) + float(ref.position[2])) if zz.size else (0.0, 1.0)
         if vr[1] - vr[0] < 0.05:
@@ -521,6 +549,80 @@ class TabScene:
             out[name] = {"image": m, "frame": f, "position": [float(v) for v in T[:3, 3]]}
         return out
 
+    # ----------------------------------------------------------------- labels
+    def _drape_surfaces(self, state: ViewState, fm: FrameMaps) -> list[PlacedMap]:
+        """Maps the label quads are draped on: the visible ones, robot map and ground truth first;
+        the ground truth also when hidden (then the labels lie where the terrain is)."""
+        order = [state.robot_map, "ground_truth"] + sorted(n for n in fm.maps if n.startswith("predicted:")) + ["input", "truth_support"]
+        seen, out = set(), []
+        for n in order:
+            if n in fm.maps and n not in seen and state.style(n).visible:
+                seen.add(n)
+                out.append(fm.maps[n])
+        if "ground_truth" in fm.maps and "ground_truth" not in seen:
+            out.append(fm.maps["ground_truth"])
+        return out
+
+    def _apply_labels(self, state: ViewState, reader, fm: FrameMaps, label_classes=None) -> dict:
+        """The label overlay: labelled cells (class-coloured quads on the terrain) and footholds."""
+        try:
+            ov = load_label_overlay(reader.path, self._label_cache)
+        except ValueError as exc:
+            self._clear_labels()
+            return {"available": False, "error": str(exc)}
+        if ov is None:
+            self._clear_labels()
+            return {"available": False}
+        st = state.style(LABELS_LAYER)
+        opacity = round(float(np.clip(st.opacity, 0.05, 1.0)), 2)
+        lut = class_color_lut(label_classes)
+        lut_key = hashlib.sha1(lut.tobytes()).hexdigest()[:12]
+        surfaces = self._drape_surfaces(state, fm)
+        cells_key = (ov.key, fm.keyframe, tuple(s.name for s in surfaces), lut_key, opacity)
+        feet_key = (ov.key, lut_key)
+        classes, counts = np.unique(ov.label[ov.label > 0], return_counts=True)
+        summary = {"available": True, "visible": bool(st.visible), "opacity": opacity, "resolution": ov.resolution,
+                   "center": [float(v) for v in ov.center], "shape": list(ov.shape),
+                   "n_cells": int(counts.sum()), "cells_per_class": {str(int(c)): int(n) for c, n in zip(classes, counts)},
+                   "n_footholds": int(len(ov.foothold_center)), "lift": LABEL_LIFT}
+        if not st.visible:
+            for k in ("cells", "feet"):
+                if k in self._labels and self._labels[k].visible:
+                    self._labels[k].visible = False
+            return summary
+        if self._labels.get("cells_key") != cells_key:
+            v, f, cls, cells, draped = label_cells_mesh(ov, surfaces, LABEL_LIFT)
+            old = self._labels.pop("cells", None)
+            if old is not None:
+                old.remove()
+            if len(f):
+                rgb = np.repeat(lut[cls], 4, axis=0)
+                glb = _colored_mesh_glb(v, f, rgb, opacity)
+                self._labels["cells"] = self.scene.add_glb("/labels/cells", glb_data=glb, position=(0.0, 0.0, 0.0),
+                                                           cast_shadow=False, receive_shadow=False)
+            self._labels["cells_key"] = cells_key
+            self._labels["cells_info"] = {"draped_on": [s.name for s in surfaces], "n_draped_corners": int(draped.sum()),
+                                          "n_corners": int(len(draped))}
+        if self._labels.get("feet_key") != feet_key:
+            old = self._labels.pop("feet", None)
+            if old is not None:
+                old.remove()
+            if len(ov.foothold_center):
+                pts = (ov.foothold_center + np.array([0.0, 0.0, LABEL_LIFT])).astype(np.float32)
+                self._labels["feet"] = self.scene.add_point_cloud("/labels/footholds", pts, lut[ov.foothold_class],
+                                                                  point_size=0.07, point_shape="square", precision="float32")
+            self._labels["feet_key"] = feet_key
+        for k in ("cells", "feet"):
+            if k in self._labels and not self._labels[k].visible:
+                self._labels[k].visible = True
+        summary.update(self._labels.get("cells_info", {}))
+        summary["nodes"] = [n for n, k in (("/labels/cells", "cells"), ("/labels/footholds", "feet")) if k in self._labels]
+        return summary
+
+    def label_handles(self) -> dict:
+        """The viser handles of the label overlay (``cells``, ``feet``) -- for tests and tools."""
+        return {k: self._labels[k] for k in ("cells", "feet") if k in self._labels}
+
     # ----------------------------------------------------------------- picking
     def pick(self, origin, direction, visible_only: bool = True) -> dict | None:
         """Cell report of the first visible map hit by a click ray (world frame), or None."""
@@ -543,12 +645,34 @@ class TabScene:
         hit = np.asarray(origin, float) + best[0] * np.asarray(direction, float)
         rep = fm.cell_report(float(hit[0]), float(hit[1]))
         rep["hit"] = {"map": best[1], "point": [float(v) for v in hit]}
+        ov = self._label_cache.get("overlay")
+        if ov is not None:
+            rep["label"] = {"class_id": int(ov.class_at(hit[None, :2])[0])}
         return rep
 
     def mark(self, point) -> None:
         if self._click_marker is not None:
             self._click_marker.remove()
         self._click_marker = self.scene.add_icosphere("/click", radius=0.08, color=(255, 255, 255), position=tuple(point))
+
+
+def _colored_mesh_glb(vertices: np.ndarray, faces: np.ndarray, rgb: np.ndarray, opacity: float) -> bytes:
+    """GLB of a mesh with per-vertex RGB ``(V, 3)`` uint8, alpha-blended when ``opacity < 1``."""
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    rgba = np.empty((len(vertices), 4), np.uint8)
+    rgba[:, :3] = rgb
+    rgba[:, 3] = int(round(255 * float(np.clip(opacity, 0.0, 1.0))))
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    mesh.visual = TextureVisuals(material=PBRMaterial(baseColorFactor=[255, 255, 255, 255], metallicFactor=0.0,
+                                                      roughnessFactor=0.9, doubleSided=True,
+                                                      alphaMode="BLEND" if opacity < 0.999 else "OPAQUE"))
+    mesh.visual.vertex_attributes["color"] = rgba
+    buf = io.BytesIO()
+    mesh.export(buf, file_type="glb")
+    return buf.getvalue()
 
 
 class _null:

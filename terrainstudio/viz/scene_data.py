@@ -242,14 +242,18 @@ class FrameMaps:
     and every cached prediction, each placed in the world."""
 
     frame: int
-    keyframe: int
-    keyframe_frame: int
-    keyframe_pose: np.ndarray
+    keyframe: int | None  # None: no keyframe at or before the frame (or a session without keyframes)
+    keyframe_frame: int | None
+    keyframe_pose: np.ndarray | None
     maps: dict[str, PlacedMap]
 
     @classmethod
     def load(cls, reader, frame: int, jobs=None, session_id: str | None = None) -> "FrameMaps":
+        """The maps in force at ``frame``; none (``keyframe`` None) before the first keyframe or in
+        a session without keyframes (an import without point clouds)."""
         kf = int(reader.keyframe_for_frame(int(frame)))
+        if kf < 0:
+            return cls(int(frame), None, None, None, {})
         kf_frame = int(np.asarray(reader.keyframe_indices)[kf])
         pose_kf = np.asarray(reader.poses[kf_frame], float)
         maps: dict[str, PlacedMap] = {}

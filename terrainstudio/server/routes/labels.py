@@ -278,6 +278,7 @@ def export_files(session_id: str, request: Request, body: ExportIn = Body(defaul
         written = export_labels(reader, sid, store, formats=body.formats, progress=False)
     except LabelError as exc:
         raise HTTPException(400, str(exc)) from None
+    _refresh_3d(get_state(request), sid)
     root = reader.path
     return {"written": {k: [str(Path(p).relative_to(root)) for p in v] for k, v in written.items()}}
 
@@ -298,6 +299,16 @@ def import_csv(session_id: str, request: Request, text: str = Body(..., media_ty
     except LabelError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=400)
     return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader)
+
+
+def _refresh_3d(app_state, sid: str) -> None:
+    """Show the new label map / footholds in the 3D view of every tab of the session."""
+    viz = getattr(app_state, "viz", None)
+    if viz is not None and hasattr(viz, "refresh_session"):
+        try:
+            viz.refresh_session(sid, "labels")
+        except Exception:  # the 3D view must never fail a label operation
+            pass
 
 
 # ---------------------------------------------------------------- propagation (background, with progress)
@@ -328,6 +339,7 @@ def start_propagation(session_id: str, request: Request, body: PropagateIn = Bod
         _jobs[key] = job
     cfg = PropagationConfig(radius=body.radius, class_from=body.class_from, use_depth=body.use_depth)
     out = reader.path / "derived" / "labels"
+    app_state = get_state(request)
 
     def progress(frac, msg):
         job["progress"], job["message"] = float(frac), msg
@@ -340,6 +352,7 @@ def start_propagation(session_id: str, request: Request, body: PropagateIn = Bod
                              "images": {f"{s.camera}/{s.index}": s.n_labelled for s in res.images if s.n_labelled}}
             (out / "propagation.json").write_text(json.dumps({"version": st.version, **job["result"]}))
             job["state"], job["progress"], job["message"] = "done", 1.0, "done"
+            _refresh_3d(app_state, sid)
         except Exception as exc:  # reported to the page, never raised into the server
             job["state"], job["error"] = "failed", f"{type(exc).__name__}: {exc}"
             job["message"] = traceback.format_exc(limit=3)

@@ -156,7 +156,7 @@ def frame_info(session_id: str, frame: int, request: Request) -> dict:
     r = get_reader(request, session_id)
     k = check_frame(r, frame)
     ts = np.asarray(r.timestamps, np.int64)
-    kf = int(r.keyframe_for_frame(k))
+    kf = int(r.keyframe_for_frame(k))  # -1: no keyframe at or before k (or none in the session)
     cams = {}
     for name in r.cameras or []:
         m = _camera_index(r, name, k)
@@ -167,8 +167,8 @@ def frame_info(session_id: str, frame: int, request: Request) -> dict:
         "t_s": float((ts[k] - ts[0]) / 1e9),
         "pose": _list(np.asarray(r.poses)[k]),
         "odometry": _list(np.asarray(r.odometry)[k]) if r.odometry is not None else None,
-        "keyframe": kf,
-        "keyframe_frame": int(np.asarray(r.keyframe_indices)[kf]),
+        "keyframe": kf if kf >= 0 else None,
+        "keyframe_frame": int(np.asarray(r.keyframe_indices)[kf]) if kf >= 0 else None,
         "cameras": cams,
     }
 
