@@ -96,7 +96,7 @@ def test_lidar_on_grass_lies_above_support(runs):
 
 def test_absorbing_surfaces_return_little(runs):
     res = runs["outdoor"]
-    mats = res.lidar_world  # returns only; compare with the rays' share via the camera-free count
+    mats = res.lidar_world  # true world positions of the returns
     g = res.world.grid
     i, j, inside = g.world_to_cell(mats[:, :2])
     m = g.layers["material"][np.clip(i, 0, g.shape[0] - 1), np.clip(j, 0, g.shape[1] - 1)]
