@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from terrainstudio.core.rotations import rpy_to_matrix
+
 __all__ = ["make_synthetic_session", "CLASS_NAMES", "support_height", "measured_height", "terrain_class"]
 
 CLASS_NAMES = ["none", "asphalt", "grass", "gravel"]
@@ -72,19 +74,8 @@ def measured_height(x, y):
 
 
 def _rpy_to_R(r, p, yw):
-    """``(N, 3, 3)`` R = Rz(yaw) Ry(pitch) Rx(roll) (same convention as terrainstudio.core.rotations)."""
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(yw), np.sin(yw)
-    R = np.empty(np.shape(r) + (3, 3))
-    R[..., 0, 0] = cy * cp
-    R[..., 0, 1] = cy * sp * sr - sy * cr
-    R[..., 0, 2] = cy * sp * cr + sy * sr
-    R[..., 1, 0] = sy * cp
-    R[..., 1, 1] = sy * sp * sr + cy * cr
-    R[..., 1, 2] = sy * sp * cr - cy * sr
-    R[..., 2, 0] = -sp
-    R[..., 2, 1] = cp * sr
-    R[..., 2, 2] = cp * cr
-    return R
+    """``(N, 3, 3)`` R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    return rpy_to_matrix(r, p, yw)
 
 
 def _trajectory(n_frames: int, dt: float, speed: float):
