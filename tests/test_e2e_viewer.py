@@ -1,45 +1,64 @@
 """End-to-end: the session browser and session view in headless Chromium (Playwright), checked
 against the server-side viser scene of each tab.
 
-Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the main views.
+One browser and one server (with viser) per module; small sessions (64 x 64 maps) and a small
+viewport keep SwiftShader's software WebGL cheap; every wait is on a condition (the tab's scene
+is read with ``?wait=`` so the server answers as soon as the state is applied), never a fixed sleep.
+
+Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the main views (taken at
+1600 x 1000; the test's own viewport is smaller).
 """
 
 from __future__ import annotations
 
+import io
 import os
 import socket
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
-from terrainstudio.sessions import SessionReader
+from terrainstudio.sessions import SessionReader, SessionWriter
 from terrainstudio.sessions.synthetic import make_synthetic_session
 
 pytestmark = pytest.mark.e2e
 
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+SHOTS = os.environ.get("TS_SCREENSHOT_DIR")
+VIEWPORT = {"width": 1600, "height": 1000} if SHOTS else {"width": 1100, "height": 720}
+# records every ts:session event of the page (the panels of other areas mount on it)
+TS_EVENTS = "window.__tsSession = []; document.addEventListener('ts:session', () => window.__tsSession.push(Date.now()));"
+
+
+def _bare_session(out: Path, name: str = "bare_import", n: int = 30) -> Path:
+    """Frames only, like a bag import without point clouds or images: no keyframes, no cameras."""
+    with SessionWriter(out, name, "tracked_flippers") as w:
+        t = np.arange(n, dtype=np.int64) * 100_000_000
+        pose = np.zeros((n, 6))
+        pose[:, 0] = np.linspace(0.0, 3.0, n)
+        w.set_frames(t, pose, odom=pose.copy())
+    return out / name
 
 
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("e2e")
-    make_synthetic_session(d, "demo_run", n_frames=60, n_keyframes=4, grid_shape=(128, 128), n_images=4,
-                           image_size=(160, 120), lidar_points=400)
+    make_synthetic_session(d, "demo_run", n_frames=60, n_keyframes=4, grid_shape=(64, 64), n_images=4,
+                           image_size=(160, 120), lidar_points=200)
+    _bare_session(d)
     return d
 
 
-@pytest.fixture(scope="module")
-def server(data_dir):
+@contextmanager
+def _serve(app):
     import uvicorn
 
-    from terrainstudio.server import create_app
-
-    app = create_app(data_dir)
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -50,10 +69,21 @@ def server(data_dir):
     t0 = time.time()
     while not srv.started:
         assert time.time() - t0 < 60, "server did not start"
-        time.sleep(0.1)
-    yield f"http://127.0.0.1:{port}", app
-    srv.should_exit = True
-    th.join(10)
+        time.sleep(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        srv.should_exit = True
+        th.join(10)
+
+
+@pytest.fixture(scope="module")
+def server(data_dir):
+    from terrainstudio.server import create_app
+
+    app = create_app(data_dir)
+    with _serve(app) as base:
+        yield base, app
 
 
 @pytest.fixture(scope="module")
@@ -67,34 +97,50 @@ def browser(chromium_path):
 
 
 def _shot(page, name: str) -> None:
-    d = os.environ.get("TS_SCREENSHOT_DIR")
-    if d:
-        Path(d).mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(Path(d) / name))
+    if SHOTS:
+        Path(SHOTS).mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(Path(SHOTS) / name))
 
 
-def _scene(base: str, tab: str) -> dict:
-    return httpx.get(f"{base}/api/tabs/{tab}/scene", timeout=10).json()
+def _scene(base: str, tab: str, wait: float = 0.0) -> dict:
+    return httpx.get(f"{base}/api/tabs/{tab}/scene", params={"wait": wait} if wait else None, timeout=wait + 20).json()
 
 
 def _wait_scene(base: str, tab: str, pred, timeout: float = 90.0) -> dict:
+    """The tab's scene once it is applied and ``pred`` holds (the server blocks up to 2 s per poll
+    until the latest state is applied, so this returns right after the update)."""
     t0 = time.time()
     last = None
     while time.time() - t0 < timeout:
-        last = _scene(base, tab)
+        last = _scene(base, tab, wait=2.0)
         if last.get("connected") and last.get("scene") and last["applied_version"] >= last["version"] and pred(last):
             return last
-        time.sleep(0.3)
+        time.sleep(0.15)
     raise AssertionError(f"scene of tab {tab} did not reach the expected state: {str(last)[:800]}")
 
 
-def _open_session(browser, base: str):
-    page = browser.new_page(viewport={"width": 1600, "height": 1000})
+def _new_page(browser, errors: list | None = None):
+    page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(120000)  # software WebGL on a shared CPU is slow
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.add_init_script(TS_EVENTS)
+    if errors is not None:
+        page.on("pageerror", lambda e: errors.append(str(e)))
+    return page
+
+
+def _open_index(browser, base: str):
+    errors: list = []
+    page = _new_page(browser, errors)
     page.goto(base + "/")
     page.wait_for_selector("a.session-link")
+    return page, errors
+
+
+def _open_session(browser, base: str, sid: str, n_frames: int):
+    errors: list = []
+    page = _new_page(browser, errors)
+    page.goto(f"{base}/session/{sid}")
+    page.wait_for_function(f"window.TS && window.TS.nFrames === {n_frames}", polling=100)
     return page, errors
 
 
@@ -114,14 +160,23 @@ def _check_frame(scene: dict, reader: SessionReader, k: int) -> None:
     np.testing.assert_allclose(s["robot"]["rpy"], reader.poses[k][3:], atol=1e-6)
 
 
+def _glb_colors(glb: bytes):
+    import trimesh
+
+    sc = trimesh.load(io.BytesIO(glb), file_type="glb", process=False)
+    (m,) = list(sc.geometry.values())
+    return np.asarray(m.vertices), np.asarray(m.visual.vertex_attributes["color"])
+
+
 def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     base, app = server
     reader = SessionReader(data_dir / "demo_run")
-    page, errors = _open_session(browser, base)
+    page, errors = _open_index(browser, base)
     assert "demo_run" in page.inner_text("#sessions")
     _shot(page, "session_browser.png")
-    page.click("a.session-link")
-    page.wait_for_function("window.TS && window.TS.nFrames === 60")
+    page.click('a.session-link[href$="/session/demo_run"]')
+    page.wait_for_function("window.TS && window.TS.nFrames === 60", polling=100)
+    assert page.evaluate("window.__tsSession.length") == 1
     tab = page.evaluate("window.TS.tabId")
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
 
@@ -151,16 +206,16 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     rep = httpx.post(f"{base}/api/tabs/{tab}/pick", json={"origin": [x, y, 50.0], "direction": [0, 0, -1]}, timeout=180).json()
     assert rep["x"] == pytest.approx(x, abs=1e-6) and rep["y"] == pytest.approx(y, abs=1e-6)
     assert rep["maps"]["ground_truth"]["inside"] and "elevation" in rep["maps"]["ground_truth"]["layers"]
-    page.wait_for_function("document.querySelector('#cell-report').textContent.includes('ground_truth [')")
+    page.wait_for_function("document.querySelector('#cell-report').textContent.includes('ground_truth [')", polling=100)
     _shot(page, "session_view.png")
 
     # run li + pose (solve on the li map) for this frame; read the Table I cells
     page.select_option("#pose-map", "li")
     page.click("#run-pose-frame")
-    page.wait_for_selector('tr[data-row="all.heightmap"] td[data-col="li"]', timeout=600000)
     page.wait_for_function(
         "() => { const c = document.querySelector('tr[data-row=\"all.roll\"] td[data-col=\"li\"]'); return c && c.textContent !== '—'; }",
-        timeout=600000)
+        timeout=600000, polling=200)
+    page.wait_for_selector('tr[data-row="all.heightmap"] td[data-col="li"]')
     res = httpx.get(f"{base}/api/sessions/demo_run/results").json()["table"]["blocks"]["all"]
     shown_hm = float(page.inner_text('tr[data-row="all.heightmap"] td[data-col="li"]'))
     shown_roll = float(page.inner_text('tr[data-row="all.roll"] td[data-col="li"]'))
@@ -171,15 +226,69 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 36)
     page.evaluate("window.TS.seek(37)")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 37 and "predicted:li" in s["scene"]["maps"])
-    page.wait_for_function("[...document.querySelectorAll('#robot-map option')].some(o => o.value === 'predicted:li')")
+    page.wait_for_function("[...document.querySelectorAll('#robot-map option')].some(o => o.value === 'predicted:li')", polling=100)
     page.select_option("#robot-map", "predicted:li")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["robot"]["map"] == "predicted:li"
                      and (s["scene"]["solver"] or {}).get("status") == "shown", timeout=300)
     assert sc["scene"]["solver"]["origin"] == "cache"
     page.select_option("#color-mode", "error")
     _wait_scene(base, tab, lambda s: s["scene"]["maps"]["predicted:li"].get("color_mode") == "error")
-    time.sleep(2.0)
+    if SHOTS:
+        time.sleep(2.0)  # let the software renderer draw the new colours before the picture
     _shot(page, "session_results.png")
+    assert not errors, errors
+    page.close()
+
+
+def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
+    """Transitions marked with keys, propagated with the labels panel's button: the tab's viser
+    scene gets the labelled cells in the class colours (checked at a known labelled cell of the
+    label map) and the footholds; the page's layer row switches it off and on."""
+    base, app = server
+    page, errors = _open_session(browser, base, "demo_run", 60)
+    tab = page.evaluate("window.TS.tabId")
+    _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
+    page.wait_for_selector("#labels-panel button", timeout=60000)
+    classes = httpx.get(f"{base}/api/labels/classes").json()
+    # class 3 ("grass" by default) from frame 0, class 5 from frame 30 (keys 3 and 5 at those frames)
+    page.keyboard.press("Digit3")
+    page.evaluate("window.TS.seek(30)")
+    page.keyboard.press("Digit5")
+    t0 = time.time()
+    while len(httpx.get(f"{base}/api/sessions/demo_run/labels").json()["transitions"]) < 2:
+        assert time.time() - t0 < 60, "the key presses did not reach the label store"
+        time.sleep(0.1)
+    page.click("#lb-propagate")
+    sc = _wait_scene(base, tab, lambda s: (s["scene"].get("labels") or {}).get("available") is True
+                     and s["scene"]["frame"] == 30, timeout=120)
+    lab = sc["scene"]["labels"]
+    z = np.load(data_dir / "demo_run" / "derived" / "labels" / "label_map.npz")
+    label, res, center = z["label"], float(z["resolution"]), np.asarray(z["center"], float)
+    assert lab["visible"] and lab["n_cells"] == int((label > 0).sum()) > 0
+    assert set(lab["cells_per_class"]) <= {"3", "5"} and lab["n_footholds"] > 0
+    # the GLB the tab's viser client got: the quad of a known labelled cell has its class colour
+    tscene = app.state.ts.viz.tab(tab).scene
+    v, col = _glb_colors(tscene.label_handles()["cells"].glb_data)
+    i, j = np.argwhere(label > 0)[len(np.argwhere(label > 0)) // 2]
+    cx, cy = center - np.array(label.shape) * res / 2 + (np.array([i, j]) + 0.5) * res
+    quad = np.flatnonzero(np.all(np.abs(v[:, :2] - (cx, cy)) <= res / 2 + 1e-4, axis=1))
+    by_q = {}
+    for k in quad:
+        by_q.setdefault(k // 4, []).append(k)
+    full = [q for q, ks in by_q.items() if len(ks) == 4]
+    assert full, (i, j)
+    want = next(c["color"] for c in classes if c["id"] == int(label[i, j]))
+    rgb = tuple(int(want[n:n + 2], 16) for n in (1, 3, 5))
+    assert (col[by_q[full[0]], :3] == rgb).all()
+    feet = tscene.label_handles()["feet"]
+    assert len(feet.points) == lab["n_footholds"]
+    # the layer row of the page switches the overlay
+    page.wait_for_selector('input[data-layer="labels"]', timeout=60000)
+    page.uncheck('input[data-layer="labels"]')
+    _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is False)
+    assert not tscene.label_handles()["cells"].visible
+    page.check('input[data-layer="labels"]')
+    _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is True)
     assert not errors, errors
     page.close()
 
@@ -189,13 +298,11 @@ def test_two_tabs_show_their_own_frames(server, browser, data_dir):
     reader = SessionReader(data_dir / "demo_run")
     pages, tabs = [], []
     for _ in range(2):
-        page, errors = _open_session(browser, base)
-        page.click("a.session-link")
-        page.wait_for_function("window.TS && window.TS.nFrames === 60")
-        tab = page.evaluate("window.TS.tabId")
-        _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
+        page, _errors = _open_session(browser, base, "demo_run", 60)
         pages.append(page)
-        tabs.append(tab)
+        tabs.append(page.evaluate("window.TS.tabId"))
+    for tab in tabs:
+        _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
     assert tabs[0] != tabs[1]
     pages[0].evaluate("window.TS.seek(5)")
     pages[1].evaluate("window.TS.seek(50)")
@@ -212,42 +319,67 @@ def test_two_tabs_show_their_own_frames(server, browser, data_dir):
         p.close()
 
 
+def test_imported_session_without_keyframes_or_cameras(server, browser):
+    """A bag import without point clouds or images opens: the panels mount, the 3D view shows the
+    robot and no map, scrubbing works, no page error."""
+    base, _ = server
+    page, errors = _open_session(browser, base, "bare_import", 30)
+    assert page.evaluate("window.__tsSession.length") == 1
+    tab = page.evaluate("window.TS.tabId")
+    sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
+    assert sc["scene"]["maps"] == {} and sc["scene"]["keyframe"] is None
+    page.keyboard.press("ArrowRight")
+    sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 1)
+    assert sc["scene"]["robot"]["position"][0] == pytest.approx(3.0 / 29, abs=1e-6)
+    page.wait_for_selector("#labels-panel button")
+    page.wait_for_selector("#rerun-panel")
+    assert "no cameras" in page.inner_text("#camera-panel")
+    assert page.inner_text("#status") == "" or "error" not in page.get_attribute("#status", "class")
+    assert not errors, errors
+    page.close()
+
+
+def test_panels_mount_without_the_3d_view(data_dir, browser):
+    """Without viser (PUT /api/tabs answers 503) the page still dispatches ts:session once, the
+    labels, paint and rerun panels mount, the timeline works and the 3D view says why it is off."""
+    from terrainstudio.server import create_app
+
+    app = create_app(data_dir, start_viser=False)
+    with _serve(app) as base:
+        page, errors = _open_session(browser, base, "demo_run", 60)
+        page.wait_for_selector("#viewer-off")
+        assert "3D view unavailable" in page.inner_text("#viewer-off")
+        assert page.evaluate("window.__tsSession.length") == 1
+        page.wait_for_selector("#labels-panel button")
+        page.wait_for_selector("#rerun-panel")
+        page.wait_for_selector("#paint-panel[data-mounted]", state="attached")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("window.TS.frame === 1", polling=100)
+        page.wait_for_function("document.querySelector('#camera-img').src.includes('/frames/1')", polling=100)
+        assert not errors, errors
+        page.close()
+
+
 def test_token_protected_viewer_works_through_the_proxy(data_dir, browser):
     """With a token (as when bound to non-loopback) the page, its API calls, the viser iframe and
     both WebSockets work with ?token= once, and nothing works without it."""
-    import uvicorn
-
     from terrainstudio.server import create_app
 
     app = create_app(data_dir, token="e2e-token")
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    while not srv.started:
-        time.sleep(0.1)
-    base = f"http://127.0.0.1:{port}"
-    try:
+    with _serve(app) as base:
         assert httpx.get(base + "/viser/abcd1234/").status_code == 401
         assert httpx.get(base + "/api/sessions").status_code == 401
-        page = browser.new_page()
-        page.set_default_timeout(120000)
+        page = _new_page(browser)
         page.goto(base + "/?token=e2e-token")
-        page.click("a.session-link")
-        page.wait_for_function("window.TS && window.TS.nFrames === 60")
+        page.click('a.session-link[href*="/session/demo_run"]')
+        page.wait_for_function("window.TS && window.TS.nFrames === 60", polling=100)
         tab = page.evaluate("window.TS.tabId")
         h = {"Authorization": "Bearer e2e-token"}
         t0 = time.time()
         while time.time() - t0 < 120:
-            r = httpx.get(f"{base}/api/tabs/{tab}/scene", headers=h, timeout=10).json()
+            r = httpx.get(f"{base}/api/tabs/{tab}/scene", params={"wait": 2}, headers=h, timeout=20).json()
             if r["connected"] and r.get("scene"):
                 break
-            time.sleep(0.5)
+            time.sleep(0.1)
         assert r["connected"] and r["scene"]["frame"] == 0
         page.close()
-    finally:
-        srv.should_exit = True
-        th.join(10)

@@ -159,33 +159,30 @@ async function initSession() {
   $("#session-name").textContent = `${info.name} · ${info.robot} · ${info.n_frames} frames · ${fmt(info.duration_s, 1)} s`;
   document.title = "TerrainStudio — " + info.name;
 
-  // ---- 3D view (one viser client per tab, proxied through this app)
-  const frameEl = $("#viewer");
-  frameEl.src = withToken(`/viser/${tabId}/`);
-  frameEl.dataset.tab = tabId;
-
-  // ---- tab event socket (state changes out, applied / click / job events in)
-  let ws = null, wsReady = false, pending = null;
+  // ---- tab event socket (state changes out, applied / click / job / labels events in). The 3D
+  // view is optional: without viser (503) the rest of the page works and no state is sent.
+  let ws = null, wsReady = false, viewerOff = false, tabReady = false, pending = null;
   const wsUrl = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + `/api/tabs/${tabId}/events` + (token ? "?token=" + encodeURIComponent(token) : "");
   const sendState = (patch) => {
+    if (viewerOff) return;
+    if (!tabReady) { pending = { ...(pending || {}), ...patch }; return; }  // sent with the first PUT
     if (wsReady) ws.send(JSON.stringify({ type: "state", patch }));
-    else { pending = { ...(pending || {}), ...patch }; api(`/api/tabs/${tabId}`, { method: "PUT", body: patch }).catch((e) => showStatus(e.message, true)); }
+    else api(`/api/tabs/${tabId}`, { method: "PUT", body: patch }).catch((e) => showStatus(e.message, true));
   };
   function connectWs() {
+    if (viewerOff) return;
     ws = new WebSocket(wsUrl);
     ws.onopen = () => { wsReady = true; };
-    ws.onclose = () => { wsReady = false; setTimeout(connectWs, 1000); };
+    ws.onclose = () => { wsReady = false; if (!viewerOff) setTimeout(connectWs, 1000); };
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
       if (ev.type === "applied") { if (!layersLoaded) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") showCell(ev.report);
       else if (ev.type === "job") { refreshJobs(); refreshResults(); layersLoaded = false; }
+      else if (ev.type === "labels") { layersLoaded = false; }
       else if (ev.type === "error") showStatus(ev.detail, true);
     };
   }
-  connectWs();
-  await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: 0 } });
-
   function showStatus(msg, bad) { const s = $("#status"); s.textContent = msg; s.className = bad ? "error" : "muted"; }
 
   // ---- timeline
@@ -249,27 +246,32 @@ async function initSession() {
   camSel.addEventListener("change", updateCamera); $("#camera-kind").addEventListener("change", updateCamera);
   $("#camera-img").addEventListener("error", () => { $("#camera-img").alt = "no image at this frame"; });
 
-  // ---- signal plots
+  // ---- signal plots (filled once the signals arrive, after ts:session)
   const plot = new Plot($("#plots"), (t) => seek(frameAtTime(t)));
   const errPlot = new Plot($("#error-plots"), (t) => seek(frameAtTime(t)));
-  const sig = await api(`/api/sessions/${sidPath(sid)}/signals`);
-  const plotSeries = [
-    { name: "roll [rad]", lines: [{ values: sig.roll, color: "#4fa3ff" }] },
-    { name: "pitch [rad]", lines: [{ values: sig.pitch, color: "#5fd38d" }] },
-    { name: "z [m]", lines: [{ values: sig.z, color: "#e5c07b" }] },
-    { name: "speed [m/s]", lines: [{ values: sig.speed, color: "#c678dd" }] },
-  ];
-  if (sig.power) plotSeries.push({ name: "power [W]", lines: [{ values: sig.power, color: "#ff7b72" }] });
-  plot.set(sig.t_s, plotSeries);
+  async function loadSignals() {
+    const sig = await api(`/api/sessions/${sidPath(sid)}/signals`);
+    const plotSeries = [
+      { name: "roll [rad]", lines: [{ values: sig.roll, color: "#4fa3ff" }] },
+      { name: "pitch [rad]", lines: [{ values: sig.pitch, color: "#5fd38d" }] },
+      { name: "z [m]", lines: [{ values: sig.z, color: "#e5c07b" }] },
+      { name: "speed [m/s]", lines: [{ values: sig.speed, color: "#c678dd" }] },
+    ];
+    if (sig.power) plotSeries.push({ name: "power [W]", lines: [{ values: sig.power, color: "#ff7b72" }] });
+    plot.set(sig.t_s, plotSeries);
+  }
 
   // ---- layers
   const layerState = {};
   let layersLoaded = false;
   async function refreshLayers() {
-    const tab = await api(`/api/tabs/${tabId}/scene`);
+    if (viewerOff || !tabReady) return;
+    let tab;
+    try { tab = await api(`/api/tabs/${tabId}/scene`); } catch (e) { showStatus("3D layers: " + e.message, true); return; }
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
-    if (!names.length) return;
+    const labels = tab.scene && tab.scene.labels;
+    if (!names.length && !(labels && labels.available)) return;
     layersLoaded = true;
     const tbody = $("#layers tbody"); tbody.innerHTML = "";
     const robotSel = $("#robot-map"); const cur = tab.state.robot_map; robotSel.innerHTML = "";
@@ -283,6 +285,13 @@ async function initSession() {
       tbody.append(el("tr", {}, el("td", {}, cb), el("td", {}, n), el("td", {}, op)));
       robotSel.append(el("option", { value: n }, n));
     }
+    if (labels && labels.available) {  // the terrain-label overlay (labelled cells + footholds)
+      const cb = el("input", { type: "checkbox", "data-layer": "labels" }); cb.checked = labels.visible;
+      cb.addEventListener("change", () => sendState({ layers: { labels: { visible: cb.checked } } }));
+      const op = el("input", { type: "range", min: 0.05, max: 1, step: 0.05, value: labels.opacity, "data-opacity": "labels" });
+      op.addEventListener("change", () => sendState({ layers: { labels: { opacity: +op.value } } }));
+      tbody.append(el("tr", {}, el("td", {}, cb), el("td", { title: `${labels.n_cells} labelled cells, ${labels.n_footholds} footholds` }, "labels"), el("td", {}, op)));
+    }
     robotSel.value = names.includes(cur) ? cur : "ground_truth";
   }
   $("#robot-map").addEventListener("change", (e) => sendState({ robot_map: e.target.value }));
@@ -294,6 +303,10 @@ async function initSession() {
   // ---- clicked cell
   function showCell(rep) {
     const lines = [`x = ${fmt(rep.x)}  y = ${fmt(rep.y)}  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
+    if (rep.label) {
+      const cls = ((window.TSLabels && window.TSLabels.classes) || []).find((c) => c.id === rep.label.class_id);
+      lines.push(`label: ${rep.label.class_id === 0 ? "unlabelled" : (cls ? cls.name : "class " + rep.label.class_id)}`);
+    }
     for (const [name, m] of Object.entries(rep.maps)) {
       if (!m.inside) { lines.push(`${name}: outside`); continue; }
       const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : fmt(v)}`).join("  ");
@@ -355,10 +368,32 @@ async function initSession() {
     $("#error-legend").textContent = srcs.map((s) => `${s}`).join(" · ");
   }
 
-  document.dispatchEvent(new CustomEvent("ts:session", { detail: { sessionId: sid, session: info } }));
+  // ---- the session is loaded: the labels / paint / rerun panels mount now, whatever the 3D view does
   seek(0);
-  setTimeout(refreshLayers, 1500);
-  refreshJobs(); refreshResults();
+  document.dispatchEvent(new CustomEvent("ts:session", { detail: { sessionId: sid, session: info } }));
+  loadSignals().catch((e) => showStatus("signals: " + e.message, true));
+  refreshJobs().catch((e) => showStatus("jobs: " + e.message, true));
+  refreshResults().catch((e) => showStatus("results: " + e.message, true));
+  startViewer();
+
+  // ---- 3D view (one viser client per tab, proxied through this app)
+  async function startViewer() {
+    try {
+      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: TS.frame, ...(pending || {}) } });
+    } catch (e) {
+      viewerOff = true;
+      $("#viewer").replaceWith(el("div", { id: "viewer-off", class: "muted viewer-off" }, "3D view unavailable: " + e.message));
+      showStatus("3D view unavailable: " + e.message, e.status !== 503);
+      return;
+    }
+    pending = null; tabReady = true;
+    if (lastSent !== TS.frame) sendState({ frame: TS.frame });
+    const frameEl = $("#viewer");
+    frameEl.dataset.tab = tabId;
+    frameEl.src = withToken(`/viser/${tabId}/`);
+    connectWs();
+    setTimeout(refreshLayers, 1500);
+  }
 }
 
 if (document.body.dataset.page === "index") initIndex();
