@@ -31,7 +31,7 @@ def _cfg(world: str, duration: float, **kw) -> SimConfig:
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim")
     return {
-        "indoor": simulate(_cfg("indoor_obstacles", 16.0, camera=False), out),
+        "indoor": simulate(_cfg("indoor_obstacles", 16.0, camera=False, features=True), out),
         "outdoor": simulate(_cfg("outdoor_flexible", 8.0, camera_rate_hz=0.5), out),
         "patches": simulate(_cfg("terrain_patches", 6.0, camera=False), out),
         "wall": simulate(_cfg("climbing_wall", 14.0, keyframe_interval_s=4.0, image_width=320, image_height=240), out),
@@ -106,34 +106,85 @@ def test_absorbing_surfaces_return_little(runs):
     assert dens_water < dens_grass
 
 
+def _world_dem_crop(pw, robot_z, pose_k, ceiling, statistic, res=0.1, shape=(256, 256), n=400):
+    """Independent reference of a keyframe map (docs/SIMULATOR.md "Keyframes"): a world-frame DEM
+    (``build_dem``) of the points ``pw (P, 3)`` on cells aligned like the simulator's world grid
+    (an unrotated crop is cell-aligned: centres at ``0.05 + i * 0.1`` for an even shape), cropped
+    robot-centric at ``pose_k`` with ``Heightmap.crop_robot_centric`` (bilinear, NaN-aware), NaN
+    where the nearest world cell has no point."""
+    off = 0.5 * res if shape[0] % 2 == 0 else 0.0
+    nc = np.round((pose_k[:2] - off) / res)
+    center = off + (nc - 0.5) * res  # n cells centred on the nearest world cell
+    dem = build_dem(pw, res, (n, n), tuple(center), "map", ceiling=ceiling, robot_z=robot_z, statistic=statistic)
+    crop = dem.crop_robot_centric(pose_k[0], pose_k[1], pose_k[2], pose_k[5], shape, res, layers=["elevation", "count"])
+    return np.where(crop.layers["count"] > 0, crop.elevation, np.nan)
+
+
+def _differ(a, b):
+    return (np.isnan(a) != np.isnan(b)) | (np.abs(np.nan_to_num(a - b)) > 1e-3)
+
+
 @pytest.mark.parametrize("name", ["indoor", "outdoor"])
 def test_sparse_input_holds_no_measurement_after_t(runs, name):
+    """The sparse input of keyframe k equals the world DEM of the stored scans of frames <= k only
+    (cropped at k), the ground truth that of all scans; the scans after k would have changed it."""
     res = runs[name]
     r = SessionReader(res.path)
     pose = r.poses
     pw, fr = _lidar_world(r, pose)  # registered with the recorded poses, as the simulator does
-    meta = r.manifest["simulator"]
+    stat = r.manifest["simulator"]["statistic"]
     ceiling = res.world.ceiling_m
+    rz = pose[fr, 2]  # the robot height of each return's own scan (ceiling reference)
     checked_future = False
+    kfs = [int(k) for k in r.keyframe_indices]
+    for kf, k in enumerate(kfs):
+        past = fr <= k
+        got = r.input_heightmap(kf).elevation
+        want = _world_dem_crop(pw[past], rz[past], pose[k], ceiling, stat)
+        differ = _differ(got, want)
+        assert differ.mean() < 5e-4, f"keyframe {kf}: sparse input differs from the scans up to t in {differ.sum()} cells"
+        allm = _world_dem_crop(pw, rz, pose[k], ceiling, stat)
+        gt = r.ground_truth_heightmap(kf).elevation
+        assert _differ(gt, allm).mean() < 5e-4, f"keyframe {kf}: ground truth differs from the DEM of all scans"
+        if kf + 1 < len(kfs):
+            # the scans up to the next keyframe would have changed this keyframe's input
+            nxt = _world_dem_crop(pw[fr <= kfs[kf + 1]], rz[fr <= kfs[kf + 1]], pose[k], ceiling, stat)
+            if _differ(got, nxt).mean() > 1e-2 and _differ(got, allm).mean() > 1e-2:
+                checked_future = True
+    assert checked_future, "no keyframe where later scans would have changed the sparse input"
+
+
+def test_features_are_cell_means_of_past_returns(runs):
+    """Feature channel 0 (lidar intensity) of keyframe k: the mean intensity per world cell of the
+    returns of frames <= k (ceiling removed), cropped like the heights; NaN where the sparse input is."""
+    res = runs["indoor"]
+    r = SessionReader(res.path)
+    pose = r.poses
+    assert r.manifest["keyframes"]["feature_names"][0] == "lidar_intensity"
+    pts, frames = [], []
+    for k in r.lidar_frames:
+        s = r.lidar_scan(int(k))
+        R = rpy_to_matrix(*pose[k, 3:6])
+        pts.append(np.concatenate([s[:, :3].astype(np.float64) @ R.T + pose[k, :3], s[:, 3:4]], 1))
+        frames.append(np.full(len(s), k))
+    pts, fr = np.concatenate(pts), np.concatenate(frames)
+    keep = pts[:, 2] <= pose[fr, 2] + res.world.ceiling_m
+    pts, fr = pts[keep], fr[keep]
     for kf, k in enumerate(r.keyframe_indices):
         k = int(k)
-        c, s = np.cos(pose[k, 5]), np.sin(pose[k, 5])
-        d = pw - pose[k, :3]
-        rc = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
-        rz = pose[fr, 2] - pose[k, 2]
         past = fr <= k
-        want = build_dem(rc[past], 0.1, (256, 256), frame="base_link", ceiling=ceiling, robot_z=rz[past], statistic=meta["statistic"]).elevation
-        got = r.input_heightmap(kf).elevation
-        # identical up to float32 rounding (a point on a cell border may land in the neighbour)
-        differ = (np.isnan(got) != np.isnan(want)) | (np.abs(np.nan_to_num(got - want)) > 1e-3)
-        assert differ.mean() < 5e-4, f"keyframe {kf}: sparse input differs from the scans up to t in {differ.sum()} cells"
-        allm = build_dem(rc, 0.1, (256, 256), frame="base_link", ceiling=ceiling, robot_z=rz, statistic=meta["statistic"]).elevation
-        gt = r.ground_truth_heightmap(kf).elevation
-        assert ((np.isnan(gt) != np.isnan(allm)) | (np.abs(np.nan_to_num(gt - allm)) > 1e-3)).mean() < 5e-4
-        future = (np.isnan(got) != np.isnan(allm)) | (np.abs(np.nan_to_num(got - allm)) > 1e-3)
-        if k < r.n_frames - 1 and future.mean() > 1e-2:
-            checked_future = True  # the future measurements would have changed the map
-    assert checked_future
+        pv = pts[past][:, [0, 1, 3]]  # x, y, intensity: the DEM's "mean" is the mean intensity
+        want = _world_dem_crop(pv, None, np.r_[pose[k, :2], 0.0, 0.0, 0.0, pose[k, 5]], None, "mean")
+        sparse = r.input_heightmap(kf)
+        got = sparse.layers["lidar_intensity"]
+        want[np.isnan(sparse.elevation)] = np.nan
+        assert np.array_equal(np.isnan(got), np.isnan(want)) or (np.isnan(got) != np.isnan(want)).mean() < 5e-4
+        both = np.isfinite(got) & np.isfinite(want)
+        assert both.sum() > 1000
+        assert np.quantile(np.abs(got[both] - want[both]), 0.999) < 1e-3, f"keyframe {kf}: intensity means differ"
+        colours = np.stack([sparse.layers[c] for c in ("red", "green", "blue")])
+        fin = np.isfinite(colours)
+        assert np.array_equal(fin.all(0), np.isfinite(sparse.elevation)) and colours[fin].min() >= 0 and colours[fin].max() <= 1
 
 
 @pytest.mark.parametrize("name", ["indoor", "outdoor", "patches", "wall"])

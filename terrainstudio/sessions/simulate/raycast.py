@@ -88,18 +88,32 @@ class WorldScene:
             (0 where nothing is hit), ``hold (N,)`` uint8, ``normal (N, 3)`` float32, ``color (N, 3)``
             float32 per-triangle colour override (NaN = use the material's).
         """
+        o, d = np.asarray(origins, np.float32), np.asarray(directions, np.float32)
+        if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
+            raise ValueError(f"origins/directions: expected (N, 3) each, found {np.shape(origins)} and {np.shape(directions)}")
+        out = self.cast_rays(np.concatenate([o, d], -1))
+        out["t"] = out["t"].astype(np.float64)
+        return out
+
+    def cast_rays(self, rays: np.ndarray) -> dict[str, np.ndarray]:
+        """Cast ``rays: (N, 6)`` float32 ``[ox, oy, oz, dx, dy, dz]`` in one open3d call.
+
+        Returns:
+            like :meth:`cast` but ``t (N,)`` float32.
+        """
         import open3d as o3d
 
-        rays = np.concatenate([np.asarray(origins, np.float32), np.asarray(directions, np.float32)], -1)
+        rays = np.ascontiguousarray(rays, np.float32)
         if rays.ndim != 2 or rays.shape[1] != 6:
-            raise ValueError(f"origins/directions: expected (N, 3) each, found {np.shape(origins)} and {np.shape(directions)}")
-        out = self.scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=self.n_threads)
-        t = out["t_hit"].numpy().astype(np.float64)
-        gid = out["geometry_ids"].numpy().astype(np.int64)
-        pid = out["primitive_ids"].numpy().astype(np.int64)
+            raise ValueError(f"rays: expected (N, 6) float32, found {rays.shape}")
+        out = self.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.n_threads)
+        t = out["t_hit"].numpy()
         hit = np.isfinite(t)
-        flat = np.where(hit, self._offsets[np.clip(gid, 0, len(self._offsets) - 1)] + pid, 0)
+        gid = out["geometry_ids"].numpy()
+        pid = out["primitive_ids"].numpy()
+        flat = np.where(hit, self._offsets[np.minimum(gid, len(self._offsets) - 1)] + pid, 0)
         material = np.where(hit, self._material[flat], 0).astype(np.int16)
         hold = np.where(hit, self._hold[flat], 0).astype(np.uint8)
-        color = np.where(hit[:, None], self._color[flat], np.nan)
+        color = self._color[flat]
+        color[~hit] = np.nan
         return {"t": t, "material": material, "hold": hold, "normal": out["primitive_normals"].numpy(), "color": color}

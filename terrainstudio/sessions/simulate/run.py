@@ -38,7 +38,7 @@ from .driver import DriverConfig, plan_drive
 from .legged import GaitConfig, legged_signals
 from .materials import HOLD_CLASS_NAMES, MATERIAL_NAMES, MATERIALS
 from .raycast import WorldScene
-from .sensors import CameraConfig, ImuConfig, LidarConfig, camera_intrinsics, render_camera, simulate_imu, simulate_lidar
+from .sensors import CameraConfig, ImuConfig, LidarConfig, camera_intrinsics, render_cameras, simulate_imu, simulate_lidar
 from .worlds import World, make_world
 
 __all__ = ["SimConfig", "SimResult", "simulate", "true_poses", "keyframe_maps", "FEATURE_NAMES"]
@@ -182,91 +182,90 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 
 # ------------------------------------------------------------------------------------ keyframe maps
-def _to_robot_centric(points_world: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points ``(P, 3)`` into the yaw- and gravity-aligned frame at ``pose (6,)``: ``(P, 3)``.
-
-    ``[c s 0; -s c 0; 0 0 1] (p - t)`` written out (a ``(P, 3) @ (3, 3)`` matmul is several times
-    slower for float32 here); keeps the points' dtype.
-    """
-    dt = points_world.dtype
-    c, s = dt.type(np.cos(pose[5])), dt.type(np.sin(pose[5]))
-    dx = points_world[:, 0] - dt.type(pose[0])
-    dy = points_world[:, 1] - dt.type(pose[1])
-    out = np.empty_like(points_world[:, :3])
-    np.multiply(dx, c, out=out[:, 0])
-    out[:, 0] += s * dy
-    np.multiply(dy, c, out=out[:, 1])
-    out[:, 1] -= s * dx
-    np.subtract(points_world[:, 2], dt.type(pose[2]), out=out[:, 2])
-    return out
-
-
-def _cell_means(points_rc: np.ndarray, values: np.ndarray, shape, res: float, count: np.ndarray) -> np.ndarray:
-    """Per-cell means ``(C, H, W)`` of ``values (P, C)`` (NaN where empty); ``count (H, W)`` per cell."""
-    from terrainstudio.core.dem import bin_points
-
-    H, W = shape
-    flat = bin_points(points_rc, res, shape)
-    cnt = count.reshape(-1).astype(np.float64)
-    out = np.empty((values.shape[1], H, W), np.float32)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for c in range(values.shape[1]):  # a few channels
-            s = np.bincount(flat, weights=values[:, c], minlength=H * W + 1)[: H * W]
-            out[c] = np.where(cnt > 0, s / cnt, np.nan).reshape(H, W)
-    return out
-
-
 def keyframe_maps(
-    points_world: np.ndarray,
-    point_frame: np.ndarray,
-    scan_z: np.ndarray,
+    scans_world: list[np.ndarray],
+    t_ns: np.ndarray,
     pose: np.ndarray,
-    k: int,
+    keyframes: np.ndarray,
     shape=(256, 256),
     res: float = 0.1,
     ceiling: float | None = None,
     statistic: str = "max",
-    values: np.ndarray | None = None,
+    values: list[np.ndarray] | None = None,
 ):
-    """Robot-centric sparse input and dense ground truth of keyframe ``k``.
+    """Robot-centric sparse inputs, dense ground truths and features of all keyframes, O(points).
+
+    The maps come from :func:`terrainstudio.sessions.importers.maps.keyframe_maps` (the same code
+    the importers use): the **ground truth** is one world-frame DEM of every scan of the run (cells
+    of ``res``, aligned so that an unrotated crop is cell-aligned), built once and cropped at each
+    keyframe's pose; the **sparse input** is a second world DEM grown scan by scan in time order, so
+    at keyframe ``k`` it holds exactly the scans of frames ``<= k``; it is cropped the same way. A
+    return is dropped when it lies more than ``ceiling`` above the robot of its own scan. Crops:
+    bilinear (NaN-aware) in the world DEM, NaN where the world cell under the cell centre is empty.
+
+    The feature channels (``values``) are per-world-cell means of the returns up to ``t`` (grown
+    the same way, one :class:`~terrainstudio.sessions.importers.maps.WorldGrid` per channel) cropped
+    with the same sampler, NaN where the sparse input is unknown.
 
     Args:
-        points_world: ``(P, 3)`` lidar returns registered with the recorded poses, sorted by frame
-            (float32 is fine and faster).
-        point_frame: ``(P,)`` frame of each return (non-decreasing).
-        scan_z: ``(P,)`` recorded base_link z of each return's frame (ceiling reference: a return
-            is dropped when it lies more than ``ceiling`` above the robot of its own scan).
-        pose: ``(N, 6)`` recorded poses; ``k``: the keyframe's frame.
-        values: ``(P, C)`` per-point feature values (or ``None``).
+        scans_world: N arrays ``(P_k, 3)`` float64: the returns of frame k registered with the
+            recorded poses (map frame).
+        t_ns: ``(N,)`` frame times; pose: ``(N, 6)`` recorded poses; keyframes: ``(K,)`` frames.
+        values: N arrays ``(P_k, C)`` per-return feature values, or ``None``.
 
     Returns:
-        ``(sparse, ground_truth, features)``: Heightmaps (``frame="base_link"``) and ``(C, H, W)``
-        or ``None``. The sparse map uses only returns with ``point_frame <= k``.
+        a list of ``(k, sparse, ground_truth, features)``: Heightmaps (``frame="base_link"``, layers
+        ``elevation`` and ``count``) and ``(C, H, W)`` float32 or ``None``.
     """
-    from terrainstudio.core.dem import build_dem
+    from terrainstudio.sessions.importers.maps import (
+        MapConfig, ScanAccumulator, WorldGrid, _crop_geometry, _CropSampler, _window_cells, keep_tiles_for,
+    )
+    from terrainstudio.sessions.importers.maps import keyframe_maps as import_keyframe_maps
 
-    half = np.float32(0.5 * float(np.hypot(*shape)) * res + res)  # circumscribed half-width of the map
-    px, py = points_world[:, 0], points_world[:, 1]
-    near = (np.abs(px - np.float32(pose[k, 0])) < half) & (np.abs(py - np.float32(pose[k, 1])) < half)
-    if near.mean() < 0.8:  # worth a gather only when it drops much
-        idx = np.flatnonzero(near)
-        points_world, point_frame, scan_z = points_world[idx], point_frame[idx], scan_z[idx]
-        values = None if values is None else values[idx]
-    if ceiling is not None:
-        # ceiling removal does not depend on the keyframe: z - z_k > (z_scan - z_k) + c  <=>  z > z_scan + c
-        below = points_world[:, 2] <= scan_z + scan_z.dtype.type(ceiling)
-        if not below.all():
-            idx = np.flatnonzero(below)
-            points_world, point_frame, scan_z = points_world[idx], point_frame[idx], scan_z[idx]
-            values = None if values is None else values[idx]
-    n_past = int(np.searchsorted(point_frame, k, side="right"))  # returns are sorted by frame
-    p_rc = _to_robot_centric(points_world, pose[k])
-    gt = build_dem(p_rc, res, shape, (0.0, 0.0), "base_link", statistic=statistic)
-    sp = build_dem(p_rc[:n_past], res, shape, (0.0, 0.0), "base_link", statistic=statistic)
+    cfg = MapConfig(resolution=float(res), shape=tuple(shape), ceiling=ceiling, statistic=statistic).check()
+    keyframes = np.asarray(keyframes, np.int64)
+    acc = ScanAccumulator((0.0, 0.0, 0.0))  # simulated worlds are centred on the origin
+    for k, p in enumerate(scans_world):  # one entry per scan (not per point)
+        acc.add(int(t_ns[k]), p, float(pose[k, 2]))
     feats = None
     if values is not None:
-        feats = _cell_means(p_rc[:n_past], values[:n_past], shape, res, sp.layers["count"])
-    return sp, gt, feats
+        offset, radius = _crop_geometry(cfg)
+        keep = keep_tiles_for(np.asarray(pose, float)[keyframes, :2], cfg)
+        pts = acc.points
+        counts = acc.counts
+        vals = np.concatenate(values).astype(np.float32) if len(values) else np.zeros((0, 0), np.float32)
+        keep_pt = np.ones(len(pts), bool)
+        if ceiling is not None:  # the importers' rule: z <= robot z of the scan + ceiling
+            keep_pt = pts[:, 2].astype(np.float64) <= np.repeat(acc.robot_z + ceiling, counts)
+        frame_of = np.repeat(np.arange(len(counts)), counts)[keep_pt]
+        xy = pts[keep_pt, :2]
+        vals = vals[keep_pt]
+        grids = []
+        for c in range(vals.shape[1]):  # a few channels
+            g = WorldGrid(cfg.resolution, offset, moments=True, keep_tiles=keep)
+            g.zref = 0.0  # plain sums of the values
+            grids.append((g, np.concatenate([xy, vals[:, c:c + 1]], 1)))
+        upto = np.searchsorted(frame_of, keyframes, side="right")  # kept returns of frames <= k
+        feats = []
+        done = 0
+        for n, k in enumerate(keyframes):
+            if upto[n] > done:
+                for g, pv in grids:
+                    g.add(pv[done:upto[n]])
+                done = int(upto[n])
+            x, y, _, _, _, yaw = (float(v) for v in pose[k])
+            cells = _window_cells(grids[0][0], x, y, radius)
+            wins = [g.window(*cells, "mean") for g, _ in grids]
+            sampler = _CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
+            feats.append(np.stack([sampler.bilinear(w.elevation) for w in wins]).astype(np.float32))
+    out = []
+    for n, (k, sp, gt) in enumerate(import_keyframe_maps(acc, t_ns, pose, keyframes, cfg)):
+        fe = None
+        if feats is not None:
+            fe = feats[n]
+            fe[:, ~np.isfinite(sp.elevation)] = np.nan  # features where the sparse input has data
+        out.append((int(k), sp, gt, fe))
+    return out
 
 
 def truth_crops(world: World, poses: np.ndarray, shape=(256, 256), res: float = 0.1):
@@ -443,23 +442,16 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
     stage("lidar")
 
     # register the scans with the recorded poses (as a SLAM pipeline would)
-    allpts = np.concatenate(scans) if scans else np.zeros((0, 4), np.float32)
-    pf = lidar_world[:, 3].astype(np.int64)
     Rr = rpy_to_matrix(rec[:, 3], rec[:, 4], rec[:, 5])
-    reg = (np.einsum("nij,nj->ni", Rr[pf], allpts[:, :3].astype(np.float64)) + rec[pf, :3]).astype(np.float32)
-    scan_z = rec[pf, 2].astype(np.float32)
-    values = np.concatenate([allpts[:, 3:4], lidar_world[:, 4:7]], -1).astype(np.float32) if cfg.features else None
-    pf_kf = pf
-    if world.ceiling_m is not None:  # the same (keyframe-independent) rule as keyframe_maps, applied once
-        below = reg[:, 2] <= scan_z + scan_z.dtype.type(world.ceiling_m)
-        reg, scan_z, pf_kf = reg[below], scan_z[below], pf[below]
-        values = None if values is None else values[below]
+    scans_world = [s_[:, :3].astype(np.float64) @ Rr[k].T + rec[k, :3] for k, s_ in enumerate(scans)]
+    values = None
+    if cfg.features:
+        counts = np.array([len(s_) for s_ in scans], np.int64)
+        v = np.concatenate([np.concatenate(scans)[:, 3:4], lidar_world[:, 4:7]], -1) if counts.sum() else np.zeros((0, 4))
+        values = np.split(v, np.cumsum(counts)[:-1])
     step = max(int(round(cfg.keyframe_interval_s * rate)), 1)
     kf = np.arange(step, N, step) if N > step else np.array([N - 1])
-    maps = []
-    for k in kf:  # one DEM pair per keyframe
-        sp, gt, fe = keyframe_maps(reg, pf_kf, scan_z, rec, int(k), cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
-        maps.append((int(k), sp, gt, fe))
+    maps = keyframe_maps(scans_world, t_ns, rec, kf, cfg.map_shape, cfg.map_resolution, world.ceiling_m, cfg.statistic, values)
     # truth crops at the recorded poses (the keyframe frames)
     ts_all, tc_all = truth_crops(world, rec[kf], cfg.map_shape, cfg.map_resolution)
     truth_kf = [(Heightmap({"elevation": ts_all[n]}, cfg.map_resolution, (0.0, 0.0), "base_link"), tc_all[n]) for n in range(len(kf))]
@@ -477,23 +469,25 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
             cam_cfg.rate_hz = float(cfg.camera_rate_hz)
         cstep = max(int(round(rate / cam_cfg.rate_hz)), 1)
         T0 = cam_cfg.T_base_camera()
-        for k in range(0, N, cstep):  # one image per camera frame
-            if cam_cfg.tilt_range_deg is not None:
-                lo, hi = np.radians(cam_cfg.tilt_range_deg)
-                tilt_cmd = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.sin(2 * np.pi * t_s[k] / cam_cfg.tilt_period_s)
-                Rt = np.eye(4)
-                ct, st_ = np.cos(tilt_cmd), np.sin(tilt_cmd)
-                Rt[1:3, 1:3] = [[ct, -st_], [st_, ct]]  # rotation about the optical x axis: + looks up
-                T_bc = T0 @ Rt
-            else:
-                T_bc = T0
-            T_wb = np.eye(4)
-            T_wb[:3, :3] = rpy_to_matrix(*pose[k, 3:6])
-            T_wb[:3, 3] = pose[k, :3]
-            T_wc = T_wb @ T_bc
-            img = render_camera(scene, cam_cfg, T_wc, rngs["camera"])
-            tilt = float(np.arcsin(np.clip(T_wc[2, 2], -1, 1)))  # elevation of the optical axis
-            images.append((k, img, tilt, T_bc))
+        cam_k = np.arange(0, N, cstep)
+        if cam_cfg.tilt_range_deg is not None:
+            lo, hi = np.radians(cam_cfg.tilt_range_deg)
+            tilt_cmd = 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.sin(2 * np.pi * t_s[cam_k] / cam_cfg.tilt_period_s)
+            Rt = np.tile(np.eye(4), (len(cam_k), 1, 1))
+            ct, st_ = np.cos(tilt_cmd), np.sin(tilt_cmd)
+            Rt[:, 1, 1], Rt[:, 1, 2], Rt[:, 2, 1], Rt[:, 2, 2] = ct, -st_, st_, ct  # about the optical x axis: + looks up
+            T_bc = T0 @ Rt
+        else:
+            T_bc = np.broadcast_to(T0, (len(cam_k), 4, 4))
+        T_wb = np.tile(np.eye(4), (len(cam_k), 1, 1))
+        T_wb[:, :3, :3] = rpy_to_matrix(pose[cam_k, 3], pose[cam_k, 4], pose[cam_k, 5])
+        T_wb[:, :3, 3] = pose[cam_k, :3]
+        T_wc = T_wb @ T_bc
+        imgs = render_cameras(scene, cam_cfg, T_wc, rngs["camera"])  # all images, batched ray casts
+        tilts = np.arcsin(np.clip(T_wc[:, 2, 2], -1, 1))  # elevation of the optical axis
+        for m, k in enumerate(cam_k):
+            img = {key: v[m] for key, v in imgs.items()}
+            images.append((int(k), img, float(tilts[m]), np.array(T_bc[m])))
     stage("camera")
 
     name = cfg.name or f"{cfg.world}_s{cfg.seed}"

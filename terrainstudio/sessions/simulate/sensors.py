@@ -30,7 +30,7 @@ from .raycast import WorldScene
 from .worlds import World
 
 __all__ = ["LidarConfig", "CameraConfig", "ImuConfig", "simulate_lidar", "render_camera", "simulate_imu",
-           "surface_color", "camera_intrinsics", "lidar_directions"]
+           "render_cameras", "surface_color", "camera_intrinsics", "lidar_directions"]
 
 _CANOPY = np.array([m.lidar == "canopy" for m in MATERIALS])
 _NOISE = np.array([m.noise_m for m in MATERIALS])
@@ -202,7 +202,7 @@ def render_camera(
     rng: np.random.Generator,
     light_dir=(0.4, 0.3, 0.85),
 ) -> dict[str, np.ndarray]:
-    """Render one RGB-D image.
+    """Render one RGB-D image (:func:`render_cameras` with one pose).
 
     Args:
         T_world_camera: ``(4, 4)`` optical frame -> world.
@@ -211,38 +211,80 @@ def render_camera(
         dict with ``rgb (h, w, 3) uint8``, ``depth (h, w) float32`` metres (NaN = unknown),
         ``material (h, w) uint8`` and ``hold (h, w) uint8`` (truth per pixel).
     """
+    out = render_cameras(scene, cfg, np.asarray(T_world_camera, float)[None], rng, light_dir)
+    return {k: v[0] for k, v in out.items()}
+
+
+def render_cameras(
+    scene: WorldScene,
+    cfg: CameraConfig,
+    T_world_cameras: np.ndarray,
+    rng: np.random.Generator,
+    light_dir=(0.4, 0.3, 0.85),
+    max_rays: int = 640_000,
+) -> dict[str, np.ndarray]:
+    """Render M RGB-D images, ray-cast together (one ``cast_rays`` call per chunk of images).
+
+    The pixel rays ``K^-1 [u, v, 1]`` are computed once; each chunk of about ``max_rays`` rays
+    (whole images) is cast in one call and shaded with array operations only. Random draws happen
+    chunk by chunk in image order, so the output depends only on the inputs and ``rng``.
+
+    Args:
+        T_world_cameras: ``(M, 4, 4)`` optical frame -> world per image.
+
+    Returns:
+        dict with ``rgb (M, h, w, 3) uint8``, ``depth (M, h, w) float32`` metres (NaN = unknown),
+        ``material (M, h, w) uint8`` and ``hold (M, h, w) uint8`` (truth per pixel).
+    """
+    T = np.asarray(T_world_cameras, np.float64)
+    if T.ndim != 3 or T.shape[1:] != (4, 4):
+        raise ValueError(f"T_world_cameras: expected (M, 4, 4), found {T.shape}")
     K = camera_intrinsics(cfg)
     h, w = cfg.height, cfg.width
+    P = h * w
+    M = len(T)
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     d_cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], -1).reshape(-1, 3)
-    R, o = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    d_w = d_cam @ R.T
-    hit = scene.cast(np.broadcast_to(o, d_w.shape), d_w)
-    z = hit["t"]  # z-depth, since d_cam has z = 1
-    mat = hit["material"].astype(np.int64)
-    rng_m = z * np.linalg.norm(d_cam, axis=1)
-    valid = np.isfinite(z) & (rng_m >= cfg.min_range) & (rng_m <= cfg.max_range)
-    n = len(z)
-    zf = np.where(np.isfinite(z), z, 0.0)
-    depth = zf + rng.normal(0.0, 1.0, n) * (0.0012 + 0.0019 * np.clip(zf - 0.4, 0, None) ** 2)
-    valid &= rng.random(n) >= _DEPTH_DROP[mat]
-    depth = np.where(valid, depth, np.nan).astype(np.float32)
-    seen = np.isfinite(z)
-    p = o + d_w * np.where(seen, z, 0.0)[:, None]
-    albedo = surface_color(p, mat, hit["color"])
-    normal = hit["normal"].astype(np.float64)
+    d_norm = np.linalg.norm(d_cam, axis=1).astype(np.float32)  # range = z-depth * |d|
     L = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
-    shade = 0.35 + 0.65 * np.clip(np.abs(normal @ L), 0, 1)
     sky = np.array([0.62, 0.75, 0.9])
-    rgb = np.where(seen[:, None], albedo * shade[:, None], sky)
-    rgb = rgb + rng.normal(0, 0.01, rgb.shape)
-    rgb8 = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(h, w, 3)
-    return {
-        "rgb": rgb8,
-        "depth": depth.reshape(h, w),
-        "material": np.where(seen, mat, 0).astype(np.uint8).reshape(h, w),
-        "hold": hit["hold"].reshape(h, w),
+    out = {
+        "rgb": np.empty((M, h, w, 3), np.uint8),
+        "depth": np.empty((M, h, w), np.float32),
+        "material": np.empty((M, h, w), np.uint8),
+        "hold": np.empty((M, h, w), np.uint8),
     }
+    d_cam32 = d_cam.astype(np.float32)
+    L32 = L.astype(np.float32)
+    per = max(1, int(max_rays) // P)
+    for a in range(0, M, per):  # chunks of whole images, one ray cast each (bounded memory)
+        b = min(a + per, M)
+        B = b - a
+        rays = np.empty((B, P, 6), np.float32)
+        for m in range(B):  # per image (not per pixel): one (P, 3) x (3, 3) product
+            rays[m, :, :3] = T[a + m, :3, 3]
+            np.matmul(d_cam32, T[a + m, :3, :3].T.astype(np.float32), out=rays[m, :, 3:])
+        hit = scene.cast_rays(rays.reshape(-1, 6))
+        for m in range(B):  # shading per image: cache-sized arrays
+            sl = slice(m * P, (m + 1) * P)
+            z = hit["t"][sl]  # z-depth (float32), since d_cam has z = 1
+            mat = hit["material"][sl].astype(np.int64)
+            seen = np.isfinite(z)
+            zf = np.where(seen, z, np.float32(0.0))
+            rng_m = zf * d_norm
+            valid = seen & (rng_m >= cfg.min_range) & (rng_m <= cfg.max_range)
+            depth = zf + rng.standard_normal(P, dtype=np.float32) * (0.0012 + 0.0019 * np.clip(zf - 0.4, 0, None) ** 2)
+            valid &= rng.random(P, dtype=np.float32) >= _DEPTH_DROP[mat]
+            out["depth"][a + m] = np.where(valid, depth, np.float32(np.nan)).reshape(h, w)
+            p = T[a + m, :3, 3] + rays[m, :, 3:] * zf[:, None].astype(np.float64)
+            albedo = surface_color(p, mat, hit["color"][sl])
+            shade = 0.35 + 0.65 * np.clip(np.abs(hit["normal"][sl] @ L32), 0, 1)
+            rgb = np.where(seen[:, None], albedo * shade[:, None], sky)
+            rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(0.01)
+            out["rgb"][a + m] = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(h, w, 3)
+            out["material"][a + m] = np.where(seen, mat, 0).astype(np.uint8).reshape(h, w)
+            out["hold"][a + m] = hit["hold"][sl].reshape(h, w)
+    return out
 
 
 def simulate_imu(t_s: np.ndarray, pose: np.ndarray, cfg: ImuConfig, rng: np.random.Generator) -> np.ndarray:
