@@ -75,6 +75,16 @@ def test_true_pose_rests_on_true_support(runs, name):
     assert 0.0 < d.max() < 0.1
 
 
+@pytest.mark.parametrize("name", ["indoor", "wall"])
+def test_true_poses_are_stored_as_truth(runs, name):
+    res = runs[name]
+    r = SessionReader(res.path)
+    np.testing.assert_array_equal(np.asarray(r.truth_poses), res.true_pose)  # noise-free, the solver's
+    np.testing.assert_array_equal(np.asarray(r.poses), res.recorded_pose)  # SLAM-like estimate
+    assert r.manifest["files"]["truth/frame_pose.npy"]["truth"] is True
+    assert not np.array_equal(np.asarray(r.poses), np.asarray(r.truth_poses))
+
+
 def test_lidar_on_grass_lies_above_support(runs):
     res = runs["outdoor"]
     r = SessionReader(res.path)

@@ -150,6 +150,7 @@ TRUTH_ARRAYS: dict[str, ArraySpec] = {
     "keyframes_class": ArraySpec("truth/keyframes_class.npy", "int16", ("K", "H", "W"), truth=True, description="robot-centric terrain class per cell"),
     "world_support": ArraySpec("truth/world_support.npy", "float32", ("HW", "WW"), truth=True, description="world true rigid support height"),
     "world_class": ArraySpec("truth/world_class.npy", "int16", ("HW", "WW"), truth=True, description="world terrain class per cell"),
+    "frame_pose": ArraySpec("truth/frame_pose.npy", "float64", ("N", 6), truth=True, description="true (noise-free) x y z roll pitch yaw of base_link in map"),
 }
 
 

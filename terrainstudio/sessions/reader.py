@@ -369,6 +369,12 @@ class SessionReader:
         """``(N,)`` int16 terrain class under the robot per frame (truth)."""
         return self._arr(F.TRUTH_ARRAYS["frame_class"].path)
 
+    @property
+    def truth_poses(self) -> np.ndarray | None:
+        """``(N, 6)`` float64 true (noise-free) x, y, z, roll, pitch, yaw of base_link in map
+        (truth, simulator only; :attr:`poses` is the recorded estimate). None when absent."""
+        return self._arr(F.TRUTH_ARRAYS["frame_pose"].path)
+
     def world_truth(self) -> dict | None:
         """World truth: ``{"support": Heightmap|None, "class_map": (H, W) int16|None, "class_names", "grid"}``.
 

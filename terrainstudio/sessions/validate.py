@@ -470,6 +470,11 @@ class _Checker:
         wc = self.load(F.TRUTH_ARRAYS["world_class"].path)
         if wc is not None:
             self.classes(F.TRUTH_ARRAYS["world_class"].path, wc, ncls)
+        tp = self.load(F.TRUTH_ARRAYS["frame_pose"].path)
+        if tp is not None and tp.size:
+            bad = ~np.isfinite(tp.reshape(len(tp), -1)).all(1)
+            if bad.any():
+                self.add(F.TRUTH_ARRAYS["frame_pose"].path, "values", "finite true poses", f"{int(bad.sum())} frames with NaN/inf, first at frame {int(np.argmax(bad))}", "non-finite true poses")
         if self.check_contents:
             self.big_contents(ncls)
 

@@ -574,6 +574,19 @@ class SessionWriter:
         self._save(F.TRUTH_ARRAYS["frame_class"], c)
         self._set_class_names(class_names, "class_names")
 
+    def set_truth_poses(self, pose) -> None:
+        """``pose: (N, 6)`` float64 true (noise-free) x, y, z, roll, pitch, yaw of base_link in map
+        per frame (truth: ``truth/frame_pose.npy``; ``frames/pose.npy`` stays the recorded,
+        SLAM-like estimate)."""
+        self._check_open()
+        if self._n_frames is None:
+            raise ValueError("set_truth_poses: expected set_frames to be called first, found no frames")
+        a = _as(pose, np.float64, "pose", (self._n_frames, 6))
+        if not np.isfinite(a).all():
+            bad = ~np.isfinite(a).all(1)
+            raise ValueError(f"pose: expected finite true poses, found {int(bad.sum())} frames with NaN/inf, first at frame {int(np.argmax(bad))}")
+        self._save(F.TRUTH_ARRAYS["frame_pose"], a)
+
     # ------------------------------------------------------------------ close
     def close(self) -> Path:
         """Finish the files, write the manifest, validate and atomically rename; returns the path."""

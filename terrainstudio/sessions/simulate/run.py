@@ -182,6 +182,28 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 
 # ------------------------------------------------------------------------------------ keyframe maps
+def _bilinear_channels(sampler, layers: np.ndarray) -> np.ndarray:
+    """``_CropSampler.bilinear`` of C layers that share one NaN pattern, in one gather.
+
+    Args:
+        sampler: an ``importers.maps._CropSampler`` (its ``idx``, ``w``, ``inside``: ``(4, H*W)``).
+        layers: ``(C, Hw, Ww)`` window layers, NaN in the same cells in every channel.
+
+    Returns:
+        ``(C, H, W)`` float32 (NaN where no neighbour has a value).
+    """
+    C = len(layers)
+    vals = layers.reshape(C, -1)[:, sampler.idx]  # (C, 4, N)
+    ok = sampler.inside & np.isfinite(vals[0])
+    w = np.where(ok, sampler.w, 0.0).astype(np.float32)
+    den = w.sum(0)
+    num = np.einsum("cfn,fn->cn", np.where(ok, vals, np.float32(0.0)), w)
+    good = sampler.in_map & (den > 1e-9)
+    out = np.full((C, len(den)), np.nan, np.float32)
+    out[:, good] = num[:, good] / den[good]
+    return out.reshape((C,) + sampler.shape)
+
+
 def keyframe_maps(
     scans_world: list[np.ndarray],
     t_ns: np.ndarray,
@@ -257,7 +279,7 @@ def keyframe_maps(
             cells = _window_cells(grids[0][0], x, y, radius)
             wins = [g.window(*cells, "mean") for g, _ in grids]
             sampler = _CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
-            feats.append(np.stack([sampler.bilinear(w.elevation) for w in wins]).astype(np.float32))
+            feats.append(_bilinear_channels(sampler, np.stack([w.elevation for w in wins])))
     out = []
     for n, (k, sp, gt) in enumerate(import_keyframe_maps(acc, t_ns, pose, keyframes, cfg)):
         fe = None
@@ -539,6 +561,7 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
         w.set_world_truth(support=_world_truth(world, cfg.world_truth_resolution),
                           class_map=_world_truth(world, cfg.world_truth_resolution), class_names=MATERIAL_NAMES)
         w.set_frame_truth_class(mats.astype(np.int16), MATERIAL_NAMES)
+        w.set_truth_poses(pose)  # the true (noise-free) poses; frames/pose.npy holds the recorded ones
         w.manifest["simulator"]["hold_class_names"] = HOLD_CLASS_NAMES
         path = w.close()
     stage("write")
