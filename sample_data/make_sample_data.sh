@@ -13,11 +13,11 @@ OUT=sample_data
 COMMON=(--seed 0 --lidar-beams 361 --lidar-line-rate 20 --truth-resolution 0.1 --overwrite --out "$OUT")
 
 "$PY" -m terrainstudio.cli simulate --world indoor_obstacles --name indoor_obstacles --duration 30 \
-    --keyframe-interval 5 --no-features "${COMMON[@]}"
+    --keyframe-interval 4 --no-features "${COMMON[@]}"
 "$PY" -m terrainstudio.cli simulate --world outdoor_flexible --name outdoor_flexible --duration 24 \
     --keyframe-interval 6 --features "${COMMON[@]}"
 "$PY" -m terrainstudio.cli simulate --world terrain_patches --name terrain_patches --duration 24 \
-    --keyframe-interval 6 --no-features "${COMMON[@]}"
+    --keyframe-interval 5 --no-features "${COMMON[@]}"
 "$PY" -m terrainstudio.cli simulate --world climbing_wall --name climbing_wall --duration 16 \
     --keyframe-interval 4 --no-features --camera-rate 1 "${COMMON[@]}"
 
