@@ -168,6 +168,39 @@ def _glb_colors(glb: bytes):
     return np.asarray(m.vertices), np.asarray(m.visual.vertex_attributes["color"])
 
 
+def _real_click_reports_the_cell(page, app, tab: str, reader: SessionReader) -> None:
+    t = app.state.ts.viz.tab(tab)
+    canvas = page.frame_locator("#viewer").locator("canvas").first
+    canvas.wait_for()
+    box = canvas.bounding_box()
+    assert box and box["width"] > 100 and box["height"] > 100, box
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    before = t.last_click
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.up()
+    page.wait_for_function("document.querySelector('#cell-report').textContent.includes('(frame 0, keyframe 0, hit ')", polling=100)
+    rep = t.last_click
+    assert rep is not None and rep is not before and rep["ray"]["source"] == "viser"
+    cam = t.client.camera
+    o, d = np.asarray(rep["ray"]["origin"]), np.asarray(rep["ray"]["direction"])
+    fwd = np.asarray(cam.look_at) - np.asarray(cam.position)
+    cos = float(d @ fwd / np.linalg.norm(d) / np.linalg.norm(fwd))
+    assert cos > np.cos(np.radians(3.0)), (d, fwd)  # the centre pixel looks along the view axis
+    np.testing.assert_allclose(o, cam.position, atol=0.05)
+    hit = np.asarray(rep["hit"]["point"])
+    assert np.linalg.norm(np.cross(hit - o, d)) / np.linalg.norm(d) < 1e-3  # the hit lies on the ray
+    from terrainstudio.viz.scene_data import FrameMaps
+
+    hit_map = FrameMaps.load(reader, 0).maps[rep["hit"]["map"]]  # the first visible map on the ray
+    assert hit[2] == pytest.approx(float(hit_map.sample_world(hit[None, :2])[0]), abs=0.02)  # ... and on the terrain
+    assert f"hit {rep['hit']['map']})" in page.inner_text("#cell-report")
+    g = rep["maps"]["ground_truth"]
+    assert g["inside"] and f"ground_truth [{g['i']}, {g['j']}]" in page.inner_text("#cell-report")
+    assert g["layers"]["elevation"] == pytest.approx(float(reader.ground_truth_heightmap(0).elevation[g["i"], g["j"]])
+                                                     + float(reader.poses[int(reader.keyframe_indices[0])][2]), abs=1e-5)
+
+
 def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     base, app = server
     reader = SessionReader(data_dir / "demo_run")
@@ -179,6 +212,21 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     assert page.evaluate("window.__tsSession.length") == 1
     tab = page.evaluate("window.TS.tabId")
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
+
+    # a real mouse click in the viser iframe, on the terrain at the centre of the 3D canvas: viser
+    # sends the click ray, the server intersects it with the shown meshes (open3d) and the page shows
+    # the cell report. The centre pixel's ray is the camera's viewing direction.
+    _real_click_reports_the_cell(page, app, tab, reader)
+    # the click gave the 3D view the keyboard: space (a page key) still reaches the page; Escape
+    # hands the focus back so the arrows step frames again (inside the view they move the camera)
+    assert page.evaluate("document.activeElement.id") == "viewer"
+    page.keyboard.press("Space")
+    page.wait_for_function("document.querySelector('#play').textContent.includes('pause')", polling=100)
+    page.keyboard.press("Space")
+    page.wait_for_function("document.querySelector('#play').textContent.includes('play')", polling=100)
+    page.keyboard.press("Escape")
+    page.wait_for_function("document.activeElement.id !== 'viewer'", polling=100)
+    page.evaluate("window.TS.seek(0)")
 
     # keys: right x3, shift+right (big step = 60 / 20 = 3) -> frame 6; then the frame box -> 37
     for _ in range(3):

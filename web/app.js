@@ -176,7 +176,7 @@ async function initSession() {
     ws.onclose = () => { wsReady = false; if (!viewerOff) setTimeout(connectWs, 1000); };
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
-      if (ev.type === "applied") { if (!layersLoaded) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
+      if (ev.type === "applied") { if (!layersLoaded || (ev.layers && ev.layers.join(",") !== shownLayers.join(","))) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") showCell(ev.report);
       else if (ev.type === "job") { refreshJobs(); refreshResults(); layersLoaded = false; }
       else if (ev.type === "labels") { layersLoaded = false; }
@@ -263,16 +263,20 @@ async function initSession() {
 
   // ---- layers
   const layerState = {};
-  let layersLoaded = false;
+  let layersLoaded = false, shownLayers = [];  // the layer names of the table (map names + "labels")
+  let layersBusy = false;
   async function refreshLayers() {
-    if (viewerOff || !tabReady) return;
+    if (viewerOff || !tabReady || layersBusy) return;  // a later "applied" event asks again if still stale
     let tab;
+    layersBusy = true;
     try { tab = await api(`/api/tabs/${tabId}/scene`); } catch (e) { showStatus("3D layers: " + e.message, true); return; }
+    finally { layersBusy = false; }
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
     const labels = tab.scene && tab.scene.labels;
     if (!names.length && !(labels && labels.available)) return;
     layersLoaded = true;
+    shownLayers = [...names].sort().concat(labels && labels.available ? ["labels"] : []);
     const tbody = $("#layers tbody"); tbody.innerHTML = "";
     const robotSel = $("#robot-map"); const cur = tab.state.robot_map; robotSel.innerHTML = "";
     for (const n of names) {
@@ -390,10 +394,33 @@ async function initSession() {
     if (lastSent !== TS.frame) sendState({ frame: TS.frame });
     const frameEl = $("#viewer");
     frameEl.dataset.tab = tabId;
+    frameEl.addEventListener("load", () => forwardViewerKeys(frameEl));
     frameEl.src = withToken(`/viser/${tabId}/`);
     connectWs();
     setTimeout(refreshLayers, 1500);
   }
+}
+
+// Keys pressed while the 3D view (the viser iframe, same origin through the proxy) has the focus:
+// viser keeps its camera keys (W A S D Q E and the arrows move the camera); every other key (space,
+// digits, ctrl+z, , . < > Delete ...) goes on to the page's shortcuts. Escape hands the focus back
+// to the page, so the arrows step frames again.
+const VISER_CAMERA_KEYS = new Set(["KeyW", "KeyA", "KeyS", "KeyD", "KeyQ", "KeyE", "ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight"]);
+function forwardViewerKeys(frameEl) {
+  let doc;
+  try { doc = frameEl.contentDocument; } catch (_) { return; }  // not same-origin: nothing to forward
+  if (!doc || doc.__tsKeys) return;
+  doc.__tsKeys = true;
+  doc.addEventListener("keydown", (e) => {
+    const t = e.target;
+    if (t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable)) return;
+    if (e.key === "Escape") { e.preventDefault(); frameEl.blur(); window.focus(); return; }
+    if (VISER_CAMERA_KEYS.has(e.code) && !e.ctrlKey && !e.metaKey) return;
+    const fwd = new KeyboardEvent("keydown", { key: e.key, code: e.code, shiftKey: e.shiftKey, ctrlKey: e.ctrlKey, altKey: e.altKey,
+      metaKey: e.metaKey, repeat: e.repeat, bubbles: true, cancelable: true });
+    document.body.dispatchEvent(fwd);
+    if (fwd.defaultPrevented) e.preventDefault();
+  });
 }
 
 if (document.body.dataset.page === "index") initIndex();

@@ -209,6 +209,8 @@ class ViewerManager:
                 return
             scene.mark(rep["hit"]["point"])
             rep["session_id"] = t.state.session_id
+            rep["ray"] = {"origin": [float(v) for v in event.ray_origin], "direction": [float(v) for v in event.ray_direction],
+                          "source": "viser"}
             t.last_click = rep
             self.push_event(t, {"type": "click", "report": rep})
         except Exception:
@@ -222,6 +224,7 @@ class ViewerManager:
         rep = t.scene.pick(origin, direction)
         if rep is not None:
             rep["session_id"] = t.state.session_id
+            rep["ray"] = {"origin": [float(v) for v in origin], "direction": [float(v) for v in direction], "source": "api"}
             t.last_click = rep
             self.push_event(t, {"type": "click", "report": rep})
         return rep
@@ -319,8 +322,11 @@ class ViewerManager:
                 del t.timings_ms[:-500]
                 t.applied_version = max(t.applied_version, version)
                 t.cond.notify_all()
+            layers = sorted((summary.get("maps") or {}).keys())
+            if (summary.get("labels") or {}).get("available"):
+                layers.append("labels")
             self.push_event(t, {"type": "applied", "frame": state.frame, "version": version,
-                                "update_ms": summary.get("update_ms"), "error": t.error})
+                                "update_ms": summary.get("update_ms"), "error": t.error, "layers": layers})
 
     def _idle_work(self, t: Tab, version: int, state, scene, reader, robot) -> None:
         time.sleep(0.4)
