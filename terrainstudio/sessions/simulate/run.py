@@ -182,27 +182,26 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 
 # ------------------------------------------------------------------------------------ keyframe maps
-def _bilinear_channels(sampler, layers: list[np.ndarray]) -> np.ndarray:
-    """``_CropSampler.bilinear`` of C layers that share one NaN pattern, with the weights computed once.
+def _bilinear_channels(sampler, layers: np.ndarray) -> np.ndarray:
+    """``_CropSampler.bilinear`` of C layers that share one NaN pattern, in one gather.
 
     Args:
         sampler: an ``importers.maps._CropSampler`` (its ``idx``, ``w``, ``inside``: ``(4, H*W)``).
-        layers: C window layers ``(Hw, Ww)``, NaN in the same cells in every channel.
+        layers: ``(C, Hw, Ww)`` window layers, NaN in the same cells in every channel.
 
     Returns:
         ``(C, H, W)`` float32 (NaN where no neighbour has a value).
     """
-    ok = sampler.inside & np.isfinite(layers[0].ravel()[sampler.idx])
-    w = np.where(ok, sampler.w, 0.0)
+    C = len(layers)
+    vals = layers.reshape(C, -1)[:, sampler.idx]  # (C, 4, N)
+    ok = sampler.inside & np.isfinite(vals[0])
+    w = np.where(ok, sampler.w, 0.0).astype(np.float32)
     den = w.sum(0)
+    num = np.einsum("cfn,fn->cn", np.where(ok, vals, np.float32(0.0)), w)
     good = sampler.in_map & (den > 1e-9)
-    wn = (w / np.where(good, den, 1.0)).astype(np.float32)  # normalised weights (4, N), 0 where unknown
-    out = np.empty((len(layers), wn.shape[1]), np.float32)
-    for c, layer in enumerate(layers):  # a few channels
-        v = np.nan_to_num(layer.ravel(), nan=0.0)[sampler.idx]  # (4, N)
-        np.einsum("fn,fn->n", v, wn, out=out[c])
-    out[:, ~good] = np.nan
-    return out.reshape((len(layers),) + sampler.shape)
+    out = np.full((C, len(den)), np.nan, np.float32)
+    out[:, good] = num[:, good] / den[good]
+    return out.reshape((C,) + sampler.shape)
 
 
 def keyframe_maps(
@@ -280,7 +279,7 @@ def keyframe_maps(
             cells = _window_cells(grids[0][0], x, y, radius)
             wins = [g.window(*cells, "mean") for g, _ in grids]
             sampler = _CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
-            feats.append(_bilinear_channels(sampler, [w.elevation for w in wins]))
+            feats.append(_bilinear_channels(sampler, np.stack([w.elevation for w in wins])))
     out = []
     for n, (k, sp, gt) in enumerate(import_keyframe_maps(acc, t_ns, pose, keyframes, cfg)):
         fe = None
