@@ -214,3 +214,71 @@ def test_bad_input_raises_value_errors(robots):
         kkt_loss(h, far, robot)
     with pytest.raises(ValueError, match="C: expected a positive number, found 0"):
         kkt_loss(h, good, robot, C=0)
+
+
+# ---------------------------------------------------------------- fast path (poses without gradient)
+def _grad_both_paths(h, poses, robot, **kw):
+    """Heights gradient from the fast path (custom backward) and from plain autograd."""
+    hf = h.clone().requires_grad_(True)
+    rf = kkt_loss(hf, poses, robot, **kw)
+    rf.loss.sum().backward()
+    ha = h.clone().requires_grad_(True)
+    ra = kkt_loss(ha, poses.clone().requires_grad_(True), robot, **kw)  # pose grad -> autograd path
+    ra.loss.sum().backward()
+    return rf, hf.grad, ra, ha.grad
+
+
+@pytest.mark.parametrize("case", ["interior", "border_and_nan", "shared_map"])
+def test_fast_heights_gradient_equals_autograd(robots, case):
+    robot = robots["tracked_flippers"]
+    rng = np.random.default_rng(21)
+    B, H = 6, 20
+    h = torch.as_tensor(rng.normal(0.0, 0.04, (B, H, H)))
+    poses = torch.zeros(B, 6, dtype=torch.float64)
+    poses[:, 2] = torch.as_tensor(rng.uniform(0.05, 0.12, B))
+    poses[:, 3:5] = torch.as_tensor(rng.uniform(-0.15, 0.15, (B, 2)))
+    poses[:, 5] = torch.as_tensor(rng.uniform(-np.pi, np.pi, B))
+    if case == "border_and_nan":
+        poses[:, 0] = 0.75  # the robot reaches over the map's edge (x up to ~1.2 m on a 2 m map)
+        h[:, 12:15, 8:11] = float("nan")
+    if case == "shared_map":
+        h = h[:1]
+    rf, gf, ra, ga = _grad_both_paths(h, poses, robot)
+    torch.testing.assert_close(rf.loss, ra.loss.detach(), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(rf.multipliers, ra.multipliers, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(gf, ga, rtol=1e-9, atol=1e-10)
+    assert gf.abs().sum() > 0
+    if case == "border_and_nan":
+        assert torch.isnan(rf.d).any() and torch.all(gf[:, 12:15, 8:11].isfinite())
+
+
+def test_gradcheck_fast_path_heights_only():
+    robot = load_robot("kkt_reference")
+    rng = np.random.default_rng(17)
+    heights = torch.as_tensor(rng.normal(0, 0.04, (2, 14, 12)), dtype=torch.float64).requires_grad_(True)
+    poses = torch.tensor([[0.03, -0.02, 0.08, 0.05, -0.04, 0.3], [-0.02, 0.04, 0.12, -0.1, 0.08, -1.2]], dtype=torch.float64)
+
+    def f(h):  # (complementarity alone is not a min-value: its lambda* dependence is not cancelled)
+        r = kkt_loss(h, poses, robot)
+        return r.feasibility, r.loss
+
+    assert torch.autograd.gradcheck(f, (heights,), eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+def test_nnls_dual_fallback_matches_scipy_when_newton_phase_is_cut():
+    """With no plain Newton steps at all, the globalised phase alone must give the exact optimum."""
+    robot = load_robot("tracked_flippers")
+    rng = np.random.default_rng(5)
+    heights, poses = _random_case(robot, 30, rng)
+    res = kkt_loss(heights, poses, robot)
+    _, _, _, A, b = kkt_system(torch.as_tensor(robot.points)[None], torch.as_tensor(robot.masses), poses)
+    D = (res.d.nan_to_num(0.0) ** 2).clamp_min(D_FLOOR**2)
+    for k_newton in (0, 1, 2):
+        lam, y, _ = nnls_dual(A, b, D, newton_iters=k_newton)
+        for k in range(0, 30, 7):
+            M = np.vstack([A[k].numpy(), np.diag(res.d[k].nan_to_num(0.0).numpy())])
+            rhs = np.concatenate([b[k].numpy(), np.zeros(robot.n_points)])
+            lam_ref, rnorm = nnls(M, rhs, maxiter=20 * robot.n_points)
+            ours = float(np.sum((M @ lam[k].numpy() - rhs) ** 2))
+            assert abs(ours - rnorm**2) <= 1e-6 * float(b[k] @ b[k])
+        torch.testing.assert_close(y, b - torch.einsum("bkn,bn->bk", A, lam), rtol=1e-9, atol=1e-6)

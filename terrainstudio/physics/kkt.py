@@ -60,7 +60,7 @@ import torch
 from terrainstudio.core import rpy_to_matrix_torch
 
 from ._checks import body_points, check_poses, check_robot
-from ._nnls import GRAVITY, nnls_dual
+from ._nnls import GRAVITY, _rowdot, nnls_dual
 
 __all__ = ["KKTResult", "kkt_loss", "nnls_dual", "sample_heights", "kkt_system"]
 
@@ -139,7 +139,7 @@ def sample_heights(heights: torch.Tensor, x: torch.Tensor, y: torch.Tensor, reso
 
 
 def kkt_system(P: torch.Tensor, masses: torch.Tensor, poses: torch.Tensor):
-    """Posed points and the stationarity system of eq. 3.
+    """Posed points and the stationarity system of eq. 3 (differentiable w.r.t. the poses).
 
     Args:
         P: ``(1 or B, N, 3)`` body-frame points.
@@ -161,6 +161,176 @@ def kkt_system(P: torch.Tensor, masses: torch.Tensor, poses: torch.Tensor):
     A = torch.stack([torch.ones_like(a_roll.expand_as(a_pitch)), a_roll.expand_as(a_pitch), a_pitch], 1)
     b = torch.einsum("bkn,n->bk", A, masses * GRAVITY)
     return W[..., 0], W[..., 1], W[..., 2], A, b
+
+
+def _pose_rows(PT: torch.Tensor, poses: torch.Tensor, resolution: float, center: torch.Tensor, shape) -> torch.Tensor:
+    """All per-point quantities of the KKT system in one matrix product (no autograd).
+
+    Rows 0-5 are linear in the body point ``p`` (``row_k(p) = M_k . p + o_k``) and come out of a
+    single ``addmm`` (``baddbmm`` for per-sample points); rows 6-8 are the products the inner
+    NNLS needs for its Newton matrix.
+
+    Args:
+        PT: ``(1 or B, 3, N)`` body points (transposed); poses: ``(B, 6)``; center: ``(M, 2)``.
+
+    Returns:
+        ``(B, 9, N)``: continuous grid indices ``u, v`` (cell centres on integers, as
+        :func:`terrainstudio.core.sampling.world_to_uv`), world ``z``, the three rows of ``A``
+        (``1``, ``a_r = d z / d roll``, ``a_p = d z / d pitch``), then ``a_r^2, a_r a_p, a_p^2``.
+    """
+    Bn = poses.shape[0]
+    N = PT.shape[2]
+    H, W = shape
+    dt = poses.dtype
+    cs = torch.cat([poses[:, 3:6].cos(), poses[:, 3:6].sin()], 1)
+    cr, cp, cy, sr, sp, sy = cs.unbind(1)
+    inv = 1.0 / resolution
+    # R = Rz(yaw) Ry(pitch) Rx(roll); rows of Ry Rx: x' and y' (yaw-free), z
+    rx = torch.stack([cp, sp * sr, sp * cr], 1)
+    ry = torch.stack([torch.zeros_like(cr), cr, -sr], 1)
+    rz = torch.stack([-sp, cp * sr, cp * cr], 1)
+    z3 = torch.zeros_like(rz)
+    # rows 6-8 (products, filled below) get zero coefficients: one contiguous (B, 9, N) output
+    M = torch.stack(
+        [(cy[:, None] * rx - sy[:, None] * ry) * inv, (sy[:, None] * rx + cy[:, None] * ry) * inv, rz, z3, cp[:, None] * ry, -rx, z3, z3, z3],
+        1,
+    )  # (B, 9, 3)
+    c = center if center.shape[0] == Bn else center.expand(Bn, 2)
+    off = torch.zeros((Bn, 9), dtype=dt)
+    off[:, 0:2] = (poses[:, 0:2] - c) * inv
+    off[:, 0] += (H - 1) / 2.0
+    off[:, 1] += (W - 1) / 2.0
+    off[:, 2] = poses[:, 2]
+    off[:, 3] = 1.0
+    if PT.shape[0] == 1:
+        rows = torch.addmm(off.view(-1, 1), M.view(-1, 3), PT[0]).view(Bn, 9, N)
+    else:
+        rows = torch.baddbmm(off[:, :, None], M, PT)
+    torch.mul(rows[:, 4], rows[:, 4], out=rows[:, 6])
+    torch.mul(rows[:, 4], rows[:, 5], out=rows[:, 7])
+    torch.mul(rows[:, 5], rows[:, 5], out=rows[:, 8])
+    return rows
+
+
+class _Lookup:
+    """Bilinear look-up at continuous indices, keeping what the heights' backward needs.
+
+    ``h (B, N)`` (NaN where unknown / outside the map); ``idx (B, 4N)`` flat indices of the four
+    corners (``(i, j), (i+1, j), (i, j+1), (i+1, j+1)``) into each sample's map
+    ``heights.reshape(M, -1)``; either ``du, dv (B, N)`` (all four corners known and inside:
+    plain bilinear weights) or ``wts (B, 4, N)`` (renormalised weights of the known corners, 0 for
+    the others), same semantics as ``sample_bilinear``.
+    """
+
+    __slots__ = ("h", "known", "all_known", "idx", "du", "dv", "wts")
+
+    def __init__(self, heights: torch.Tensor, UV: torch.Tensor):
+        M, H, W = heights.shape
+        Bn, _, N = UV.shape
+        flat = heights.reshape(M, H * W)
+        if M != Bn:
+            flat = flat.expand(Bn, -1)
+        lo = UV.amin(dim=(0, 2)).tolist()
+        hi = UV.amax(dim=(0, 2)).tolist()
+        if lo[0] >= 0 and lo[1] >= 0 and hi[0] < H - 1 and hi[1] < W - 1:
+            ij = UV.floor()
+            duv = (UV - ij).to(heights.dtype)
+            base = torch.add(ij[:, 1], ij[:, 0], alpha=W).long()
+            idx = (base[:, None, :] + torch.tensor([0, W, 1, W + 1])[None, :, None]).view(Bn, 4 * N)
+            val = flat.gather(1, idx).view(Bn, 4, N)
+            if bool(torch.isfinite(val.sum())):
+                tb = torch.lerp(val[:, 0::2], val[:, 1::2], duv[:, 0:1])  # (B, 2, N): interpolated along i
+                self.h = torch.lerp(tb[:, 0], tb[:, 1], duv[:, 1])
+                self.known = None
+                self.all_known = True
+                self.idx, self.du, self.dv, self.wts = idx, duv[:, 0], duv[:, 1], None
+                return
+        # general case: points near the border or outside, unknown corners
+        U, V = UV[:, 0], UV[:, 1]
+        inside = (U >= -0.5) & (U <= H - 0.5) & (V >= -0.5) & (V <= W - 0.5)
+        i0 = U.floor()
+        j0 = V.floor()
+        du = (U - i0).to(heights.dtype)
+        dv = (V - j0).to(heights.dtype)
+        i0 = i0.long()
+        j0 = j0.long()
+        ii = torch.stack([i0, i0 + 1, i0, i0 + 1], 1)  # (B, 4, N)
+        jj = torch.stack([j0, j0, j0 + 1, j0 + 1], 1)
+        ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        idx = (ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1)).view(Bn, 4 * N)
+        val = flat.gather(1, idx).view(Bn, 4, N)
+        ok = ok & torch.isfinite(val)
+        wk = torch.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], 1)
+        wk = torch.where(ok, wk, torch.zeros_like(wk))
+        den = wk.sum(1)
+        good = inside & (den > 1e-9)
+        wk = wk / torch.where(good, den, torch.ones_like(den))[:, None]
+        wk = torch.where(good[:, None], wk, torch.zeros_like(wk))
+        num = (wk * torch.where(ok, val, torch.zeros_like(val))).sum(1)
+        self.h = torch.where(good, num, torch.full_like(num, float("nan")))
+        self.known = good
+        self.all_known = bool(good.all())
+        self.idx, self.du, self.dv, self.wts = idx, None, None, wk
+
+
+_NP_DTYPE = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16}
+
+
+class _HeightTerms(torch.autograd.Function):
+    """Complementarity and feasibility ``(B,)`` as functions of the heights (lambda* fixed).
+
+    Forward gets the already computed per-point residuals; backward writes the gradient of the
+    heights directly: per point ``g_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` spread onto its
+    four bilinear corners (at most 4N non-zeros per sample) with one lazily zeroed buffer + ``scatter_add_``
+    (instead of autograd's gather-backward chain). First-order only (no double backward).
+    """
+
+    @staticmethod
+    def forward(ctx, heights, d0, lam, C, look):
+        comp, feas = _terms(d0, lam, C)
+        ctx.save_for_backward(d0, lam)
+        ctx.look = look
+        ctx.C = C
+        ctx.shape = heights.shape
+        ctx.hdtype = heights.dtype
+        return comp, feas
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, gc, gf):
+        d0, lam = ctx.saved_tensors
+        look = ctx.look
+        if gc is None:
+            gc = torch.zeros(d0.shape[0], dtype=d0.dtype)
+        if gf is None:
+            gf = torch.zeros(d0.shape[0], dtype=d0.dtype)
+        g = (2.0 * gc)[:, None] * (lam * lam * d0) + (2.0 * ctx.C * gf)[:, None] * d0.clamp_min(0.0)
+        g = g.to(ctx.hdtype)
+        Bn, N = g.shape
+        if look.wts is None:
+            vals = torch.empty((Bn, 4, N), dtype=g.dtype)  # corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)
+            du, dv = look.du.to(g.dtype), look.dv.to(g.dtype)
+            gv = g * dv
+            torch.mul(gv, du, out=vals[:, 3])  # g du dv
+            torch.sub(gv, vals[:, 3], out=vals[:, 2])  # g (1 - du) dv
+            torch.sub(g, gv, out=vals[:, 0])  # g (1 - dv)
+            torch.mul(vals[:, 0], du, out=vals[:, 1])  # g du (1 - dv)
+            vals[:, 0] -= vals[:, 1]  # g (1 - du) (1 - dv)
+        else:
+            vals = look.wts.to(g.dtype) * g[:, None, :]
+        M, H, W = ctx.shape
+        vals = vals.view(Bn, 4 * N)
+        # the gradient has at most 4N non-zeros per sample: lazily zeroed pages (calloc via numpy)
+        # instead of torch.zeros' memset of the whole (M, H, W) buffer; only touched pages are paid
+        if g.dtype in _NP_DTYPE:
+            grad = torch.from_numpy(np.zeros((M, H * W), dtype=_NP_DTYPE[g.dtype]))
+        else:
+            grad = torch.zeros((M, H * W), dtype=g.dtype)
+        if M == Bn:
+            grad.scatter_add_(1, look.idx, vals)
+        else:  # one map shared by all samples
+            grad.view(-1).scatter_add_(0, look.idx.view(-1), vals.view(-1))
+        return grad.view(M, H, W), None, None, None, None
 
 
 def kkt_loss(
@@ -212,19 +382,78 @@ def kkt_loss(
         cen = cen[None]
     if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
         raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
-    poses = poses.to(dtype)
     P = torch.as_tensor(body_points(robot, joint_angles, B), dtype=dtype)
-    m = torch.as_tensor(robot.masses, dtype=dtype)
+    if poses.requires_grad and torch.is_grad_enabled():
+        return _kkt_loss_autograd(heights, poses.to(dtype), P, robot, resolution, cen, C)
+    return _kkt_loss_fast(heights, poses.detach(), P, robot, resolution, cen, C)
 
-    xw, yw, zw, A, b = kkt_system(P, m, poses)
-    h = sample_heights(heights, xw, yw, resolution, cen)
-    known = torch.isfinite(h)
+
+def _no_known_cell(known: torch.Tensor) -> None:
     none = ~known.any(1)
     if bool(none.any()):
         bad = torch.nonzero(none).flatten()[:5].tolist()
         raise ValueError(
             f"heights: expected at least one known cell under the robot, found none (all NaN or outside the map) for samples {bad}"
         )
+
+
+def _kkt_loss_fast(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
+    """Poses without gradient: fused float64 system, one-gather look-up, scatter backward."""
+    dtype = heights.dtype
+    f64 = torch.float64
+    with torch.no_grad():
+        rows = _pose_rows(P.to(f64).transpose(1, 2), poses.to(f64), resolution, cen.to(f64), heights.shape[1:])
+        look = _Lookup(heights.detach(), rows[:, 0:2])
+        zw = rows[:, 2]
+        A = rows[:, 3:6]
+        mg = torch.as_tensor(robot.masses * GRAVITY, dtype=f64)[None, None, :]
+        b = torch.bmm(mg.expand(A.shape[0], 1, -1), A.transpose(1, 2))[:, 0]
+        d = look.h.to(f64) - zw  # (B, N), NaN where unknown
+        if look.all_known:
+            d0 = d
+            D = (d * d).clamp_min(D_FLOOR * D_FLOOR)
+        else:
+            _no_known_cell(look.known)
+            d0 = torch.where(look.known, d, torch.zeros_like(d))
+            D = torch.where(look.known, (d0 * d0).clamp_min(D_FLOOR * D_FLOOR), torch.full_like(d0, float("inf")))
+        # ---- inner NNLS (eq. 4), exact, float64, no gradient (Danskin)
+        lam, _, iters = nnls_dual(A, b, D, Q=rows[:, 3:9])
+        resid = b - torch.bmm(lam[:, None, :], A.transpose(1, 2))[:, 0]
+        stationarity = (resid * resid).sum(1)
+    if heights.requires_grad and torch.is_grad_enabled():
+        complementarity, feasibility = _HeightTerms.apply(heights, d0, lam, float(C), look)
+    else:
+        with torch.no_grad():
+            complementarity, feasibility = _terms(d0, lam, float(C))
+    complementarity = complementarity.to(dtype)
+    feasibility = feasibility.to(dtype)
+    stationarity = stationarity.to(dtype)
+    return KKTResult(
+        loss=stationarity + complementarity + feasibility,
+        multipliers=lam.to(dtype),
+        stationarity=stationarity,
+        complementarity=complementarity,
+        feasibility=feasibility,
+        d=d.to(dtype),
+        b_norm2=(b * b).sum(1).to(dtype),
+        newton_iterations=iters,
+    )
+
+
+def _terms(d0: torch.Tensor, lam: torch.Tensor, C: float):
+    ld = lam * d0
+    dp = d0.clamp_min(0.0)
+    return _rowdot(ld, ld), C * _rowdot(dp, dp)
+
+
+def _kkt_loss_autograd(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
+    """Poses with gradient: plain autograd through the look-up and the system (exact, slower)."""
+    dtype = heights.dtype
+    m = torch.as_tensor(robot.masses, dtype=dtype)
+    xw, yw, zw, A, b = kkt_system(P, m, poses)
+    h = sample_heights(heights, xw, yw, resolution, cen)
+    known = torch.isfinite(h)
+    _no_known_cell(known)
     d = h - zw  # (B, N), NaN where unknown
     d0 = torch.where(known, d, torch.zeros_like(d))
 
