@@ -13,7 +13,9 @@ Pipeline (all batched over frames):
    so ``CoT = P / (m g v)`` of doc 003 recovers the material's value on flat ground);
 5. legged robots: foot contacts, footholds and stance forces (:mod:`.legged`);
 6. lidar scans (:mod:`.sensors`, ray-cast from the true poses, stored in base_link);
-7. keyframes every ``keyframe_interval_s``: the robot-centric **sparse input** (doc 000: scans up
+7. keyframes every ``keyframe_interval_s`` (:func:`keyframe_maps`, through the importers'
+   ``maps.keyframe_maps``: world DEMs built once / grown in time order, cropped per keyframe):
+   the robot-centric **sparse input** (doc 000: scans up
    to time t registered with the *recorded* poses, ceiling removed, binned into 256 x 256 cells of
    0.1 m) and the **dense ground truth** (all scans of the run, same procedure), optional visual
    features (lidar intensity and surface colour per cell), the true support and class crops;
