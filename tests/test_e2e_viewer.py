@@ -11,7 +11,6 @@ Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the mai
 
 from __future__ import annotations
 
-import io
 import os
 import socket
 import threading
@@ -136,6 +135,23 @@ def _open_index(browser, base: str):
     return page, errors
 
 
+# the session page of the first test, reused by later tests of this module while it is open: a viser
+# page costs ~10-15 s of software-WebGL start-up on this machine (its iframe shares the page's main thread)
+_SHARED: dict = {}
+
+
+def _shared_session_page(browser, base: str):
+    """``(page, errors, tab)`` of a demo_run session page, reused when the first test left one open."""
+    got = _SHARED.get(base)
+    if got is not None and not got[0].is_closed():
+        page, errors = got
+        page.evaluate("window.TS.seek(0)")
+        return page, errors
+    page, errors = _open_session(browser, base, "demo_run", 60)
+    _SHARED[base] = (page, errors)
+    return page, errors
+
+
 def _open_session(browser, base: str, sid: str, n_frames: int):
     errors: list = []
     page = _new_page(browser, errors)
@@ -158,14 +174,6 @@ def _check_frame(scene: dict, reader: SessionReader, k: int) -> None:
     assert m["z_world_mean"] == pytest.approx(float(np.nanmean(gt)) + pose_kf[2], abs=1e-4)
     np.testing.assert_allclose(s["robot"]["position"], reader.poses[k][:3], atol=1e-6)
     np.testing.assert_allclose(s["robot"]["rpy"], reader.poses[k][3:], atol=1e-6)
-
-
-def _glb_colors(glb: bytes):
-    import trimesh
-
-    sc = trimesh.load(io.BytesIO(glb), file_type="glb", process=False)
-    (m,) = list(sc.geometry.values())
-    return np.asarray(m.vertices), np.asarray(m.visual.vertex_attributes["color"])
 
 
 def _real_click_reports_the_cell(page, app, tab: str, reader: SessionReader) -> None:
@@ -285,7 +293,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
         time.sleep(2.0)  # let the software renderer draw the new colours before the picture
     _shot(page, "session_results.png")
     assert not errors, errors
-    page.close()
+    _SHARED[base] = (page, errors)  # the next tests go on in this page (its tab keeps its own state)
 
 
 def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
@@ -293,12 +301,13 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     scene gets the labelled cells in the class colours (checked at a known labelled cell of the
     label map) and the footholds; the page's layer row switches it off and on."""
     base, app = server
-    page, errors = _open_session(browser, base, "demo_run", 60)
+    page, errors = _shared_session_page(browser, base)
     tab = page.evaluate("window.TS.tabId")
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
     page.wait_for_selector("#labels-panel button", timeout=60000)
     classes = httpx.get(f"{base}/api/labels/classes").json()
     # class 3 ("grass" by default) from frame 0, class 5 from frame 30 (keys 3 and 5 at those frames)
+    page.evaluate("document.activeElement && document.activeElement.blur()")  # keys go to the page
     page.keyboard.press("Digit3")
     page.evaluate("window.TS.seek(30)")
     page.keyboard.press("Digit5")
@@ -314,41 +323,40 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     label, res, center = z["label"], float(z["resolution"]), np.asarray(z["center"], float)
     assert lab["visible"] and lab["n_cells"] == int((label > 0).sum()) > 0
     assert set(lab["cells_per_class"]) <= {"3", "5"} and lab["n_footholds"] > 0
-    # the GLB the tab's viser client got: the quad of a known labelled cell has its class colour
+    # the meshes the tab's viser client got: the quad of a known labelled cell on the shown terrain
+    # is in the mesh of its class, whose colour is the vocabulary's
     tscene = app.state.ts.viz.tab(tab).scene
-    v, col = _glb_colors(tscene.label_handles()["cells"].glb_data)
-    i, j = np.argwhere(label > 0)[len(np.argwhere(label > 0)) // 2]
-    cx, cy = center - np.array(label.shape) * res / 2 + (np.array([i, j]) + 0.5) * res
-    quad = np.flatnonzero(np.all(np.abs(v[:, :2] - (cx, cy)) <= res / 2 + 1e-4, axis=1))
-    by_q = {}
-    for k in quad:
-        by_q.setdefault(k // 4, []).append(k)
-    full = [q for q, ks in by_q.items() if len(ks) == 4]
-    assert full, (i, j)
-    want = next(c["color"] for c in classes if c["id"] == int(label[i, j]))
-    rgb = tuple(int(want[n:n + 2], 16) for n in (1, 3, 5))
-    assert (col[by_q[full[0]], :3] == rgb).all()
+    cells = tscene.label_handles()["cells"]
+    assert lab["n_drawn"] > 0 and set(cells) == {int(c) for c in lab["drawn_per_class"]}
+    c0 = min(cells)
+    v = np.asarray(cells[c0].vertices).reshape(-1, 4, 3)
+    centre = v[len(v) // 2, :, :2].mean(0)
+    i, j = np.floor((centre - (center - np.array(label.shape) * res / 2)) / res).astype(int)
+    assert int(label[i, j]) == c0  # the label map's class of that cell
+    want = next(c["color"] for c in classes if c["id"] == c0)
+    assert tuple(int(x) for x in cells[c0].color) == tuple(int(want[n:n + 2], 16) for n in (1, 3, 5))
+    assert cells[c0].opacity == pytest.approx(lab["opacity"])
     feet = tscene.label_handles()["feet"]
     assert len(feet.points) == lab["n_footholds"]
     # the layer row of the page switches the overlay
     page.wait_for_selector('input[data-layer="labels"]', timeout=60000)
     page.uncheck('input[data-layer="labels"]')
     _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is False)
-    assert not tscene.label_handles()["cells"].visible
+    assert not any(h.visible for h in tscene.label_handles()["cells"].values())
     page.check('input[data-layer="labels"]')
     _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is True)
+    if SHOTS:
+        time.sleep(2.0)
+    _shot(page, "session_labels.png")
     assert not errors, errors
-    page.close()
 
 
 def test_two_tabs_show_their_own_frames(server, browser, data_dir):
     base, _ = server
     reader = SessionReader(data_dir / "demo_run")
-    pages, tabs = [], []
-    for _ in range(2):
-        page, _errors = _open_session(browser, base, "demo_run", 60)
-        pages.append(page)
-        tabs.append(page.evaluate("window.TS.tabId"))
+    # one tab of the earlier tests (if still open) and a new one
+    pages = [_shared_session_page(browser, base)[0], _open_session(browser, base, "demo_run", 60)[0]]
+    tabs = [p.evaluate("window.TS.tabId") for p in pages]
     for tab in tabs:
         _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
     assert tabs[0] != tabs[1]
@@ -365,6 +373,7 @@ def test_two_tabs_show_their_own_frames(server, browser, data_dir):
     assert pages[0].evaluate("window.TS.frame") == 5
     for p in pages:
         p.close()
+    _SHARED.pop(base, None)
 
 
 def test_imported_session_without_keyframes_or_cameras(server, browser):

@@ -4,7 +4,6 @@ colours of the vocabulary, draped on the shown terrain, switchable, reloaded whe
 
 from __future__ import annotations
 
-import io
 import os
 import time
 
@@ -48,21 +47,12 @@ def viser_server():
     srv.stop()
 
 
-def _glb_mesh(glb: bytes):
-    import trimesh
-
-    sc = trimesh.load(io.BytesIO(glb), file_type="glb", process=False)
-    geoms = list(sc.geometry.values()) if hasattr(sc, "geometry") else [sc]
-    assert len(geoms) == 1
-    m = geoms[0]
-    return np.asarray(m.vertices), np.asarray(m.faces), np.asarray(m.visual.vertex_attributes["color"])
-
-
 def test_overlay_geometry_against_the_label_map():
-    """A hand-made 3 x 4 grid: one quad per labelled cell, corners on the cell borders, the z of
-    the surface plus the lift, nearest-foothold z where no surface is known."""
+    """A hand-made 3 x 4 grid: one quad per labelled cell on the surface, corners on the cell borders
+    at the surface's z plus the lift; cells off the surface are not drawn; without surfaces every
+    cell lies at the nearest foothold's z."""
     lab = np.zeros((3, 4), np.uint8)
-    lab[0, 1], lab[2, 3] = 3, 5
+    lab[0, 1], lab[2, 3], lab[0, 0] = 5, 5, 3
     ov = LabelOverlay(lab, 0.5, (10.0, -2.0), np.array([[10.0, -2.0, 7.0]]), np.array([3], np.uint8), "k")
 
     class Plane:  # z = x + 2 y, known only for x < 10
@@ -71,18 +61,26 @@ def test_overlay_geometry_against_the_label_map():
             return np.where(xy[:, 0] < 10.0, xy[:, 0] + 2 * xy[:, 1], np.nan)
 
     v, f, cls, cells, draped = label_cells_mesh(ov, [Plane()], lift=0.05)
-    assert cells.tolist() == [[0, 1], [2, 3]] and cls.tolist() == [3, 5]
-    assert v.shape == (8, 3) and f.shape == (4, 3)
+    # cell (2, 3) (x in [10.25, 10.75]) is off the plane; the rest sorted by class
+    assert cells.tolist() == [[0, 0], [0, 1]] and cls.tolist() == [3, 5]
+    assert v.shape == (8, 3) and f.shape == (4, 3) and draped.all()
     # cell (0, 1): x in [9.25, 9.75], y in [-2.5, -2.0]  (origin = centre - shape * res / 2)
-    np.testing.assert_allclose(v[:4, :2], [[9.25, -2.5], [9.75, -2.5], [9.75, -2.0], [9.25, -2.0]])
-    np.testing.assert_allclose(v[:4, 2], v[:4, 0] + 2 * v[:4, 1] + 0.05, atol=1e-5)
-    # cell (2, 3): x in [10.25, 10.75] is off the plane: the foothold's z
-    assert not draped[4:].any() and draped[:4].all()
-    np.testing.assert_allclose(v[4:, 2], 7.05, atol=1e-6)
+    np.testing.assert_allclose(v[4:, :2], [[9.25, -2.5], [9.75, -2.5], [9.75, -2.0], [9.25, -2.0]])
+    np.testing.assert_allclose(v[:, 2], v[:, 0] + 2 * v[:, 1] + 0.05, atol=1e-5)
     # every triangle faces up (counter-clockwise seen from +z)
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     assert (np.cross(b - a, c - a)[:, 2] > 0).all()
-    assert ov.class_at(np.array([[9.5, -2.2], [10.5, -1.2], [0.0, 0.0]])).tolist() == [3, 5, 0]
+    # a plane known only at the cell centre: the corners take the centre's z
+    class Dot:
+        def sample_world(self, xy):
+            xy = np.asarray(xy, float)
+            return np.where(np.all(np.isclose(xy, [9.5, -2.25]), axis=1), 1.0, np.nan)
+
+    v, f, cls, cells, draped = label_cells_mesh(ov, [Dot()], lift=0.0)
+    assert cells.tolist() == [[0, 1]] and not draped.any() and np.allclose(v[:, 2], 1.0)
+    v, f, cls, cells, draped = label_cells_mesh(ov, [], lift=0.05)
+    assert len(cells) == 3 and np.allclose(v[:, 2], 7.05)
+    assert ov.class_at(np.array([[9.5, -2.2], [10.5, -1.2], [0.0, 0.0]])).tolist() == [5, 5, 0]
     lut = class_color_lut(VOCAB)
     assert tuple(lut[3]) == (0x2C, 0xA0, 0x2C) and tuple(lut[7]) == (200, 200, 200)
     with pytest.raises(ValueError, match="color"):
@@ -105,6 +103,12 @@ def test_load_overlay_reads_the_propagation_files_and_caches(session, tmp_path):
         load_label_overlay(tmp_path)
 
 
+def _cells_of(handles: dict) -> dict:
+    """``{class: (vertices, faces, rgb, opacity, visible)}`` of the overlay's viser meshes."""
+    return {c: (np.asarray(h.vertices), np.asarray(h.faces), tuple(int(x) for x in h.color), h.opacity, h.visible)
+            for c, h in handles["cells"].items()}
+
+
 def test_tab_scene_draws_labelled_cells_in_class_colours(session, viser_server):
     from terrainstudio.viz.scene import TabScene, ViewState
 
@@ -120,36 +124,35 @@ def test_tab_scene_draws_labelled_cells_in_class_colours(session, viser_server):
     assert lab["cells_per_class"] == {"3": int((ov.label == 3).sum()), "5": int((ov.label == 5).sum())}
     assert lab["n_footholds"] == len(ov.foothold_center) > 0
     h = ts.label_handles()
-    assert set(h) == {"cells", "feet"}
-    v, f, col = _glb_mesh(h["cells"].glb_data)  # what the viser client receives
-    assert len(v) == 4 * lab["n_cells"]
+    assert set(h) == {"cells", "feet"} and set(h["cells"]) == {3, 5}
+    meshes = _cells_of(h)  # what the viser client receives: one mesh per class
     fm = FrameMaps.load(r, frame)
     gt = fm.maps["ground_truth"]
+    # exactly the labelled cells whose centre lies on the shown terrain are drawn
+    cells = ov.labelled_cells()
+    on = np.isfinite(gt.sample_world(ov.cell_center(cells[:, 0], cells[:, 1])))
+    assert lab["n_drawn"] == int(on.sum()) > 0
     known_cell = {}
     for cls in (3, 5):
-        # a known labelled cell of this class, under the current keyframe's ground truth
-        cells = np.argwhere(ov.label == cls)
-        c = ov.cell_center(cells[:, 0], cells[:, 1])
-        known = np.isfinite(gt.sample_world(c))
-        assert known.any()
-        i, j = cells[np.flatnonzero(known)[0]]
+        v, f, rgb, op, vis = meshes[cls]
+        assert rgb == _rgb(next(c["color"] for c in VOCAB if c["id"] == cls)) and op == 0.75 and vis
+        mine = cells[on & (ov.label[cells[:, 0], cells[:, 1]] == cls)]
+        assert len(v) == 4 * len(mine) and len(f) == 2 * len(mine)
+        # a known labelled cell of this class: its quad is in this class's mesh, on its borders
+        i, j = mine[len(mine) // 2]
         x, y = ov.cell_center(i, j)
-        near = np.flatnonzero((np.abs(v[:, 0] - x) <= ov.resolution / 2 + 1e-4) & (np.abs(v[:, 1] - y) <= ov.resolution / 2 + 1e-4))
-        # the quad of that cell (and its neighbours' touching corners) are in the class colour
-        own = near[np.all(np.abs(v[near, :2] - (x, y)) > ov.resolution / 2 - 1e-3, axis=1)]
-        assert len(own) >= 4
-        by_quad = {}
-        for k in own:
-            by_quad.setdefault(k // 4, []).append(k)
-        full = [q for q, ks in by_quad.items() if len(ks) == 4]
-        assert full, "no quad with four corners on cell ({}, {})".format(i, j)
-        ks = np.array(by_quad[full[0]])
-        np.testing.assert_array_equal(col[ks, :3], np.tile(_rgb(VOCAB[[c["id"] for c in VOCAB].index(cls)]["color"]), (4, 1)))
-        assert (col[ks, 3] == round(255 * 0.75)).all()  # the layer's default opacity
+        quad = v.reshape(-1, 4, 3)
+        k = np.flatnonzero(np.all(np.abs(quad[:, :, :2].mean(1) - (x, y)) < 1e-4, axis=1))
+        assert len(k) == 1, (cls, i, j)
+        q = quad[k[0]]
+        np.testing.assert_allclose(np.sort(np.unique(q[:, 0])), [x - ov.resolution / 2, x + ov.resolution / 2], atol=1e-4)
         # draped on the terrain: the corners are the ground truth's world z plus the lift
-        want = gt.sample_world(v[ks, :2]) + 0.03
+        want = gt.sample_world(q[:, :2]) + 0.03
         ok = np.isfinite(want)
-        np.testing.assert_allclose(v[ks[ok], 2], want[ok], atol=1e-4)
+        np.testing.assert_allclose(q[ok, 2], want[ok], atol=1e-4)
+        # no other class draws that cell
+        other = meshes[8 - cls][0].reshape(-1, 4, 3)
+        assert not np.any(np.all(np.abs(other[:, :, :2].mean(1) - (x, y)) < 1e-4, axis=1))
         known_cell[cls] = (x, y)
     # the footholds are points in their class colours
     lut = class_color_lut(VOCAB)
@@ -160,23 +163,32 @@ def test_tab_scene_draws_labelled_cells_in_class_colours(session, viser_server):
         rep = ts.pick([x, y, 40.0], [0.0, 0.0, -1.0])
         assert rep is not None and rep["label"]["class_id"] == cls
 
-    # switch the layer off and on with another opacity
+    # switch the layer off, then on with another opacity: no new geometry, only node properties
     st.layers["labels"].visible = False
     s = ts.apply(st, r, robot, label_classes=VOCAB)
-    assert s["labels"]["visible"] is False and not h["cells"].visible and not h["feet"].visible
+    assert s["labels"]["visible"] is False and not any(m[4] for m in _cells_of(h).values()) and not h["feet"].visible
     st.layers["labels"].visible = True
     st.layers["labels"].opacity = 0.4
     s = ts.apply(st, r, robot, label_classes=VOCAB)
-    h = ts.label_handles()
-    assert s["labels"]["visible"] and h["cells"].visible and s["labels"]["opacity"] == 0.4
-    _, _, col = _glb_mesh(h["cells"].glb_data)
-    assert (col[:, 3] == round(255 * 0.4)).all()
+    h2 = ts.label_handles()
+    assert all(h2["cells"][c] is h["cells"][c] for c in (3, 5))
+    assert s["labels"]["visible"] and all(m[3] == 0.4 and m[4] for m in _cells_of(h2).values())
     # a recoloured vocabulary recolours the cells
     vocab2 = [dict(c, color="#0000ff") if c["id"] == 3 else c for c in VOCAB]
     ts.apply(st, r, robot, label_classes=vocab2)
-    v2, _, col2 = _glb_mesh(ts.label_handles()["cells"].glb_data)
-    lab3 = np.repeat(np.asarray([ov.label[a, b] for a, b in ov.labelled_cells()]) == 3, 4)
-    assert (col2[lab3, :3] == (0, 0, 255)).all() and (col2[~lab3, :3] == _rgb("#e6c229")).all()
+    m = _cells_of(ts.label_handles())
+    assert m[3][2] == (0, 0, 255) and m[5][2] == _rgb("#e6c229")
+    # another keyframe: the cells are draped on its terrain
+    assert s["keyframe"] == 0
+    st.frame = int(r.keyframe_indices[1])
+    s = ts.apply(st, r, robot, label_classes=VOCAB)
+    assert s["keyframe"] == 1 and ts.label_handles()["cells"][3] is not h["cells"][3]
+    gt1 = FrameMaps.load(r, st.frame).maps["ground_truth"]
+    for c, (v, _, _, _, _) in _cells_of(ts.label_handles()).items():
+        want = gt1.sample_world(v[:, :2]) + 0.03
+        ok = np.isfinite(want)
+        assert ok.mean() > 0.9
+        np.testing.assert_allclose(v[ok, 2], want[ok], atol=1e-4)
 
 
 def test_overlay_follows_a_new_propagation(session, viser_server, tmp_path):
@@ -198,8 +210,8 @@ def test_overlay_follows_a_new_propagation(session, viser_server, tmp_path):
               progress=False)
     after = ts.apply(st, r, r.robot(), label_classes=VOCAB)["labels"]
     assert after["cells_per_class"].keys() == {"1"}
-    _, _, col = _glb_mesh(ts.label_handles()["cells"].glb_data)
-    assert (col[:, :3] == (0x80, 0x80, 0x80)).all()
+    assert set(ts.label_handles()["cells"]) == {1}
+    assert tuple(int(x) for x in ts.label_handles()["cells"][1].color) == (0x80, 0x80, 0x80)
     os.remove(p / "derived" / "labels" / "label_map.npz")
     gone = ts.apply(st, r, r.robot(), label_classes=VOCAB)["labels"]
     assert gone == {"available": False} and ts.label_handles() == {}

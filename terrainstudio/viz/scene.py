@@ -13,10 +13,11 @@ tabs show two different frames. Node names (stable, so updates replace nodes in 
 * ``/traj/gt``, ``/traj/odom``, ``/traj/pred`` -- trajectories as line segments;
 * ``/lidar`` -- the latest lidar scan at or before the frame (body frame + node pose);
 * ``/camera/<name>`` -- camera frustum with the image in force;
-* ``/labels/cells`` -- the propagated terrain labels: every labelled cell of the world label map
-  as a quad in its class colour, draped on the shown terrain (layer ``labels``: visible, opacity),
-  and ``/labels/footholds`` -- the propagated footholds as class-coloured points (see
-  :mod:`terrainstudio.viz.scene_labels`); reloaded when the propagation rewrites its files.
+* ``/labels/cells/<class id>`` -- the propagated terrain labels: the labelled cells of the world
+  label map that lie on the shown terrain, as quads draped on it, one mesh per class in its colour
+  (layer ``labels``: visible, opacity), and ``/labels/footholds`` -- all propagated footholds as
+  class-coloured points (see :mod:`terrainstudio.viz.scene_labels`); reloaded when the propagation
+  rewrites its files.
 
 The meshes are the only heavy messages; their GLB bytes are cached (:class:`MeshCache`) by
 (session, keyframe, map, colour mode, opacity), so replaying is mostly node-pose updates.
@@ -216,10 +217,10 @@ class TabScene:
         self._label_cache = {}
 
     def _clear_labels(self) -> None:
-        for k in ("cells", "feet"):
-            h = self._labels.pop(k, None)
-            if h is not None:
-                h.remove()
+        for h in (self._labels.get("cells") or {}).values():
+            h.remove()
+        if self._labels.get("feet") is not None:
+            self._labels["feet"].remove()
         self._labels.clear()
 
     # ----------------------------------------------------------------- main update
@@ -564,7 +565,8 @@ class TabScene:
         return out
 
     def _apply_labels(self, state: ViewState, reader, fm: FrameMaps, label_classes=None) -> dict:
-        """The label overlay: labelled cells (class-coloured quads on the terrain) and footholds."""
+        """The label overlay: labelled cells on the shown terrain (one mesh per class, coloured and
+        made transparent through node properties) and the footholds as class-coloured points."""
         try:
             ov = load_label_overlay(reader.path, self._label_cache)
         except ValueError as exc:
@@ -576,33 +578,46 @@ class TabScene:
         st = state.style(LABELS_LAYER)
         opacity = round(float(np.clip(st.opacity, 0.05, 1.0)), 2)
         lut = class_color_lut(label_classes)
-        lut_key = hashlib.sha1(lut.tobytes()).hexdigest()[:12]
         surfaces = self._drape_surfaces(state, fm)
-        cells_key = (ov.key, fm.keyframe, tuple(s.name for s in surfaces), lut_key, opacity)
-        feet_key = (ov.key, lut_key)
+        cells_key = (ov.key, fm.keyframe, tuple(s.name for s in surfaces))
         classes, counts = np.unique(ov.label[ov.label > 0], return_counts=True)
         summary = {"available": True, "visible": bool(st.visible), "opacity": opacity, "resolution": ov.resolution,
                    "center": [float(v) for v in ov.center], "shape": list(ov.shape),
                    "n_cells": int(counts.sum()), "cells_per_class": {str(int(c)): int(n) for c, n in zip(classes, counts)},
                    "n_footholds": int(len(ov.foothold_center)), "lift": LABEL_LIFT}
+        cells = self._labels.setdefault("cells", {})
         if not st.visible:
-            for k in ("cells", "feet"):
-                if k in self._labels and self._labels[k].visible:
-                    self._labels[k].visible = False
+            for h in [*cells.values(), self._labels.get("feet")]:
+                if h is not None and h.visible:
+                    h.visible = False
             return summary
         if self._labels.get("cells_key") != cells_key:
-            v, f, cls, cells, draped = label_cells_mesh(ov, surfaces, LABEL_LIFT)
-            old = self._labels.pop("cells", None)
-            if old is not None:
-                old.remove()
-            if len(f):
-                rgb = np.repeat(lut[cls], 4, axis=0)
-                glb = _colored_mesh_glb(v, f, rgb, opacity)
-                self._labels["cells"] = self.scene.add_glb("/labels/cells", glb_data=glb, position=(0.0, 0.0, 0.0),
-                                                           cast_shadow=False, receive_shadow=False)
+            # new labels or another terrain under them (keyframe change): new geometry
+            v, f, cls, _, draped = label_cells_mesh(ov, surfaces, LABEL_LIFT)
+            for h in cells.values():
+                h.remove()
+            cells.clear()
+            bounds = np.searchsorted(cls, np.arange(257))  # cells are sorted by class
+            for c in np.unique(cls):
+                a, b = int(bounds[c]), int(bounds[c + 1])
+                vv = v[4 * a:4 * b]
+                ff = (f[2 * a:2 * b] - np.uint32(4 * a)).astype(np.uint32)
+                cells[int(c)] = self.scene.add_mesh_simple(
+                    f"/labels/cells/{int(c)}", vv, ff, color=tuple(int(x) for x in lut[c]), opacity=opacity,
+                    flat_shading=True, side="double", cast_shadow=False, receive_shadow=False)
             self._labels["cells_key"] = cells_key
-            self._labels["cells_info"] = {"draped_on": [s.name for s in surfaces], "n_draped_corners": int(draped.sum()),
-                                          "n_corners": int(len(draped))}
+            self._labels["cells_info"] = {"draped_on": [s.name for s in surfaces], "n_drawn": int(len(cls)),
+                                          "drawn_per_class": {str(int(c)): int(n) for c, n in zip(*np.unique(cls, return_counts=True))},
+                                          "n_draped_corners": int(draped.sum()), "n_corners": int(len(draped))}
+        for c, h in cells.items():  # colour and opacity are node properties: no geometry is re-sent
+            col = tuple(int(x) for x in lut[c])
+            if tuple(int(x) for x in h.color) != col:
+                h.color = col
+            if h.opacity is None or abs(float(h.opacity) - opacity) > 1e-6:
+                h.opacity = opacity
+            if not h.visible:
+                h.visible = True
+        feet_key = (ov.key, hashlib.sha1(lut.tobytes()).hexdigest()[:12])
         if self._labels.get("feet_key") != feet_key:
             old = self._labels.pop("feet", None)
             if old is not None:
@@ -612,16 +627,22 @@ class TabScene:
                 self._labels["feet"] = self.scene.add_point_cloud("/labels/footholds", pts, lut[ov.foothold_class],
                                                                   point_size=0.07, point_shape="square", precision="float32")
             self._labels["feet_key"] = feet_key
-        for k in ("cells", "feet"):
-            if k in self._labels and not self._labels[k].visible:
-                self._labels[k].visible = True
+        feet = self._labels.get("feet")
+        if feet is not None and not feet.visible:
+            feet.visible = True
         summary.update(self._labels.get("cells_info", {}))
-        summary["nodes"] = [n for n, k in (("/labels/cells", "cells"), ("/labels/footholds", "feet")) if k in self._labels]
+        summary["nodes"] = [f"/labels/cells/{c}" for c in sorted(cells)] + (["/labels/footholds"] if feet is not None else [])
         return summary
 
     def label_handles(self) -> dict:
-        """The viser handles of the label overlay (``cells``, ``feet``) -- for tests and tools."""
-        return {k: self._labels[k] for k in ("cells", "feet") if k in self._labels}
+        """The viser handles of the label overlay: ``cells`` ``{class id: MeshHandle}`` and ``feet``
+        (PointCloudHandle) -- for tests and tools."""
+        out = {}
+        if self._labels.get("cells"):
+            out["cells"] = dict(self._labels["cells"])
+        if self._labels.get("feet") is not None:
+            out["feet"] = self._labels["feet"]
+        return out
 
     # ----------------------------------------------------------------- picking
     def pick(self, origin, direction, visible_only: bool = True) -> dict | None:
@@ -654,25 +675,6 @@ class TabScene:
         if self._click_marker is not None:
             self._click_marker.remove()
         self._click_marker = self.scene.add_icosphere("/click", radius=0.08, color=(255, 255, 255), position=tuple(point))
-
-
-def _colored_mesh_glb(vertices: np.ndarray, faces: np.ndarray, rgb: np.ndarray, opacity: float) -> bytes:
-    """GLB of a mesh with per-vertex RGB ``(V, 3)`` uint8, alpha-blended when ``opacity < 1``."""
-    import trimesh
-    from trimesh.visual.material import PBRMaterial
-    from trimesh.visual.texture import TextureVisuals
-
-    rgba = np.empty((len(vertices), 4), np.uint8)
-    rgba[:, :3] = rgb
-    rgba[:, 3] = int(round(255 * float(np.clip(opacity, 0.0, 1.0))))
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    mesh.visual = TextureVisuals(material=PBRMaterial(baseColorFactor=[255, 255, 255, 255], metallicFactor=0.0,
-                                                      roughnessFactor=0.9, doubleSided=True,
-                                                      alphaMode="BLEND" if opacity < 0.999 else "OPAQUE"))
-    mesh.visual.vertex_attributes["color"] = rgba
-    buf = io.BytesIO()
-    mesh.export(buf, file_type="glb")
-    return buf.getvalue()
 
 
 class _null:

@@ -7,10 +7,11 @@ The labels area's propagation (:func:`terrainstudio.labels.propagate.propagate`)
   ``resolution``, ``center`` of a world grid (frame ``map``);
 * ``footholds.npz`` -- ``center (P, 3)`` world, ``frame``, ``class_id (P,)``, ``source``.
 
-The overlay draws every labelled cell as a quad in its class colour, draped on the terrain shown
-(its four corners take the world z of a shown map, bilinear, where it is known, else the z of the
-nearest foothold), raised a little so it stays visible above the map it lies on; and the
-footholds as class-coloured points.
+The overlay draws the labelled cells that lie on the terrain shown as quads in their class colour
+(one mesh per class: the colour and the layer's opacity are node properties, so recolouring or a
+new opacity sends no geometry), draped on the shown map (its four corners take the map's world z,
+bilinear) and raised a little so they stay visible above it; and all footholds of the run as
+class-coloured points.
 
 Example:
     >>> import numpy as np
@@ -167,43 +168,70 @@ def _nearest_z(xy: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts[idx, 2]
 
 
-def label_cells_mesh(ov: LabelOverlay, surfaces=(), lift: float = 0.03):
-    """Quads of the labelled cells draped on the terrain.
-
-    Args:
-        ov: the overlay.
-        surfaces: maps to drape on, in order of preference: objects with ``sample_world(xy (*S, 2))
-            -> (*S,)`` world z (NaN where unknown), e.g. :class:`~terrainstudio.viz.scene_data.PlacedMap`.
-            Corners none of them knows take the z of the nearest foothold (0 without footholds).
-        lift: metres above the surface.
-
-    Returns:
-        ``vertices (4C, 3)`` float32 (corners of cell c at ``4c .. 4c+3``), ``faces (2C, 3)`` uint32
-        (counter-clockwise from +z), ``class_id (C,)`` uint8, ``cells (C, 2)`` int, and
-        ``draped (4C,)`` bool (corner z from a surface, not from the footholds).
-    """
-    cells = ov.labelled_cells()
-    C = len(cells)
-    if C == 0:
-        return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros(0, np.uint8), cells,
-                np.zeros(0, bool))
-    off = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)  # (i, j) corner offsets, CCW in (x, y)
-    corners = ov.origin + (cells[:, None, :] + off[None]) * ov.resolution  # (C, 4, 2)
-    xy = corners.reshape(-1, 2)
+def _first_known(surfaces, xy: np.ndarray) -> np.ndarray:
     z = np.full(len(xy), np.nan)
     for s in surfaces:
         todo = ~np.isfinite(z)
         if not todo.any():
             break
         z[todo] = np.asarray(s.sample_world(xy[todo]), float)
-    draped = np.isfinite(z)
-    if not draped.all():
-        z[~draped] = _nearest_z(xy[~draped], ov.foothold_center)
-    v = np.empty((len(xy), 3), np.float32)
-    v[:, :2] = xy
+    return z
+
+
+def label_cells_mesh(ov: LabelOverlay, surfaces=(), lift: float = 0.03):
+    """Quads of the labelled cells on the terrain, sorted by class.
+
+    Args:
+        ov: the overlay.
+        surfaces: maps to drape on, in order of preference: objects with ``sample_world(xy (*S, 2))
+            -> (*S,)`` world z (NaN where unknown), e.g. :class:`~terrainstudio.viz.scene_data.PlacedMap`.
+            A cell is drawn where a surface knows the height at its centre (the labels lie on the
+            terrain shown; elsewhere the footholds show them); its corners take the surface's z
+            there (the centre's z where a corner is unknown), so neighbouring quads join. Without
+            surfaces (a session without maps) every labelled cell is drawn at the z of the nearest
+            foothold (0 without footholds).
+        lift: metres above the surface.
+
+    Returns:
+        ``vertices (4C, 3)`` float32 (corners of cell c at ``4c .. 4c+3``), ``faces (2C, 3)`` uint32
+        (counter-clockwise from +z), ``class_id (C,)`` uint8 (ascending), ``cells (C, 2)`` int, and
+        ``draped (4C,)`` bool (corner z read from a surface).
+    """
+    cells = ov.labelled_cells()
+    surfaces = list(surfaces)
+    centres = ov.cell_center(cells[:, 0], cells[:, 1]).reshape(-1, 2)
+    if surfaces:
+        zc = _first_known(surfaces, centres)
+        keep = np.isfinite(zc)
+        cells, centres, zc = cells[keep], centres[keep], zc[keep]
+    else:
+        zc = _nearest_z(centres, ov.foothold_center)
+    cls = ov.label[cells[:, 0], cells[:, 1]]
+    order = np.argsort(cls, kind="stable")
+    cells, zc, cls = cells[order], zc[order], cls[order]
+    C = len(cells)
+    if C == 0:
+        return (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint32), np.zeros(0, np.uint8), cells,
+                np.zeros(0, bool))
+    off = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.int64)  # (i, j) corner offsets, CCW in (x, y)
+    corner_ij = (cells[:, None, :] + off[None]).reshape(-1, 2)  # (4C, 2) corner-grid indices
+    if surfaces:
+        # each corner is shared by up to four cells: sample the unique ones once
+        W1 = ov.shape[1] + 1
+        lin = corner_ij[:, 0] * W1 + corner_ij[:, 1]
+        uniq, inv = np.unique(lin, return_inverse=True)
+        uxy = ov.origin + np.stack([uniq // W1, uniq % W1], -1) * ov.resolution
+        z = _first_known(surfaces, uxy)[inv]
+        draped = np.isfinite(z)
+        z = np.where(draped, z, np.repeat(zc, 4))
+    else:
+        z = np.repeat(zc, 4)
+        draped = np.zeros(len(z), bool)
+    v = np.empty((4 * C, 3), np.float32)
+    v[:, :2] = ov.origin + corner_ij * ov.resolution
     v[:, 2] = z + lift
     base = (np.arange(C, dtype=np.uint32) * 4)[:, None]
     f = np.empty((2 * C, 3), np.uint32)
     f[0::2] = base + np.array([0, 1, 2], np.uint32)
     f[1::2] = base + np.array([0, 2, 3], np.uint32)
-    return v, f, ov.label[cells[:, 0], cells[:, 1]], cells, draped
+    return v, f, cls, cells, draped
