@@ -127,3 +127,24 @@ def test_infer_cli(session):
     assert "heightmap" in res.output and "li" in res.output
     bad = CliRunner().invoke(app, ["infer", str(session), "--method", "nosuch"])
     assert bad.exit_code != 0 and "nosuch" in bad.output
+
+
+def test_resolve_indices_leaves_out_frames_without_a_map():
+    """Frames before the first keyframe have no map; a session without keyframes refuses map jobs."""
+    from types import SimpleNamespace
+
+    from terrainstudio.infer.jobs import resolve_indices
+
+    kfi = np.array([3, 7])
+    r = SimpleNamespace(name="late", n_frames=10, keyframe_indices=kfi,
+                        keyframe_for_frame=lambda k: int(np.searchsorted(kfi, k, side="right")) - 1)
+    li, pose = get_method("li"), get_method("pose")
+    assert resolve_indices(r, li, "all").tolist() == [0, 1]
+    assert resolve_indices(r, pose, "all").tolist() == list(range(3, 10))
+    assert resolve_indices(r, pose, [1, 4, 9]).tolist() == [4, 9]
+    with pytest.raises(ValueError, match="first keyframe"):
+        resolve_indices(r, pose, [0, 2])
+    bare = SimpleNamespace(name="bare", n_frames=5, keyframe_indices=np.zeros(0, int), keyframe_for_frame=lambda k: -1)
+    for m in (li, pose):
+        with pytest.raises(ValueError, match="keyframe heightmaps"):
+            resolve_indices(bare, m, "all")

@@ -215,3 +215,21 @@ def test_overlay_follows_a_new_propagation(session, viser_server, tmp_path):
     os.remove(p / "derived" / "labels" / "label_map.npz")
     gone = ts.apply(st, r, r.robot(), label_classes=VOCAB)["labels"]
     assert gone == {"available": False} and ts.label_handles() == {}
+
+
+def test_refresh_session_reapplies_the_tabs_of_that_session(session):
+    """After a propagation the labels route calls ViewerManager.refresh_session: every tab of the
+    session gets a new version (its worker re-applies the scene) and a 'labels' event."""
+    from terrainstudio.server.state import SessionCache
+    from terrainstudio.server.viewer import ViewerManager
+
+    vm = ViewerManager(SessionCache(session.parent), label_classes=lambda: VOCAB)
+    try:
+        a = vm.set_state("tab-aaaa", {"session_id": "run", "frame": 3})
+        va = a.version
+        assert vm.refresh_session("run") == 1
+        assert a.version == va + 1 and a.events[-1][1] == {"type": "labels", "session_id": "run"}
+        assert vm.refresh_session("other") == 0
+        assert vm.label_classes() == VOCAB
+    finally:
+        vm.stop()
