@@ -47,10 +47,10 @@ import torch
 from ._checks import batch_vector, body_points, check_robot
 from ._grid import PreparedGrid, heights_to_tensor
 from ._nnls import GRAVITY, nnls_dual
+from terrainstudio.core import rpy_to_matrix_torch
 
 __all__ = ["PoseSolution", "solve_pose", "GRAVITY"]
 
-_TRACE = False  # debugging aid: print the first pose of each iteration
 DELTA = 0.1  # "touching" band as a fraction of tol
 
 
@@ -89,44 +89,6 @@ class PoseSolution:
         return np.stack([self.x, self.y, self.z, self.roll, self.pitch, self.yaw], -1)
 
 
-class _Batch:
-    """Per-pose constants of the working set (gathered again when the working set shrinks)."""
-
-    def __init__(self, grid: PreparedGrid, P: torch.Tensor, x, y, yaw, zref, idx: torch.Tensor, per_pose_map: bool, radius: float, dtype):
-        self.idx = idx
-        mi = idx if per_pose_map else None
-        u0, v0 = grid.origin(len(idx), mi)
-        res = grid.res
-        ux = u0 + (torch.as_tensor(x, dtype=torch.float64)[idx] / res)[:, None]  # index of base_link
-        vy = v0 + (torch.as_tensor(y, dtype=torch.float64)[idx] / res)[:, None]
-        rc = radius / res + 1e-3
-        self.interior = bool(((ux - rc >= -0.5) & (ux + rc <= grid.H - 0.5) & (vy - rc >= -0.5) & (vy + rc <= grid.W - 0.5)).all())
-        self.ux, self.vy = ux.to(dtype), vy.to(dtype)
-        yw = torch.as_tensor(yaw, dtype=torch.float64)[idx]
-        self.cy = (yw.cos() / res).to(dtype)[:, None]
-        self.sy = (yw.sin() / res).to(dtype)[:, None]
-        self.off = grid.offsets(len(idx), mi)
-        Pi = P if P.shape[0] == 1 else P[idx]
-        self.px, self.py, self.pz = Pi[..., 0], Pi[..., 1], Pi[..., 2]
-        self.zref = zref[idx] if zref is not None else None
-
-    def pose_points(self, grid: PreparedGrid, roll, pitch):
-        """Heights under the points and the rotated body coordinates for attitudes ``(b, 1)``."""
-        cr, sr, cp, sp = roll.cos(), roll.sin(), pitch.cos(), pitch.sin()
-        u_ = sr * self.py + cr * self.pz
-        v_ = cr * self.py - sr * self.pz
-        xp = cp * self.px + sp * u_
-        zp = cp * u_ - sp * self.px
-        U = self.ux + self.cy * xp - self.sy * v_
-        V = self.vy + self.sy * xp + self.cy * v_
-        h = grid.sample_uv(U, V, self.off, self.interior)
-        return h, xp, v_, zp, cp
-
-    def z_body(self, roll, pitch):
-        """Rotated body-point heights ``(b, N)`` (no look-up)."""
-        return pitch.cos() * (roll.sin() * self.py + roll.cos() * self.pz) - pitch.sin() * self.px
-
-
 def _solve_sym3(a, b, c, d, e, f, g0, g1, g2):
     """Solve ``[[a, b, c], [b, d, e], [c, e, f]] x = g`` for batches ``(b,)`` (closed form)."""
     A11 = d * f - e * e
@@ -142,6 +104,138 @@ def _solve_sym3(a, b, c, d, e, f, g0, g1, g2):
     return torch.stack([x0, x1, x2], -1)
 
 
+_SYM_T = torch.tensor([0, 1, 2, 1, 3, 4, 2, 4, 5])
+_EYE6 = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
+
+
+class _Problem:
+    """Everything fixed during a solve: grid, robot points, per-pose constants.
+
+    Per-pose constants ``K (B, 5)``: ``u, v`` of base_link in the padded index space,
+    ``cos(yaw) / res``, ``sin(yaw) / res``, ``zref`` (the start height: heights are handled
+    relative to it, so float32 keeps sub-micrometre resolution on world maps).
+    """
+
+    def __init__(self, grid: PreparedGrid, Pn: np.ndarray, masses: np.ndarray, xs, ys, yaws, per_pose_map: bool, dtype):
+        self.grid, self.dtype = grid, dtype
+        B = len(xs)
+        self.B = B
+        self.N = Pn.shape[1]
+        self.PT = torch.as_tensor(np.ascontiguousarray(np.swapaxes(Pn, 1, 2)), dtype=dtype)  # (1 or B, 3, N)
+        # [p; 1] (1 or B, 4, N): per-point rows linear in p (plus a constant) are one plain matrix product
+        self.PT1 = torch.cat([self.PT, torch.ones_like(self.PT[:, :1])], 1)
+        self.shared_points = self.PT.shape[0] == 1
+        w = masses / masses.sum()
+        self.w = torch.as_tensor(w, dtype=dtype)  # (N,)
+        self.com = torch.as_tensor(np.einsum("bkn,n->bk", np.swapaxes(Pn, 1, 2), w), dtype=dtype)  # (1 or B, 3)
+        mi = torch.arange(B) if per_pose_map else None
+        u0, v0 = grid.origin(B, mi)
+        res = grid.res
+        ux = u0[:, 0] + torch.as_tensor(xs, dtype=torch.float64) / res
+        vy = v0[:, 0] + torch.as_tensor(ys, dtype=torch.float64) / res
+        radius = float(np.linalg.norm(Pn[..., :2], axis=-1).max())
+        rc = radius / res + 1e-3
+        self.interior = bool(((ux - rc >= -0.5) & (ux + rc <= grid.H - 0.5) & (vy - rc >= -0.5) & (vy + rc <= grid.W - 0.5)).all())
+        yw = torch.as_tensor(yaws, dtype=torch.float64)
+        self.K = torch.stack([ux + 1.0, vy + 1.0, yw.cos() / res, yw.sin() / res, torch.zeros_like(ux)], 1).to(dtype)
+        self.off = grid.offsets(B, mi)[:, 0] if per_pose_map else None  # (B,) flat map offsets
+        self.fast = grid.mode == "coef" and self.interior
+
+    def rows(self, ids: torch.Tensor, q: torch.Tensor, K: torch.Tensor | None = None) -> torch.Tensor:
+        """``(b, 9, N)`` per-point rows at ``q = (z - zref, roll, pitch) (b, 3)`` for poses ``ids``.
+
+        Rows: padded grid indices ``u + 1, v + 1``, ``z`` (absolute), ``1``, ``a_r = dz/droll``,
+        ``a_p = dz/dpitch``, then ``a_r^2, a_r a_p, a_p^2``. Rows 0-5 are linear in the body point
+        and come out of one matrix product.
+        """
+        b = q.shape[0]
+        N = self.N
+        if K is None:
+            K = self.K.index_select(0, ids)
+        cs = torch.cat([q[:, 1:3].cos(), q[:, 1:3].sin()], 1)
+        cr, cp, sr, sp = cs.unbind(1)
+        cy, sy = K[:, 2:3], K[:, 3:4]
+        z = torch.zeros_like(cr)
+        rx = torch.stack([cp, sp * sr, sp * cr], 1)
+        ry = torch.stack([z, cr, -sr], 1)
+        rz = torch.stack([-sp, cp * sr, cp * cr], 1)
+        z3 = torch.zeros_like(rz)
+        M = torch.stack([cy * rx - sy * ry, sy * rx + cy * ry, rz, z3, cp[:, None] * ry, -rx, z3, z3, z3], 1)  # (b, 9, 3)
+        off = torch.zeros((b, 9, 1), dtype=q.dtype)
+        off[:, 0:2, 0] = K[:, 0:2]
+        off[:, 2, 0] = q[:, 0] + K[:, 4]
+        off[:, 3, 0] = 1.0
+        M = torch.cat([M, off], 2)  # (b, 9, 4): coefficients of [p; 1]
+        if self.shared_points:
+            rows = torch.mm(M.view(-1, 4), self.PT1[0]).view(b, 9, N)
+        else:
+            rows = torch.bmm(M, self.PT1.index_select(0, ids))
+        torch.mul(rows[:, 4], rows[:, 4], out=rows[:, 6])
+        torch.mul(rows[:, 4], rows[:, 5], out=rows[:, 7])
+        torch.mul(rows[:, 5], rows[:, 5], out=rows[:, 8])
+        return rows
+
+    def heights(self, ids: torch.Tensor, rows: torch.Tensor, keep_nan: bool = False) -> torch.Tensor:
+        """Terrain heights ``(b, N)`` under the points (unknown -> NaN if ``keep_nan`` else -1e3)."""
+        grid = self.grid
+        off = None if self.off is None else self.off.index_select(0, ids)
+        if self.fast:
+            UV = rows[:, 0:2]
+            ij = UV.to(torch.int32)  # truncation = floor: padded indices of interior points are > 0
+            duv = UV - ij
+            base = torch.add(ij[:, 1], ij[:, 0], alpha=grid.Wp)
+            if off is not None:
+                base = base.long() + off[:, None]
+            cf = grid.coef.index_select(0, base.view(-1)).view(*base.shape, 4)
+            t = torch.addcmul(cf[..., 1], duv[:, 1], cf[..., 3])
+            h = torch.addcmul(cf[..., 0], duv[:, 0], t)
+            return torch.addcmul(h, duv[:, 1], cf[..., 2])
+        o = torch.zeros((rows.shape[0], 1), dtype=torch.long) if off is None else off[:, None]
+        h = grid.sample_uv(rows[:, 0] - 1.0, rows[:, 1] - 1.0, o, self.interior)
+        return h if keep_nan else h.nan_to_num(nan=-1e9)  # unknown: far below, the point is free
+
+
+def _armijo_backtrack(prob: _Problem, ids, h, q, step, phi0, slope, phi1, K, trials: int = 8):
+    """Armijo step lengths for the few rows whose full step was rejected; 0 where none passes.
+
+    Trials ``t0 2^-k`` (k = 0..trials-1) at once, ``t0`` the minimiser of the quadratic through
+    ``phi(0)``, ``phi'(0)`` and ``phi(1)`` (safeguarded to [1e-4, 0.5]): a GN step much longer than the
+    merit's curvature allows (a touching point dropped from the model) is cut in one go.
+    """
+    b = q.shape[0]
+    curv = (phi1 - phi0 - slope).clamp_min(1e-30)
+    t0 = (-slope / (2.0 * curv)).clamp(1e-4, 0.5)
+    ts = t0[:, None] * (0.5 ** torch.arange(trials, dtype=q.dtype))[None, :]  # (b, k)
+    qt = (q[:, None, :] + ts[:, :, None] * step[:, None, :]).reshape(-1, 3)  # (b k, 3)
+    idr = ids.repeat_interleave(trials)
+    Kr = K.repeat_interleave(trials, 0)
+    zt = _z_rows(prob, idr, qt, Kr).view(b, trials, -1)
+    ct = (h[:, None, :] - zt).clamp_min_(0.0)
+    phit = _merit_lin(prob, idr, qt, Kr).view(b, trials) + 0.5 * prob.rho * (ct * ct).sum(-1)
+    ok = phit <= phi0[:, None] + 1e-4 * ts * slope[:, None] + 1e-7 * (1.0 + phi0.abs()[:, None])
+    first = ok.to(q.dtype).argmax(1)  # the first (largest) accepted trial
+    t = ts.gather(1, first[:, None])[:, 0]
+    return t * ok.any(1).to(q.dtype)
+
+
+def _z_rows(prob: _Problem, ids, q, K):
+    """Absolute point heights ``(b, N)`` at attitudes ``q`` (one matrix product)."""
+    cs = torch.cat([q[:, 1:3].cos(), q[:, 1:3].sin()], 1)
+    cr, cp, sr, sp = cs.unbind(1)
+    rz = torch.stack([-sp, cp * sr, cp * cr, q[:, 0] + K[:, 4]], 1)  # coefficients of [p; 1]
+    if prob.shared_points:
+        return torch.mm(rz, prob.PT1[0])
+    return torch.bmm(rz[:, None, :], prob.PT1.index_select(0, ids))[:, 0]
+
+
+def _merit_lin(prob: _Problem, ids, q, K):
+    """``sum_i w_i z_i`` at attitudes ``q`` (through the centre of mass; ``(b,)``)."""
+    cs = torch.cat([q[:, 1:3].cos(), q[:, 1:3].sin()], 1)
+    cr, cp, sr, sp = cs.unbind(1)
+    com = prob.com if prob.shared_points else prob.com.index_select(0, ids)
+    return q[:, 0] + K[:, 4] + (-sp * com[:, 0] + cp * sr * com[:, 1] + cp * cr * com[:, 2])
+
+
 def solve_pose(
     heights,
     x,
@@ -155,6 +249,7 @@ def solve_pose(
     max_iters: int = 50,
     rho: float = 1e4,
     dtype: torch.dtype = torch.float32,
+    chunk: int = 512,
 ) -> PoseSolution:
     """Rest the robot on the terrain: roll, pitch and z for given x, y, yaw (doc 000 eq. 1, 5).
 
@@ -174,6 +269,8 @@ def solve_pose(
         max_iters: iteration limit; poses not converged by then have ``converged = False``.
         rho: penalty weight per unit of normalised weight and metre (violation ~ 1/(rho n) m).
         dtype: working dtype (float32 default; float64 for tight tolerances).
+        chunk: working-set size: at most this many poses iterate together (converged ones are
+            replaced from the queue at once); keeps the per-iteration tensors cache-sized.
 
     Returns:
         a :class:`PoseSolution`.
@@ -186,6 +283,8 @@ def solve_pose(
         raise ValueError(f"tol: expected a positive number of metres, found {tol!r}")
     if int(max_iters) < 1:
         raise ValueError(f"max_iters: expected >= 1, found {max_iters!r}")
+    if int(chunk) < 1:
+        raise ValueError(f"chunk: expected >= 1, found {chunk!r}")
     t, res, cen = heights_to_tensor(heights, resolution, center, dtype)
     xs = batch_vector(x, "x")
     B = xs.shape[0]
@@ -196,161 +295,224 @@ def solve_pose(
         raise ValueError(f"heights: expected a batch of 1 or {B} maps (one per pose), found {M}")
     if cen.shape[0] not in (1, M):
         raise ValueError(f"center: expected (2,) or ({M}, 2), found {tuple(cen.shape)}")
-    per_pose_map = M > 1
     grid = PreparedGrid(t, res, cen, dtype)
     Pn = body_points(robot, joint_angles, B)
-    radius = float(np.linalg.norm(Pn[..., :2], axis=-1).max())
-    P = torch.as_tensor(Pn, dtype=dtype)
-    N = P.shape[1]
-    w = torch.as_tensor(robot.masses / robot.masses.sum(), dtype=dtype)[None]  # (1, N)
-    all_idx = torch.arange(B)
-    bt = _Batch(grid, P, xs, ys, yaws, None, all_idx, per_pose_map, radius, dtype)
+    prob = _Problem(grid, Pn, np.asarray(robot.masses, np.float64), xs, ys, yaws, M > 1, dtype)
+    prob.rho = float(rho)
+    C = int(chunk)
 
     # ---------------------------------------------------------------- start: plane fit, no penetration
-    zero = torch.zeros((B, 1), dtype=dtype)
-    h0, _, _, _, _ = bt.pose_points(grid, zero, zero)
-    fin = torch.isfinite(h0)
-    none = ~fin.any(1)
-    if bool(none.any()):
-        bad = torch.nonzero(none).flatten()[:5].tolist()
+    q_all = torch.zeros((B, 3), dtype=dtype)
+    bad: list[int] = []
+    for a in range(0, B, C):
+        ids = torch.arange(a, min(a + C, B))
+        q0 = torch.zeros((len(ids), 3), dtype=dtype)
+        r0 = prob.rows(ids, q0)
+        h0 = prob.heights(ids, r0, keep_nan=True)
+        fin = torch.isfinite(h0)
+        none = ~fin.any(1)
+        if bool(none.any()):
+            bad += (ids[none]).tolist()
+            continue
+        PT = prob.PT if prob.shared_points else prob.PT.index_select(0, ids)
+        px, py = PT[:, 0].expand(len(ids), -1), PT[:, 1].expand(len(ids), -1)
+        roll, pitch = _plane_attitude(h0, fin, px, py)
+        q1 = torch.cat([torch.zeros_like(roll), roll, pitch], 1)
+        r1 = prob.rows(ids, q1)
+        h1 = prob.heights(ids, r1, keep_nan=True)
+        zp = r1[:, 2]
+        gap = torch.where(torch.isfinite(h1), h1 - zp, torch.full_like(h1, -float("inf"))).amax(1)
+        gap0 = torch.where(fin, h0, torch.full_like(h0, -float("inf"))).amax(1) - zp.amin(1)
+        prob.K[ids, 4] = torch.where(torch.isfinite(gap), gap, gap0)  # zref: heights are handled relative to it
+        q_all[ids] = q1
+    if bad:
+        bad = bad[:5]
         raise ValueError(
             "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
             f"for poses {bad} (x={xs[bad].round(3).tolist()}, y={ys[bad].round(3).tolist()})"
         )
-    roll, pitch = _plane_attitude(h0, fin, bt.px.expand(B, N), bt.py.expand(B, N))
-    h1, _, _, zp, _ = bt.pose_points(grid, roll, pitch)
-    gap = torch.where(torch.isfinite(h1), h1 - zp, torch.full_like(h1, -float("inf"))).amax(1, keepdim=True)
-    gap0 = torch.where(fin, h0, torch.full_like(h0, -float("inf"))).amax(1, keepdim=True) - zp.amin(1, keepdim=True)
-    zref = torch.where(torch.isfinite(gap), gap, gap0)  # heights are handled relative to it
-    bt.zref = zref
 
-    q = torch.cat([torch.zeros_like(zref), roll, pitch], 1)  # (B, 3): (z - zref, roll, pitch)
+    # ---------------------------------------------------------------- iterations on a working pool
     converged = torch.zeros(B, dtype=torch.bool)
-    eps = rho * 1e-4
-    delta = DELTA * tol
-    step_max = torch.tensor([0.2, 0.1, 0.1], dtype=dtype)
-    step_tol = 0.1 * tol  # rad and m: the pose is within ~step_tol of its fixed point
-
-    work = all_idx
-    qa = q.clone()
-    it = 0
-    for it in range(1, int(max_iters) + 1):
-        # 1. re-establish the point-cell correspondences at the current pose
-        h, xp, v_, zp, cp = bt.pose_points(grid, qa[:, 1:2], qa[:, 2:3])
-        hrel = (h - bt.zref).nan_to_num(nan=-1e3)  # frozen for this iteration; unknown -> free
-        zi = qa[:, 0:1] + zp
-        c = hrel - zi
-        cpos = c.clamp_min(0.0)
-        # 2. Gauss-Newton step on the merit (heights frozen)
-        ar = cp * v_  # d z_i / d roll
-        ap = -xp  # d z_i / d pitch
-        m = (c > -delta).to(dtype)
-        r = w - rho * cpos
-        g0, g1, g2 = r.sum(1), (r * ar).sum(1), (r * ap).sum(1)  # gradient of the merit
-        # local model: points within delta of the terrain are treated as touching it
-        # (two active-set passes: the second drops the touching points the first would pull down)
-        mm = m
-        for _pass in range(2):
-            mar, map_ = mm * ar, mm * ap
-            rm = w - rho * c * mm
-            step = -_solve_sym3(
-                rho * mm.sum(1) + eps, rho * mar.sum(1), rho * map_.sum(1),
-                rho * (mar * ar).sum(1) + eps, rho * (mar * ap).sum(1), rho * (map_ * ap).sum(1) + eps,
-                rm.sum(1), (rm * ar).sum(1), (rm * ap).sum(1),
-            )
-            dz = step[:, 0:1] + ar * step[:, 1:2] + ap * step[:, 2:3]  # linearised vertical motion
-            if _pass == 0:
-                pull = (mm > 0) & (c - dz <= 0)
-                if not bool(pull.any()):
-                    break
-                mm = mm * (~pull).to(dtype)
-        newton = step.abs().amax(1)
-        scale = 1.0 / (step.abs() / step_max).amax(1, keepdim=True).clamp_min(1.0)  # keeps the direction
-        step = step * scale
-        dz = dz * scale
-        # 3. projection: stop at the first free point that would reach the terrain
-        hit = (m == 0) & (dz < 0)
-        # (land it delta deep, so that it is in the touching model of the next iteration)
-        t_hit = torch.where(hit, (c - delta) / torch.where(hit, dz, -torch.ones_like(dz)), torch.full_like(dz, 2.0))
-        step = step * t_hit.amin(1).clamp(0.0, 1.0)[:, None]
-        # 4. Armijo backtracking on the merit
-        phi0 = (w * zi).sum(1) + 0.5 * rho * (cpos * cpos).sum(1)
-        slope = g0 * step[:, 0] + g1 * step[:, 1] + g2 * step[:, 2]
-        uphill = slope > 0  # the touching-model step is not a descent direction: steepest descent
-        if bool(uphill.any()):
-            sd = -torch.stack([g0, g1, g2], -1) / (rho * (m.sum(1, keepdim=True) + 1.0))
-            sd = sd / (sd.abs() / step_max).amax(1, keepdim=True).clamp_min(1.0)
-            step = torch.where(uphill[:, None], sd, step)
-            slope = torch.where(uphill, g0 * sd[:, 0] + g1 * sd[:, 1] + g2 * sd[:, 2], slope)
-        ts = torch.ones(len(qa), dtype=dtype)
-        ok_all = torch.zeros(len(qa), dtype=torch.bool)
-        for _ in range(6):
-            qt = qa + ts[:, None] * step
-            zt = qt[:, 0:1] + bt.z_body(qt[:, 1:2], qt[:, 2:3])
-            ct = (hrel - zt).clamp_min(0.0)
-            phit = (w * zt).sum(1) + 0.5 * rho * (ct * ct).sum(1)
-            ok_all |= phit <= phi0 + 1e-4 * ts * slope + 1e-7 * (1.0 + phi0.abs())
-            if bool(ok_all.all()):
-                break
-            ts = torch.where(ok_all, ts, 0.5 * ts)
-        step = step * torch.where(ok_all, ts, torch.zeros_like(ts))[:, None]
-        viol = c.amax(1)
-        done = (viol <= tol) & (newton <= step_tol)
-        if _TRACE:
-            print(it, "q", qa[:1].tolist(), "g", [g0[0].item(), g1[0].item(), g2[0].item()], "step", step[:1].tolist(), "newton", newton[:1].tolist(), "viol", viol[:1].tolist())
-        qa = qa + torch.where(done[:, None], torch.zeros_like(step), step)
-        if bool(done.any()):
-            q[work] = qa
-            converged[work[done]] = True
-            keep = ~done
-            if not bool(keep.any()):
-                break
-            if int(keep.sum()) <= 0.75 * len(work):  # compact the working set
-                work = work[keep]
-                qa = qa[keep]
-                bt = _Batch(grid, P, xs, ys, yaws, zref, work, per_pose_map, radius, dtype)
-    q[work] = qa
+    n_iter = torch.zeros(B, dtype=torch.long)
+    wid = torch.arange(0, min(C, B))
+    queue = len(wid)
+    q = q_all[wid].clone()
+    cnt = torch.zeros(len(wid), dtype=torch.long)
+    consts = _IterConsts(prob, tol, rho, dtype)
+    max_it = int(max_iters)
+    while len(wid):
+        K = prob.K.index_select(0, wid)
+        step, done = _iteration(prob, consts, wid, q, K)
+        q = q + step  # done rows get a zero step
+        cnt += 1
+        retire = done | (cnt >= max_it)
+        if bool(retire.any()):
+            gone = torch.nonzero(retire)[:, 0]
+            q_all[wid[gone]] = q[gone]
+            converged[wid[gone]] = done[gone]
+            n_iter[wid[gone]] = cnt[gone]
+            keep = torch.nonzero(~retire)[:, 0]
+            wid, q, cnt = wid[keep], q[keep], cnt[keep]
+            n_new = min(C - len(wid), B - queue)
+            if n_new > 0:  # refill the pool: the batch stays full (and cache-sized) until the queue is empty
+                new = torch.arange(queue, queue + n_new)
+                queue += n_new
+                wid = torch.cat([wid, new])
+                q = torch.cat([q, q_all[new]])
+                cnt = torch.cat([cnt, torch.zeros(n_new, dtype=torch.long)])
 
     # ---------------------------------------------------------------- final evaluation
-    bt = _Batch(grid, P, xs, ys, yaws, zref, all_idx, per_pose_map, radius, dtype)
-    h, xp, v_, zp, _ = bt.pose_points(grid, q[:, 1:2], q[:, 2:3])
-    c = (h - zref) - (q[:, 0:1] + zp)
-    max_violation = c.nan_to_num(nan=-float("inf")).amax(1)
-    contact = torch.isfinite(c) & (c >= -tol)
-    z_abs = zref[:, 0].double() + q[:, 0].double()
-    yw = torch.as_tensor(yaws)[:, None]
-    xpd, vd = xp.double(), v_.double()
-    pts = torch.stack(
-        [
-            yw.cos() * xpd - yw.sin() * vd + torch.as_tensor(xs)[:, None],
-            yw.sin() * xpd + yw.cos() * vd + torch.as_tensor(ys)[:, None],
-            z_abs[:, None] + zp.double(),
-        ],
-        -1,
-    )
-    # multipliers: the KKT inner problem (eq. 4) at the solution, solved exactly
-    cd = c.double()
-    known = torch.isfinite(cd)
-    D = torch.where(known, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
-    cpd = q[:, 2:3].double().cos()
-    Am = torch.stack([torch.ones_like(xpd), cpd * vd, -xpd], 1)  # (B, 3, N)
-    bm = torch.einsum("bkn,n->bk", Am, torch.as_tensor(robot.masses) * GRAVITY)
-    lam, _, _ = nnls_dual(Am, bm, D)
+    max_violation, contact, heights_out, pts, lam = _final(prob, robot, q_all, xs, ys, yaws, tol, C)
+    converged &= torch.as_tensor(max_violation <= tol)  # the returned pose itself satisfies the tolerance
+    z_abs = (prob.K[:, 4].double() + q_all[:, 0].double()).numpy()
     return PoseSolution(
         x=xs,
         y=ys,
         yaw=yaws,
-        roll=q[:, 1].double().numpy(),
-        pitch=q[:, 2].double().numpy(),
-        z=z_abs.numpy(),
-        points_world=pts.numpy(),
-        heights=h.double().numpy(),
-        contact=contact.numpy(),
-        max_violation=max_violation.double().numpy(),
+        roll=q_all[:, 1].double().numpy(),
+        pitch=q_all[:, 2].double().numpy(),
+        z=z_abs,
+        points_world=pts,
+        heights=heights_out,
+        contact=contact,
+        max_violation=max_violation,
         converged=converged.numpy(),
-        iterations=it,
-        multipliers=lam.numpy(),
+        iterations=int(n_iter.max()) if B else 0,
+        multipliers=lam,
     )
+
+
+class _IterConsts:
+    """Constants of one iteration (allocated once per solve)."""
+
+    def __init__(self, prob: _Problem, tol: float, rho: float, dtype):
+        self.rho = float(rho)
+        self.eps = self.rho * 1e-4
+        self.delta = DELTA * tol
+        self.tol = float(tol)
+        self.step_max = torch.tensor([0.2, 0.1, 0.1], dtype=dtype)
+        self.step_tol = 0.1 * tol  # rad and m: the pose is within ~step_tol of its fixed point
+        self.eye6 = torch.tensor(_EYE6, dtype=dtype) * self.eps
+        self.w = prob.w[None, :]  # (1, N)
+
+
+def _iteration(prob: _Problem, k: _IterConsts, ids, q, K):
+    """One projected Gauss-Newton + Armijo iteration for the working rows; ``(step (b, 3), done (b,))``.
+
+    Float 0/1 indicators instead of boolean masks (boolean tensor ops are slow on CPU).
+    """
+    rho, delta = k.rho, k.delta
+    b = q.shape[0]
+    # 1. re-establish the point-cell correspondences at the current pose (heights frozen below)
+    rows = prob.rows(ids, q, K)
+    h = prob.heights(ids, rows)
+    zi = rows[:, 2]
+    c = h - zi  # > 0: penetration
+    cpos = c.clamp_min(0.0)
+    Qt = rows[:, 3:9].transpose(1, 2)  # (b, N, 6): 1, a_r, a_p, a_r^2, a_r a_p, a_p^2
+    A = rows[:, 3:6]
+    # touching band: points within delta of the terrain are treated as touching it
+    m = torch.add(c, delta).sign_().clamp_min_(0.0)
+    # 2. Gauss-Newton step on the merit (one bmm gives the gradient, the normal matrix and its rhs)
+    Wt = torch.empty((b, 3, prob.N), dtype=q.dtype)
+    torch.add(k.w, cpos, alpha=-rho, out=Wt[:, 0])  # merit gradient weights r_i = w_i - rho max(0, c_i)
+    torch.mul(m, rho, out=Wt[:, 1])
+    torch.addcmul(k.w.expand(b, -1), c, m, value=-rho, out=Wt[:, 2])  # model gradient w_i - rho c_i m_i
+    R = torch.bmm(Wt, Qt)  # (b, 3, 6)
+    g = R[:, 0, :3]
+    J = (R[:, 1] + k.eye6).index_select(1, _SYM_T).view(b, 3, 3)
+    step = -torch.linalg.solve(J, R[:, 2, :3]).contiguous()
+    dz = torch.bmm(step[:, None, :], A)[:, 0]  # linearised vertical motion of each point
+    # second active-set pass: drop the touching points the local model would pull down
+    pull = torch.sub(dz, c).sign_().clamp_min_(0.0).mul_(m)
+    npull = pull.sum(1)
+    if bool((npull > 0).any()):
+        pr = torch.nonzero(npull)[:, 0]
+        m2 = m[pr] - pull[pr]
+        cr_ = c[pr]
+        W2 = torch.empty((len(pr), 2, prob.N), dtype=q.dtype)
+        torch.mul(m2, rho, out=W2[:, 0])
+        torch.addcmul(k.w.expand(len(pr), -1), cr_, m2, value=-rho, out=W2[:, 1])
+        R2 = torch.bmm(W2, Qt[pr])
+        J2 = (R2[:, 0] + k.eye6).index_select(1, _SYM_T).view(-1, 3, 3)
+        s2 = -torch.linalg.solve(J2, R2[:, 1, :3]).contiguous()
+        step = step.clone()
+        step[pr] = s2
+        dz = dz.clone()
+        dz[pr] = torch.bmm(s2[:, None, :], A[pr])[:, 0]
+    newton = step.abs().amax(1)
+    scale = 1.0 / (step.abs() / k.step_max).amax(1, keepdim=True).clamp_min(1.0)  # keeps the direction
+    step = step * scale
+    # 3. projection: stop at the first free point that would reach the terrain
+    # (t_i = (c_i - delta) / dz_i for free points moving down; land it delta deep, so that it is in the
+    # touching model of the next iteration); touching points and upward motion give huge ratios
+    num = torch.add(c, m, alpha=-1e6).sub_(delta)
+    den = dz.mul(scale).clamp_max_(-1e-12)
+    t_hit = (num / den).amin(1).clamp(0.0, 1.0)
+    step = step * t_hit[:, None]
+    # 4. Armijo on the merit (heights frozen): full step for all rows, backtracking for the rejected few
+    phi0 = _merit_lin(prob, ids, q, K) + 0.5 * rho * (cpos * cpos).sum(1)
+    slope = (g * step).sum(1)
+    uphill = slope > 0  # the touching-model step is not a descent direction: steepest descent
+    if bool(uphill.any()):
+        sd = -g / (rho * (m.sum(1, keepdim=True) + 1.0))
+        sd = sd / (sd.abs() / k.step_max).amax(1, keepdim=True).clamp_min(1.0)
+        step = torch.where(uphill[:, None], sd, step)
+        slope = torch.where(uphill, (g * sd).sum(1), slope)
+    qt = q + step
+    ct = (h - _z_rows(prob, ids, qt, K)).clamp_min_(0.0)
+    phit = _merit_lin(prob, ids, qt, K) + 0.5 * rho * (ct * ct).sum(1)
+    ok = phit <= phi0 + 1e-4 * slope + 1e-7 * (1.0 + phi0.abs())
+    if not bool(ok.all()):
+        rj = torch.nonzero(~ok)[:, 0]
+        ts = _armijo_backtrack(prob, ids[rj], h[rj], q[rj], step[rj], phi0[rj], slope[rj], phit[rj], K[rj])
+        step = step.clone()
+        step[rj] = step[rj] * ts[:, None]
+    viol = c.amax(1)
+    done = (viol <= k.tol) & (newton <= k.step_tol)
+    step = step * (~done)[:, None].to(step.dtype)
+    return step, done
+
+
+def _final(prob: _Problem, robot, q_all, xs, ys, yaws, tol, C):
+    """Heights, violation, contacts, world points and contact forces at the solved poses (chunked)."""
+    B, N = prob.B, prob.N
+    max_violation = np.empty(B)
+    contact = np.empty((B, N), bool)
+    heights = np.empty((B, N))
+    pts = np.empty((B, N, 3))
+    lam = np.empty((B, N))
+    Pd = torch.as_tensor(np.swapaxes(prob.PT.double().numpy(), 1, 2))  # (1 or B, N, 3)
+    mg = torch.as_tensor(np.asarray(robot.masses, np.float64) * GRAVITY)
+    for a in range(0, B, C):
+        ids = torch.arange(a, min(a + C, B))
+        q = q_all[ids]
+        rows = prob.rows(ids, q)
+        h = prob.heights(ids, rows, keep_nan=True)
+        c = h - rows[:, 2]
+        cd = c.double()
+        sl = slice(a, a + len(ids))
+        max_violation[sl] = cd.nan_to_num(nan=-float("inf")).amax(1).numpy()
+        contact[sl] = (torch.isfinite(c) & (c >= -tol)).numpy()
+        heights[sl] = h.double().numpy()
+        # world points in float64
+        qd = q.double()
+        z_abs = prob.K[ids, 4].double() + qd[:, 0]
+        R = rpy_to_matrix_torch(qd[:, 1], qd[:, 2], torch.as_tensor(yaws[sl]))
+        P = Pd if Pd.shape[0] == 1 else Pd[ids]
+        W = torch.einsum("bij,bnj->bni", R, P.expand(len(ids), -1, -1))
+        W[..., 0] += torch.as_tensor(xs[sl])[:, None]
+        W[..., 1] += torch.as_tensor(ys[sl])[:, None]
+        W[..., 2] += z_abs[:, None]
+        pts[sl] = W.numpy()
+        # multipliers: the KKT inner problem (eq. 4) at the solution, solved exactly
+        known = torch.isfinite(cd)
+        D = torch.where(known, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
+        Ad = rows[:, 3:6].double()
+        bm = torch.bmm(mg[None, None, :].expand(len(ids), 1, -1), Ad.transpose(1, 2))[:, 0]
+        lam[sl] = nnls_dual(Ad, bm, D, Q=rows[:, 3:9].double())[0].numpy()
+    return max_violation, contact, heights, pts, lam
 
 
 def _plane_attitude(h: torch.Tensor, fin: torch.Tensor, px: torch.Tensor, py: torch.Tensor):
