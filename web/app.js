@@ -373,7 +373,10 @@ async function initSession() {
   }
 
   // ---- the session is loaded: the labels / paint / rerun panels mount now, whatever the 3D view does
-  seek(0);
+  // Start at ?frame=K if given, else at the first keyframe (frames before it have no heightmaps to show).
+  const kfs = info.keyframe_indices || [];
+  const askedFrame = parseInt(params.get("frame") || "", 10);
+  seek(Number.isFinite(askedFrame) ? Math.max(0, Math.min(info.n_frames - 1, askedFrame)) : (kfs.length ? kfs[0] : 0));
   document.dispatchEvent(new CustomEvent("ts:session", { detail: { sessionId: sid, session: info } }));
   loadSignals().catch((e) => showStatus("signals: " + e.message, true));
   refreshJobs().catch((e) => showStatus("jobs: " + e.message, true));
