@@ -114,10 +114,11 @@ def test_yaw_invariance_on_rotationally_symmetric_terrain(tracked):
     assert abs(sol.roll[0]) > 2 * DEG  # not trivially flat
 
 
-def test_no_point_below_terrain_beyond_tolerance(tracked):
+@pytest.mark.parametrize("seed", [0, 4, 6])
+def test_no_point_below_terrain_beyond_tolerance(tracked, seed):
     """Independent check with Heightmap.sample (core bilinear) at the returned world points."""
-    hm = Heightmap({"elevation": _smooth_rough((128, 128), 0.08)}, 0.1, center=(3.0, -2.0))
-    rng = np.random.default_rng(3)
+    hm = Heightmap({"elevation": _smooth_rough((128, 128), 0.08, seed=seed)}, 0.1, center=(3.0, -2.0))
+    rng = np.random.default_rng(3 + seed)
     B = 200
     x = rng.uniform(-2, 8, B)
     y = rng.uniform(-7, 3, B)
@@ -139,6 +140,7 @@ def test_no_point_below_terrain_beyond_tolerance(tracked):
     clearance = (sol.points_world[..., 2] - sol.heights)[sol.converged]
     off = np.where(np.nan_to_num(clearance, nan=1.0) > 5 * tol, lam, 0.0).sum(1)
     assert np.all(off <= 0.02 * tracked.total_mass * 9.81)
+    assert np.all(sol.multipliers[~sol.contact] == 0)  # contact forces act on contact points only
 
 
 def test_batched_equals_one_by_one_and_map_layouts(tracked):
@@ -213,3 +215,48 @@ def test_collision_query_matches_solution(tracked):
     np.testing.assert_allclose(collision_query(hm, lowered, tracked), clr - 0.01, atol=1e-6)
     with pytest.raises(ValueError, match=r"poses: expected shape \(B, 6\)"):
         collision_query(hm, np.zeros((2, 3)), tracked)
+
+
+def test_working_pool_size_does_not_change_results(tracked):
+    """The pool refills converged slots from the queue; every pose's iterations are its own."""
+    z = _smooth_rough((96, 96), 0.06, seed=11)
+    rng = np.random.default_rng(12)
+    B = 37
+    x, y, yaw = rng.uniform(-3, 3, B), rng.uniform(-3, 3, B), rng.uniform(-3, 3, B)
+    ref = solve_pose(z[None], x, y, yaw, tracked, chunk=512)
+    for chunk in (1, 5, 16):
+        s = solve_pose(z[None], x, y, yaw, tracked, chunk=chunk)
+        np.testing.assert_array_equal(s.converged, ref.converged)
+        np.testing.assert_allclose(s.roll, ref.roll, atol=1e-5)
+        np.testing.assert_allclose(s.pitch, ref.pitch, atol=1e-5)
+        np.testing.assert_allclose(s.z, ref.z, atol=1e-5)
+        assert s.iterations == ref.iterations
+    with pytest.raises(ValueError, match="chunk: expected >= 1, found 0"):
+        solve_pose(z[None], x, y, yaw, tracked, chunk=0)
+
+
+def test_per_pose_joint_angles_and_maps_in_small_pools(tracked):
+    """Per-pose points (joint angles) and per-pose maps are gathered for the working rows only."""
+    z = _smooth_rough((64, 64), 0.04, seed=13)
+    B = 7
+    rng = np.random.default_rng(14)
+    maps = np.stack([z + 0.1 * b for b in range(B)]).astype(np.float32)
+    modes = np.stack([tracked.mode_angles(1 + b % 5) for b in range(B)])
+    x, y, yaw = rng.uniform(-1, 1, B), rng.uniform(-1, 1, B), rng.uniform(-3, 3, B)
+    s = solve_pose(maps, x, y, yaw, tracked, joint_angles=modes, chunk=3)
+    for b in range(B):
+        one = solve_pose(maps[b : b + 1], x[b : b + 1], y[b : b + 1], yaw[b : b + 1], tracked, joint_angles=modes[b])
+        assert abs(one.z[0] - s.z[b]) < 1e-4 and abs(one.roll[0] - s.roll[b]) < 1e-4 and abs(one.pitch[0] - s.pitch[b]) < 1e-4
+    assert s.converged.all()
+    assert np.all(s.max_violation <= 1e-3)
+
+
+def test_converged_flag_is_consistent_with_the_returned_pose(tracked):
+    hm = Heightmap({"elevation": _smooth_rough((128, 128), 0.1, seed=21)}, 0.1)
+    rng = np.random.default_rng(22)
+    B = 120
+    sol = solve_pose(hm, rng.uniform(-4, 4, B), rng.uniform(-4, 4, B), rng.uniform(-3, 3, B), tracked, max_iters=12)
+    # few iterations: some poses are not done; those that are satisfy the tolerance themselves
+    assert 0.3 < sol.converged.mean() < 1.0
+    assert np.all(sol.max_violation[sol.converged] <= 1e-3)
+    assert sol.iterations <= 12

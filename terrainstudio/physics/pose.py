@@ -67,7 +67,8 @@ class PoseSolution:
         max_violation: ``(B,)`` largest ``h_i - z_i`` (> 0: penetration; NaN-free).
         converged: ``(B,)`` the KKT conditions hold within tolerance.
         iterations: iterations run (the slowest pose).
-        multipliers: ``(B, N)`` KKT multipliers as contact forces in newtons (sum = m g).
+        multipliers: ``(B, N)`` KKT multipliers as contact forces in newtons (sum = m g), on the
+            ``contact`` points only (the inner problem of eq. 4 restricted to them).
     """
 
     x: np.ndarray
@@ -506,9 +507,12 @@ def _final(prob: _Problem, robot, q_all, xs, ys, yaws, tol, C):
         W[..., 1] += torch.as_tensor(ys[sl])[:, None]
         W[..., 2] += z_abs[:, None]
         pts[sl] = W.numpy()
-        # multipliers: the KKT inner problem (eq. 4) at the solution, solved exactly
-        known = torch.isfinite(cd)
-        D = torch.where(known, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
+        # contact forces: the KKT inner problem (eq. 4) at the solution, solved exactly, over the
+        # contact points (within tol of the terrain). Over all points, its 1 / d_i^2 regulariser would
+        # spread the tiny stationarity residual of a converged pose onto points centimetres above the
+        # terrain (~1 N each, up to ~10% of the weight in total on rough ground).
+        touch = torch.isfinite(cd) & (cd >= -tol)
+        D = torch.where(touch, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
         Ad = rows[:, 3:6].double()
         bm = torch.bmm(mg[None, None, :].expand(len(ids), 1, -1), Ad.transpose(1, 2))[:, 0]
         lam[sl] = nnls_dual(Ad, bm, D, Q=rows[:, 3:9].double())[0].numpy()
