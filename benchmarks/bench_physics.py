@@ -6,12 +6,18 @@ Each figure is printed with its ratio to a baseline measured in the same run:
   ``kkt_reference`` (63 points) and ``tracked_flippers``, on 256 x 256 robot-centric maps and on
   64 x 64 crops; baseline: a per-sample ``scipy.optimize.nnls`` loop on the same stacked systems
   (inner problem only). Doc 000 reports 35 ms per pose; target <= 0.02 ms per pose.
-* Pose solver (doc 000 eq. 1, 5) on a 256 x 256 rough map, one map shared by all poses, for a
-  ~200-point robot; baseline: the paper's steepest descent with a quadratic exterior penalty,
-  batched in torch, run to the same accuracy budget. Target >= 10,000 poses/s.
+  Also printed: the forward alone, and the dense-gradient floor: ``torch.zeros(B, H, W)`` (the
+  memset + first touch any dense ``(B, H, W)`` heights gradient costs; our backward avoids most of
+  it by scattering into lazily zeroed pages) and the figure minus that floor.
+* Pose solver (doc 000 eq. 1, 5) for a ~200-point robot (tracked_flippers at spacing 0.095,
+  210 points), one 256 x 256 map shared by all poses, on (a) a representative terrain: a
+  256 x 256 window of the simulator's ``outdoor_flexible`` world (the terrain the simulator rests
+  the robot on for every frame of a run), poses along its drive path, and (b) a rough random map
+  (sigma 5 cm, correlation 3 cells) at random x, y, yaw; baseline: the paper's steepest descent
+  with a quadratic exterior penalty, batched in torch, 300 iterations. Target >= 10,000 poses/s.
 
 Usage: ``python benchmarks/bench_physics.py [--threads N] [--quick]``. The machine is shared:
-the load average is printed with the figures.
+the load average and CPU time are printed with the figures.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from scipy.ndimage import gaussian_filter
 from scipy.optimize import nnls
 
 from terrainstudio.physics import kkt_loss, solve_pose
-from terrainstudio.physics.kkt import kkt_system
+from terrainstudio.physics.kkt import _Lookup, _pose_rows, kkt_system
 from terrainstudio.robots import load_robot
 
 
@@ -60,8 +66,21 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int)
         h.grad = None
         kkt_loss(h, poses, robot).loss.sum().backward()
 
+    def forward():
+        with torch.no_grad():
+            kkt_loss(h, poses, robot)
+
     run()
+    forward()
     t = _best(run, repeats) / B
+    t_fwd = _best(forward, repeats) / B
+    t_floor = _best(lambda: torch.zeros(B, H, H), repeats) / B  # dense-gradient floor (memset + first touch)
+    # our backward's gradient buffer alone: lazily zeroed pages + the 4N-per-sample scatter
+    P64 = torch.as_tensor(robot.points)[None].transpose(1, 2)
+    rows = _pose_rows(P64, poses.double(), 0.1, torch.zeros(1, 2, dtype=torch.float64), (H, H))
+    idx = _Lookup(heights, rows[:, 0:2]).idx
+    vals = torch.ones(idx.shape, dtype=torch.float32)
+    t_buf = _best(lambda: torch.from_numpy(np.zeros((B, H * H), np.float32)).scatter_add_(1, idx, vals), repeats) / B
     # baseline: per-sample scipy NNLS on the same stacked systems (inner problem only)
     res = kkt_loss(heights.double(), poses.double(), robot)
     d = res.d.nan_to_num(0.0).numpy()
@@ -73,21 +92,30 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int)
     for M, rhs in systems:
         nnls(M, rhs, maxiter=20 * robot.n_points)
     t_scipy = (time.perf_counter() - t0) / n
-    return {"robot": robot_name, "N": robot.n_points, "map": H, "ms_per_pose": t * 1e3, "scipy_ms_per_pose": t_scipy * 1e3}
+    return {
+        "robot": robot_name,
+        "N": robot.n_points,
+        "map": H,
+        "ms_per_pose": t * 1e3,
+        "fwd_ms_per_pose": t_fwd * 1e3,
+        "floor_ms_per_pose": t_floor * 1e3,
+        "buffer_ms_per_pose": t_buf * 1e3,
+        "scipy_ms_per_pose": t_scipy * 1e3,
+    }
 
 
-def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float = 1e4):
+def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float = 1e4, res: float = 0.1, center=(0.0, 0.0)):
     """Doc 000's solver: steepest descent on the quadratic exterior penalty, batched (baseline)."""
     from terrainstudio.physics._grid import PreparedGrid
 
     B = len(x)
-    grid = PreparedGrid(torch.as_tensor(heights)[None], 0.1, torch.zeros(1, 2))
+    grid = PreparedGrid(torch.as_tensor(heights)[None], res, torch.as_tensor(np.asarray(center, np.float64))[None])
     P = torch.as_tensor(robot.points, dtype=torch.float32)
     w = torch.as_tensor(robot.masses / robot.masses.sum(), dtype=torch.float32)
-    u0 = torch.as_tensor((x / 0.1 + (heights.shape[0] - 1) / 2), dtype=torch.float32)[:, None]
-    v0 = torch.as_tensor((y / 0.1 + (heights.shape[1] - 1) / 2), dtype=torch.float32)[:, None]
-    cy = torch.as_tensor(np.cos(yaw) / 0.1, dtype=torch.float32)[:, None]
-    sy = torch.as_tensor(np.sin(yaw) / 0.1, dtype=torch.float32)[:, None]
+    u0 = torch.as_tensor(((x - center[0]) / res + (heights.shape[0] - 1) / 2), dtype=torch.float32)[:, None]
+    v0 = torch.as_tensor(((y - center[1]) / res + (heights.shape[1] - 1) / 2), dtype=torch.float32)[:, None]
+    cy = torch.as_tensor(np.cos(yaw) / res, dtype=torch.float32)[:, None]
+    sy = torch.as_tensor(np.sin(yaw) / res, dtype=torch.float32)[:, None]
     off = torch.zeros((B, 1), dtype=torch.long)
     q = torch.zeros(B, 3)
     lr = 1.0 / (rho * P.shape[0])  # stable step: 1 / (largest curvature of the penalty)
@@ -108,30 +136,66 @@ def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float 
     return q
 
 
-def bench_pose(B: int, repeats: int, spacing: float) -> dict:
+def _outdoor_window(B: int, seed: int = 0):
+    """256 x 256 window (0.05 m) of the simulator's outdoor_flexible world; poses along its drive path."""
+    from terrainstudio.sessions.simulate.driver import _resample_loop, smooth_loop
+    from terrainstudio.sessions.simulate.worlds import make_world
+
+    w = make_world("outdoor_flexible", seed)
+    g = w.grid
+    _, xy, _ = _resample_loop(smooth_loop(w.path), 0.05)  # one frame every 5 cm, as the simulator drives
+    head = np.arctan2(*(np.roll(xy, -1, 0) - xy)[:, ::-1].T)
+    n = 256
+    res = g.resolution
+    half = 0.5 * n * res - 1.2  # keep the robot inside the window
+    c0 = xy[len(xy) // 8]  # window centre on the path
+    i, j, _ = g.world_to_cell(c0[None])
+    i0, j0 = int(i[0]) - n // 2, int(j[0]) - n // 2
+    win = np.ascontiguousarray(w.support[i0 : i0 + n, j0 : j0 + n], np.float32)
+    center = np.asarray(g.cell_to_world(i0 + (n - 1) / 2, j0 + (n - 1) / 2), float).ravel()
+    inside = np.all(np.abs(xy - center) < half, axis=1)
+    pxy, pyaw = xy[inside], head[inside]
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, len(pxy), B)  # frames of several runs through the window: lateral offsets, heading noise
+    lat = rng.uniform(-0.5, 0.5, B)
+    x = pxy[k, 0] - np.sin(pyaw[k]) * lat
+    y = pxy[k, 1] + np.cos(pyaw[k]) * lat
+    yaw = pyaw[k] + rng.normal(0, 0.1, B)
+    return win, res, center, x, y, yaw
+
+
+def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
     robot = load_robot("tracked_flippers", spacing=spacing)
-    heights = _rough((256, 256), 0.05, 3, 2)
-    rng = np.random.default_rng(5)
-    x, y, yaw = rng.uniform(-10, 10, B), rng.uniform(-10, 10, B), rng.uniform(-np.pi, np.pi, B)
+    if terrain == "outdoor":
+        heights, res, center, x, y, yaw = _outdoor_window(B)
+    else:
+        heights = _rough((256, 256), 0.05, 3, 2)
+        res, center = 0.1, np.zeros(2)
+        rng = np.random.default_rng(5)
+        x, y, yaw = rng.uniform(-10, 10, B), rng.uniform(-10, 10, B), rng.uniform(-np.pi, np.pi, B)
     out = {}
+    kw = dict(resolution=res, center=tuple(center))
 
     def ours():
-        out["sol"] = solve_pose(heights[None], x, y, yaw, robot)
+        out["sol"] = solve_pose(heights[None], x, y, yaw, robot, **kw)
 
     ours()
+    c0 = time.process_time()
     t = _best(ours, repeats)
+    cpu = (time.process_time() - c0) / repeats
     sol = out["sol"]
-    ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64)
-    good = ref.converged
+    ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64, **kw)
+    good = ref.converged & sol.converged
     err_ours = np.degrees(np.maximum(np.abs(sol.roll - ref.roll), np.abs(sol.pitch - ref.pitch)))[good]
     iters = 300
-    t_sd = _best(lambda: out.__setitem__("sd", _steepest_descent_penalty(heights, x, y, yaw, robot, iters)), 1)
+    t_sd = _best(lambda: out.__setitem__("sd", _steepest_descent_penalty(heights, x, y, yaw, robot, iters, res=res, center=center)), 1)
     q = out["sd"].numpy()
     err_sd = np.degrees(np.maximum(np.abs(q[:, 1] - ref.roll), np.abs(q[:, 2] - ref.pitch)))[good]
     return {
         "N": robot.n_points,
         "B": B,
         "poses_per_s": B / t,
+        "cpu_poses_per_s": B / cpu,
         "converged": float(sol.converged.mean()),
         "iterations": sol.iterations,
         "err_deg_median": float(np.median(err_ours)),
@@ -151,24 +215,32 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     rep = 2 if args.quick else 5
-    print("\nKKT-loss forward + backward at batch 256 (inner NNLS included), float32 heights")
+    print("\nKKT-loss forward + backward at batch 256 (inner NNLS included), float32 heights, one map per sample")
     for name in ("kkt_reference", "tracked_flippers"):
         for H in (64, 256):
             r = bench_kkt(name, 256, H, rep, 64 if args.quick else 256)
+            t, fl = r["ms_per_pose"], r["floor_ms_per_pose"]
             print(
-                f"  {name:17s} N={r['N']:3d} map {H}x{H}: {r['ms_per_pose']:.4f} ms/pose "
-                f"(target <= 0.02; doc 000: 35 ms) | scipy-NNLS loop (inner only): {r['scipy_ms_per_pose']:.3f} ms/pose "
-                f"-> {r['scipy_ms_per_pose'] / r['ms_per_pose']:.0f}x faster"
+                f"  {name:17s} N={r['N']:3d} map {H:3d}x{H:<3d}: {t:.4f} ms/pose (target <= 0.02: {'met' if t <= 0.02 else 'missed'}; "
+                f"doc 000: 35 ms) | forward alone {r['fwd_ms_per_pose']:.4f} | scipy-NNLS loop (inner only) {r['scipy_ms_per_pose']:.3f} ms/pose "
+                f"-> {r['scipy_ms_per_pose'] / t:.0f}x faster"
             )
-    print("\nPose solver, one 256x256 rough map (sigma 5 cm), tracked_flippers")
-    for spacing in (0.095,):  # ~200 points
-        r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, spacing)
+            print(
+                f"  {'':17s}       dense-gradient floor torch.zeros(256,{H},{H}) alone: {fl:.4f} ms/pose (what a dense (B,H,W) "
+                f"gradient costs; ours avoids it); our gradient buffer (lazily zeroed + scatter) {r['buffer_ms_per_pose']:.4f} -> "
+                f"ours excluding it: {max(t - r['buffer_ms_per_pose'], 0.0):.4f} ms/pose"
+            )
+    print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses")
+    for terrain, label in (("outdoor", "outdoor_flexible world window (0.05 m), poses along the drive path"), ("rough", "rough random map (0.1 m, sigma 5 cm)")):
+        r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, 0.095, terrain)
+        print(f"  {label}")
         print(
-            f"  N={r['N']} B={r['B']}: {r['poses_per_s']:.0f} poses/s (target >= 10000), converged {r['converged']:.3f}, "
-            f"{r['iterations']} iterations, |error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg"
+            f"    N={r['N']} B={r['B']}: {r['poses_per_s']:.0f} poses/s (CPU-time figure {r['cpu_poses_per_s']:.0f}; target >= 10000: "
+            f"{'met' if r['poses_per_s'] >= 10000 else 'missed'}), converged {r['converged']:.3f}, slowest pose {r['iterations']} iterations, "
+            f"|error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg"
         )
         print(
-            f"  baseline steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations: {r['sd_poses_per_s']:.0f} poses/s, "
+            f"    baseline steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations: {r['sd_poses_per_s']:.0f} poses/s, "
             f"|error| median {r['sd_err_deg_median']:.3f} deg, p95 {r['sd_err_deg_p95']:.3f} deg "
             f"-> ours {r['poses_per_s'] / r['sd_poses_per_s']:.1f}x the poses/s"
         )

@@ -17,10 +17,11 @@ with ``D_i = d_i^2``,
 
 and ``y* = b - A lambda*`` is the stationarity residual itself. The dual is a smooth, strictly convex,
 piecewise-quadratic function of ``y in R^3``; it is minimised for the whole batch at once by
-semismooth Newton steps (3 x 3 systems ``I + sum_{active} a_i a_i^T / D_i``, closed form) with
-Armijo backtracking. On a piecewise quadratic the step is exact once the active set
-``{i : a_i . y > 0}`` is right, so the solve stops when no sample's active set changes (typically
-4-8 steps). No per-sample Python loop, no scipy. Points exactly on the terrain (``d_i = 0``) make
+semismooth Newton steps (3 x 3 systems ``I + sum_{active} a_i a_i^T / D_i``, batched LU). On a
+piecewise quadratic the Newton point is exact once the active set ``{i : a_i . y > 0}`` is right, so
+a sample is done when the Newton point of its active set has that same active set (typically 4-8
+steps; plain Newton steps for the whole batch first, Armijo backtracking only for the rare samples
+whose active sets cycle). No per-sample Python loop, no scipy. Points exactly on the terrain (``d_i = 0``) make
 ``lambda_i`` unbounded by the regulariser; ``D_i`` is floored at ``d_floor^2`` (1e-6 m), which
 changes the optimum by at most ``sum lambda_i^2 d_floor^2`` (~1e-8 N^2 here). Points over unknown
 cells (NaN) are unconstrained: ``lambda_i = 0`` and no feasibility term.
@@ -38,6 +39,15 @@ min-value equals the partial derivative at fixed ``lambda*``. Hence, w.r.t. the 
 
 W.r.t. the poses (if they require grad) all three terms carry gradient (``A``, ``b``, ``z_i`` and the
 look-up positions move with the pose), again exact by the same argument.
+
+**Two code paths, same values.** Poses without gradient (the training case: ground-truth poses)
+take the fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
+Newton matrix needs) from one ``addmm``; the four bilinear corners from one ``gather``; the heights'
+gradient by a custom ``autograd.Function`` whose backward computes ``dL/dh_i = 2 d_i (lambda_i^2 +
+C [d_i > 0])`` per point and scatters it onto the four corners (at most 4N non-zeros per sample) into
+a lazily zeroed buffer (fresh pages, only those touched are paid for) instead of autograd's
+gather-backward chain and a memset of the whole ``(B, H, W)``. First-order only (no double
+backward). Poses that require grad take the plain autograd path (tested equal).
 
 Example:
     >>> import torch

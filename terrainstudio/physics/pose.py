@@ -20,11 +20,19 @@ for every pose of the batch at once:
 4. Armijo backtracking on ``Phi`` with the heights of step 1 (no extra look-ups).
 
 A converged pose is a fixed point: optimal for the heights under its own points, i.e. it
-satisfies the KKT conditions of eq. 3 with multipliers ``lambda_i = m g rho max(0, c_i)`` (returned
-as contact forces in newtons) up to the penalty's violation ``~ 1 / (rho n_contacts)`` m, so
+satisfies the KKT conditions of eq. 3 (the contact forces returned are the exact eq. 4 multipliers
+over the contact points) up to the penalty's violation ``~ 1 / (rho n_contacts)`` m, so
 :func:`~terrainstudio.physics.kkt_loss` of a solution is ~0. Start: roll and pitch of a
-least-squares plane through the terrain under the robot, z so that no point penetrates. Poses that
-converge leave the working batch (the rest is compacted).
+least-squares plane through the terrain under the robot, z so that no point penetrates.
+
+Performance: poses iterate in a working pool of at most ``chunk`` rows; a pose that converges (or
+reaches ``max_iters``) leaves it at once and a queued pose takes its slot, so the batch stays full
+and cache-sized and the slow tail costs only its own size. Per iteration all per-point quantities
+come from one matrix product (``[p; 1]`` times per-pose coefficients), the heights from one
+gather of packed bilinear coefficients, the gradient, normal matrix and right-hand side from one
+``bmm``; active sets are float 0/1 indicators (boolean tensor ops are slow on CPU); the Armijo
+test of the full step is three ops for all rows, backtracking (from the quadratic-interpolated
+step length) runs only for the rejected rows.
 
 Example:
     >>> import numpy as np
