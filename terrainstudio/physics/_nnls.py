@@ -4,25 +4,22 @@
 :mod:`terrainstudio.physics.kkt` for the derivation.
 
 Implementation notes (performance): every per-point quantity is one batched op on ``(b, N)``
-(``a_i . y`` for all points is one ``bmm``, the 3 x 3 Newton matrix ``I + A W A^T`` another); the
-Armijo test of the full Newton step costs three ops, and backtracking runs only on the (few)
-samples whose full step is rejected; samples leave the working set as soon as they are exact.
+(``a_i . y`` for all points is one ``bmm``, the six entries of the Newton matrix
+``I + sum_active a_i a_i^T / D_i`` another, from precomputed per-point products); active sets are
+float 0/1 indicators (boolean tensor ops are several times slower on CPU); plain Newton steps first,
+the Armijo-globalised version only for the samples whose active sets cycle.
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["nnls_dual", "GRAVITY", "solve3"]
+__all__ = ["nnls_dual", "GRAVITY"]
 
 GRAVITY = 9.81
 
 
-def solve3(J: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-    """Solve ``J (b, 3, 3) x = g (b, 3)`` (batched LU; one call); ``(b, 3)``."""
-    return torch.linalg.solve(J, g).contiguous()
-
-
+# J (3 x 3, symmetric) from its six entries [J00, J01, J02, J11, J12, J22]
 _SYM_T = torch.tensor([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
@@ -105,11 +102,6 @@ def nnls_dual(
     s = torch.bmm(y[:, None, :], A)[:, 0]
     lam = s.clamp_min(0.0) * invD
     return lam, y, it
-
-
-# J (3 x 3, symmetric) from its six entries [J00, J01, J02, J11, J12, J22] (with a unit first row
-# Q = [1, a1, a2, a1^2, a1 a2, a2^2] gives them in the same order)
-_SYM = [0, 1, 2, 1, 3, 4, 2, 4, 5]
 
 
 def _nnls_dual_armijo(A: torch.Tensor, b: torch.Tensor, invD: torch.Tensor, y0: torch.Tensor, max_iters: int) -> tuple[torch.Tensor, int]:
