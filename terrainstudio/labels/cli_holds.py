@@ -13,20 +13,12 @@ import typer
 
 
 def _open(session: Path, data_dir: Path | None, db: Path | None):
+    """(reader, session id, HoldStore): the same resolution of SESSION / --data-dir / --db as the labels commands."""
+    from terrainstudio.labels.cli import _open as open_session
     from terrainstudio.labels.holds_store import HoldStore
-    from terrainstudio.labels.store import LabelStore
-    from terrainstudio.sessions import SessionReader
 
-    session = Path(session).resolve()
-    if not (session / "manifest.json").is_file():
-        raise typer.BadParameter(f"SESSION: expected a session folder with manifest.json, found {str(session)!r}")
-    root = Path(data_dir).resolve() if data_dir is not None else session.parent
-    try:
-        sid = session.relative_to(root).as_posix()
-    except ValueError:
-        raise typer.BadParameter(f"--data-dir: expected a folder containing SESSION, found {str(root)!r}") from None
-    db_path = Path(db) if db is not None else root / "labels.sqlite"
-    return SessionReader(session), sid, HoldStore(LabelStore(db_path))
+    reader, sid, store = open_session(session, data_dir, db)
+    return reader, sid, HoldStore(store)
 
 
 def _fail(exc: Exception) -> None:
