@@ -4,7 +4,6 @@ presses and clicks (counted); a stale tab gets the conflict message and the curr
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
@@ -12,18 +11,12 @@ import httpx
 import pytest
 
 from test_labels_sim import make_striped_session
+from _support import CHROMIUM_ARGS, free_port as _free_port
 
 pytestmark = pytest.mark.e2e
 pytest.importorskip("playwright")
 
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+ARGS = CHROMIUM_ARGS
 
 
 @pytest.fixture(scope="module")

@@ -17,11 +17,11 @@ import pytest
 
 from terrainstudio.labels.holds import rasterise_stroke
 from test_holds_support import free_port, kill_hard, make_wall_session, start_server
+from _support import CHROMIUM_ARGS
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
+ARGS = CHROMIUM_ARGS
 W, H = 640, 480
 MASK_JS = """() => { const m = window.__paint.mask; let s = ""; for (let i = 0; i < m.length; i += 0x8000)
   s += String.fromCharCode.apply(null, m.subarray(i, i + 0x8000)); return btoa(s); }"""

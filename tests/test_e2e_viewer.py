@@ -24,11 +24,11 @@ import pytest
 
 from terrainstudio.sessions import SessionReader, SessionWriter
 from terrainstudio.sessions.synthetic import make_synthetic_session
+from _support import CHROMIUM_ARGS
 
 pytestmark = pytest.mark.e2e
 
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 SHOTS = os.environ.get("TS_SCREENSHOT_DIR")
 VIEWPORT = {"width": 1600, "height": 1000} if SHOTS else {"width": 1100, "height": 720}
 # records every ts:session event of the page (the panels of other areas mount on it)

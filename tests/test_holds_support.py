@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from terrainstudio.sessions import SessionReader, SessionWriter
+from _support import free_port  # noqa: F401  (re-exported for the holds tests)
 
 WALL_W, WALL_H = 640, 480
 #: (x, y, radius, class) of the true holds
@@ -64,13 +65,6 @@ SERVER_SCRIPT = (
     "uvicorn.run(create_app(sys.argv[1], start_viser=False), host='127.0.0.1', port=int(sys.argv[2]), log_level='warning')\n"
 )
 
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_server(data_dir: Path, port: int, timeout: float = 60.0):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -14,6 +13,7 @@ import time
 import httpx
 import pytest
 
+from _support import free_port as _free_port
 from test_labels_sim import make_striped_session
 
 SERVER = """
@@ -22,12 +22,6 @@ from terrainstudio.server.app import create_app
 app = create_app(sys.argv[1], db_path=sys.argv[2], start_viser=False)
 uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[3]), log_level="warning")
 """
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:

@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import pytest
+from _support import free_port as _free_port
 
 pytestmark = pytest.mark.e2e
 
 pytest.importorskip("playwright")
 pytest.importorskip("rerun")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
