@@ -33,6 +33,16 @@ def _tab_json(t) -> dict:
     }
 
 
+def _existing_tab(viz, tab_id: str):
+    """The tab's state; 400 for a malformed tab id, 404 for an unknown one."""
+    try:
+        return viz.tab(tab_id, create=False)
+    except ValueError as exc:
+        raise HTTPException(400, str(exc)) from None
+    except KeyError as exc:
+        raise HTTPException(404, str(exc)) from None
+
+
 def _set(viz, tab_id: str, patch, wait: float | None):
     try:
         return viz.set_state(tab_id, patch, wait=wait)
@@ -59,12 +69,7 @@ def put_tab_state(
 @router.get("/api/tabs/{tab_id}")
 def get_tab_state(tab_id: str, request: Request) -> dict:
     viz = _viz(request)
-    try:
-        t = viz.tab(tab_id, create=False)
-    except ValueError as exc:
-        raise HTTPException(400, str(exc)) from None
-    except KeyError as exc:
-        raise HTTPException(404, str(exc)) from None
+    t = _existing_tab(viz, tab_id)
     return _tab_json(t)
 
 
@@ -74,12 +79,7 @@ def get_tab_scene(tab_id: str, request: Request, wait: float = Query(0.0, ge=0.0
     visibility, opacity, geometry checksum), the robot at the ground-truth pose (collision and
     contact counts), the solver robot, lidar and camera nodes, the last update time."""
     viz = _viz(request)
-    try:
-        t = viz.tab(tab_id, create=False)
-    except ValueError as exc:
-        raise HTTPException(400, str(exc)) from None
-    except KeyError as exc:
-        raise HTTPException(404, str(exc)) from None
+    t = _existing_tab(viz, tab_id)
     if wait:
         viz.wait_applied(tab_id, None, wait)
     return {**_tab_json(t), "scene": t.summary, "last_click": t.last_click,
