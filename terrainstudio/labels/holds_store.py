@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .holds import apply_stroke, check_class_map, pack_bits, rasterise_stroke, unpack_bits
-from .store import ConflictError, LabelError, LabelStore
+from .store import ConflictError, LabelError, LabelStore, check_index
 
 __all__ = ["HoldStore", "StrokeResult", "HoldState", "StrokeRecord", "holds_scope", "ConflictError", "LabelError"]
 
@@ -114,13 +114,7 @@ def _check_ident(name: str, value) -> str:
 
 
 def _check_image_index(image) -> int:
-    try:
-        i = int(image)
-    except (TypeError, ValueError):
-        raise LabelError(f"image: expected an image index (integer >= 0), found {image!r}") from None
-    if i != image or i < 0:
-        raise LabelError(f"image: expected an image index (integer >= 0), found {image!r}")
-    return i
+    return check_index(image, "image", "an image index")
 
 
 class HoldStore:

@@ -500,7 +500,7 @@ class LabelStore:
     ) -> LabelState:
         """"From ``frame`` on, class ``class_id``": adds a transition, or changes the class of the
         one already at ``frame``."""
-        frame, t_ns = _check_frame(frame), int(t_ns)
+        frame, t_ns = check_index(frame), int(t_ns)
 
         def change(conn, tr):
             cid = self._check_class(conn, class_id)
@@ -515,7 +515,7 @@ class LabelStore:
     ) -> LabelState:
         """Move the boundary at ``frame`` to ``to_frame``; it must stay strictly between its
         neighbours (a boundary never jumps over another)."""
-        frame, to_frame = _check_frame(frame), _check_frame(to_frame, "to_frame")
+        frame, to_frame = check_index(frame), check_index(to_frame, "to_frame")
 
         def change(conn, tr):
             idx = _index_of(tr, frame, session)
@@ -535,7 +535,7 @@ class LabelStore:
 
     def delete_transition(self, session: str, frame: int, base_version: int | None, client_id: str = "") -> LabelState:
         """Delete the transition at ``frame`` (the previous class then holds until the next one)."""
-        frame = _check_frame(frame)
+        frame = check_index(frame)
 
         def change(conn, tr):
             del tr[_index_of(tr, frame, session)]
@@ -547,7 +547,7 @@ class LabelStore:
         self, session: str, frame: int, class_id: int, base_version: int | None, client_id: str = ""
     ) -> LabelState:
         """Change the class of the transition at ``frame``."""
-        frame = _check_frame(frame)
+        frame = check_index(frame)
 
         def change(conn, tr):
             idx = _index_of(tr, frame, session)
@@ -569,7 +569,7 @@ class LabelStore:
         """Replace all transitions of ``session`` (import); one undoable edit."""
         new = list(transitions)
         for t in new:
-            _check_frame(t.frame)
+            check_index(t.frame)
 
         def change(conn, tr):
             return [Transition(t.frame, int(t.t_ns), self._check_class(conn, t.class_id)) for t in new]
@@ -599,14 +599,15 @@ def _check_session(session: str) -> None:
         raise LabelError(f"session: expected a non-empty session id, found {session!r}")
 
 
-def _check_frame(frame, name: str = "frame") -> int:
+def check_index(value, name: str = "frame", what: str = "a frame index") -> int:
+    """``value`` as an int >= 0, or a :class:`LabelError` naming ``name``, the expected and the found."""
     try:
-        f = int(frame)
+        i = int(value)
     except (TypeError, ValueError):
-        raise LabelError(f"{name}: expected a frame index (integer >= 0), found {frame!r}") from None
-    if f != frame or f < 0:
-        raise LabelError(f"{name}: expected a frame index (integer >= 0), found {frame!r}")
-    return f
+        raise LabelError(f"{name}: expected {what} (integer >= 0), found {value!r}") from None
+    if i != value or i < 0:
+        raise LabelError(f"{name}: expected {what} (integer >= 0), found {value!r}")
+    return i
 
 
 def _index_of(tr: list[Transition], frame: int, session: str) -> int:
