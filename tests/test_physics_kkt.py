@@ -15,6 +15,13 @@ from terrainstudio.physics.kkt import D_FLOOR, kkt_system
 from terrainstudio.robots import load_robot
 
 
+@pytest.fixture(autouse=True, params=["kernels", "torch"])
+def backend(request, monkeypatch):
+    """Every test runs on both implementations: the compiled CPU kernels and the torch code."""
+    monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "auto" if request.param == "kernels" else "torch")
+    return request.param
+
+
 @pytest.fixture(scope="module")
 def robots():
     return {n: load_robot(n) for n in ("kkt_reference", "tracked_flippers")}

@@ -17,6 +17,13 @@ from terrainstudio.robots import load_robot
 DEG = math.pi / 180
 
 
+@pytest.fixture(autouse=True, params=["kernels", "torch"])
+def backend(request, monkeypatch):
+    """Every test runs on both implementations: the compiled CPU kernels and the torch code."""
+    monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "auto" if request.param == "kernels" else "torch")
+    return request.param
+
+
 @pytest.fixture(scope="module")
 def tracked():
     return load_robot("tracked_flippers")

@@ -69,7 +69,9 @@ import torch
 
 from terrainstudio.core import rpy_to_matrix_torch
 
+from . import _kernels
 from ._checks import body_points, check_poses, check_robot
+from ._kernels import use_kernels
 from ._nnls import GRAVITY, _rowdot, nnls_dual
 
 __all__ = ["KKTResult", "kkt_loss", "nnls_dual", "sample_heights", "kkt_system"]
@@ -351,6 +353,8 @@ def kkt_loss(
     center=(0.0, 0.0),
     C: float = 100.0,
     joint_angles=None,
+    backend: str = "auto",
+    sparse_grad: bool = False,
 ) -> KKTResult:
     """KKT-loss of heights for ground-truth poses (doc 000 eq. 3, 4, Alg. 1), batched.
 
@@ -363,6 +367,13 @@ def kkt_loss(
             ``joint_angles``: a mode, ``(J,)`` or ``(B, J)``).
         resolution: cell size (m); center: ``(2,)`` or ``(B, 2)`` map centre(s).
         C: weight of the primal-feasibility term (doc 000 uses 100).
+        backend: ``"auto"`` (compiled CPU kernels for CPU tensors when numba is available, else
+            torch), ``"kernels"`` or ``"torch"``; same values either way (poses that require grad
+            always take the torch autograd path).
+        sparse_grad: give the heights a sparse COO gradient (at most 4N entries per sample, like
+            ``torch.nn.Embedding(sparse=True)``) instead of a dense ``(B, H, W)`` one. For a leaf
+            heights tensor (a map optimised directly) or sparse-aware optimisers (``torch.optim.SGD``,
+            ``SparseAdam``); a network's backward needs the dense default. CPU kernels only.
 
     Returns:
         a :class:`KKTResult`. Which terms carry gradient and why: see the module docstring
@@ -392,10 +403,15 @@ def kkt_loss(
         cen = cen[None]
     if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
         raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
-    P = torch.as_tensor(body_points(robot, joint_angles, B), dtype=dtype)
+    Pn = body_points(robot, joint_angles, B)
     if poses.requires_grad and torch.is_grad_enabled():
-        return _kkt_loss_autograd(heights, poses.to(dtype), P, robot, resolution, cen, C)
-    return _kkt_loss_fast(heights, poses.detach(), P, robot, resolution, cen, C)
+        use_kernels(backend, heights)  # validates the name; poses with gradient take plain autograd
+        return _kkt_loss_autograd(heights, poses.to(dtype), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
+    if sparse_grad and not use_kernels("kernels" if backend == "auto" else backend, heights, poses):
+        raise ValueError(f"sparse_grad: expected False with backend={backend!r}, found True (sparse gradients need the CPU kernels)")
+    if use_kernels(backend, heights, poses):
+        return _kkt_loss_kernels(heights, poses.detach(), Pn, robot, resolution, cen, C, sparse_grad)
+    return _kkt_loss_fast(heights, poses.detach(), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
 
 
 def _no_known_cell(known: torch.Tensor) -> None:
@@ -447,6 +463,99 @@ def _kkt_loss_fast(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
         d=d.to(dtype),
         b_norm2=(b * b).sum(1).to(dtype),
         newton_iterations=iters,
+    )
+
+
+class _KernelHeightTerms(torch.autograd.Function):
+    """Complementarity and feasibility ``(B,)`` of the compiled forward, as functions of the heights.
+
+    The forward kernel already computed both terms and kept, per point, ``d_i``, ``lambda*_i`` and
+    its four bilinear corners with their weights; backward scatters
+    ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto them in one compiled pass into a
+    lazily zeroed buffer (only the touched pages are paid for). First-order only.
+    """
+
+    @staticmethod
+    def forward(ctx, heights, comp, feas, saved, sparse):
+        ctx.saved = saved
+        ctx.sparse = sparse
+        ctx.shape = heights.shape
+        ctx.hdtype = heights.dtype
+        return comp.clone(), feas.clone()
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, gc, gf):
+        d, lam, idx, wts, C = ctx.saved
+        Bn = d.shape[0]
+        gc = np.zeros(Bn) if gc is None else gc.detach().double().cpu().numpy()
+        gf = np.zeros(Bn) if gf is None else gf.detach().double().cpu().numpy()
+        M, H, W = ctx.shape
+        if ctx.sparse:
+            return _sparse_height_grad(d, lam, idx, wts, C, gc, gf, (M, H, W), ctx.hdtype), None, None, None, None
+        ndt = _NP_DTYPE.get(ctx.hdtype, np.float32) if ctx.hdtype != torch.float16 else np.float32
+        grad = np.zeros((M, H * W), dtype=ndt)  # calloc: lazily zeroed pages
+        _kernels.kkt_backward_kernel(d, lam, idx, wts, np.ascontiguousarray(gc), np.ascontiguousarray(gf), C, grad)
+        g = torch.from_numpy(grad).view(M, H, W)
+        return (g if g.dtype == ctx.hdtype else g.to(ctx.hdtype)), None, None, None, None
+
+
+def _sparse_height_grad(d, lam, idx, wts, C, gc, gf, shape, dtype) -> torch.Tensor:
+    """The heights' gradient as an uncoalesced sparse COO tensor: at most 4N entries per sample."""
+    M, H, W = shape
+    Bn, N = d.shape
+    ind = np.empty((3, 4 * Bn * N), np.int64)
+    vals = np.empty(4 * Bn * N)
+    n = _kernels.kkt_sparse_backward_kernel(d, lam, idx, wts, np.ascontiguousarray(gc), np.ascontiguousarray(gf), C, M == 1, W, ind, vals)
+    return torch.sparse_coo_tensor(torch.from_numpy(ind[:, :n]), torch.from_numpy(vals[:n]).to(dtype), (M, H, W), check_invariants=False)
+
+
+def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad=False) -> KKTResult:
+    """Poses without gradient through the compiled kernels (same values as :func:`_kkt_loss_fast`)."""
+    dtype = heights.dtype
+    h = heights.detach()
+    if h.dtype not in (torch.float32, torch.float64):
+        h = h.float()
+    h = h.contiguous().numpy()
+    B = poses.shape[0]
+    P = np.ascontiguousarray(Pn, np.float64)
+    N = P.shape[1]
+    d = np.empty((B, N))
+    lam = np.zeros((B, N))
+    idx = np.empty((B, N, 4), np.int64)
+    wts = np.empty((B, N, 4))
+    out = np.zeros((B, 6))
+    _kernels.kkt_forward_kernel(
+        h,
+        P,
+        np.asarray(robot.masses, np.float64) * GRAVITY,
+        poses.double().contiguous().numpy(),
+        float(resolution),
+        cen.double().contiguous().numpy(),
+        float(C),
+        D_FLOOR * D_FLOOR,
+        12,
+        50,
+        d,
+        lam,
+        idx,
+        wts,
+        out,
+    )
+    _no_known_cell(torch.from_numpy(out[:, 5:6] > 0))
+    o = torch.from_numpy(out).to(dtype)
+    stationarity, comp, feas, bn2 = o[:, 0], o[:, 1], o[:, 2], o[:, 3]
+    if heights.requires_grad and torch.is_grad_enabled():
+        comp, feas = _KernelHeightTerms.apply(heights, comp, feas, (d, lam, idx, wts, float(C)), bool(sparse_grad))
+    return KKTResult(
+        loss=stationarity + comp + feas,
+        multipliers=torch.from_numpy(lam).to(dtype),
+        stationarity=stationarity,
+        complementarity=comp,
+        feasibility=feas,
+        d=torch.from_numpy(d).to(dtype),
+        b_norm2=bn2,
+        newton_iterations=int(out[:, 4].max()) if B else 0,
     )
 
 

@@ -52,7 +52,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from . import _kernels
 from ._checks import batch_vector, body_points, check_robot
+from ._kernels import use_kernels
 from ._grid import PreparedGrid, heights_to_tensor
 from ._nnls import GRAVITY, nnls_dual
 from terrainstudio.core import rpy_to_matrix_torch
@@ -259,6 +261,7 @@ def solve_pose(
     rho: float = 1e4,
     dtype: torch.dtype = torch.float32,
     chunk: int = 512,
+    backend: str = "auto",
 ) -> PoseSolution:
     """Rest the robot on the terrain: roll, pitch and z for given x, y, yaw (doc 000 eq. 1, 5).
 
@@ -280,6 +283,9 @@ def solve_pose(
         dtype: working dtype (float32 default; float64 for tight tolerances).
         chunk: working-set size: at most this many poses iterate together (converged ones are
             replaced from the queue at once); keeps the per-iteration tensors cache-sized.
+        backend: ``"auto"`` (compiled CPU kernels for CPU maps when numba is available, else
+            torch), ``"kernels"`` or ``"torch"``: the same algorithm either way (the kernels work in
+            float64 whatever ``dtype``; ``dtype`` and ``chunk`` apply to the torch path).
 
     Returns:
         a :class:`PoseSolution`.
@@ -304,8 +310,10 @@ def solve_pose(
         raise ValueError(f"heights: expected a batch of 1 or {B} maps (one per pose), found {M}")
     if cen.shape[0] not in (1, M):
         raise ValueError(f"center: expected (2,) or ({M}, 2), found {tuple(cen.shape)}")
-    grid = PreparedGrid(t, res, cen, dtype)
     Pn = body_points(robot, joint_angles, B)
+    if use_kernels(backend, t):
+        return _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho))
+    grid = PreparedGrid(t, res, cen, dtype)
     prob = _Problem(grid, Pn, np.asarray(robot.masses, np.float64), xs, ys, yaws, M > 1, dtype)
     prob.rho = float(rho)
     C = int(chunk)
@@ -388,6 +396,61 @@ def solve_pose(
         max_violation=max_violation,
         converged=converged.numpy(),
         iterations=int(n_iter.max()) if B else 0,
+        multipliers=lam,
+    )
+
+
+def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rho) -> PoseSolution:
+    """:func:`solve_pose` through the compiled kernels (same algorithm as the torch path)."""
+    M, H, W = t.shape
+    B = len(xs)
+    vdt = np.float64 if t.dtype == torch.float64 else np.float32
+    val, coef, allknown = _kernels.padded_grids(t.detach().cpu().numpy().astype(vdt, copy=False))
+    c = cen.numpy().astype(np.float64)
+    if M > 1 and c.shape[0] == 1:
+        c = np.repeat(c, M, 0)
+    cx, cy = (c[:, 0], c[:, 1]) if M > 1 else (c[0, 0], c[0, 1])
+    K = np.empty((B, 5))
+    K[:, 0] = (xs - cx) / res + (H - 1) / 2.0  # continuous cell indices of base_link
+    K[:, 1] = (ys - cy) / res + (W - 1) / 2.0
+    K[:, 2] = np.cos(yaws) / res
+    K[:, 3] = np.sin(yaws) / res
+    K[:, 4] = 0.0
+    P = np.ascontiguousarray(Pn, np.float64)
+    masses = np.asarray(robot.masses, np.float64)
+    w = masses / masses.sum()
+    q = np.empty((B, 3))
+    iters = np.zeros(B, np.int64)
+    conv = np.zeros(B, np.bool_)
+    bad = np.zeros(B, np.bool_)
+    if _kernels.pose_kernel(coef, val, allknown, H, W, P, w, K, q, iters, conv, bad, tol, max_iters, rho, np.array([0.2, 0.1, 0.1]), DELTA * tol):
+        missing = np.flatnonzero(bad)[:5].tolist()
+        raise ValueError(
+            "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
+            f"for poses {missing} (x={xs[missing].round(3).tolist()}, y={ys[missing].round(3).tolist()})"
+        )
+    N = P.shape[1]
+    max_violation = np.empty(B)
+    contact = np.empty((B, N), np.bool_)
+    heights = np.empty((B, N))
+    pts = np.empty((B, N, 3))
+    lam = np.empty((B, N))
+    _kernels.pose_final_kernel(
+        coef, val, allknown, H, W, P, masses * GRAVITY, K, q, tol, xs, ys, np.cos(yaws), np.sin(yaws), max_violation, contact, heights, pts, lam, 12, 50
+    )
+    return PoseSolution(
+        x=xs,
+        y=ys,
+        yaw=yaws,
+        roll=q[:, 1].copy(),
+        pitch=q[:, 2].copy(),
+        z=K[:, 4] + q[:, 0],
+        points_world=pts,
+        heights=heights,
+        contact=contact,
+        max_violation=max_violation,
+        converged=conv & (max_violation <= tol),
+        iterations=int(iters.max()) if B else 0,
         multipliers=lam,
     )
 

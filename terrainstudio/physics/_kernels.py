@@ -1,0 +1,993 @@
+"""Compiled CPU kernels (numba) for the pose solver and the KKT-loss.
+
+The torch implementations in :mod:`~terrainstudio.physics.pose` and :mod:`~terrainstudio.physics.kkt`
+run on any device, but on a CPU they are bound by the overhead and memory traffic of ~150 small
+tensor ops per iteration over ``(B, N)`` arrays. These kernels run the *same algorithms* one pose
+(or sample) at a time with every per-point quantity in registers: one pass over the points per
+solver iteration, bilinear look-ups straight from the map, 3 x 3 systems in closed form, float64
+throughout. They release the GIL (server threads keep running) and are compiled once per machine
+(``cache=True``: the compiled code is kept next to this file, or in ``NUMBA_CACHE_DIR``).
+
+Which path runs: ``backend="auto"`` (the default of :func:`~terrainstudio.physics.solve_pose` and
+:func:`~terrainstudio.physics.kkt_loss`) takes these kernels for CPU tensors when numba imports,
+and the torch code otherwise (CUDA tensors, or ``TERRAINSTUDIO_KERNELS=torch`` in the environment).
+Both are tested to agree (``tests/test_physics_kernels.py``).
+
+Look-up semantics are those of :func:`terrainstudio.core.sampling.sample_bilinear`: continuous cell
+indices ``u = (x - cx) / res + (H - 1) / 2`` (cell centres on integers), NaN outside
+``[-0.5, H - 0.5] x [-0.5, W - 0.5]``, unknown (NaN) corners left out and the known weights
+renormalised, NaN where no corner is known.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is a dependency; the torch path stays usable without it
+    import numba as _nb
+
+    _HAVE_NUMBA = True
+except Exception:  # pragma: no cover - exercised only where numba is missing
+    _nb = None
+    _HAVE_NUMBA = False
+
+__all__ = ["available", "use_kernels", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
+
+
+def available() -> bool:
+    """The compiled kernels can run here (numba imports and they are not switched off)."""
+    return _HAVE_NUMBA and os.environ.get("TERRAINSTUDIO_KERNELS", "auto").lower() != "torch"
+
+
+_BACKENDS = ("auto", "kernels", "torch")
+
+
+def use_kernels(backend: str, *tensors) -> bool:
+    """Whether a call with ``backend`` on these tensors runs the compiled kernels.
+
+    ``"auto"``: yes for CPU tensors when :func:`available`; ``"kernels"``: yes (a ValueError if
+    they cannot run, or the tensors are not on the CPU); ``"torch"``: no.
+    """
+    if backend not in _BACKENDS:
+        raise ValueError(f"backend: expected one of {_BACKENDS}, found {backend!r}")
+    if backend == "torch":
+        return False
+    on_cpu = all(getattr(t, "device", None) is None or t.device.type == "cpu" for t in tensors)
+    if backend == "kernels":
+        if not _HAVE_NUMBA:
+            raise ValueError("backend: expected 'auto' or 'torch', found 'kernels' but numba is not installed")
+        if not on_cpu:
+            raise ValueError("backend: expected 'auto' or 'torch' for tensors off the CPU, found 'kernels'")
+        return True
+    return on_cpu and available()
+
+
+# no fast-math: NaN marks unknown cells, and LLVM's reassociation alone already folds the
+# ``math.isfinite`` tests away (seen with numba 0.68)
+_FASTMATH = False
+
+
+def _jit(fn):
+    if not _HAVE_NUMBA:
+        return fn
+    return _nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy")(fn)
+
+
+# --------------------------------------------------------------------------- small helpers
+
+
+@_jit
+def _solve_sym3(a, b, c, d, e, f, g0, g1, g2, out):
+    """``[[a, b, c], [b, d, e], [c, e, f]] x = g`` for a symmetric positive definite matrix; x -> out.
+
+    LDL^T factorisation (Cholesky without square roots): backward stable for SPD matrices, also
+    the badly conditioned ones of the NNLS dual (entries ``1 / d_i^2`` up to 1e12 beside 1), where
+    Cramer's rule would cancel.
+    """
+    d0 = a
+    l10 = b / d0
+    l20 = c / d0
+    d1 = d - l10 * b
+    l21 = (e - l20 * b) / d1
+    d2 = f - l20 * c - l21 * l21 * d1
+    z0 = g0
+    z1 = g1 - l10 * z0
+    z2 = g2 - l20 * z0 - l21 * z1
+    x2 = z2 / d2
+    x1 = z1 / d1 - l21 * x2
+    x0 = z0 / d0 - l10 * x1 - l20 * x2
+    out[0] = x0
+    out[1] = x1
+    out[2] = x2
+
+
+@_jit
+def _lookup_padded(val, m, u, v, H, W):
+    """Height at unpadded continuous indices ``(u, v)`` of map ``m`` of a NaN-padded grid.
+
+    ``val``: ``(M, H + 2, W + 2)`` with a NaN border (so every corner of an inside point is a valid
+    index). NaN outside the map or where all four corners are unknown.
+    """
+    if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
+        return np.nan
+    uc = u + 1.0
+    vc = v + 1.0
+    i0 = int(math.floor(uc))
+    j0 = int(math.floor(vc))
+    du = uc - i0
+    dv = vc - j0
+    v00 = val[m, i0, j0]
+    v10 = val[m, i0 + 1, j0]
+    v01 = val[m, i0, j0 + 1]
+    v11 = val[m, i0 + 1, j0 + 1]
+    if math.isfinite(v00) and math.isfinite(v10) and math.isfinite(v01) and math.isfinite(v11):
+        a = v00 + (v10 - v00) * du
+        b = v01 + (v11 - v01) * du
+        return a + (b - a) * dv
+    num = 0.0
+    den = 0.0
+    w = (1.0 - du) * (1.0 - dv)
+    if math.isfinite(v00):
+        num += w * v00
+        den += w
+    w = du * (1.0 - dv)
+    if math.isfinite(v10):
+        num += w * v10
+        den += w
+    w = (1.0 - du) * dv
+    if math.isfinite(v01):
+        num += w * v01
+        den += w
+    w = du * dv
+    if math.isfinite(v11):
+        num += w * v11
+        den += w
+    if den > 1e-9:
+        return num / den
+    return np.nan
+
+
+def _jit_inline(fn):
+    if not _HAVE_NUMBA:
+        return fn
+    return _nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy", inline="always")(fn)
+
+
+@_jit_inline
+def _height(coef, val, allknown, m, u, v, H, W):
+    """Height at continuous indices ``(u, v)``: one gather of packed coefficients on a fully known
+    grid (``coef (M, H + 2, W + 2, 4)``: ``h = a + b du + (c + d du) dv`` with the border
+    replicated, i.e. one-sided interpolation in the outer half cell), else :func:`_lookup_padded`."""
+    if allknown:
+        if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
+            return np.nan
+        uc = u + 1.0
+        vc = v + 1.0
+        iu = int(uc)  # truncation = floor: uc >= 0.5
+        iv = int(vc)
+        du = uc - iu
+        dv = vc - iv
+        return coef[m, iu, iv, 0] + coef[m, iu, iv, 1] * du + (coef[m, iu, iv, 2] + coef[m, iu, iv, 3] * du) * dv
+    return _lookup_padded(val, m, u, v, H, W)
+
+
+def padded_grids(h: np.ndarray):
+    """``(val, coef, allknown)`` for :func:`_height` from ``(M, H, W)`` heights (float32 / float64)."""
+    M, H, W = h.shape
+    val = np.full((M, H + 2, W + 2), np.nan, h.dtype)
+    val[:, 1:-1, 1:-1] = h
+    allknown = bool(np.isfinite(h).all())
+    if not allknown:
+        return val, np.zeros((1, 1, 1, 4), h.dtype), False
+    pad = np.pad(h, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    coef = np.zeros((M, H + 2, W + 2, 4), h.dtype)
+    v00 = pad[:, :-1, :-1]
+    v10 = pad[:, 1:, :-1]
+    v01 = pad[:, :-1, 1:]
+    v11 = pad[:, 1:, 1:]
+    coef[:, :-1, :-1, 0] = v00
+    coef[:, :-1, :-1, 1] = v10 - v00
+    coef[:, :-1, :-1, 2] = v01 - v00
+    coef[:, :-1, :-1, 3] = v00 - v10 - v01 + v11
+    return val, coef, True
+
+
+# --------------------------------------------------------------------------- exact NNLS (3-unknown dual)
+
+
+@_jit
+def _nnls_one(a1, a2, invD, b0, b1, b2, n, y, s, work, newton_iters, max_iters):
+    """Exact ``min_{lambda >= 0} |b - A lambda|^2 + sum D_i lambda_i^2`` for one sample.
+
+    ``A`` has rows ``(1, a1_i, a2_i)``; ``invD_i = 1 / D_i`` (0 removes point i). Semismooth Newton
+    on the three-unknown dual (module doc of :mod:`terrainstudio.physics.kkt`): full Newton steps
+    while the active set changes, then (if it cycles) Newton with Armijo backtracking on the dual
+    objective. ``y`` (3,) gets the dual solution (= the stationarity residual ``b - A lambda``);
+    ``s`` (n,) gets ``a_i . y``; ``work`` (n,) is scratch (the active set). Returns the steps used.
+    """
+    sol = np.empty(3)
+    y[0] = b0
+    y[1] = b1
+    y[2] = b2
+    # Newton matrix J = I + sum_active a_i a_i^T / D_i of the active set at y = b
+    j0 = 1.0
+    j1 = 0.0
+    j2 = 0.0
+    j3 = 1.0
+    j4 = 0.0
+    j5 = 1.0
+    for i in range(n):
+        p = a1[i]
+        q = a2[i]
+        act = 1.0 if (b0 + p * b1 + q * b2) > 0.0 else 0.0
+        work[i] = act
+        wi = invD[i] * act
+        j0 += wi
+        j1 += wi * p
+        j2 += wi * q
+        j3 += wi * p * p
+        j4 += wi * p * q
+        j5 += wi * q * q
+    it = 0
+    done = False
+    while it < newton_iters:
+        it += 1
+        # on the current piece F(y) = J y - b: the Newton point is J^-1 b
+        _solve_sym3(j0, j1, j2, j3, j4, j5, b0, b1, b2, sol)
+        y[0] = sol[0]
+        y[1] = sol[1]
+        y[2] = sol[2]
+        # one pass: the new active set, whether it changed, and the next Newton matrix
+        same = True
+        j0 = 1.0
+        j1 = 0.0
+        j2 = 0.0
+        j3 = 1.0
+        j4 = 0.0
+        j5 = 1.0
+        for i in range(n):
+            p = a1[i]
+            q = a2[i]
+            act = 1.0 if (sol[0] + p * sol[1] + q * sol[2]) > 0.0 else 0.0
+            wi = invD[i]
+            if act != work[i] and wi > 0.0:  # removed points (invD = 0) never matter
+                same = False
+            work[i] = act
+            wi *= act
+            j0 += wi
+            j1 += wi * p
+            j2 += wi * q
+            j3 += wi * p * p
+            j4 += wi * p * q
+            j5 += wi * q * q
+        if same:
+            done = True
+            break
+    if not done:
+        it += _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, work, max_iters)
+    for i in range(n):
+        s[i] = y[0] + a1[i] * y[1] + a2[i] * y[2]
+    return it
+
+
+@_jit
+def _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, act, max_iters):
+    """Globalised semismooth Newton (Armijo on the dual objective) from ``y``; steps used."""
+    sol = np.empty(3)
+    for i in range(n):
+        s[i] = y[0] + a1[i] * y[1] + a2[i] * y[2]
+    it = 0
+    while it < max_iters:
+        it += 1
+        j0 = 1.0
+        j1 = 0.0
+        j2 = 0.0
+        j3 = 1.0
+        j4 = 0.0
+        j5 = 1.0
+        au0 = 0.0
+        au1 = 0.0
+        au2 = 0.0
+        us = 0.0
+        for i in range(n):
+            if s[i] > 0.0:
+                act[i] = 1.0
+                wi = invD[i]
+                p = a1[i]
+                q = a2[i]
+                j0 += wi
+                j1 += wi * p
+                j2 += wi * q
+                j3 += wi * p * p
+                j4 += wi * p * q
+                j5 += wi * q * q
+                u = s[i] * wi
+                au0 += u
+                au1 += u * p
+                au2 += u * q
+                us += u * s[i]
+            else:
+                act[i] = 0.0
+        _solve_sym3(j0, j1, j2, j3, j4, j5, b0, b1, b2, sol)
+        st0 = sol[0] - y[0]
+        st1 = sol[1] - y[1]
+        st2 = sol[2] - y[2]
+        F0 = y[0] + au0 - b0
+        F1 = y[1] + au1 - b1
+        F2 = y[2] + au2 - b2
+        slope = F0 * st0 + F1 * st1 + F2 * st2
+        psi0 = 0.5 * (y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) + 0.5 * us - (b0 * y[0] + b1 * y[1] + b2 * y[2])
+        tol = 1e-14 * (1.0 + abs(psi0))
+        t = 1.0
+        acc = False
+        for _ in range(30):
+            yt0 = y[0] + t * st0
+            yt1 = y[1] + t * st1
+            yt2 = y[2] + t * st2
+            r2 = 0.0
+            for i in range(n):
+                r = s[i] + t * (st0 + a1[i] * st1 + a2[i] * st2)
+                if r > 0.0:
+                    r2 += r * r * invD[i]
+            pt = 0.5 * (yt0 * yt0 + yt1 * yt1 + yt2 * yt2) + 0.5 * r2 - (b0 * yt0 + b1 * yt1 + b2 * yt2)
+            if pt <= psi0 + 1e-4 * t * slope + tol:
+                acc = True
+                break
+            t *= 0.5
+        full = acc and t == 1.0
+        if full:
+            y[0] = sol[0]
+            y[1] = sol[1]
+            y[2] = sol[2]
+        elif acc:
+            y[0] += t * st0
+            y[1] += t * st1
+            y[2] += t * st2
+        same = True
+        for i in range(n):
+            s[i] = y[0] + a1[i] * y[1] + a2[i] * y[2]
+            if (s[i] > 0.0) != (act[i] > 0.0) and invD[i] > 0.0:
+                same = False
+        if full and same:
+            break
+    return it
+
+
+@_jit
+def nnls_kernel(A, b, D, lam, y_out, newton_iters, max_iters):
+    """Batched exact NNLS, one sample after the other: ``A (B, 3, N)`` with ``A[:, 0] = 1``.
+
+    ``D (B, N)`` (inf removes a point); writes ``lam (B, N)`` and ``y_out (B, 3)``; returns the
+    largest number of dual steps.
+    """
+    Bn = A.shape[0]
+    N = A.shape[2]
+    invD = np.empty(N)
+    s = np.empty(N)
+    work = np.empty(N)
+    y = np.empty(3)
+    worst = 0
+    for k in range(Bn):
+        for i in range(N):
+            invD[i] = 1.0 / D[k, i]
+        it = _nnls_one(A[k, 1], A[k, 2], invD, b[k, 0], b[k, 1], b[k, 2], N, y, s, work, newton_iters, max_iters)
+        worst = max(worst, it)
+        for i in range(N):
+            lam[k, i] = max(s[i], 0.0) * invD[i]
+        y_out[k, 0] = y[0]
+        y_out[k, 1] = y[1]
+        y_out[k, 2] = y[2]
+    return worst
+
+
+# --------------------------------------------------------------------------- pose solver
+
+
+@_jit
+def _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, z, roll, pitch, xp, yp, zi, hh, unknown):
+    """Pose the points of pose ``k`` at ``(z, roll, pitch)``; look their heights up.
+
+    Writes ``xp = [R_y R_x p]_x``, ``yp = [R_y R_x p]_y`` (yaw-free), ``zi`` (heights of the points,
+    relative to ``K[k, 4]``) and ``hh`` (terrain heights relative to ``K[k, 4]``, ``unknown`` where
+    not known).
+    """
+    cr = math.cos(roll)
+    sr = math.sin(roll)
+    cp = math.cos(pitch)
+    sp = math.sin(pitch)
+    u0 = K[k, 0]
+    v0 = K[k, 1]
+    cy = K[k, 2]
+    sy = K[k, 3]
+    zref = K[k, 4]
+    for i in range(N):
+        px = P[pp, i, 0]
+        py = P[pp, i, 1]
+        pz = P[pp, i, 2]
+        a = sr * py + cr * pz
+        x_ = cp * px + sp * a
+        y_ = cr * py - sr * pz
+        xp[i] = x_
+        yp[i] = y_
+        zi[i] = z + cp * a - sp * px
+        h = _height(coef, val, allknown, m, u0 + cy * x_ - sy * y_, v0 + sy * x_ + cy * y_, H, W)
+        hh[i] = h - zref if math.isfinite(h) else unknown
+
+
+@_jit
+def _merit(P, pp, N, w, hh, z, roll, pitch, rho):
+    """``sum w_i z_i + rho / 2 sum max(0, h_i - z_i)^2`` at ``(z, roll, pitch)`` (heights frozen)."""
+    cr = math.cos(roll)
+    sr = math.sin(roll)
+    cp = math.cos(pitch)
+    sp = math.sin(pitch)
+    lin = 0.0
+    pen = 0.0
+    for i in range(N):
+        px = P[pp, i, 0]
+        zz = z + cp * (sr * P[pp, i, 1] + cr * P[pp, i, 2]) - sp * px
+        lin += w[i] * zz
+        c = max(hh[i] - zz, 0.0)
+        pen += c * c
+    return lin + 0.5 * rho * pen
+
+
+@_jit
+def _plane_start(P, pp, N, hh, fin):
+    """Roll and pitch of the least-squares plane ``h = a + b px + c py`` through the known heights."""
+    n = 0.0
+    mean = 0.0
+    for i in range(N):
+        if fin[i]:
+            n += 1.0
+            mean += hh[i]
+    mean /= max(n, 1.0)
+    sx = 0.0
+    sy = 0.0
+    sxx = 0.0
+    syy = 0.0
+    sxy = 0.0
+    sh = 0.0
+    shx = 0.0
+    shy = 0.0
+    for i in range(N):
+        if fin[i]:
+            px = P[pp, i, 0]
+            py = P[pp, i, 1]
+            hz = hh[i] - mean
+            sx += px
+            sy += py
+            sxx += px * px
+            syy += py * py
+            sxy += px * py
+            sh += hz
+            shx += hz * px
+            shy += hz * py
+    ridge = 1e-3 * max(n, 1.0)
+    sol = np.empty(3)
+    _solve_sym3(n + 1e-6, sx, sy, sxx + ridge, sxy, syy + ridge, sh, shx, shy, sol)
+    b = sol[1]
+    c = sol[2]
+    pitch = -min(max(math.atan(b), -1.2), 1.2)
+    roll = math.asin(min(max(c / math.sqrt(1.0 + b * b + c * c), -0.93), 0.93))
+    return roll, pitch
+
+
+@_jit
+def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, bad_out, tol, max_iters, rho, step_max, delta):
+    """Projected Gauss-Newton + Armijo for every pose (the algorithm of ``pose._iteration``).
+
+    Args:
+        coef, val, allknown: the grid from :func:`padded_grids` (M = 1 shared, or one map per pose).
+        P: ``(1 or B, N, 3)`` body points; w: ``(N,)`` normalised masses.
+        K: ``(B, 5)`` per pose: continuous cell indices ``u, v`` of base_link, ``cos(yaw) / res``,
+            ``sin(yaw) / res``, and (output) ``zref``, the start height that z is relative to.
+        q_out: ``(B, 3)`` output ``(z - zref, roll, pitch)``; iters_out ``(B,)``; conv_out ``(B,)``;
+        bad_out: ``(B,)`` output: no known cell under the pose (it is skipped).
+
+    Returns:
+        the number of poses without a known cell under them.
+    """
+    B = K.shape[0]
+    N = P.shape[1]
+    M = val.shape[0]
+    Mp = P.shape[0]
+    xp = np.empty(N)
+    yp = np.empty(N)
+    zi = np.empty(N)
+    hh = np.empty(N)
+    c = np.empty(N)
+    ar = np.empty(N)
+    ap = np.empty(N)
+    mk = np.empty(N)
+    dz = np.empty(N)
+    fin = np.empty(N, np.bool_)
+    st = np.empty(3)
+    eps = rho * 1e-4
+    step_tol = 0.1 * tol
+    n_bad = 0
+    for k in range(B):
+        m = k if M > 1 else 0
+        pp = k if Mp > 1 else 0
+        # ---- start: plane through the terrain under the robot, z so that no point penetrates
+        K[k, 4] = 0.0
+        _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, 0.0, 0.0, 0.0, xp, yp, zi, hh, np.nan)
+        any_known = False
+        hmax0 = -np.inf
+        for i in range(N):
+            fin[i] = math.isfinite(hh[i])
+            if fin[i]:
+                any_known = True
+                hmax0 = max(hmax0, hh[i])
+        bad_out[k] = not any_known
+        if not any_known:
+            n_bad += 1
+            continue
+        roll, pitch = _plane_start(P, pp, N, hh, fin)
+        _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, 0.0, roll, pitch, xp, yp, zi, hh, np.nan)
+        gap = -np.inf
+        zmin = np.inf
+        for i in range(N):
+            zmin = min(zmin, zi[i])
+            if math.isfinite(hh[i]):
+                gap = max(gap, hh[i] - zi[i])
+        zref = gap if math.isfinite(gap) else hmax0 - zmin
+        K[k, 4] = zref
+        u0 = K[k, 0]
+        v0 = K[k, 1]
+        cyw = K[k, 2]
+        syw = K[k, 3]
+        z = 0.0
+        # ---- iterations
+        done = False
+        it = 0
+        while it < max_iters:
+            it += 1
+            # 1. re-establish the point-cell correspondences; gradient, touching model, its rhs
+            cr = math.cos(roll)
+            sr = math.sin(roll)
+            cp = math.cos(pitch)
+            sp = math.sin(pitch)
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            J0 = 0.0
+            J1 = 0.0
+            J2 = 0.0
+            J3 = 0.0
+            J4 = 0.0
+            J5 = 0.0
+            r0 = 0.0
+            r1 = 0.0
+            r2 = 0.0
+            pen = 0.0
+            lin = 0.0
+            nm = 0.0
+            viol = -np.inf
+            _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, z, roll, pitch, xp, yp, zi, hh, -1e9)
+            for i in range(N):
+                zz = zi[i]
+                ci = hh[i] - zz
+                c[i] = ci
+                a1 = cp * yp[i]
+                a2 = -xp[i]
+                ar[i] = a1
+                ap[i] = a2
+                viol = max(viol, ci)
+                cpos = max(ci, 0.0)
+                pen += cpos * cpos
+                wi = w[i]
+                lin += wi * zz
+                wg = wi - rho * cpos
+                g0 += wg
+                g1 += wg * a1
+                g2 += wg * a2
+                tm = 1.0 if ci + delta > 0.0 else 0.0
+                mk[i] = tm
+                nm += tm
+                J0 += tm
+                J1 += tm * a1
+                J2 += tm * a2
+                J3 += tm * a1 * a1
+                J4 += tm * a1 * a2
+                J5 += tm * a2 * a2
+                wr = wi - rho * ci * tm
+                r0 += wr
+                r1 += wr * a1
+                r2 += wr * a2
+            # 2. Gauss-Newton step of the touching model
+            _solve_sym3(rho * J0 + eps, rho * J1, rho * J2, rho * J3 + eps, rho * J4, rho * J5 + eps, r0, r1, r2, st)
+            s0 = -st[0]
+            s1 = -st[1]
+            s2 = -st[2]
+            # second active-set pass: drop the touching points the local model would pull down
+            npull = 0
+            for i in range(N):
+                dzi = s0 + ar[i] * s1 + ap[i] * s2
+                dz[i] = dzi
+                if mk[i] > 0.0 and dzi - c[i] > 0.0:
+                    npull += 1
+            if npull > 0:
+                J0 = 0.0
+                J1 = 0.0
+                J2 = 0.0
+                J3 = 0.0
+                J4 = 0.0
+                J5 = 0.0
+                r0 = 0.0
+                r1 = 0.0
+                r2 = 0.0
+                for i in range(N):
+                    a1 = ar[i]
+                    a2 = ap[i]
+                    if mk[i] > 0.0 and not (dz[i] - c[i] > 0.0):
+                        J0 += 1.0
+                        J1 += a1
+                        J2 += a2
+                        J3 += a1 * a1
+                        J4 += a1 * a2
+                        J5 += a2 * a2
+                        wr = w[i] - rho * c[i]
+                    else:
+                        wr = w[i]
+                    r0 += wr
+                    r1 += wr * a1
+                    r2 += wr * a2
+                _solve_sym3(rho * J0 + eps, rho * J1, rho * J2, rho * J3 + eps, rho * J4, rho * J5 + eps, r0, r1, r2, st)
+                s0 = -st[0]
+                s1 = -st[1]
+                s2 = -st[2]
+                for i in range(N):
+                    dz[i] = s0 + ar[i] * s1 + ap[i] * s2
+            newton = max(abs(s0), max(abs(s1), abs(s2)))
+            ratio = max(abs(s0) / step_max[0], max(abs(s1) / step_max[1], abs(s2) / step_max[2]))
+            scale = 1.0 / max(ratio, 1.0)
+            s0 *= scale
+            s1 *= scale
+            s2 *= scale
+            # 3. projection: stop at the first free point that would reach the terrain (delta deep);
+            # touching points and upward motion give huge ratios
+            t_hit = np.inf
+            for i in range(N):
+                num = c[i] - 1e6 * mk[i] - delta
+                den = min(dz[i] * scale, -1e-12)
+                t_hit = min(t_hit, num / den)
+            t_hit = min(max(t_hit, 0.0), 1.0)
+            s0 *= t_hit
+            s1 *= t_hit
+            s2 *= t_hit
+            # 4. Armijo on the merit (heights frozen)
+            phi0 = lin + 0.5 * rho * pen
+            slope = g0 * s0 + g1 * s1 + g2 * s2
+            if slope > 0.0:  # the touching-model step is no descent direction: steepest descent
+                f = 1.0 / (rho * (nm + 1.0))
+                s0 = -g0 * f
+                s1 = -g1 * f
+                s2 = -g2 * f
+                ratio = max(abs(s0) / step_max[0], max(abs(s1) / step_max[1], abs(s2) / step_max[2]))
+                sc = 1.0 / max(ratio, 1.0)
+                s0 *= sc
+                s1 *= sc
+                s2 *= sc
+                slope = g0 * s0 + g1 * s1 + g2 * s2
+            slack = 1e-7 * (1.0 + abs(phi0))
+            if viol <= tol and newton <= step_tol:
+                done = True
+                break
+            phit = _merit(P, pp, N, w, hh, z + s0, roll + s1, pitch + s2, rho)
+            if not (phit <= phi0 + 1e-4 * slope + slack):
+                curv = max(phit - phi0 - slope, 1e-30)
+                t0 = min(max(-slope / (2.0 * curv), 1e-4), 0.5)
+                t = 0.0
+                for j in range(8):
+                    tj = t0 * 0.5**j
+                    pj = _merit(P, pp, N, w, hh, z + tj * s0, roll + tj * s1, pitch + tj * s2, rho)
+                    if pj <= phi0 + 1e-4 * tj * slope + slack:
+                        t = tj
+                        break
+                s0 *= t
+                s1 *= t
+                s2 *= t
+            z += s0
+            roll += s1
+            pitch += s2
+        q_out[k, 0] = z
+        q_out[k, 1] = roll
+        q_out[k, 2] = pitch
+        iters_out[k] = it
+        conv_out[k] = done
+    return n_bad
+
+
+@_jit
+def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys, cyaw, syaw, max_violation, contact, heights, pts, lam, newton_iters, max_iters):
+    """Heights, violation, contacts, world points and contact forces at the solved poses.
+
+    Contact forces: the exact eq. 4 multipliers over the contact points (within ``tol``), as the
+    torch path's ``_final``.
+    """
+    B = K.shape[0]
+    N = P.shape[1]
+    M = val.shape[0]
+    Mp = P.shape[0]
+    xp = np.empty(N)
+    yp = np.empty(N)
+    zi = np.empty(N)
+    hh = np.empty(N)
+    a1 = np.empty(N)
+    a2 = np.empty(N)
+    invD = np.empty(N)
+    s = np.empty(N)
+    work = np.empty(N)
+    y = np.empty(3)
+    for k in range(B):
+        m = k if M > 1 else 0
+        pp = k if Mp > 1 else 0
+        z = q[k, 0]
+        roll = q[k, 1]
+        pitch = q[k, 2]
+        _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, z, roll, pitch, xp, yp, zi, hh, np.nan)
+        zref = K[k, 4]
+        cp = math.cos(pitch)
+        viol = -np.inf
+        b0 = 0.0
+        b1 = 0.0
+        b2 = 0.0
+        for i in range(N):
+            ci = hh[i] - zi[i]
+            heights[k, i] = hh[i] + zref
+            a1[i] = cp * yp[i]
+            a2[i] = -xp[i]
+            mgi = masses_g[i]
+            b0 += mgi
+            b1 += mgi * a1[i]
+            b2 += mgi * a2[i]
+            if math.isfinite(ci):
+                viol = max(viol, ci)
+                contact[k, i] = ci >= -tol
+            else:
+                contact[k, i] = False
+            if contact[k, i]:
+                invD[i] = 1.0 / max(ci * ci, 1e-12)
+            else:
+                invD[i] = 0.0
+            pts[k, i, 0] = xs[k] + cyaw[k] * xp[i] - syaw[k] * yp[i]
+            pts[k, i, 1] = ys[k] + syaw[k] * xp[i] + cyaw[k] * yp[i]
+            pts[k, i, 2] = zi[i] + zref
+        max_violation[k] = viol
+        _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
+        for i in range(N):
+            lam[k, i] = max(s[i], 0.0) * invD[i]
+
+
+# --------------------------------------------------------------------------- KKT-loss
+
+
+@_jit
+def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iters, max_iters, d, lam, idx, wts, out):
+    """KKT-loss of every sample (doc 000 eq. 3, 4), keeping what the heights' backward needs.
+
+    Args:
+        heights: ``(M, H, W)`` (float32 or float64; NaN unknown), M = 1 or B.
+        P: ``(1 or B, N, 3)`` body points; mg: ``(N,)`` weights ``m_i g``.
+        poses: ``(B, 6)``; res: cell size; cen: ``(1 or M, 2)`` map centres; C: feasibility weight.
+        d: ``(B, N)`` out ``h_i - z_i`` (NaN unknown); lam: ``(B, N)`` out multipliers;
+        idx: ``(B, N, 4)`` out flat corner indices into each map; wts: ``(B, N, 4)`` out the corner
+        weights of the look-up (renormalised, 0 for unknown corners);
+        out: ``(B, 6)`` out ``[stationarity, complementarity, feasibility, |b|^2, dual steps, known]``.
+    """
+    B = poses.shape[0]
+    M = heights.shape[0]
+    H = heights.shape[1]
+    W = heights.shape[2]
+    Mp = P.shape[0]
+    Mc = cen.shape[0]
+    N = P.shape[1]
+    a1 = np.empty(N)
+    a2 = np.empty(N)
+    invD = np.empty(N)
+    s = np.empty(N)
+    work = np.empty(N)
+    y = np.empty(3)
+    inv = 1.0 / res
+    for k in range(B):
+        m = k if M > 1 else 0
+        pp = k if Mp > 1 else 0
+        mc = k if Mc > 1 else 0
+        roll = poses[k, 3]
+        pitch = poses[k, 4]
+        yaw = poses[k, 5]
+        cr = math.cos(roll)
+        sr = math.sin(roll)
+        cp = math.cos(pitch)
+        sp = math.sin(pitch)
+        cy = math.cos(yaw)
+        sy = math.sin(yaw)
+        u0 = (poses[k, 0] - cen[mc, 0]) * inv + (H - 1) / 2.0
+        v0 = (poses[k, 1] - cen[mc, 1]) * inv + (W - 1) / 2.0
+        b0 = 0.0
+        b1 = 0.0
+        b2 = 0.0
+        known = 0
+        for i in range(N):
+            px = P[pp, i, 0]
+            py = P[pp, i, 1]
+            pz = P[pp, i, 2]
+            a = sr * py + cr * pz
+            x_ = cp * px + sp * a
+            y_ = cr * py - sr * pz
+            zw = poses[k, 2] + cp * a - sp * px
+            u = u0 + (cy * x_ - sy * y_) * inv
+            v = v0 + (sy * x_ + cy * y_) * inv
+            ar = cp * y_
+            a1[i] = ar
+            a2[i] = -x_
+            b0 += mg[i]
+            b1 += mg[i] * ar
+            b2 -= mg[i] * x_
+            # bilinear look-up (sample_bilinear semantics), corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)
+            i0f = math.floor(u)
+            j0f = math.floor(v)
+            du = u - i0f
+            dv = v - j0f
+            i0 = int(i0f)
+            j0 = int(j0f)
+            inside = u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5
+            h = np.nan
+            fast = False
+            if i0 >= 0 and i0 + 1 < H and j0 >= 0 and j0 + 1 < W:
+                h00 = heights[m, i0, j0]
+                h10 = heights[m, i0 + 1, j0]
+                h01 = heights[m, i0, j0 + 1]
+                h11 = heights[m, i0 + 1, j0 + 1]
+                if math.isfinite(h00 + h10 + h01 + h11):  # all four corners known: plain bilinear
+                    fast = True
+                    base = i0 * W + j0
+                    idx[k, i, 0] = base
+                    idx[k, i, 1] = base + W
+                    idx[k, i, 2] = base + 1
+                    idx[k, i, 3] = base + W + 1
+                    wts[k, i, 0] = (1.0 - du) * (1.0 - dv)
+                    wts[k, i, 1] = du * (1.0 - dv)
+                    wts[k, i, 2] = (1.0 - du) * dv
+                    wts[k, i, 3] = du * dv
+                    ha = h00 + (h10 - h00) * du
+                    hb = h01 + (h11 - h01) * du
+                    h = ha + (hb - ha) * dv
+            if fast:
+                pass
+            elif inside:
+                ww0 = (1.0 - du) * (1.0 - dv)
+                ww1 = du * (1.0 - dv)
+                ww2 = (1.0 - du) * dv
+                ww3 = du * dv
+                den = 0.0
+                num = 0.0
+                for c4 in range(4):
+                    ii = i0 + (c4 & 1)
+                    jj = j0 + (c4 >> 1)
+                    wk = ww0 if c4 == 0 else (ww1 if c4 == 1 else (ww2 if c4 == 2 else ww3))
+                    iic = min(max(ii, 0), H - 1)
+                    jjc = min(max(jj, 0), W - 1)
+                    idx[k, i, c4] = iic * W + jjc
+                    wts[k, i, c4] = 0.0
+                    if ii >= 0 and ii < H and jj >= 0 and jj < W:
+                        hv = heights[m, ii, jj]
+                        if math.isfinite(hv):
+                            wts[k, i, c4] = wk
+                            den += wk
+                            num += wk * hv
+                if den > 1e-9:
+                    h = num / den
+                    for c4 in range(4):
+                        wts[k, i, c4] /= den
+                else:
+                    for c4 in range(4):
+                        wts[k, i, c4] = 0.0
+            else:
+                for c4 in range(4):
+                    idx[k, i, c4] = 0
+                    wts[k, i, c4] = 0.0
+            if math.isfinite(h):
+                di = h - zw
+                d[k, i] = di
+                invD[i] = 1.0 / max(di * di, d_floor2)
+                known += 1
+            else:
+                d[k, i] = np.nan
+                invD[i] = 0.0
+        out[k, 5] = known
+        if known == 0:
+            continue
+        it = _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
+        comp = 0.0
+        feas = 0.0
+        for i in range(N):
+            li = max(s[i], 0.0) * invD[i]
+            lam[k, i] = li
+            if invD[i] > 0.0:
+                di = d[k, i]
+                comp += (li * di) * (li * di)
+                if di > 0.0:
+                    feas += di * di
+        # stationarity |b - A lam|^2 = |y|^2 (the dual solution is the residual), recomputed directly
+        r0 = b0
+        r1 = b1
+        r2 = b2
+        for i in range(N):
+            li = lam[k, i]
+            r0 -= li
+            r1 -= li * a1[i]
+            r2 -= li * a2[i]
+        out[k, 0] = r0 * r0 + r1 * r1 + r2 * r2
+        out[k, 1] = comp
+        out[k, 2] = C * feas
+        out[k, 3] = b0 * b0 + b1 * b1 + b2 * b2
+        out[k, 4] = it
+
+
+@_jit
+def kkt_backward_kernel(d, lam, idx, wts, gc, gf, C, grad):
+    """Scatter ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto each point's corners.
+
+    ``grad``: ``(M, H * W)`` zeroed buffer (M = 1: all samples add into the one shared map).
+    """
+    B = d.shape[0]
+    N = d.shape[1]
+    M = grad.shape[0]
+    for k in range(B):
+        m = k if M > 1 else 0
+        ck = 2.0 * gc[k]
+        fk = 2.0 * C * gf[k]
+        for i in range(N):
+            di = d[k, i]
+            if not math.isfinite(di):
+                continue
+            li = lam[k, i]
+            g = ck * li * li * di
+            if di > 0.0:
+                g += fk * di
+            if g == 0.0:
+                continue
+            for c4 in range(4):
+                wk = wts[k, i, c4]
+                if wk != 0.0:
+                    grad[m, idx[k, i, c4]] += g * wk
+
+
+@_jit
+def kkt_sparse_backward_kernel(d, lam, idx, wts, gc, gf, C, shared, W, ind, vals):
+    """The heights' gradient of :func:`kkt_backward_kernel` as COO entries (uncoalesced).
+
+    Writes ``ind (3, 4 B N)`` (map, row, column) and ``vals (4 B N,)``; returns the number used.
+    """
+    B = d.shape[0]
+    N = d.shape[1]
+    n = 0
+    for k in range(B):
+        m = 0 if shared else k
+        ck = 2.0 * gc[k]
+        fk = 2.0 * C * gf[k]
+        for i in range(N):
+            di = d[k, i]
+            if not math.isfinite(di):
+                continue
+            li = lam[k, i]
+            g = ck * li * li * di
+            if di > 0.0:
+                g += fk * di
+            if g == 0.0:
+                continue
+            for c4 in range(4):
+                wk = wts[k, i, c4]
+                if wk != 0.0:
+                    f = idx[k, i, c4]
+                    ind[0, n] = m
+                    ind[1, n] = f // W
+                    ind[2, n] = f % W
+                    vals[n] = g * wk
+                    n += 1
+    return n
