@@ -4,17 +4,22 @@ Each figure is printed with its ratio to a baseline measured in the same run:
 
 * KKT-loss (doc 000 eq. 3-4) at batch 256, forward + backward (inner solve included), for
   ``kkt_reference`` (63 points) and ``tracked_flippers``, on 256 x 256 robot-centric maps and on
-  64 x 64 crops; baseline: a per-sample ``scipy.optimize.nnls`` loop on the same stacked systems
-  (inner problem only). Doc 000 reports 35 ms per pose; target <= 0.02 ms per pose.
-  Also printed: the forward alone, and the dense-gradient floor: ``torch.zeros(B, H, W)`` (the
-  memset + first touch any dense ``(B, H, W)`` heights gradient costs; our backward avoids most of
-  it by scattering into lazily zeroed pages) and the figure minus that floor.
+  64 x 64 crops, through the compiled CPU kernels (the default), with a dense heights gradient and
+  with ``sparse_grad=True``; baselines: a per-sample ``scipy.optimize.nnls`` loop on the same
+  stacked systems (inner problem only) and the torch implementation (``backend="torch"``). Doc 000
+  reports 35 ms per pose; target <= 0.02 ms per pose. Also printed: the forward alone and the cost
+  of the output buffer alone, a fresh lazily zeroed ``(B, H, W)`` array with the scattered
+  entries written (what any dense heights gradient costs at least).
 * Pose solver (doc 000 eq. 1, 5) for a ~200-point robot (tracked_flippers at spacing 0.095,
   210 points), one 256 x 256 map shared by all poses, on (a) a representative terrain: a
   256 x 256 window of the simulator's ``outdoor_flexible`` world (the terrain the simulator rests
   the robot on for every frame of a run), poses along its drive path, and (b) a rough random map
-  (sigma 5 cm, correlation 3 cells) at random x, y, yaw; baseline: the paper's steepest descent
-  with a quadratic exterior penalty, batched in torch, 300 iterations. Target >= 10,000 poses/s.
+  (sigma 5 cm, correlation 3 cells) at random x, y, yaw, through the compiled kernels (the
+  default); baselines: the torch implementation of the same algorithm and the paper's steepest
+  descent with a quadratic exterior penalty, batched in torch, 300 iterations; accuracy against a
+  float64 torch solve with a 10x tighter tolerance. Target >= 10,000 poses/s.
+
+The compiled kernels are single-threaded (one pose after another); ``--threads`` sets torch's.
 
 Usage: ``python benchmarks/bench_physics.py [--threads N] [--quick]``. The machine is shared:
 the load average and CPU time are printed with the figures.
@@ -51,7 +56,7 @@ def _rough(shape, sigma, cells, seed):
     return (z / z.std() * sigma).astype(np.float32)
 
 
-def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int) -> dict:
+def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int, torch_baseline: bool = True) -> dict:
     robot = load_robot(robot_name)
     rng = np.random.default_rng(0)
     base = _rough((H, H), 0.05, 3, 1)
@@ -62,20 +67,22 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int)
     poses[:, 4] = torch.as_tensor(rng.uniform(-0.15, 0.15, B), dtype=torch.float32)
     h = heights.clone().requires_grad_(True)
 
-    def run():
+    def run(backend="auto", sparse=False):
         h.grad = None
-        kkt_loss(h, poses, robot).loss.sum().backward()
+        kkt_loss(h, poses, robot, backend=backend, sparse_grad=sparse).loss.sum().backward()
 
     def forward():
         with torch.no_grad():
             kkt_loss(h, poses, robot)
 
     run()
+    run(sparse=True)
     forward()
     t = _best(run, repeats) / B
+    t_sparse = _best(lambda: run(sparse=True), repeats) / B
     t_fwd = _best(forward, repeats) / B
-    t_floor = _best(lambda: torch.zeros(B, H, H), repeats) / B  # dense-gradient floor (memset + first touch)
-    # our backward's gradient buffer alone: lazily zeroed pages + the 4N-per-sample scatter
+    t_torch = _best(lambda: run("torch"), max(2, repeats // 2)) / B if torch_baseline else float("nan")
+    # the output buffer alone: a fresh lazily zeroed (B, H, W) array with the 4N-per-sample entries written
     P64 = torch.as_tensor(robot.points)[None].transpose(1, 2)
     rows = _pose_rows(P64, poses.double(), 0.1, torch.zeros(1, 2, dtype=torch.float64), (H, H))
     idx = _Lookup(heights, rows[:, 0:2]).idx
@@ -98,7 +105,8 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int)
         "map": H,
         "ms_per_pose": t * 1e3,
         "fwd_ms_per_pose": t_fwd * 1e3,
-        "floor_ms_per_pose": t_floor * 1e3,
+        "sparse_ms_per_pose": t_sparse * 1e3,
+        "torch_ms_per_pose": t_torch * 1e3,
         "buffer_ms_per_pose": t_buf * 1e3,
         "scipy_ms_per_pose": t_scipy * 1e3,
     }
@@ -184,7 +192,8 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
     t = _best(ours, repeats)
     cpu = (time.process_time() - c0) / repeats
     sol = out["sol"]
-    ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64, **kw)
+    t_torch = _best(lambda: solve_pose(heights[None], x, y, yaw, robot, backend="torch", **kw), 1)
+    ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64, backend="torch", **kw)
     good = ref.converged & sol.converged
     err_ours = np.degrees(np.maximum(np.abs(sol.roll - ref.roll), np.abs(sol.pitch - ref.pitch)))[good]
     iters = 300
@@ -196,6 +205,7 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
         "B": B,
         "poses_per_s": B / t,
         "cpu_poses_per_s": B / cpu,
+        "torch_poses_per_s": B / t_torch,
         "converged": float(sol.converged.mean()),
         "iterations": sol.iterations,
         "err_deg_median": float(np.median(err_ours)),
@@ -219,18 +229,18 @@ def main() -> None:
     for name in ("kkt_reference", "tracked_flippers"):
         for H in (64, 256):
             r = bench_kkt(name, 256, H, rep, 64 if args.quick else 256)
-            t, fl = r["ms_per_pose"], r["floor_ms_per_pose"]
+            t, ts = r["ms_per_pose"], r["sparse_ms_per_pose"]
             print(
-                f"  {name:17s} N={r['N']:3d} map {H:3d}x{H:<3d}: {t:.4f} ms/pose (target <= 0.02: {'met' if t <= 0.02 else 'missed'}; "
-                f"doc 000: 35 ms) | forward alone {r['fwd_ms_per_pose']:.4f} | scipy-NNLS loop (inner only) {r['scipy_ms_per_pose']:.3f} ms/pose "
-                f"-> {r['scipy_ms_per_pose'] / t:.0f}x faster"
+                f"  {name:17s} N={r['N']:3d} map {H:3d}x{H:<3d}: {t:.4f} ms/pose dense gradient (target <= 0.02: {'met' if t <= 0.02 else 'missed'}), "
+                f"{ts:.4f} sparse_grad=True ({'met' if ts <= 0.02 else 'missed'}) | forward alone {r['fwd_ms_per_pose']:.4f} | "
+                f"doc 000: 35 ms"
             )
             print(
-                f"  {'':17s}       dense-gradient floor torch.zeros(256,{H},{H}) alone: {fl:.4f} ms/pose (what a dense (B,H,W) "
-                f"gradient costs; ours avoids it); our gradient buffer (lazily zeroed + scatter) {r['buffer_ms_per_pose']:.4f} -> "
-                f"ours excluding it: {max(t - r['buffer_ms_per_pose'], 0.0):.4f} ms/pose"
+                f"  {'':17s}       baselines: scipy-NNLS loop (inner only) {r['scipy_ms_per_pose']:.3f} ms/pose -> {r['scipy_ms_per_pose'] / t:.0f}x; "
+                f"torch backend {r['torch_ms_per_pose']:.4f} -> {r['torch_ms_per_pose'] / t:.1f}x | the dense output buffer alone "
+                f"(fresh zeroed ({256},{H},{H}) + scatter): {r['buffer_ms_per_pose']:.4f} ms/pose"
             )
-    print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses")
+    print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses (compiled kernels, one thread)")
     for terrain, label in (("outdoor", "outdoor_flexible world window (0.05 m), poses along the drive path"), ("rough", "rough random map (0.1 m, sigma 5 cm)")):
         r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, 0.095, terrain)
         print(f"  {label}")
@@ -240,9 +250,9 @@ def main() -> None:
             f"|error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg"
         )
         print(
-            f"    baseline steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations: {r['sd_poses_per_s']:.0f} poses/s, "
-            f"|error| median {r['sd_err_deg_median']:.3f} deg, p95 {r['sd_err_deg_p95']:.3f} deg "
-            f"-> ours {r['poses_per_s'] / r['sd_poses_per_s']:.1f}x the poses/s"
+            f"    baselines: torch backend (same algorithm) {r['torch_poses_per_s']:.0f} poses/s -> {r['poses_per_s'] / r['torch_poses_per_s']:.1f}x; "
+            f"steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations: {r['sd_poses_per_s']:.0f} poses/s "
+            f"(|error| median {r['sd_err_deg_median']:.3f} deg, p95 {r['sd_err_deg_p95']:.3f} deg) -> {r['poses_per_s'] / r['sd_poses_per_s']:.0f}x"
         )
 
 

@@ -766,17 +766,103 @@ def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys,
 # --------------------------------------------------------------------------- KKT-loss
 
 
+@_jit_inline
+def _kkt_frame(poses, k, cen, mc, inv, H, W):
+    """Per-sample constants: ``(cr, sr, cp, sp, cy, sy, u0, v0)`` of pose ``k``."""
+    roll = poses[k, 3]
+    pitch = poses[k, 4]
+    yaw = poses[k, 5]
+    u0 = (poses[k, 0] - cen[mc, 0]) * inv + (H - 1) / 2.0
+    v0 = (poses[k, 1] - cen[mc, 1]) * inv + (W - 1) / 2.0
+    return math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw), u0, v0
+
+
+@_jit_inline
+def _kkt_point(P, pp, i, cr, sr, cp, sp, cy, sy, u0, v0, inv):
+    """Body point ``i`` posed: ``(u, v, z, x', y')`` (continuous cell indices, world z, yaw-free x, y)."""
+    px = P[pp, i, 0]
+    py = P[pp, i, 1]
+    pz = P[pp, i, 2]
+    a = sr * py + cr * pz
+    x_ = cp * px + sp * a
+    y_ = cr * py - sr * pz
+    z = cp * a - sp * px
+    return u0 + (cy * x_ - sy * y_) * inv, v0 + (sy * x_ + cy * y_) * inv, z, x_, y_
+
+
+@_jit_inline
+def _corners(heights, m, u, v, H, W):
+    """NaN-aware bilinear look-up (``sample_bilinear`` semantics) with its corner weights.
+
+    Returns ``(h, i0, j0, w00, w10, w01, w11)``: the height (NaN outside the map or with no known
+    corner) and the renormalised weights of the corners ``(i0, j0), (i0+1, j0), (i0, j0+1),
+    (i0+1, j0+1)`` of map ``m`` (0 for unknown or outside corners, all 0 where h is NaN).
+    """
+    i0 = int(u)  # floor (truncation, one less below zero): cheaper than math.floor here
+    if u < i0:
+        i0 -= 1
+    j0 = int(v)
+    if v < j0:
+        j0 -= 1
+    du = u - i0
+    dv = v - j0
+    w00 = (1.0 - du) * (1.0 - dv)
+    w10 = du * (1.0 - dv)
+    w01 = (1.0 - du) * dv
+    w11 = du * dv
+    if i0 >= 0 and i0 + 1 < H and j0 >= 0 and j0 + 1 < W:
+        h00 = heights[m, i0, j0]
+        h10 = heights[m, i0 + 1, j0]
+        h01 = heights[m, i0, j0 + 1]
+        h11 = heights[m, i0 + 1, j0 + 1]
+        if math.isfinite(h00 + h10 + h01 + h11):  # all four known (an overflow takes the general path: same result)
+            ha = h00 + (h10 - h00) * du
+            hb = h01 + (h11 - h01) * du
+            return ha + (hb - ha) * dv, i0, j0, w00, w10, w01, w11
+    if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
+        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
+    in_i0 = i0 >= 0
+    in_i1 = i0 + 1 < H
+    in_j0 = j0 >= 0
+    in_j1 = j0 + 1 < W
+    if not (in_i0 and in_j0 and math.isfinite(heights[m, i0, j0])):
+        w00 = 0.0
+    if not (in_i1 and in_j0 and math.isfinite(heights[m, i0 + 1, j0])):
+        w10 = 0.0
+    if not (in_i0 and in_j1 and math.isfinite(heights[m, i0, j0 + 1])):
+        w01 = 0.0
+    if not (in_i1 and in_j1 and math.isfinite(heights[m, i0 + 1, j0 + 1])):
+        w11 = 0.0
+    den = w00 + w10 + w01 + w11
+    if not den > 1e-9:
+        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
+    w00 /= den
+    w10 /= den
+    w01 /= den
+    w11 /= den
+    h = 0.0
+    if w00 > 0.0:
+        h += w00 * heights[m, i0, j0]
+    if w10 > 0.0:
+        h += w10 * heights[m, i0 + 1, j0]
+    if w01 > 0.0:
+        h += w01 * heights[m, i0, j0 + 1]
+    if w11 > 0.0:
+        h += w11 * heights[m, i0 + 1, j0 + 1]
+    return h, i0, j0, w00, w10, w01, w11
+
+
 @_jit
-def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iters, max_iters, d, lam, idx, wts, out):
-    """KKT-loss of every sample (doc 000 eq. 3, 4), keeping what the heights' backward needs.
+def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iters, max_iters, d, lam, base, wts, out):
+    """KKT-loss of every sample (doc 000 eq. 3, 4).
 
     Args:
         heights: ``(M, H, W)`` (float32 or float64; NaN unknown), M = 1 or B.
         P: ``(1 or B, N, 3)`` body points; mg: ``(N,)`` weights ``m_i g``.
         poses: ``(B, 6)``; res: cell size; cen: ``(1 or M, 2)`` map centres; C: feasibility weight.
         d: ``(B, N)`` out ``h_i - z_i`` (NaN unknown); lam: ``(B, N)`` out multipliers;
-        idx: ``(B, N, 4)`` out flat corner indices into each map; wts: ``(B, N, 4)`` out the corner
-        weights of the look-up (renormalised, 0 for unknown corners);
+        base: ``(B, N)`` int32 out: flat index ``i0 W + j0`` of each point's first corner;
+        wts: ``(B, N, 4)`` out: its corner weights (:func:`_corners`), what the backward needs;
         out: ``(B, 6)`` out ``[stationarity, complementarity, feasibility, |b|^2, dual steps, known]``.
     """
     B = poses.shape[0]
@@ -797,102 +883,28 @@ def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iter
         m = k if M > 1 else 0
         pp = k if Mp > 1 else 0
         mc = k if Mc > 1 else 0
-        roll = poses[k, 3]
-        pitch = poses[k, 4]
-        yaw = poses[k, 5]
-        cr = math.cos(roll)
-        sr = math.sin(roll)
-        cp = math.cos(pitch)
-        sp = math.sin(pitch)
-        cy = math.cos(yaw)
-        sy = math.sin(yaw)
-        u0 = (poses[k, 0] - cen[mc, 0]) * inv + (H - 1) / 2.0
-        v0 = (poses[k, 1] - cen[mc, 1]) * inv + (W - 1) / 2.0
+        cr, sr, cp, sp, cy, sy, u0, v0 = _kkt_frame(poses, k, cen, mc, inv, H, W)
+        tz = poses[k, 2]
         b0 = 0.0
         b1 = 0.0
         b2 = 0.0
         known = 0
         for i in range(N):
-            px = P[pp, i, 0]
-            py = P[pp, i, 1]
-            pz = P[pp, i, 2]
-            a = sr * py + cr * pz
-            x_ = cp * px + sp * a
-            y_ = cr * py - sr * pz
-            zw = poses[k, 2] + cp * a - sp * px
-            u = u0 + (cy * x_ - sy * y_) * inv
-            v = v0 + (sy * x_ + cy * y_) * inv
+            u, v, z, x_, y_ = _kkt_point(P, pp, i, cr, sr, cp, sp, cy, sy, u0, v0, inv)
             ar = cp * y_
             a1[i] = ar
             a2[i] = -x_
             b0 += mg[i]
             b1 += mg[i] * ar
             b2 -= mg[i] * x_
-            # bilinear look-up (sample_bilinear semantics), corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)
-            i0f = math.floor(u)
-            j0f = math.floor(v)
-            du = u - i0f
-            dv = v - j0f
-            i0 = int(i0f)
-            j0 = int(j0f)
-            inside = u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5
-            h = np.nan
-            fast = False
-            if i0 >= 0 and i0 + 1 < H and j0 >= 0 and j0 + 1 < W:
-                h00 = heights[m, i0, j0]
-                h10 = heights[m, i0 + 1, j0]
-                h01 = heights[m, i0, j0 + 1]
-                h11 = heights[m, i0 + 1, j0 + 1]
-                if math.isfinite(h00 + h10 + h01 + h11):  # all four corners known: plain bilinear
-                    fast = True
-                    base = i0 * W + j0
-                    idx[k, i, 0] = base
-                    idx[k, i, 1] = base + W
-                    idx[k, i, 2] = base + 1
-                    idx[k, i, 3] = base + W + 1
-                    wts[k, i, 0] = (1.0 - du) * (1.0 - dv)
-                    wts[k, i, 1] = du * (1.0 - dv)
-                    wts[k, i, 2] = (1.0 - du) * dv
-                    wts[k, i, 3] = du * dv
-                    ha = h00 + (h10 - h00) * du
-                    hb = h01 + (h11 - h01) * du
-                    h = ha + (hb - ha) * dv
-            if fast:
-                pass
-            elif inside:
-                ww0 = (1.0 - du) * (1.0 - dv)
-                ww1 = du * (1.0 - dv)
-                ww2 = (1.0 - du) * dv
-                ww3 = du * dv
-                den = 0.0
-                num = 0.0
-                for c4 in range(4):
-                    ii = i0 + (c4 & 1)
-                    jj = j0 + (c4 >> 1)
-                    wk = ww0 if c4 == 0 else (ww1 if c4 == 1 else (ww2 if c4 == 2 else ww3))
-                    iic = min(max(ii, 0), H - 1)
-                    jjc = min(max(jj, 0), W - 1)
-                    idx[k, i, c4] = iic * W + jjc
-                    wts[k, i, c4] = 0.0
-                    if ii >= 0 and ii < H and jj >= 0 and jj < W:
-                        hv = heights[m, ii, jj]
-                        if math.isfinite(hv):
-                            wts[k, i, c4] = wk
-                            den += wk
-                            num += wk * hv
-                if den > 1e-9:
-                    h = num / den
-                    for c4 in range(4):
-                        wts[k, i, c4] /= den
-                else:
-                    for c4 in range(4):
-                        wts[k, i, c4] = 0.0
-            else:
-                for c4 in range(4):
-                    idx[k, i, c4] = 0
-                    wts[k, i, c4] = 0.0
+            h, i0, j0, w00, w10, w01, w11 = _corners(heights, m, u, v, H, W)
+            base[k, i] = i0 * W + j0
+            wts[k, i, 0] = w00
+            wts[k, i, 1] = w10
+            wts[k, i, 2] = w01
+            wts[k, i, 3] = w11
             if math.isfinite(h):
-                di = h - zw
+                di = h - (tz + z)
                 d[k, i] = di
                 invD[i] = 1.0 / max(di * di, d_floor2)
                 known += 1
@@ -901,28 +913,27 @@ def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iter
                 invD[i] = 0.0
         out[k, 5] = known
         if known == 0:
+            for i in range(N):
+                lam[k, i] = 0.0
             continue
         it = _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
         comp = 0.0
         feas = 0.0
+        r0 = b0
+        r1 = b1
+        r2 = b2
         for i in range(N):
             li = max(s[i], 0.0) * invD[i]
             lam[k, i] = li
+            r0 -= li
+            r1 -= li * a1[i]
+            r2 -= li * a2[i]
             if invD[i] > 0.0:
                 di = d[k, i]
                 comp += (li * di) * (li * di)
                 if di > 0.0:
                     feas += di * di
-        # stationarity |b - A lam|^2 = |y|^2 (the dual solution is the residual), recomputed directly
-        r0 = b0
-        r1 = b1
-        r2 = b2
-        for i in range(N):
-            li = lam[k, i]
-            r0 -= li
-            r1 -= li * a1[i]
-            r2 -= li * a2[i]
-        out[k, 0] = r0 * r0 + r1 * r1 + r2 * r2
+        out[k, 0] = r0 * r0 + r1 * r1 + r2 * r2  # |b - A lambda|^2
         out[k, 1] = comp
         out[k, 2] = C * feas
         out[k, 3] = b0 * b0 + b1 * b1 + b2 * b2
@@ -930,14 +941,19 @@ def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iter
 
 
 @_jit
-def kkt_backward_kernel(d, lam, idx, wts, gc, gf, C, grad):
-    """Scatter ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto each point's corners.
+def kkt_backward_kernel(d, lam, base, wts, M, W, gc, gf, C, grad, ind, vals):
+    """The heights' gradient: ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto each point's
+    four bilinear corners (``base``, ``wts`` from the forward).
 
-    ``grad``: ``(M, H * W)`` zeroed buffer (M = 1: all samples add into the one shared map).
+    Dense: ``grad (M, H * W)`` a zeroed buffer (M = 1: all samples add into the one shared map).
+    Sparse (``grad`` with zero rows): COO entries into ``ind (3, n)`` (map, row, column) and
+    ``vals (n,)``; with ``ind`` of zero columns too it only counts. Returns the number of entries.
     """
     B = d.shape[0]
     N = d.shape[1]
-    M = grad.shape[0]
+    dense = grad.shape[0] > 0
+    count_only = (not dense) and ind.shape[1] == 0
+    n = 0
     for k in range(B):
         m = k if M > 1 else 0
         ck = 2.0 * gc[k]
@@ -952,42 +968,17 @@ def kkt_backward_kernel(d, lam, idx, wts, gc, gf, C, grad):
                 g += fk * di
             if g == 0.0:
                 continue
+            b0 = base[k, i]
             for c4 in range(4):
                 wk = wts[k, i, c4]
                 if wk != 0.0:
-                    grad[m, idx[k, i, c4]] += g * wk
-
-
-@_jit
-def kkt_sparse_backward_kernel(d, lam, idx, wts, gc, gf, C, shared, W, ind, vals):
-    """The heights' gradient of :func:`kkt_backward_kernel` as COO entries (uncoalesced).
-
-    Writes ``ind (3, 4 B N)`` (map, row, column) and ``vals (4 B N,)``; returns the number used.
-    """
-    B = d.shape[0]
-    N = d.shape[1]
-    n = 0
-    for k in range(B):
-        m = 0 if shared else k
-        ck = 2.0 * gc[k]
-        fk = 2.0 * C * gf[k]
-        for i in range(N):
-            di = d[k, i]
-            if not math.isfinite(di):
-                continue
-            li = lam[k, i]
-            g = ck * li * li * di
-            if di > 0.0:
-                g += fk * di
-            if g == 0.0:
-                continue
-            for c4 in range(4):
-                wk = wts[k, i, c4]
-                if wk != 0.0:
-                    f = idx[k, i, c4]
-                    ind[0, n] = m
-                    ind[1, n] = f // W
-                    ind[2, n] = f % W
-                    vals[n] = g * wk
+                    f = b0 + (W if (c4 & 1) else 0) + (c4 >> 1)
+                    if dense:
+                        grad[m, f] += g * wk
+                    elif not count_only:
+                        ind[0, n] = m
+                        ind[1, n] = f // W
+                        ind[2, n] = f % W
+                        vals[n] = g * wk
                     n += 1
     return n

@@ -469,10 +469,10 @@ def _kkt_loss_fast(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
 class _KernelHeightTerms(torch.autograd.Function):
     """Complementarity and feasibility ``(B,)`` of the compiled forward, as functions of the heights.
 
-    The forward kernel already computed both terms and kept, per point, ``d_i``, ``lambda*_i`` and
-    its four bilinear corners with their weights; backward scatters
-    ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto them in one compiled pass into a
-    lazily zeroed buffer (only the touched pages are paid for). First-order only.
+    The forward kernel computed both terms and kept ``d_i``, ``lambda*_i`` and each point's four
+    bilinear corners (first flat index, weights); backward scatters
+    ``dL/dh_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` onto them in one compiled pass, into a lazily zeroed dense buffer (only the touched pages are
+    paid for) or, with ``sparse_grad``, into a sparse COO tensor. First-order only.
     """
 
     @staticmethod
@@ -486,28 +486,25 @@ class _KernelHeightTerms(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, gc, gf):
-        d, lam, idx, wts, C = ctx.saved
+        d, lam, base, wts, C = ctx.saved
         Bn = d.shape[0]
-        gc = np.zeros(Bn) if gc is None else gc.detach().double().cpu().numpy()
-        gf = np.zeros(Bn) if gf is None else gf.detach().double().cpu().numpy()
+        gc = np.zeros(Bn) if gc is None else np.ascontiguousarray(gc.detach().double().cpu().numpy())
+        gf = np.zeros(Bn) if gf is None else np.ascontiguousarray(gf.detach().double().cpu().numpy())
         M, H, W = ctx.shape
+        args = (d, lam, base, wts, M, W, gc, gf, C)
+        no_rows = np.empty((0, 0))
         if ctx.sparse:
-            return _sparse_height_grad(d, lam, idx, wts, C, gc, gf, (M, H, W), ctx.hdtype), None, None, None, None
-        ndt = _NP_DTYPE.get(ctx.hdtype, np.float32) if ctx.hdtype != torch.float16 else np.float32
+            n = _kernels.kkt_backward_kernel(*args, no_rows, np.empty((3, 0), np.int64), np.empty(0))
+            ind = np.empty((3, n), np.int64)  # exactly sized: contiguous, so autograd keeps it without a copy
+            vals = np.empty(n)
+            _kernels.kkt_backward_kernel(*args, no_rows, ind, vals)
+            g = torch.sparse_coo_tensor(torch.from_numpy(ind), torch.from_numpy(vals).to(ctx.hdtype), (M, H, W), check_invariants=False)
+            return g, None, None, None, None
+        ndt = np.float64 if ctx.hdtype == torch.float64 else np.float32
         grad = np.zeros((M, H * W), dtype=ndt)  # calloc: lazily zeroed pages
-        _kernels.kkt_backward_kernel(d, lam, idx, wts, np.ascontiguousarray(gc), np.ascontiguousarray(gf), C, grad)
+        _kernels.kkt_backward_kernel(*args, grad, np.empty((3, 0), np.int64), np.empty(0))
         g = torch.from_numpy(grad).view(M, H, W)
         return (g if g.dtype == ctx.hdtype else g.to(ctx.hdtype)), None, None, None, None
-
-
-def _sparse_height_grad(d, lam, idx, wts, C, gc, gf, shape, dtype) -> torch.Tensor:
-    """The heights' gradient as an uncoalesced sparse COO tensor: at most 4N entries per sample."""
-    M, H, W = shape
-    Bn, N = d.shape
-    ind = np.empty((3, 4 * Bn * N), np.int64)
-    vals = np.empty(4 * Bn * N)
-    n = _kernels.kkt_sparse_backward_kernel(d, lam, idx, wts, np.ascontiguousarray(gc), np.ascontiguousarray(gf), C, M == 1, W, ind, vals)
-    return torch.sparse_coo_tensor(torch.from_numpy(ind[:, :n]), torch.from_numpy(vals[:n]).to(dtype), (M, H, W), check_invariants=False)
 
 
 def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad=False) -> KKTResult:
@@ -520,33 +517,21 @@ def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad
     B = poses.shape[0]
     P = np.ascontiguousarray(Pn, np.float64)
     N = P.shape[1]
+    p64 = poses.double().contiguous().numpy()
+    c64 = cen.double().contiguous().numpy()
     d = np.empty((B, N))
-    lam = np.zeros((B, N))
-    idx = np.empty((B, N, 4), np.int64)
-    wts = np.empty((B, N, 4))
+    lam = np.empty((B, N))
+    base = np.empty((B, N), np.int32 if h.shape[1] * h.shape[2] < 2**31 - 2**20 else np.int64)
+    wts = np.empty((B, N, 4), h.dtype)  # float32 weights for float32 heights, float64 for float64
     out = np.zeros((B, 6))
-    _kernels.kkt_forward_kernel(
-        h,
-        P,
-        np.asarray(robot.masses, np.float64) * GRAVITY,
-        poses.double().contiguous().numpy(),
-        float(resolution),
-        cen.double().contiguous().numpy(),
-        float(C),
-        D_FLOOR * D_FLOOR,
-        12,
-        50,
-        d,
-        lam,
-        idx,
-        wts,
-        out,
-    )
+    mg = np.asarray(robot.masses, np.float64) * GRAVITY
+    _kernels.kkt_forward_kernel(h, P, mg, p64, float(resolution), c64, float(C), D_FLOOR * D_FLOOR, 12, 50, d, lam, base, wts, out)
     _no_known_cell(torch.from_numpy(out[:, 5:6] > 0))
     o = torch.from_numpy(out).to(dtype)
     stationarity, comp, feas, bn2 = o[:, 0], o[:, 1], o[:, 2], o[:, 3]
     if heights.requires_grad and torch.is_grad_enabled():
-        comp, feas = _KernelHeightTerms.apply(heights, comp, feas, (d, lam, idx, wts, float(C)), bool(sparse_grad))
+        saved = (d, lam, base, wts, float(C))
+        comp, feas = _KernelHeightTerms.apply(heights, comp, feas, saved, bool(sparse_grad))
     return KKTResult(
         loss=stationarity + comp + feas,
         multipliers=torch.from_numpy(lam).to(dtype),
