@@ -30,5 +30,7 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   # torch is pinned (2.13.0, CPU build) in pyproject.toml; install it first so nothing pulls another build.
   .venv/bin/python -m pip install -q "torch==2.13.0"
   .venv/bin/python -m pip install -q -e ".[test]"
+  # compile the physics kernels once (numba caches them next to the source)
+  .venv/bin/python -c "from terrainstudio.physics._kernels import warmup; print(f'setup: physics kernels compiled in {warmup():.0f} s')"
   touch "$STAMP"
 fi

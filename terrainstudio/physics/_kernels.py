@@ -34,7 +34,7 @@ except Exception:  # pragma: no cover - exercised only where numba is missing
     _nb = None
     _HAVE_NUMBA = False
 
-__all__ = ["available", "use_kernels", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
+__all__ = ["available", "use_kernels", "warmup", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
 
 
 def available() -> bool:
@@ -68,6 +68,37 @@ def use_kernels(backend: str, *tensors) -> bool:
 # no fast-math: NaN marks unknown cells, and LLVM's reassociation alone already folds the
 # ``math.isfinite`` tests away (seen with numba 0.68)
 _FASTMATH = False
+
+
+def warmup() -> float:
+    """Compile (or load from the cache) the kernels for the common argument types; seconds taken.
+
+    Run once by ``scripts/setup.sh`` so that the first solve or loss in the app does not wait for
+    the compiler (~1 minute on a fresh machine; ~1 s once cached).
+    """
+    import time
+
+    import torch
+
+    from terrainstudio.robots import load_robot
+
+    from .kkt import kkt_loss
+    from .pose import solve_pose
+
+    t0 = time.perf_counter()
+    if not _HAVE_NUMBA:
+        return 0.0
+    robot = load_robot("kkt_reference")
+    poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [0.1, 0.0, 0.1, 0.05, 0.0, 0.3]])
+    for dt in (torch.float32, torch.float64):
+        maps = torch.zeros(2, 16, 16, dtype=dt)
+        maps[1, 0, 0] = float("nan")
+        for M in (1, 2):  # one shared map / one map per pose, fully known / with unknown cells
+            solve_pose(maps[:M].numpy(), poses[:, 0].numpy(), poses[:, 1].numpy(), poses[:, 5].numpy(), robot, backend="kernels")
+            for sparse in (False, True):
+                h = maps[:M].clone().requires_grad_(True)
+                kkt_loss(h, poses.to(dt), robot, backend="kernels", sparse_grad=sparse).loss.sum().backward()
+    return time.perf_counter() - t0
 
 
 def _jit(fn):
