@@ -40,8 +40,10 @@ min-value equals the partial derivative at fixed ``lambda*``. Hence, w.r.t. the 
 W.r.t. the poses (if they require grad) all three terms carry gradient (``A``, ``b``, ``z_i`` and the
 look-up positions move with the pose), again exact by the same argument.
 
-**Two code paths, same values.** Poses without gradient (the training case: ground-truth poses)
-take the fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
+**Three code paths, same values.** Poses without gradient (the training case: ground-truth poses)
+on the CPU take the compiled kernels (:mod:`._kernels`: one pass per sample, the heights' gradient
+scattered by a compiled backward, dense or with ``sparse_grad=True`` as a sparse COO tensor).
+Elsewhere (CUDA, or ``backend="torch"``) they take the torch fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
 Newton matrix needs) from one ``addmm``; the four bilinear corners from one ``gather``; the heights'
 gradient by a custom ``autograd.Function`` whose backward computes ``dL/dh_i = 2 d_i (lambda_i^2 +
 C [d_i > 0])`` per point and scatters it onto the four corners (at most 4N non-zeros per sample) into

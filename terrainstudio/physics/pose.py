@@ -25,7 +25,11 @@ over the contact points) up to the penalty's violation ``~ 1 / (rho n_contacts)`
 :func:`~terrainstudio.physics.kkt_loss` of a solution is ~0. Start: roll and pitch of a
 least-squares plane through the terrain under the robot, z so that no point penetrates.
 
-Performance: poses iterate in a working pool of at most ``chunk`` rows; a pose that converges (or
+Two implementations of this algorithm: compiled CPU kernels (:mod:`._kernels`, numba; the default
+for CPU maps, one pose at a time with one pass over the points per iteration, float64) and the
+batched torch code below (any device; ``backend="torch"``). Both are tested to agree.
+
+Performance of the torch code: poses iterate in a working pool of at most ``chunk`` rows; a pose that converges (or
 reaches ``max_iters``) leaves it at once and a queued pose takes its slot, so the batch stays full
 and cache-sized and the slow tail costs only its own size. Per iteration all per-point quantities
 come from one matrix product (``[p; 1]`` times per-pose coefficients), the heights from one
