@@ -19,7 +19,8 @@ Each figure is printed with its ratio to a baseline measured in the same run:
   descent with a quadratic exterior penalty, batched in torch, 300 iterations; accuracy against a
   float64 torch solve with a 10x tighter tolerance. Target >= 10,000 poses/s.
 
-The compiled kernels are single-threaded (one pose after another); ``--threads`` sets torch's.
+The compiled kernels' figures are for one thread unless said (``threads=1``; a second figure
+with 2 threads); ``--threads`` sets torch's.
 
 Usage: ``python benchmarks/bench_physics.py [--threads N] [--quick]``. The machine is shared:
 the load average and CPU time are printed with the figures.
@@ -67,9 +68,9 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
     poses[:, 4] = torch.as_tensor(rng.uniform(-0.15, 0.15, B), dtype=torch.float32)
     h = heights.clone().requires_grad_(True)
 
-    def run(backend="auto", sparse=False):
+    def run(backend="auto", sparse=False, threads=1):
         h.grad = None
-        kkt_loss(h, poses, robot, backend=backend, sparse_grad=sparse).loss.sum().backward()
+        kkt_loss(h, poses, robot, backend=backend, sparse_grad=sparse, threads=threads).loss.sum().backward()
 
     def forward():
         with torch.no_grad():
@@ -80,6 +81,10 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
     forward()
     t = _best(run, repeats) / B
     t_sparse = _best(lambda: run(sparse=True), repeats) / B
+    threads = min(2, os.cpu_count() or 1)
+    run(threads=threads)
+    t_mt = _best(lambda: run(threads=threads), repeats) / B
+    t_mt_sparse = _best(lambda: run(sparse=True, threads=threads), repeats) / B
     t_fwd = _best(forward, repeats) / B
     t_torch = _best(lambda: run("torch"), max(2, repeats // 2)) / B if torch_baseline else float("nan")
     # the output buffer alone: a fresh lazily zeroed (B, H, W) array with the 4N-per-sample entries written
@@ -106,6 +111,9 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
         "ms_per_pose": t * 1e3,
         "fwd_ms_per_pose": t_fwd * 1e3,
         "sparse_ms_per_pose": t_sparse * 1e3,
+        "threads": threads,
+        "mt_ms_per_pose": t_mt * 1e3,
+        "mt_sparse_ms_per_pose": t_mt_sparse * 1e3,
         "torch_ms_per_pose": t_torch * 1e3,
         "buffer_ms_per_pose": t_buf * 1e3,
         "scipy_ms_per_pose": t_scipy * 1e3,
@@ -184,14 +192,16 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
     out = {}
     kw = dict(resolution=res, center=tuple(center))
 
-    def ours():
-        out["sol"] = solve_pose(heights[None], x, y, yaw, robot, **kw)
+    def ours(threads=1):
+        out["sol"] = solve_pose(heights[None], x, y, yaw, robot, threads=threads, **kw)
 
     ours()
     c0 = time.process_time()
     t = _best(ours, repeats)
     cpu = (time.process_time() - c0) / repeats
     sol = out["sol"]
+    threads = min(2, os.cpu_count() or 1)
+    t_mt = _best(lambda: ours(threads), repeats)
     t_torch = _best(lambda: solve_pose(heights[None], x, y, yaw, robot, backend="torch", **kw), 1)
     ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64, backend="torch", **kw)
     good = ref.converged & sol.converged
@@ -206,6 +216,8 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
         "poses_per_s": B / t,
         "cpu_poses_per_s": B / cpu,
         "torch_poses_per_s": B / t_torch,
+        "threads": threads,
+        "mt_poses_per_s": B / t_mt,
         "converged": float(sol.converged.mean()),
         "iterations": sol.iterations,
         "err_deg_median": float(np.median(err_ours)),
@@ -233,21 +245,22 @@ def main() -> None:
             print(
                 f"  {name:17s} N={r['N']:3d} map {H:3d}x{H:<3d}: {t:.4f} ms/pose dense gradient (target <= 0.02: {'met' if t <= 0.02 else 'missed'}), "
                 f"{ts:.4f} sparse_grad=True ({'met' if ts <= 0.02 else 'missed'}) | forward alone {r['fwd_ms_per_pose']:.4f} | "
-                f"doc 000: 35 ms"
+                f"{r['threads']} threads: {r['mt_ms_per_pose']:.4f} dense, {r['mt_sparse_ms_per_pose']:.4f} sparse | doc 000: 35 ms"
             )
             print(
                 f"  {'':17s}       baselines: scipy-NNLS loop (inner only) {r['scipy_ms_per_pose']:.3f} ms/pose -> {r['scipy_ms_per_pose'] / t:.0f}x; "
                 f"torch backend {r['torch_ms_per_pose']:.4f} -> {r['torch_ms_per_pose'] / t:.1f}x | the dense output buffer alone "
                 f"(fresh zeroed ({256},{H},{H}) + scatter): {r['buffer_ms_per_pose']:.4f} ms/pose"
             )
-    print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses (compiled kernels, one thread)")
+    print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses (compiled kernels, one thread unless said)")
     for terrain, label in (("outdoor", "outdoor_flexible world window (0.05 m), poses along the drive path"), ("rough", "rough random map (0.1 m, sigma 5 cm)")):
         r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, 0.095, terrain)
         print(f"  {label}")
         print(
             f"    N={r['N']} B={r['B']}: {r['poses_per_s']:.0f} poses/s (CPU-time figure {r['cpu_poses_per_s']:.0f}; target >= 10000: "
             f"{'met' if r['poses_per_s'] >= 10000 else 'missed'}), converged {r['converged']:.3f}, slowest pose {r['iterations']} iterations, "
-            f"|error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg"
+            f"|error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg; "
+            f"{r['threads']} threads: {r['mt_poses_per_s']:.0f} poses/s"
         )
         print(
             f"    baselines: torch backend (same algorithm) {r['torch_poses_per_s']:.0f} poses/s -> {r['poses_per_s'] / r['torch_poses_per_s']:.1f}x; "

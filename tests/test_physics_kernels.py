@@ -201,3 +201,38 @@ def test_kernels_release_the_gil(tracked):
     for r, o in zip(ref, out):
         np.testing.assert_array_equal(r.roll, o.roll)
         np.testing.assert_array_equal(r.z, o.z)
+
+
+@pytest.mark.parametrize("per_pose_maps", [False, True])
+def test_results_do_not_depend_on_threads(tracked, per_pose_maps):
+    """The poses / samples split into contiguous parts on worker threads: bit-identical results."""
+    rng = np.random.default_rng(8)
+    B = 150
+    if per_pose_maps:
+        heights = np.stack([_rough((40, 40), 0.04, 2, s) for s in range(B)])
+        x, y = rng.uniform(-0.5, 0.5, B), rng.uniform(-0.5, 0.5, B)
+    else:
+        heights = _rough((64, 64), 0.05, 3, 2)[None]
+        x, y = rng.uniform(-2, 2, B), rng.uniform(-2, 2, B)
+    yaw = rng.uniform(-np.pi, np.pi, B)
+    sols = [solve_pose(heights, x, y, yaw, tracked, backend="kernels", threads=t) for t in (1, 2, 3)]
+    for s in sols[1:]:
+        for f in ("roll", "pitch", "z", "points_world", "multipliers", "max_violation", "converged", "contact"):
+            np.testing.assert_array_equal(getattr(s, f), getattr(sols[0], f))
+    robot = load_robot("kkt_reference")
+    h, poses = _kkt_case(robot, B, 30, 4, nan=True)
+    if not per_pose_maps:
+        h = h[:1]
+    out = []
+    for t in (1, 2, 3):
+        hh = h.clone().requires_grad_(True)
+        r = kkt_loss(hh, poses, robot, backend="kernels", threads=t)
+        r.loss.sum().backward()
+        out.append((r.loss.detach(), r.multipliers, hh.grad))
+    for o in out[1:]:
+        for a, b in zip(o, out[0]):
+            assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="threads: expected a positive number of threads or None, found 0"):
+        solve_pose(heights, x, y, yaw, tracked, threads=0)
+    with pytest.raises(ValueError, match="threads: expected a positive number of threads or None, found -1"):
+        kkt_loss(h, poses, robot, threads=-1)

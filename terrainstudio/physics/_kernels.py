@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 
 import numpy as np
 
@@ -34,7 +35,7 @@ except Exception:  # pragma: no cover - exercised only where numba is missing
     _nb = None
     _HAVE_NUMBA = False
 
-__all__ = ["available", "use_kernels", "warmup", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
+__all__ = ["available", "use_kernels", "warmup", "batch_ranges", "run_parts", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
 
 
 def available() -> bool:
@@ -68,6 +69,44 @@ def use_kernels(backend: str, *tensors) -> bool:
 # no fast-math: NaN marks unknown cells, and LLVM's reassociation alone already folds the
 # ``math.isfinite`` tests away (seen with numba 0.68)
 _FASTMATH = False
+
+
+_POOL = None
+_POOL_LOCK = threading.Lock()
+
+
+def batch_ranges(B: int, threads: int | None, min_per_thread: int = 32) -> list[tuple[int, int]]:
+    """Split ``range(B)`` into contiguous parts, one per thread.
+
+    ``threads=None`` follows torch's intra-op setting (``torch.get_num_threads()``); parts have at
+    least ``min_per_thread`` poses (thread hand-off costs ~0.1 ms).
+    """
+    if threads is None:
+        import torch
+
+        threads = torch.get_num_threads()
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads: expected a positive number of threads or None, found {threads}")
+    n = max(1, min(threads, B // max(min_per_thread, 1)))
+    edges = np.linspace(0, B, n + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def run_parts(fn, parts):
+    """``[fn(a, b) for (a, b) in parts]``, the parts on worker threads (the kernels release the GIL)."""
+    global _POOL
+    if len(parts) == 1:
+        return [fn(*parts[0])]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < len(parts):
+            _POOL = ThreadPoolExecutor(max_workers=max(len(parts), os.cpu_count() or 1), thread_name_prefix="ts-kernels")
+        pool = _POOL
+    futs = [pool.submit(fn, a, b) for a, b in parts[1:]]
+    first = fn(*parts[0])  # the calling thread takes the first part
+    return [first] + [f.result() for f in futs]
 
 
 def warmup() -> float:

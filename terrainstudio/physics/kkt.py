@@ -357,6 +357,7 @@ def kkt_loss(
     joint_angles=None,
     backend: str = "auto",
     sparse_grad: bool = False,
+    threads: int | None = None,
 ) -> KKTResult:
     """KKT-loss of heights for ground-truth poses (doc 000 eq. 3, 4, Alg. 1), batched.
 
@@ -376,6 +377,8 @@ def kkt_loss(
             ``torch.nn.Embedding(sparse=True)``) instead of a dense ``(B, H, W)`` one. For a leaf
             heights tensor (a map optimised directly) or sparse-aware optimisers (``torch.optim.SGD``,
             ``SparseAdam``); a network's backward needs the dense default. CPU kernels only.
+        threads: the kernels' threads (samples split into contiguous parts); ``None`` follows
+            ``torch.get_num_threads()``. Results do not depend on it.
 
     Returns:
         a :class:`KKTResult`. Which terms carry gradient and why: see the module docstring
@@ -398,6 +401,8 @@ def kkt_loss(
         raise ValueError(f"heights: expected a batch of 1 or {B} maps to match poses (B = {B}), found {heights.shape[0]}")
     if not (np.isfinite(C) and C > 0):
         raise ValueError(f"C: expected a positive number, found {C!r}")
+    if threads is not None and int(threads) < 1:
+        raise ValueError(f"threads: expected a positive number of threads or None, found {threads!r}")
     if not (np.isfinite(resolution) and resolution > 0):
         raise ValueError(f"resolution: expected a positive number of metres, found {resolution!r}")
     cen = torch.as_tensor(np.asarray(center, np.float64) if not isinstance(center, torch.Tensor) else center, dtype=dtype)
@@ -412,7 +417,7 @@ def kkt_loss(
     if sparse_grad and not use_kernels("kernels" if backend == "auto" else backend, heights, poses):
         raise ValueError(f"sparse_grad: expected False with backend={backend!r}, found True (sparse gradients need the CPU kernels)")
     if use_kernels(backend, heights, poses):
-        return _kkt_loss_kernels(heights, poses.detach(), Pn, robot, resolution, cen, C, sparse_grad)
+        return _kkt_loss_kernels(heights, poses.detach(), Pn, robot, resolution, cen, C, sparse_grad, threads)
     return _kkt_loss_fast(heights, poses.detach(), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
 
 
@@ -504,12 +509,14 @@ class _KernelHeightTerms(torch.autograd.Function):
             return g, None, None, None, None
         ndt = np.float64 if ctx.hdtype == torch.float64 else np.float32
         grad = np.zeros((M, H * W), dtype=ndt)  # calloc: lazily zeroed pages
+        # one thread: the scatter is cheap next to the first touch of the buffer's fresh pages, and
+        # page faults from several threads into one new mapping contend (5x slower here with 2)
         _kernels.kkt_backward_kernel(*args, grad, np.empty((3, 0), np.int64), np.empty(0))
         g = torch.from_numpy(grad).view(M, H, W)
         return (g if g.dtype == ctx.hdtype else g.to(ctx.hdtype)), None, None, None, None
 
 
-def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad=False) -> KKTResult:
+def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad=False, threads=None) -> KKTResult:
     """Poses without gradient through the compiled kernels (same values as :func:`_kkt_loss_fast`)."""
     dtype = heights.dtype
     h = heights.detach()
@@ -527,7 +534,29 @@ def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad
     wts = np.empty((B, N, 4), h.dtype)  # float32 weights for float32 heights, float64 for float64
     out = np.zeros((B, 6))
     mg = np.asarray(robot.masses, np.float64) * GRAVITY
-    _kernels.kkt_forward_kernel(h, P, mg, p64, float(resolution), c64, float(C), D_FLOOR * D_FLOOR, 12, 50, d, lam, base, wts, out)
+    parts = _kernels.batch_ranges(B, threads)
+    per_map, per_pts, per_cen = h.shape[0] > 1, P.shape[0] > 1, c64.shape[0] > 1
+
+    def forward(a, b):
+        _kernels.kkt_forward_kernel(
+            h[a:b] if per_map else h,
+            P[a:b] if per_pts else P,
+            mg,
+            p64[a:b],
+            float(resolution),
+            c64[a:b] if per_cen else c64,
+            float(C),
+            D_FLOOR * D_FLOOR,
+            12,
+            50,
+            d[a:b],
+            lam[a:b],
+            base[a:b],
+            wts[a:b],
+            out[a:b],
+        )
+
+    _kernels.run_parts(forward, parts)
     _no_known_cell(torch.from_numpy(out[:, 5:6] > 0))
     o = torch.from_numpy(out).to(dtype)
     stationarity, comp, feas, bn2 = o[:, 0], o[:, 1], o[:, 2], o[:, 3]

@@ -266,6 +266,7 @@ def solve_pose(
     dtype: torch.dtype = torch.float32,
     chunk: int = 512,
     backend: str = "auto",
+    threads: int | None = None,
 ) -> PoseSolution:
     """Rest the robot on the terrain: roll, pitch and z for given x, y, yaw (doc 000 eq. 1, 5).
 
@@ -290,6 +291,8 @@ def solve_pose(
         backend: ``"auto"`` (compiled CPU kernels for CPU maps when numba is available, else
             torch), ``"kernels"`` or ``"torch"``: the same algorithm either way (the kernels work in
             float64 whatever ``dtype``; ``dtype`` and ``chunk`` apply to the torch path).
+        threads: the kernels' threads (the poses split into contiguous parts); ``None`` follows
+            ``torch.get_num_threads()``. Results do not depend on it.
 
     Returns:
         a :class:`PoseSolution`.
@@ -304,6 +307,8 @@ def solve_pose(
         raise ValueError(f"max_iters: expected >= 1, found {max_iters!r}")
     if int(chunk) < 1:
         raise ValueError(f"chunk: expected >= 1, found {chunk!r}")
+    if threads is not None and int(threads) < 1:
+        raise ValueError(f"threads: expected a positive number of threads or None, found {threads!r}")
     t, res, cen = heights_to_tensor(heights, resolution, center, dtype)
     xs = batch_vector(x, "x")
     B = xs.shape[0]
@@ -316,7 +321,7 @@ def solve_pose(
         raise ValueError(f"center: expected (2,) or ({M}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
     if use_kernels(backend, t):
-        return _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho))
+        return _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho), threads)
     grid = PreparedGrid(t, res, cen, dtype)
     prob = _Problem(grid, Pn, np.asarray(robot.masses, np.float64), xs, ys, yaws, M > 1, dtype)
     prob.rho = float(rho)
@@ -404,7 +409,7 @@ def solve_pose(
     )
 
 
-def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rho) -> PoseSolution:
+def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rho, threads) -> PoseSolution:
     """:func:`solve_pose` through the compiled kernels (same algorithm as the torch path)."""
     M, H, W = t.shape
     B = len(xs)
@@ -427,7 +432,33 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
     iters = np.zeros(B, np.int64)
     conv = np.zeros(B, np.bool_)
     bad = np.zeros(B, np.bool_)
-    if _kernels.pose_kernel(coef, val, allknown, H, W, P, w, K, q, iters, conv, bad, tol, max_iters, rho, np.array([0.2, 0.1, 0.1]), DELTA * tol):
+    parts = _kernels.batch_ranges(B, threads)
+    per_map = M > 1
+    per_pts = P.shape[0] > 1
+    step_max = np.array([0.2, 0.1, 0.1])
+
+    def solve(a, b):
+        return _kernels.pose_kernel(
+            coef[a:b] if per_map and allknown else coef,
+            val[a:b] if per_map else val,
+            allknown,
+            H,
+            W,
+            P[a:b] if per_pts else P,
+            w,
+            K[a:b],
+            q[a:b],
+            iters[a:b],
+            conv[a:b],
+            bad[a:b],
+            tol,
+            max_iters,
+            rho,
+            step_max,
+            DELTA * tol,
+        )
+
+    if sum(_kernels.run_parts(solve, parts)):
         missing = np.flatnonzero(bad)[:5].tolist()
         raise ValueError(
             "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
@@ -439,9 +470,35 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
     heights = np.empty((B, N))
     pts = np.empty((B, N, 3))
     lam = np.empty((B, N))
-    _kernels.pose_final_kernel(
-        coef, val, allknown, H, W, P, masses * GRAVITY, K, q, tol, xs, ys, np.cos(yaws), np.sin(yaws), max_violation, contact, heights, pts, lam, 12, 50
-    )
+    mg = masses * GRAVITY
+    cyaw, syaw = np.cos(yaws), np.sin(yaws)
+
+    def final(a, b):
+        _kernels.pose_final_kernel(
+            coef[a:b] if per_map and allknown else coef,
+            val[a:b] if per_map else val,
+            allknown,
+            H,
+            W,
+            P[a:b] if per_pts else P,
+            mg,
+            K[a:b],
+            q[a:b],
+            tol,
+            xs[a:b],
+            ys[a:b],
+            cyaw[a:b],
+            syaw[a:b],
+            max_violation[a:b],
+            contact[a:b],
+            heights[a:b],
+            pts[a:b],
+            lam[a:b],
+            12,
+            50,
+        )
+
+    _kernels.run_parts(final, parts)
     return PoseSolution(
         x=xs,
         y=ys,
