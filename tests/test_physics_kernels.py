@@ -167,6 +167,8 @@ def test_backend_switch_and_errors(monkeypatch):
         solve_pose(h, 0.0, 0.0, 0.0, robot, backend="fast")
     with pytest.raises(ValueError, match=r"sparse_grad: expected False with backend='torch', found True"):
         kkt_loss(h, poses, robot, backend="torch", sparse_grad=True)
+    with pytest.raises(ValueError, match=r"sparse_grad: expected False with backend='auto' and poses that require grad, found True"):
+        kkt_loss(h, poses.clone().requires_grad_(True), robot, sparse_grad=True)
     assert _kernels.use_kernels("auto", h) and _kernels.use_kernels("kernels", h)
     assert not _kernels.use_kernels("torch", h)
     monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "torch")

@@ -35,7 +35,7 @@ except Exception:  # pragma: no cover - exercised only where numba is missing
     _nb = None
     _HAVE_NUMBA = False
 
-__all__ = ["available", "use_kernels", "warmup", "batch_ranges", "run_parts", "pose_kernel", "kkt_forward_kernel", "kkt_backward_kernel", "nnls_kernel"]
+__all__ = ["available", "use_kernels", "warmup", "batch_ranges", "run_parts", "padded_grids", "pose_kernel", "pose_final_kernel", "kkt_forward_kernel", "kkt_backward_kernel"]
 
 
 def available() -> bool:
@@ -424,33 +424,6 @@ def _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, act, max_iters):
         if full and same:
             break
     return it
-
-
-@_jit
-def nnls_kernel(A, b, D, lam, y_out, newton_iters, max_iters):
-    """Batched exact NNLS, one sample after the other: ``A (B, 3, N)`` with ``A[:, 0] = 1``.
-
-    ``D (B, N)`` (inf removes a point); writes ``lam (B, N)`` and ``y_out (B, 3)``; returns the
-    largest number of dual steps.
-    """
-    Bn = A.shape[0]
-    N = A.shape[2]
-    invD = np.empty(N)
-    s = np.empty(N)
-    work = np.empty(N)
-    y = np.empty(3)
-    worst = 0
-    for k in range(Bn):
-        for i in range(N):
-            invD[i] = 1.0 / D[k, i]
-        it = _nnls_one(A[k, 1], A[k, 2], invD, b[k, 0], b[k, 1], b[k, 2], N, y, s, work, newton_iters, max_iters)
-        worst = max(worst, it)
-        for i in range(N):
-            lam[k, i] = max(s[i], 0.0) * invD[i]
-        y_out[k, 0] = y[0]
-        y_out[k, 1] = y[1]
-        y_out[k, 2] = y[2]
-    return worst
 
 
 # --------------------------------------------------------------------------- pose solver

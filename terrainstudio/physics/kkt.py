@@ -411,12 +411,16 @@ def kkt_loss(
     if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
         raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
-    if poses.requires_grad and torch.is_grad_enabled():
-        use_kernels(backend, heights)  # validates the name; poses with gradient take plain autograd
+    kernels = use_kernels(backend, heights, poses)
+    pose_grad = poses.requires_grad and torch.is_grad_enabled()
+    if sparse_grad and (pose_grad or not kernels):
+        raise ValueError(
+            f"sparse_grad: expected False with backend={backend!r}{' and poses that require grad' if pose_grad else ''}, found True "
+            "(sparse gradients come from the CPU kernels, for poses without gradient)"
+        )
+    if pose_grad:  # poses with gradient: plain autograd
         return _kkt_loss_autograd(heights, poses.to(dtype), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
-    if sparse_grad and not use_kernels("kernels" if backend == "auto" else backend, heights, poses):
-        raise ValueError(f"sparse_grad: expected False with backend={backend!r}, found True (sparse gradients need the CPU kernels)")
-    if use_kernels(backend, heights, poses):
+    if kernels:
         return _kkt_loss_kernels(heights, poses.detach(), Pn, robot, resolution, cen, C, sparse_grad, threads)
     return _kkt_loss_fast(heights, poses.detach(), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
 

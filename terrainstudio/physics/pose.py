@@ -352,11 +352,7 @@ def solve_pose(
         prob.K[ids, 4] = torch.where(torch.isfinite(gap), gap, gap0)  # zref: heights are handled relative to it
         q_all[ids] = q1
     if bad:
-        bad = bad[:5]
-        raise ValueError(
-            "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
-            f"for poses {bad} (x={xs[bad].round(3).tolist()}, y={ys[bad].round(3).tolist()})"
-        )
+        raise _no_known_cell(bad, xs, ys)
 
     # ---------------------------------------------------------------- iterations on a working pool
     converged = torch.zeros(B, dtype=torch.bool)
@@ -406,6 +402,15 @@ def solve_pose(
         converged=converged.numpy(),
         iterations=int(n_iter.max()) if B else 0,
         multipliers=lam,
+    )
+
+
+def _no_known_cell(bad: list[int], xs: np.ndarray, ys: np.ndarray) -> ValueError:
+    """The error for poses with no known cell under the robot (the first five named)."""
+    bad = bad[:5]
+    return ValueError(
+        "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
+        f"for poses {bad} (x={xs[bad].round(3).tolist()}, y={ys[bad].round(3).tolist()})"
     )
 
 
@@ -459,11 +464,7 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
         )
 
     if sum(_kernels.run_parts(solve, parts)):
-        missing = np.flatnonzero(bad)[:5].tolist()
-        raise ValueError(
-            "heights: expected at least one known cell under the robot, found none (all NaN or outside the map) "
-            f"for poses {missing} (x={xs[missing].round(3).tolist()}, y={ys[missing].round(3).tolist()})"
-        )
+        raise _no_known_cell(np.flatnonzero(bad).tolist(), xs, ys)
     N = P.shape[1]
     max_violation = np.empty(B)
     contact = np.empty((B, N), np.bool_)
