@@ -8,8 +8,8 @@ Each figure is printed with its ratio to a baseline measured in the same run:
   with ``sparse_grad=True``; baselines: a per-sample ``scipy.optimize.nnls`` loop on the same
   stacked systems (inner problem only) and the torch implementation (``backend="torch"``). Doc 000
   reports 35 ms per pose; target <= 0.02 ms per pose. Also printed: the forward alone and the cost
-  of the output buffer alone, a fresh lazily zeroed ``(B, H, W)`` array with the scattered
-  entries written (what any dense heights gradient costs at least).
+  of the output buffer alone with the scattered entries written: a fresh lazily zeroed ``(B, H, W)``
+  array, and a recycled one (``physics/_buffers.py``, what the backward uses).
 * Pose solver (doc 000 eq. 1, 5) for a ~200-point robot (tracked_flippers at spacing 0.095,
   210 points), one 256 x 256 map shared by all poses, on (a) a representative terrain: a
   256 x 256 window of the simulator's ``outdoor_flexible`` world (the terrain the simulator rests
@@ -37,7 +37,7 @@ import torch
 from scipy.ndimage import gaussian_filter
 from scipy.optimize import nnls
 
-from terrainstudio.physics import kkt_loss, solve_pose
+from terrainstudio.physics import _buffers, kkt_loss, solve_pose
 from terrainstudio.physics.kkt import _Lookup, _pose_rows, kkt_system
 from terrainstudio.robots import load_robot
 
@@ -93,6 +93,8 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
     idx = _Lookup(heights, rows[:, 0:2]).idx
     vals = torch.ones(idx.shape, dtype=torch.float32)
     t_buf = _best(lambda: torch.from_numpy(np.zeros((B, H * H), np.float32)).scatter_add_(1, idx, vals), repeats) / B
+    # ... and a recycled one (what the backward uses: physics/_buffers.py, madvise-zeroed mappings)
+    t_rbuf = _best(lambda: torch.from_numpy(_buffers.zeros((B, H * H), np.float32)).scatter_add_(1, idx, vals), repeats) / B
     # baseline: per-sample scipy NNLS on the same stacked systems (inner problem only)
     res = kkt_loss(heights.double(), poses.double(), robot)
     d = res.d.nan_to_num(0.0).numpy()
@@ -116,6 +118,7 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
         "mt_sparse_ms_per_pose": t_mt_sparse * 1e3,
         "torch_ms_per_pose": t_torch * 1e3,
         "buffer_ms_per_pose": t_buf * 1e3,
+        "recycled_buffer_ms_per_pose": t_rbuf * 1e3,
         "scipy_ms_per_pose": t_scipy * 1e3,
     }
 
@@ -250,7 +253,8 @@ def main() -> None:
             print(
                 f"  {'':17s}       baselines: scipy-NNLS loop (inner only) {r['scipy_ms_per_pose']:.3f} ms/pose -> {r['scipy_ms_per_pose'] / t:.0f}x; "
                 f"torch backend {r['torch_ms_per_pose']:.4f} -> {r['torch_ms_per_pose'] / t:.1f}x | the dense output buffer alone "
-                f"(fresh zeroed ({256},{H},{H}) + scatter): {r['buffer_ms_per_pose']:.4f} ms/pose"
+                f"(zeroed ({256},{H},{H}) + scatter): fresh {r['buffer_ms_per_pose']:.4f} ms/pose, recycled (ours) "
+                f"{r['recycled_buffer_ms_per_pose']:.4f}"
             )
     print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses (compiled kernels, one thread unless said)")
     for terrain, label in (("outdoor", "outdoor_flexible world window (0.05 m), poses along the drive path"), ("rough", "rough random map (0.1 m, sigma 5 cm)")):

@@ -71,7 +71,7 @@ import torch
 
 from terrainstudio.core import rpy_to_matrix_torch
 
-from . import _kernels
+from . import _buffers, _kernels
 from ._checks import body_points, check_poses, check_robot
 from ._kernels import use_kernels
 from ._nnls import GRAVITY, _rowdot, nnls_dual
@@ -334,10 +334,10 @@ class _HeightTerms(torch.autograd.Function):
             vals = look.wts.to(g.dtype) * g[:, None, :]
         M, H, W = ctx.shape
         vals = vals.view(Bn, 4 * N)
-        # the gradient has at most 4N non-zeros per sample: lazily zeroed pages (calloc via numpy)
+        # the gradient has at most 4N non-zeros per sample: lazily zeroed pages (recycled when large, _buffers)
         # instead of torch.zeros' memset of the whole (M, H, W) buffer; only touched pages are paid
         if g.dtype in _NP_DTYPE:
-            grad = torch.from_numpy(np.zeros((M, H * W), dtype=_NP_DTYPE[g.dtype]))
+            grad = torch.from_numpy(_buffers.zeros((M, H * W), _NP_DTYPE[g.dtype]))
         else:
             grad = torch.zeros((M, H * W), dtype=g.dtype)
         if M == Bn:
@@ -512,9 +512,9 @@ class _KernelHeightTerms(torch.autograd.Function):
             g = torch.sparse_coo_tensor(torch.from_numpy(ind), torch.from_numpy(vals).to(ctx.hdtype), (M, H, W), check_invariants=False)
             return g, None, None, None, None
         ndt = np.float64 if ctx.hdtype == torch.float64 else np.float32
-        grad = np.zeros((M, H * W), dtype=ndt)  # calloc: lazily zeroed pages
-        # one thread: the scatter is cheap next to the first touch of the buffer's fresh pages, and
-        # page faults from several threads into one new mapping contend (5x slower here with 2)
+        grad = _buffers.zeros((M, H * W), ndt)  # lazily zeroed pages, recycled when large
+        # one thread: the scatter is cheap next to the first touch of the buffer's pages, and page
+        # faults from several threads into one fresh mapping contend (5x slower here with 2)
         _kernels.kkt_backward_kernel(*args, grad, np.empty((3, 0), np.int64), np.empty(0))
         g = torch.from_numpy(grad).view(M, H, W)
         return (g if g.dtype == ctx.hdtype else g.to(ctx.hdtype)), None, None, None, None
