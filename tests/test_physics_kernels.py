@@ -180,6 +180,11 @@ def test_backend_switch_and_errors(monkeypatch):
             solve_pose(torch.zeros(1, 16, 16), [0.0, 50.0], 0.0, 0.0, robot, backend=be)
         with pytest.raises(ValueError, match=r"heights: expected at least one known cell.*samples \[0\]"):
             kkt_loss(torch.full((1, 16, 16), float("nan")), poses, robot, backend=be)
+        far = torch.tensor([[1e18, -1e19, 0.1, 0.0, 0.0, 0.0]])  # indices far beyond any integer range
+        with pytest.raises(ValueError, match=r"heights: expected at least one known cell.*samples \[0\]"):
+            kkt_loss(h, far, robot, backend=be)
+        with pytest.raises(ValueError, match=r"heights: expected at least one known cell.*poses \[0\]"):
+            solve_pose(h, 1e18, -1e19, 0.0, robot, backend=be)
 
 
 def test_kernels_release_the_gil(tracked):

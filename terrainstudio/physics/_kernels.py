@@ -841,10 +841,24 @@ def _corners(heights, m, u, v, H, W):
     corner) and the renormalised weights of the corners ``(i0, j0), (i0+1, j0), (i0, j0+1),
     (i0+1, j0+1)`` of map ``m`` (0 for unknown or outside corners, all 0 where h is NaN).
     """
-    i0 = int(u)  # floor (truncation, one less below zero): cheaper than math.floor here
+    i0 = int(u)  # truncation: the floor for u >= 0 (only used once u, v are known to be in range)
+    j0 = int(v)
+    if u >= 0.0 and v >= 0.0 and u < H - 1 and v < W - 1:  # float tests: a huge u cannot wrap
+        # all four corners inside: plain bilinear, kept when all four are known (NaN propagates)
+        du = u - i0
+        dv = v - j0
+        h00 = heights[m, i0, j0]
+        h10 = heights[m, i0 + 1, j0]
+        h01 = heights[m, i0, j0 + 1]
+        h11 = heights[m, i0 + 1, j0 + 1]
+        ha = h00 + (h10 - h00) * du
+        hb = h01 + (h11 - h01) * du
+        h = ha + (hb - ha) * dv
+        if math.isfinite(h):
+            return h, i0, j0, (1.0 - du) * (1.0 - dv), du * (1.0 - dv), (1.0 - du) * dv, du * dv
+    # general case: near or over the border, or an unknown corner
     if u < i0:
         i0 -= 1
-    j0 = int(v)
     if v < j0:
         j0 -= 1
     du = u - i0
@@ -853,15 +867,6 @@ def _corners(heights, m, u, v, H, W):
     w10 = du * (1.0 - dv)
     w01 = (1.0 - du) * dv
     w11 = du * dv
-    if i0 >= 0 and i0 + 1 < H and j0 >= 0 and j0 + 1 < W:
-        h00 = heights[m, i0, j0]
-        h10 = heights[m, i0 + 1, j0]
-        h01 = heights[m, i0, j0 + 1]
-        h11 = heights[m, i0 + 1, j0 + 1]
-        if math.isfinite(h00 + h10 + h01 + h11):  # all four known (an overflow takes the general path: same result)
-            ha = h00 + (h10 - h00) * du
-            hb = h01 + (h11 - h01) * du
-            return ha + (hb - ha) * dv, i0, j0, w00, w10, w01, w11
     if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
         return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
     in_i0 = i0 >= 0
