@@ -243,3 +243,13 @@ def test_results_do_not_depend_on_threads(tracked, per_pose_maps):
         solve_pose(heights, x, y, yaw, tracked, threads=0)
     with pytest.raises(ValueError, match="threads: expected a positive number of threads or None, found -1"):
         kkt_loss(h, poses, robot, threads=-1)
+
+
+def test_tensors_off_the_cpu_get_a_clear_error():
+    robot = load_robot("kkt_reference")
+    h = torch.zeros(1, 16, 16, device="meta")
+    poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"heights: expected a CPU tensor, found one on meta .*heights.cpu\(\)"):
+        kkt_loss(h, poses, robot)
+    with pytest.raises(ValueError, match=r"poses: expected a CPU tensor, found one on meta"):
+        kkt_loss(torch.zeros(1, 16, 16), torch.zeros(1, 6, device="meta"), robot)

@@ -1,8 +1,8 @@
 """Compiled CPU kernels (numba) for the pose solver and the KKT-loss.
 
 The torch implementations in :mod:`~terrainstudio.physics.pose` and :mod:`~terrainstudio.physics.kkt`
-run on any device, but on a CPU they are bound by the overhead and memory traffic of ~150 small
-tensor ops per iteration over ``(B, N)`` arrays. These kernels run the *same algorithms* one pose
+are batched, but on a CPU they are bound by the overhead and memory traffic of ~150 small tensor
+ops per iteration over ``(B, N)`` arrays. These kernels run the *same algorithms* one pose
 (or sample) at a time with every per-point quantity in registers: one pass over the points per
 solver iteration, bilinear look-ups straight from the map, 3 x 3 systems in closed form, float64
 throughout. They release the GIL (server threads keep running) and are compiled once per machine
@@ -10,7 +10,8 @@ throughout. They release the GIL (server threads keep running) and are compiled 
 
 Which path runs: ``backend="auto"`` (the default of :func:`~terrainstudio.physics.solve_pose` and
 :func:`~terrainstudio.physics.kkt_loss`) takes these kernels for CPU tensors when numba imports,
-and the torch code otherwise (CUDA tensors, or ``TERRAINSTUDIO_KERNELS=torch`` in the environment).
+and the torch code otherwise (``TERRAINSTUDIO_KERNELS=torch`` in the environment). Both run on
+the CPU (the KKT-loss asks for ``heights.cpu()``; gradients flow back through the copy).
 Both are tested to agree (``tests/test_physics_kernels.py``).
 
 Look-up semantics are those of :func:`terrainstudio.core.sampling.sample_bilinear`: continuous cell

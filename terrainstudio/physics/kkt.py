@@ -43,7 +43,7 @@ look-up positions move with the pose), again exact by the same argument.
 **Three code paths, same values.** Poses without gradient (the training case: ground-truth poses)
 on the CPU take the compiled kernels (:mod:`._kernels`: one pass per sample, the heights' gradient
 scattered by a compiled backward, dense or with ``sparse_grad=True`` as a sparse COO tensor).
-Elsewhere (CUDA, or ``backend="torch"``) they take the torch fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
+With ``backend="torch"`` (or without numba) they take the torch fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
 Newton matrix needs) from one ``addmm``; the four bilinear corners from one ``gather``; the heights'
 gradient by a custom ``autograd.Function`` whose backward computes ``dL/dh_i = 2 d_i (lambda_i^2 +
 C [d_i > 0])`` per point and scatters it onto the four corners (at most 4N non-zeros per sample) into
@@ -395,6 +395,12 @@ def kkt_loss(
     if heights.dim() != 3 or not heights.dtype.is_floating_point or heights.shape[1] < 2 or heights.shape[2] < 2:
         raise ValueError(f"heights: expected a floating (B, H, W) tensor with H, W >= 2, found {tuple(heights.shape)} {heights.dtype}")
     dtype = heights.dtype
+    for name, t in (("heights", heights), ("poses", poses)):
+        if isinstance(t, torch.Tensor) and t.device.type != "cpu":
+            raise ValueError(
+                f"{name}: expected a CPU tensor, found one on {t.device} (the KKT-loss runs on the CPU: pass {name}.cpu(); "
+                "gradients flow back through the copy)"
+            )
     poses = check_poses(poses, None)
     B = poses.shape[0]
     if heights.shape[0] not in (1, B):

@@ -27,7 +27,8 @@ least-squares plane through the terrain under the robot, z so that no point pene
 
 Two implementations of this algorithm: compiled CPU kernels (:mod:`._kernels`, numba; the default
 for CPU maps, one pose at a time with one pass over the points per iteration, float64) and the
-batched torch code below (any device; ``backend="torch"``). Both are tested to agree.
+batched torch code below (``backend="torch"``: the reference, and the path without numba). Both
+are tested to agree.
 
 Performance of the torch code: poses iterate in a working pool of at most ``chunk`` rows; a pose that converges (or
 reaches ``max_iters``) leaves it at once and a queued pose takes its slot, so the batch stays full
@@ -310,6 +311,7 @@ def solve_pose(
     if threads is not None and int(threads) < 1:
         raise ValueError(f"threads: expected a positive number of threads or None, found {threads!r}")
     t, res, cen = heights_to_tensor(heights, resolution, center, dtype)
+    t = t.detach().cpu()  # the solver runs on the CPU (its results are numpy arrays)
     xs = batch_vector(x, "x")
     B = xs.shape[0]
     ys = batch_vector(y, "y", B)
