@@ -267,3 +267,37 @@ def test_converged_flag_is_consistent_with_the_returned_pose(tracked):
     assert 0.3 < sol.converged.mean() < 1.0
     assert np.all(sol.max_violation[sol.converged] <= 1e-3)
     assert sol.iterations <= 12
+
+
+def test_stationarity_matches_scipy_and_defines_converged(tracked):
+    """``stationarity`` is the force / torque balance residual with the contact forces; converged
+    poses balance their weight (KKT of eq. 1 / 5) and are feasible."""
+    from scipy.optimize import nnls
+
+    from terrainstudio.physics.pose import KKT_TOL
+
+    hm = Heightmap({"elevation": _smooth_rough((128, 128), 0.1, seed=23)}, 0.1)
+    rng = np.random.default_rng(24)
+    B = 60
+    x, y, yaw = rng.uniform(-4, 4, B), rng.uniform(-4, 4, B), rng.uniform(-3, 3, B)
+    for max_iters in (3, 50):
+        # float64: the residual of an unfinished pose hangs on the 1 / d_i^2 weights of near-contact points
+        sol = solve_pose(hm, x, y, yaw, tracked, max_iters=max_iters, dtype=torch.float64)
+        np.testing.assert_array_equal(sol.converged, (sol.max_violation <= 1e-3) & (sol.stationarity <= KKT_TOL))
+        mg = tracked.masses * 9.81
+        for k in range(0, B, 6):  # the residual of the contact subsystem, by scipy, from the returned points
+            X = sol.points_world[k]
+            d = X[:, :2] - [sol.x[k], sol.y[k]]
+            c, s = np.cos(sol.yaw[k]), np.sin(sol.yaw[k])
+            xp, yp = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+            A = np.stack([np.ones_like(xp), np.cos(sol.pitch[k]) * yp, -xp])  # d z_i / d(z, roll, pitch)
+            b = A @ mg
+            ct = sol.contact[k]
+            gap = (sol.heights[k] - X[:, 2])[ct]
+            M = np.vstack([A[:, ct], np.diag(np.abs(gap).clip(1e-6))])
+            lam, _ = nnls(M, np.concatenate([b, np.zeros(ct.sum())]), maxiter=2000)
+            ref = np.linalg.norm(b - A[:, ct] @ lam) / np.linalg.norm(b)
+            assert abs(sol.stationarity[k] - ref) <= 1e-6 + 1e-3 * ref
+    assert sol.converged.mean() > 0.9 and np.all(sol.stationarity[sol.converged] <= KKT_TOL)
+    early = solve_pose(hm, x, y, yaw, tracked, max_iters=1)
+    assert early.stationarity.max() > 100 * KKT_TOL and early.converged.sum() < sol.converged.sum()

@@ -521,7 +521,7 @@ def _plane_start(P, pp, N, hh, fin):
 
 
 @_jit
-def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, bad_out, tol, max_iters, rho, step_max, delta):
+def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, tol, max_iters, rho, step_max, delta):
     """Projected Gauss-Newton + Armijo for every pose (the algorithm of ``pose._iteration``).
 
     Args:
@@ -529,7 +529,8 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, 
         P: ``(1 or B, N, 3)`` body points; w: ``(N,)`` normalised masses.
         K: ``(B, 5)`` per pose: continuous cell indices ``u, v`` of base_link, ``cos(yaw) / res``,
             ``sin(yaw) / res``, and (output) ``zref``, the start height that z is relative to.
-        q_out: ``(B, 3)`` output ``(z - zref, roll, pitch)``; iters_out ``(B,)``; conv_out ``(B,)``;
+        q_out: ``(B, 3)`` output ``(z - zref, roll, pitch)``; iters_out ``(B,)`` (the iterations stop
+        when the pose is feasible and the Newton step below ``0.1 tol``, or at ``max_iters``);
         bad_out: ``(B,)`` output: no known cell under the pose (it is skipped).
 
     Returns:
@@ -586,7 +587,6 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, 
         syw = K[k, 3]
         z = 0.0
         # ---- iterations
-        done = False
         it = 0
         while it < max_iters:
             it += 1
@@ -718,8 +718,7 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, 
                 s2 *= sc
                 slope = g0 * s0 + g1 * s1 + g2 * s2
             slack = 1e-7 * (1.0 + abs(phi0))
-            if viol <= tol and newton <= step_tol:
-                done = True
+            if viol <= tol and newton <= step_tol:  # a fixed point
                 break
             phit = _merit(P, pp, N, w, hh, z + s0, roll + s1, pitch + s2, rho)
             if not (phit <= phi0 + 1e-4 * slope + slack):
@@ -742,16 +741,15 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, conv_out, 
         q_out[k, 1] = roll
         q_out[k, 2] = pitch
         iters_out[k] = it
-        conv_out[k] = done
     return n_bad
 
 
 @_jit
-def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys, cyaw, syaw, max_violation, contact, heights, pts, lam, newton_iters, max_iters):
+def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys, cyaw, syaw, max_violation, contact, heights, pts, lam, stat, newton_iters, max_iters):
     """Heights, violation, contacts, world points and contact forces at the solved poses.
 
     Contact forces: the exact eq. 4 multipliers over the contact points (within ``tol``), as the
-    torch path's ``_final``.
+    torch path's ``_final``; ``stat`` gets the relative stationarity residual ``|b - A lambda| / |b|``.
     """
     B = K.shape[0]
     N = P.shape[1]
@@ -803,8 +801,16 @@ def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys,
             pts[k, i, 2] = zi[i] + zref
         max_violation[k] = viol
         _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
+        r0 = b0
+        r1 = b1
+        r2 = b2
         for i in range(N):
-            lam[k, i] = max(s[i], 0.0) * invD[i]
+            li = max(s[i], 0.0) * invD[i]
+            lam[k, i] = li
+            r0 -= li
+            r1 -= li * a1[i]
+            r2 -= li * a2[i]
+        stat[k] = math.sqrt((r0 * r0 + r1 * r1 + r2 * r2) / (b0 * b0 + b1 * b1 + b2 * b2))
 
 
 # --------------------------------------------------------------------------- KKT-loss

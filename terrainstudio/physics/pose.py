@@ -67,6 +67,7 @@ from terrainstudio.core import rpy_to_matrix_torch
 __all__ = ["PoseSolution", "solve_pose", "GRAVITY"]
 
 DELTA = 0.1  # "touching" band as a fraction of tol
+KKT_TOL = 1e-4  # a converged pose balances its weight with contact forces to 0.01% (relative residual)
 
 
 @dataclass
@@ -80,7 +81,12 @@ class PoseSolution:
         heights: ``(B, N)`` terrain height under each point (NaN = unknown / outside the map).
         contact: ``(B, N)`` supporting points: within ``tol`` of the terrain.
         max_violation: ``(B,)`` largest ``h_i - z_i`` (> 0: penetration; NaN-free).
-        converged: ``(B,)`` the KKT conditions hold within tolerance.
+        converged: ``(B,)`` the returned pose is a constrained optimum within tolerance: no point
+            more than ``tol`` below the terrain, and the KKT stationarity of eq. 1 / 5 holds over its
+            contact points (``stationarity <= KKT_TOL``).
+        stationarity: ``(B,)`` ``|b - A lambda| / |b|``: the relative residual of the force and
+            torque balance with the contact forces ``multipliers`` (``b = A m g``; 0 at an exact
+            constrained optimum, 1 for a robot with no support).
         iterations: iterations run (the slowest pose).
         multipliers: ``(B, N)`` KKT multipliers as contact forces in newtons (sum = m g), on the
             ``contact`` points only (the inner problem of eq. 4 restricted to them).
@@ -99,6 +105,7 @@ class PoseSolution:
     converged: np.ndarray
     iterations: int
     multipliers: np.ndarray
+    stationarity: np.ndarray
 
     def poses(self) -> np.ndarray:
         """``(B, 6)`` ``[x, y, z, roll, pitch, yaw]``."""
@@ -357,7 +364,6 @@ def solve_pose(
         raise _no_known_cell(bad, xs, ys)
 
     # ---------------------------------------------------------------- iterations on a working pool
-    converged = torch.zeros(B, dtype=torch.bool)
     n_iter = torch.zeros(B, dtype=torch.long)
     wid = torch.arange(0, min(C, B))
     queue = len(wid)
@@ -374,7 +380,6 @@ def solve_pose(
         if bool(retire.any()):
             gone = torch.nonzero(retire)[:, 0]
             q_all[wid[gone]] = q[gone]
-            converged[wid[gone]] = done[gone]
             n_iter[wid[gone]] = cnt[gone]
             keep = torch.nonzero(~retire)[:, 0]
             wid, q, cnt = wid[keep], q[keep], cnt[keep]
@@ -387,8 +392,9 @@ def solve_pose(
                 cnt = torch.cat([cnt, torch.zeros(n_new, dtype=torch.long)])
 
     # ---------------------------------------------------------------- final evaluation
-    max_violation, contact, heights_out, pts, lam = _final(prob, robot, q_all, xs, ys, yaws, tol, C)
-    converged &= torch.as_tensor(max_violation <= tol)  # the returned pose itself satisfies the tolerance
+    max_violation, contact, heights_out, pts, lam, stat = _final(prob, robot, q_all, xs, ys, yaws, tol, C)
+    # the returned pose itself: feasible within tol and a KKT point (eq. 1, 5) over its contacts
+    converged = (max_violation <= tol) & (stat <= KKT_TOL)
     z_abs = (prob.K[:, 4].double() + q_all[:, 0].double()).numpy()
     return PoseSolution(
         x=xs,
@@ -401,7 +407,8 @@ def solve_pose(
         heights=heights_out,
         contact=contact,
         max_violation=max_violation,
-        converged=converged.numpy(),
+        converged=converged,
+        stationarity=stat,
         iterations=int(n_iter.max()) if B else 0,
         multipliers=lam,
     )
@@ -437,7 +444,6 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
     w = masses / masses.sum()
     q = np.empty((B, 3))
     iters = np.zeros(B, np.int64)
-    conv = np.zeros(B, np.bool_)
     bad = np.zeros(B, np.bool_)
     parts = _kernels.batch_ranges(B, threads)
     per_map = M > 1
@@ -456,7 +462,6 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
             K[a:b],
             q[a:b],
             iters[a:b],
-            conv[a:b],
             bad[a:b],
             tol,
             max_iters,
@@ -473,6 +478,7 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
     heights = np.empty((B, N))
     pts = np.empty((B, N, 3))
     lam = np.empty((B, N))
+    stat = np.empty(B)
     mg = masses * GRAVITY
     cyaw, syaw = np.cos(yaws), np.sin(yaws)
 
@@ -497,6 +503,7 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
             heights[a:b],
             pts[a:b],
             lam[a:b],
+            stat[a:b],
             12,
             50,
         )
@@ -513,9 +520,10 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
         heights=heights,
         contact=contact,
         max_violation=max_violation,
-        converged=conv & (max_violation <= tol),
+        converged=(max_violation <= tol) & (stat <= KKT_TOL),
         iterations=int(iters.max()) if B else 0,
         multipliers=lam,
+        stationarity=stat,
     )
 
 
@@ -619,6 +627,7 @@ def _final(prob: _Problem, robot, q_all, xs, ys, yaws, tol, C):
     heights = np.empty((B, N))
     pts = np.empty((B, N, 3))
     lam = np.empty((B, N))
+    stat = np.empty(B)
     Pd = torch.as_tensor(np.swapaxes(prob.PT.double().numpy(), 1, 2))  # (1 or B, N, 3)
     mg = torch.as_tensor(np.asarray(robot.masses, np.float64) * GRAVITY)
     for a in range(0, B, C):
@@ -650,8 +659,10 @@ def _final(prob: _Problem, robot, q_all, xs, ys, yaws, tol, C):
         D = torch.where(touch, (cd * cd).clamp_min(1e-12), torch.full_like(cd, float("inf")))
         Ad = rows[:, 3:6].double()
         bm = torch.bmm(mg[None, None, :].expand(len(ids), 1, -1), Ad.transpose(1, 2))[:, 0]
-        lam[sl] = nnls_dual(Ad, bm, D, Q=rows[:, 3:9].double())[0].numpy()
-    return max_violation, contact, heights, pts, lam
+        lam_k, resid, _ = nnls_dual(Ad, bm, D, Q=rows[:, 3:9].double())
+        lam[sl] = lam_k.numpy()
+        stat[sl] = (resid.norm(dim=1) / bm.norm(dim=1)).numpy()
+    return max_violation, contact, heights, pts, lam, stat
 
 
 def _plane_attitude(h: torch.Tensor, fin: torch.Tensor, px: torch.Tensor, py: torch.Tensor):

@@ -123,7 +123,7 @@ def _run_pose(ctx: RunContext) -> dict:
 POSE = register_method(
     InferenceMethod(
         name="pose",
-        version="1",
+        version="2",  # 2: converged = feasible and the KKT balance holds (solver stationarity)
         kind="pose",
         title="solve the pose on this map (first-principle model, doc 000 eq. 1)",
         params={"map": "li", "tol": 1e-3},
