@@ -427,6 +427,23 @@ def _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, act, max_iters):
     return it
 
 
+@_jit
+def _contact_forces(a1, a2, invD, b0, b1, b2, n, lam, k, y, s, work, newton_iters, max_iters):
+    """The exact multipliers of one sample into ``lam[k]`` (:func:`_nnls_one`); returns the dual steps
+    and the stationarity residual ``b - A lambda`` as ``(steps, r0, r1, r2)``."""
+    it = _nnls_one(a1, a2, invD, b0, b1, b2, n, y, s, work, newton_iters, max_iters)
+    r0 = b0
+    r1 = b1
+    r2 = b2
+    for i in range(n):
+        li = max(s[i], 0.0) * invD[i]
+        lam[k, i] = li
+        r0 -= li
+        r1 -= li * a1[i]
+        r2 -= li * a2[i]
+    return it, r0, r1, r2
+
+
 # --------------------------------------------------------------------------- pose solver
 
 
@@ -800,16 +817,7 @@ def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys,
             pts[k, i, 1] = ys[k] + syaw[k] * xp[i] + cyaw[k] * yp[i]
             pts[k, i, 2] = zi[i] + zref
         max_violation[k] = viol
-        _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
-        r0 = b0
-        r1 = b1
-        r2 = b2
-        for i in range(N):
-            li = max(s[i], 0.0) * invD[i]
-            lam[k, i] = li
-            r0 -= li
-            r1 -= li * a1[i]
-            r2 -= li * a2[i]
+        _, r0, r1, r2 = _contact_forces(a1, a2, invD, b0, b1, b2, N, lam, k, y, s, work, newton_iters, max_iters)
         stat[k] = math.sqrt((r0 * r0 + r1 * r1 + r2 * r2) / (b0 * b0 + b1 * b1 + b2 * b2))
 
 
@@ -971,19 +979,12 @@ def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iter
             for i in range(N):
                 lam[k, i] = 0.0
             continue
-        it = _nnls_one(a1, a2, invD, b0, b1, b2, N, y, s, work, newton_iters, max_iters)
+        it, r0, r1, r2 = _contact_forces(a1, a2, invD, b0, b1, b2, N, lam, k, y, s, work, newton_iters, max_iters)
         comp = 0.0
         feas = 0.0
-        r0 = b0
-        r1 = b1
-        r2 = b2
         for i in range(N):
-            li = max(s[i], 0.0) * invD[i]
-            lam[k, i] = li
-            r0 -= li
-            r1 -= li * a1[i]
-            r2 -= li * a2[i]
             if invD[i] > 0.0:
+                li = lam[k, i]
                 di = d[k, i]
                 comp += (li * di) * (li * di)
                 if di > 0.0:
