@@ -169,11 +169,11 @@ def test_backend_switch_and_errors(monkeypatch):
         kkt_loss(h, poses, robot, backend="torch", sparse_grad=True)
     with pytest.raises(ValueError, match=r"sparse_grad: expected False with backend='auto' and poses that require grad, found True"):
         kkt_loss(h, poses.clone().requires_grad_(True), robot, sparse_grad=True)
-    assert _kernels.use_kernels("auto", h) and _kernels.use_kernels("kernels", h)
-    assert not _kernels.use_kernels("torch", h)
+    assert _kernels.use_kernels("auto") and _kernels.use_kernels("kernels")
+    assert not _kernels.use_kernels("torch")
     monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "torch")
-    assert not _kernels.available() and not _kernels.use_kernels("auto", h)
-    assert _kernels.use_kernels("kernels", h)  # asked for by name, it still runs
+    assert not _kernels.available() and not _kernels.use_kernels("auto")
+    assert _kernels.use_kernels("kernels")  # asked for by name, it still runs
     # the bad-input messages are the same on both paths
     for be in ("kernels", "torch"):
         with pytest.raises(ValueError, match=r"heights: expected at least one known cell under the robot.*poses \[1\]"):

@@ -47,24 +47,21 @@ def available() -> bool:
 _BACKENDS = ("auto", "kernels", "torch")
 
 
-def use_kernels(backend: str, *tensors) -> bool:
-    """Whether a call with ``backend`` on these tensors runs the compiled kernels.
+def use_kernels(backend: str) -> bool:
+    """Whether a call with ``backend`` runs the compiled kernels (the callers' tensors are on the CPU).
 
-    ``"auto"``: yes for CPU tensors when :func:`available`; ``"kernels"``: yes (a ValueError if
-    they cannot run, or the tensors are not on the CPU); ``"torch"``: no.
+    ``"auto"``: yes when :func:`available`; ``"kernels"``: yes (a ValueError without numba);
+    ``"torch"``: no.
     """
     if backend not in _BACKENDS:
         raise ValueError(f"backend: expected one of {_BACKENDS}, found {backend!r}")
     if backend == "torch":
         return False
-    on_cpu = all(getattr(t, "device", None) is None or t.device.type == "cpu" for t in tensors)
     if backend == "kernels":
         if not _HAVE_NUMBA:
             raise ValueError("backend: expected 'auto' or 'torch', found 'kernels' but numba is not installed")
-        if not on_cpu:
-            raise ValueError("backend: expected 'auto' or 'torch' for tensors off the CPU, found 'kernels'")
         return True
-    return on_cpu and available()
+    return available()
 
 
 # no fast-math: NaN marks unknown cells, and LLVM's reassociation alone already folds the

@@ -417,7 +417,7 @@ def kkt_loss(
     if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
         raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
-    kernels = use_kernels(backend, heights, poses)
+    kernels = use_kernels(backend)
     pose_grad = poses.requires_grad and torch.is_grad_enabled()
     if sparse_grad and (pose_grad or not kernels):
         raise ValueError(

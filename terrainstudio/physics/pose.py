@@ -329,7 +329,7 @@ def solve_pose(
     if cen.shape[0] not in (1, M):
         raise ValueError(f"center: expected (2,) or ({M}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
-    if use_kernels(backend, t):
+    if use_kernels(backend):
         return _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho), threads)
     grid = PreparedGrid(t, res, cen, dtype)
     prob = _Problem(grid, Pn, np.asarray(robot.masses, np.float64), xs, ys, yaws, M > 1, dtype)
