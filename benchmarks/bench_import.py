@@ -31,7 +31,7 @@ from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag, op
 from terrainstudio.sessions.importers.geometry import transform_from_pose
 from terrainstudio.sessions.importers.maps import MapConfig, ScanAccumulator, keyframe_maps
 from terrainstudio.sessions.importers.rosmsg import pointcloud2_to_xyzi
-from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
 
 def naive_decode(msg) -> np.ndarray:

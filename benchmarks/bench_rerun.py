@@ -29,7 +29,7 @@ import numpy as np
 
 def build_session(root: Path, n_frames: int) -> Path:
     from terrainstudio.sessions.reader import SessionReader
-    from terrainstudio.viz.rerun_testdata import write_rerun_test_session
+    from terrainstudio.testing.rerun_testdata import write_rerun_test_session
 
     name = f"bench_{n_frames}"
     path = root / name

@@ -137,7 +137,7 @@ def main() -> None:
     args = ap.parse_args()
 
     sys.path.insert(0, str(REPO))
-    from terrainstudio.sessions.synthetic import make_synthetic_session
+    from terrainstudio.testing.synthetic import make_synthetic_session
 
     name = f"bench_{args.frames}f_{args.keyframes}k_{args.images}i"
     path = args.dir / name

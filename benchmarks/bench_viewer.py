@@ -39,7 +39,7 @@ def main() -> None:
 
     from terrainstudio.infer.jobs import JobManager
     from terrainstudio.server.state import SessionCache
-    from terrainstudio.sessions.synthetic import make_synthetic_session
+    from terrainstudio.testing.synthetic import make_synthetic_session
     from terrainstudio.viz.scene import MeshCache, TabScene, ViewState
 
     tmp = tempfile.mkdtemp()

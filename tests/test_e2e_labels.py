@@ -4,14 +4,13 @@ presses and clicks (counted); a stale tab gets the conflict message and the curr
 
 from __future__ import annotations
 
-import threading
 import time
 
 import httpx
 import pytest
 
 from test_labels_sim import make_striped_session
-from _support import CHROMIUM_ARGS, free_port as _free_port
+from _support import CHROMIUM_ARGS, serve
 
 pytestmark = pytest.mark.e2e
 pytest.importorskip("playwright")
@@ -21,24 +20,13 @@ ARGS = CHROMIUM_ARGS
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    import uvicorn
-
     from terrainstudio.server.app import create_app
 
     d = tmp_path_factory.mktemp("labels_e2e")
     # 150 s at 10 Hz: at 8x the run lasts ~19 s, so the 8 presses land while it plays even on a loaded machine
     make_striped_session(d, "walk", n_frames=1500, image_every=75)
-    app = create_app(d, viser_port=0)
-    port = _free_port()
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not srv.started and time.monotonic() - t0 < 30:
-        time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    srv.should_exit = True
-    th.join(10)
+    with serve(create_app(d, viser_port=0)) as base:
+        yield base
 
 
 def _server_labels(base):

@@ -12,10 +12,7 @@ Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the mai
 from __future__ import annotations
 
 import os
-import socket
-import threading
 import time
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -23,8 +20,8 @@ import numpy as np
 import pytest
 
 from terrainstudio.sessions import SessionReader, SessionWriter
-from terrainstudio.sessions.synthetic import make_synthetic_session
-from _support import CHROMIUM_ARGS
+from terrainstudio.testing.synthetic import make_synthetic_session
+from _support import CHROMIUM_ARGS, serve
 
 pytestmark = pytest.mark.e2e
 
@@ -54,26 +51,8 @@ def data_dir(tmp_path_factory):
     return d
 
 
-@contextmanager
 def _serve(app):
-    import uvicorn
-
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.time()
-    while not srv.started:
-        assert time.time() - t0 < 60, "server did not start"
-        time.sleep(0.05)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        srv.should_exit = True
-        th.join(10)
+    return serve(app, ws="websockets-sansio")
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from terrainstudio.sessions import SessionReader, validate_session
 from terrainstudio.sessions.importers import ImporterError
 from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag, inspect_bag
 from terrainstudio.sessions.importers.geometry import invert, transform_from_pose
-from terrainstudio.sessions.importers.synthetic_bag import T_BASE_LIDAR, write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import T_BASE_LIDAR, write_synthetic_bag
 
 
 @pytest.fixture(scope="module", params=["ros1", "ros2", "mcap", "bare_mcap"])

@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from terrainstudio.cli import app
-from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
 runner = CliRunner()
 
@@ -81,7 +81,7 @@ def test_cli_dem_and_clouds(tmp_path):
 
 def test_cli_depth_pair(tmp_path):
     from terrainstudio.sessions import SessionReader
-    from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+    from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
     path = tmp_path / "d.bag"
     write_synthetic_bag(path, "ros1", duration_s=0.6, cloud_points=100, depth="16UC1", depth_camera="separate")

@@ -11,7 +11,7 @@ from terrainstudio.sessions.importers import ImporterError
 from terrainstudio.sessions.importers.bag import BagImportConfig, _DepthMatcher, import_bag, inspect_bag
 from terrainstudio.sessions.importers.geometry import invert, register_depth, transform_from_pose
 from terrainstudio.sessions.importers.rosmsg import compressed_depth_to_depth
-from terrainstudio.sessions.importers.synthetic_bag import CAMERA_POSE, DEPTH_CAMERA_POSE, write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import CAMERA_POSE, DEPTH_CAMERA_POSE, write_synthetic_bag
 
 QA = 100.0 * 101.0  # compressed_depth_image_transport's inverse-depth quantisation (32FC1)
 

@@ -9,7 +9,7 @@ from terrainstudio.core.rotations import rpy_to_matrix
 from terrainstudio.sessions import SessionReader
 from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag, inspect_bag
 from terrainstudio.sessions.importers.imu_mount import GRAVITY, estimate_imu_mount
-from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
 MOUNT = (0.4, -0.3, 2.2)
 

@@ -11,7 +11,7 @@ from terrainstudio.sessions import SessionReader
 from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag
 from terrainstudio.sessions.importers.geometry import transform_from_pose
 from terrainstudio.sessions.importers.maps import MapConfig, ScanAccumulator, WorldGrid, keyframe_maps, select_keyframes
-from terrainstudio.sessions.importers.synthetic_bag import write_synthetic_bag
+from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
 
 def reference_maps(scans, scan_t, scan_z, t_k, pose_k, cfg: MapConfig):

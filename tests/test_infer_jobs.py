@@ -9,7 +9,7 @@ from terrainstudio.infer.cache import ResultCache
 from terrainstudio.infer.metrics import heightmap_errors, rms, table_i
 from terrainstudio.infer.registry import InferenceMethod, get_method, list_methods, register_method
 from terrainstudio.sessions import SessionReader
-from terrainstudio.sessions.synthetic import make_synthetic_session
+from terrainstudio.testing.synthetic import make_synthetic_session
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from test_labels_sim import make_striped_session
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    from terrainstudio.sessions.synthetic import make_synthetic_session
+    from terrainstudio.testing.synthetic import make_synthetic_session
 
     d = tmp_path_factory.mktemp("acc")
     out = {"stripes": make_striped_session(d, "stripes", n_frames=400, image_every=10)}
@@ -52,7 +52,7 @@ def test_wrong_transitions_are_detected(runs):
 
 
 def test_map_labels_match_world_truth(runs):
-    from terrainstudio.sessions.synthetic import terrain_class
+    from terrainstudio.testing.synthetic import terrain_class
 
     reader = SessionReader(runs["tracked_flippers"])
     res = propagate(reader, transitions_at_truth(reader), PropagationConfig(), progress=False)

@@ -15,11 +15,8 @@ from terrainstudio.physics.kkt import D_FLOOR, kkt_system
 from terrainstudio.robots import load_robot
 
 
-@pytest.fixture(autouse=True, params=["kernels", "torch"])
-def backend(request, monkeypatch):
-    """Every test runs on both implementations: the compiled CPU kernels and the torch code."""
-    monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "auto" if request.param == "kernels" else "torch")
-    return request.param
+# every test runs on both implementations: the compiled CPU kernels and the torch code
+pytestmark = pytest.mark.usefixtures("physics_backend")
 
 
 @pytest.fixture(scope="module")

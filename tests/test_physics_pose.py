@@ -17,11 +17,8 @@ from terrainstudio.robots import load_robot
 DEG = math.pi / 180
 
 
-@pytest.fixture(autouse=True, params=["kernels", "torch"])
-def backend(request, monkeypatch):
-    """Every test runs on both implementations: the compiled CPU kernels and the torch code."""
-    monkeypatch.setenv("TERRAINSTUDIO_KERNELS", "auto" if request.param == "kernels" else "torch")
-    return request.param
+# every test runs on both implementations: the compiled CPU kernels and the torch code
+pytestmark = pytest.mark.usefixtures("physics_backend")
 
 
 @pytest.fixture(scope="module")

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import threading
-import time
-
 import pytest
-from _support import free_port as _free_port
+from _support import CHROMIUM_ARGS, serve
 
 pytestmark = pytest.mark.e2e
 
@@ -16,24 +13,14 @@ pytest.importorskip("rerun")
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    import uvicorn
-
     from terrainstudio.server.app import create_app
-    from terrainstudio.viz.rerun_testdata import write_rerun_test_session
+    from terrainstudio.testing.rerun_testdata import write_rerun_test_session
 
     d = tmp_path_factory.mktemp("rerun_e2e")
     write_rerun_test_session(d, "run_e2e", n_frames=40, keyframe_every=10, image_every=5)
-    app = create_app(d, viser_port=0)  # the session page needs its 3D view to finish loading
-    port = _free_port()
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    while not srv.started and time.monotonic() - t0 < 30:
-        time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}", d
-    srv.should_exit = True
-    th.join(10)
+    # the session page needs its 3D view to finish loading
+    with serve(create_app(d, viser_port=0)) as base:
+        yield base, d
 
 
 def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
@@ -43,7 +30,7 @@ def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(
             executable_path=chromium_path, headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"],
+            args=CHROMIUM_ARGS,
         )
         try:
             page = browser.new_page()

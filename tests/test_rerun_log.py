@@ -25,7 +25,7 @@ from terrainstudio.viz.rerun_log import (  # noqa: E402
     parse_frames,
 )
 from terrainstudio.viz.rerun_sources import load_labels, load_predictions  # noqa: E402
-from terrainstudio.viz.rerun_testdata import write_rerun_test_session  # noqa: E402
+from terrainstudio.testing.rerun_testdata import write_rerun_test_session  # noqa: E402
 
 SESSION_ID = "rerun_test"
 RANGE = (12, 71)
@@ -461,9 +461,9 @@ def test_failed_recording_leaves_no_file(reader, tmp_path):
 
 @pytest.mark.parametrize("robot", ["quadruped", "tracked_flippers"])
 def test_synthetic_sessions_of_the_sessions_package(tmp_path, robot):
-    """Sessions from ``terrainstudio.sessions.synthetic`` (PNG images, lidar, other robots) log and read back."""
+    """Sessions from ``terrainstudio.testing.synthetic`` (PNG images, lidar, other robots) log and read back."""
     from terrainstudio.sessions.reader import SessionReader
-    from terrainstudio.sessions.synthetic import make_synthetic_session
+    from terrainstudio.testing.synthetic import make_synthetic_session
 
     path = make_synthetic_session(tmp_path, f"syn_{robot}", n_frames=40, n_keyframes=4, robot=robot, grid_shape=(64, 64), n_images=5,
                                   image_size=(64, 48), lidar_points=64)

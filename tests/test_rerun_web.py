@@ -13,7 +13,7 @@ pytest.importorskip("rerun")
 from fastapi.testclient import TestClient  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
-from terrainstudio.viz.rerun_testdata import write_rerun_test_session  # noqa: E402
+from terrainstudio.testing.rerun_testdata import write_rerun_test_session  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from terrainstudio.sessions import SessionReader
-from terrainstudio.sessions.synthetic import make_synthetic_session
+from terrainstudio.testing.synthetic import make_synthetic_session
 
 
 @pytest.fixture(scope="module")

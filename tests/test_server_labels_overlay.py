@@ -13,7 +13,6 @@ import pytest
 from terrainstudio.labels.propagate import PropagationConfig, propagate
 from terrainstudio.labels.store import Transition
 from terrainstudio.sessions import SessionReader
-from terrainstudio.sessions.synthetic import make_synthetic_session
 from terrainstudio.viz.scene_data import FrameMaps
 from terrainstudio.viz.scene_labels import LabelOverlay, class_color_lut, label_cells_mesh, load_label_overlay
 
@@ -26,25 +25,14 @@ def _rgb(hexcol: str) -> tuple[int, int, int]:
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    d = tmp_path_factory.mktemp("labels_overlay")
-    p = make_synthetic_session(d, "run", n_frames=30, n_keyframes=2, grid_shape=(64, 64), n_images=2,
-                               image_size=(32, 24), lidar_points=32)
+def session(small_session, copy_session):
+    p = copy_session(small_session)  # the propagation below writes into derived/
     r = SessionReader(p)
     ts = np.asarray(r.timestamps)
     # grass from frame 0, sand from frame 15: propagated by the labels area's own code
     tr = [Transition(0, int(ts[0]), 3), Transition(15, int(ts[15]), 5)]
     propagate(r, tr, PropagationConfig(border_margin=0.0), out_dir=p / "derived" / "labels", progress=False)
     return p
-
-
-@pytest.fixture(scope="module")
-def viser_server():
-    import viser
-
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 def test_overlay_geometry_against_the_label_map():

@@ -9,7 +9,6 @@ import torch
 
 from terrainstudio.core import Heightmap, sample_bilinear
 from terrainstudio.sessions import SessionReader
-from terrainstudio.sessions.synthetic import make_synthetic_session
 from terrainstudio.viz.scene_data import (
     FrameMaps,
     PlacedMap,
@@ -24,19 +23,8 @@ from terrainstudio.viz.scene_data import (
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    d = tmp_path_factory.mktemp("viewer")
-    return make_synthetic_session(d, "run", n_frames=20, n_keyframes=2, grid_shape=(64, 64), n_images=2,
-                                  image_size=(32, 24), lidar_points=64)
-
-
-@pytest.fixture(scope="module")
-def viser_server():
-    import viser
-
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
+def session(small_session):
+    return small_session
 
 
 def test_bilinear_points_matches_core_sampler():

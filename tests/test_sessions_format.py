@@ -12,8 +12,8 @@ import pytest
 
 from terrainstudio.core import Heightmap, rpy_to_matrix
 from terrainstudio.sessions import CameraInfo, Frame, SessionError, SessionReader, SessionWriter, validate_session
-from terrainstudio.sessions import synthetic as syn
-from terrainstudio.sessions.synthetic import make_synthetic_session
+from terrainstudio.testing import synthetic as syn
+from terrainstudio.testing.synthetic import make_synthetic_session
 
 RNG = np.random.default_rng(7)
 

@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from terrainstudio.sessions import SessionError, SessionReader, find_sessions, validate_session
-from terrainstudio.sessions.synthetic import make_synthetic_session
+from terrainstudio.testing.synthetic import make_synthetic_session
 
 
 @pytest.fixture(scope="module")

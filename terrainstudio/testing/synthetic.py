@@ -18,7 +18,7 @@ computed in closed form, so the session is consistent by construction:
   velocity, power from CoT per class and slope (CoT = P / (m g v)), flipper mode per slope, and feet
   (force, contact, positions) for legged robots.
 
-Used by tests of every area until the simulator lands, and by ``benchmarks/bench_sessions.py``.
+Used by the tests of every area (through ``tests/conftest.py``) and by ``benchmarks/bench_sessions.py``.
 """
 
 from __future__ import annotations
@@ -198,7 +198,7 @@ def make_synthetic_session(
 
     from terrainstudio.core.heightmap import Heightmap
 
-    from .writer import SessionWriter
+    from terrainstudio.sessions.writer import SessionWriter
 
     rng = np.random.default_rng(seed)
     N = int(n_frames)

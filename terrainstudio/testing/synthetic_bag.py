@@ -17,7 +17,7 @@ import numpy as np
 
 from terrainstudio.core.rotations import rpy_to_matrix, rpy_to_quat_xyzw
 
-from .geometry import invert, transform_from_pose
+from terrainstudio.sessions.importers.geometry import invert, transform_from_pose
 
 __all__ = ["SyntheticBagTruth", "write_synthetic_bag", "T_BASE_LIDAR", "IMU_MOUNT_RPY"]
 
@@ -108,6 +108,17 @@ def _ground_depth(T_wc: np.ndarray, K: np.ndarray, size: tuple[int, int], slope:
         s = -(nrm @ o) / (d_w @ nrm)
     s[~(s > 0) | (s > max_depth)] = np.nan  # along d_c, whose optical z is 1: s is the z-depth
     return s.astype(np.float32)
+
+
+def _camera_info(store, t_ns: int, frame: str, K: np.ndarray, size: tuple[int, int], ros1: bool):
+    """A pinhole ``CameraInfo`` (no distortion) of intrinsics ``K`` for an image of ``size`` (h, w)."""
+    T = store.types
+    h, w = size
+    kw = dict(header=_header(store, t_ns, frame, ros1), height=h, width=w, distortion_model="plumb_bob", binning_x=0, binning_y=0,
+              roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    mats = {"D": np.zeros(5), "K": K.reshape(-1), "R": np.eye(3).reshape(-1), "P": np.c_[K, np.zeros(3)].reshape(-1)}
+    kw.update({(k if ros1 else k.lower()): v for k, v in mats.items()})  # ROS1 names D K R P, ROS2 d k r p
+    return T["sensor_msgs/msg/CameraInfo"](**kw)
 
 
 def _depth_msg(store, t_ns: int, frame: str, depth: np.ndarray, kind: str, ros1: bool):
@@ -236,7 +247,7 @@ def write_synthetic_bag(
     # IMU (in its rotated frame): gravity reaction + a small angular rate, orientation = world attitude
     m = int(round(duration_s * imu_hz))
     ti = T0_NS + np.round(np.arange(m) / imu_hz * 1e9).astype(np.int64)
-    from .geometry import interpolate_transforms
+    from terrainstudio.sessions.importers.geometry import interpolate_transforms
 
     Twi = interpolate_transforms(t, T_wb, ti)
     imu_base = np.zeros((m, 6))
@@ -249,7 +260,7 @@ def write_synthetic_bag(
         gyr_b = np.array([0.0, 0.0, 0.1 * v_i[j]])
         imu_base[j] = np.r_[acc_b, gyr_b]
         Rwi = Rwb @ R_bi
-        from .geometry import _matrix_to_wxyz
+        from terrainstudio.sessions.importers.geometry import _matrix_to_wxyz
 
         qw = _matrix_to_wxyz(Rwi)
         im = T["sensor_msgs/msg/Imu"](
@@ -297,20 +308,12 @@ def write_synthetic_bag(
             frame = "depth_optical" if sep else "camera_optical"
             msgs.append((int(t[k]) + 1_000_000, depth_topic, _depth_msg(store, int(t[k]) + 1_000_000, frame, d, depth, ros1)))
             if sep:
-                kw = dict(header=_header(store, int(t[k]), "depth_optical", ros1), height=h, width=w, distortion_model="plumb_bob", binning_x=0, binning_y=0,
-                          roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-                mats = {"D": np.zeros(5), "K": K_d.reshape(-1), "R": np.eye(3).reshape(-1), "P": np.c_[K_d, np.zeros(3)].reshape(-1)}
-                kw.update({(k_ if ros1 else k_.lower()): v for k_, v in mats.items()})
-                msgs.append((int(t[k]), "/depth_cam/camera_info", T["sensor_msgs/msg/CameraInfo"](**kw)))
+                msgs.append((int(t[k]), "/depth_cam/camera_info", _camera_info(store, int(t[k]), "depth_optical", K_d, (h, w), ros1)))
         rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         truth.images.append(rgb)
         im = T["sensor_msgs/msg/Image"](header=_header(store, int(t[k]), "camera_optical", ros1), height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w, data=rgb.reshape(-1).copy())
         msgs.append((int(t[k]), "/front/image_raw", im))
-        kw = dict(header=_header(store, int(t[k]), "camera_optical", ros1), height=h, width=w, distortion_model="plumb_bob", binning_x=0, binning_y=0,
-                  roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-        mats = {"D": np.zeros(5), "K": K.reshape(-1), "R": np.eye(3).reshape(-1), "P": np.c_[K, np.zeros(3)].reshape(-1)}
-        kw.update({(k_ if ros1 else k_.lower()): v for k_, v in mats.items()})
-        msgs.append((int(t[k]), "/front/camera_info", T["sensor_msgs/msg/CameraInfo"](**kw)))
+        msgs.append((int(t[k]), "/front/camera_info", _camera_info(store, int(t[k]), "camera_optical", K, (h, w), ros1)))
         rgb2 = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         truth.compressed.append(rgb2)
         ok, buf = cv2.imencode(".png", rgb2[..., ::-1])

@@ -7,7 +7,7 @@ hold masks), per-frame truth classes and a world truth map. Everything is comput
 (vectorised), so a 10,000-frame session is quick to write.
 
 Example:
-    >>> from terrainstudio.viz.rerun_testdata import write_rerun_test_session  # doctest: +SKIP
+    >>> from terrainstudio.testing.rerun_testdata import write_rerun_test_session  # doctest: +SKIP
     >>> path = write_rerun_test_session(tmp_path, n_frames=60, keyframe_every=10)  # doctest: +SKIP
 """
 
