@@ -16,9 +16,11 @@ COMMAND_MODULES = [
     "terrainstudio.sessions.cli",  # validate, info
     "terrainstudio.sessions.simulate.cli",  # simulate
     "terrainstudio.sessions.importers.cli",  # import bag | clouds | dem | inspect
-    "terrainstudio.labels.cli",  # export-labels, import-labels, holds-dataset, export-holds, import-holds
-    "terrainstudio.viz.cli",  # log-rerun
-    "terrainstudio.infer.cli",  # infer
+    "terrainstudio.commands.labels",  # export-labels, import-labels
+    "terrainstudio.commands.holds",  # holds-dataset, export-holds, import-holds
+    "terrainstudio.commands.rerun",  # log-rerun
+    "terrainstudio.commands.infer",  # infer
+    "terrainstudio.learn.cli_eval",  # evaluate support
 ]
 
 app = typer.Typer(
