@@ -37,8 +37,7 @@ def main() -> None:
 
     import viser
 
-    from terrainstudio.infer.jobs import JobManager
-    from terrainstudio.server.state import SessionCache
+    from terrainstudio.workspace import SessionCatalogue
     from terrainstudio.testing.synthetic import make_synthetic_session
     from terrainstudio.viz.scene import MeshCache, TabScene, ViewState
 
@@ -46,10 +45,9 @@ def main() -> None:
     n_kf = max(1, args.frames // args.keyframe_every)
     make_synthetic_session(tmp, "bench", n_frames=args.frames, n_keyframes=n_kf, grid_shape=(256, 256),
                            n_images=6, image_size=(320, 240), lidar_points=2000)
-    sc = SessionCache(tmp)
+    sc = SessionCatalogue(tmp)
     reader = sc.get("bench")
     robot = reader.robot()
-    jobs = JobManager(sc)
     srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     kfi = np.asarray(reader.keyframe_indices)
     vocab = [{"id": 3, "color": "#2ca02c"}, {"id": 5, "color": "#e6c229"}]
@@ -81,25 +79,25 @@ def main() -> None:
 
     # warm-up (imports, first GLB export)
     scene = TabScene(srv.scene, MeshCache())
-    scene.apply(state(0), reader, robot, jobs=jobs)
+    scene.apply(state(0), reader, robot, predictions=True)
 
     inner, kf_cold, kf_warm = [], [], []
     scene = TabScene(srv.scene, MeshCache())
-    scene.apply(state(0), reader, robot, jobs=jobs)
+    scene.apply(state(0), reader, robot, predictions=True)
     for k in range(1, args.frames):
         st = state(k)
         t0 = time.perf_counter()
-        scene.apply(st, reader, robot, jobs=jobs)
+        scene.apply(st, reader, robot, predictions=True)
         dt = (time.perf_counter() - t0) * 1e3
         (kf_cold if k in kfi else inner).append(dt)
     # keyframe changes after the idle prefetch of the next keyframe's meshes
     scene = TabScene(srv.scene, MeshCache())
-    scene.apply(state(0), reader, robot, jobs=jobs)
+    scene.apply(state(0), reader, robot, predictions=True)
     for k in kfi[1:]:
-        scene.apply(state(k - 1), reader, robot, jobs=jobs)
-        scene.prefetch(state(k - 1), reader, jobs)
+        scene.apply(state(k - 1), reader, robot, predictions=True)
+        scene.prefetch(state(k - 1), reader, predictions=True)
         t0 = time.perf_counter()
-        scene.apply(state(k), reader, robot, jobs=jobs)
+        scene.apply(state(k), reader, robot, predictions=True)
         kf_warm.append((time.perf_counter() - t0) * 1e3)
 
     # baseline: rebuild + re-send every visible map mesh every frame
@@ -109,19 +107,19 @@ def main() -> None:
     naive = []
     for k in range(0, min(args.frames, 30)):
         t0 = time.perf_counter()
-        fm = FrameMaps.load(reader, k, jobs=jobs, session_id="bench")
+        fm = FrameMaps.load(reader, k, predictions=True)
         vr = TabScene._color_range(fm)
         for name in ("input", "ground_truth"):
             pm = fm.maps[name]
             glb, _ = build_map_glb(pm, map_colors(pm, "height", vr, fm.maps["ground_truth"]), 1.0)
             srv.scene.add_glb(f"/naive/{name}", glb_data=glb, position=tuple(pm.position))
-        scene.apply(state(k), reader, robot, jobs=jobs)  # the rest of the scene as usual
+        scene.apply(state(k), reader, robot, predictions=True)  # the rest of the scene as usual
         naive.append((time.perf_counter() - t0) * 1e3)
     srv.scene.remove_by_name("/naive") if hasattr(srv.scene, "remove_by_name") else None
 
     # 10 Hz playback with a latest-wins worker (idle prefetch between frames)
     scene = TabScene(srv.scene, MeshCache())
-    scene.apply(state(0), reader, robot, jobs=jobs)
+    scene.apply(state(0), reader, robot, predictions=True)
     latest = {"k": 0}
     applied = []
     cond = threading.Condition()
@@ -139,10 +137,10 @@ def main() -> None:
                     cond.wait(0.05)
                 k = latest["k"]
             if k != last:
-                scene.apply(state(k), reader, robot, jobs=jobs)
+                scene.apply(state(k), reader, robot, predictions=True)
                 applied.append((time.perf_counter(), k))
                 last = k
-                idle.submit(scene.prefetch, state(k), reader, jobs)
+                idle.submit(scene.prefetch, state(k), reader, True)
 
     th = threading.Thread(target=worker, daemon=True)
     th.start()
@@ -167,7 +165,6 @@ def main() -> None:
     for t, k in requested:
         i = np.searchsorted(ap_t, t + 0.1, side="right") - 1  # what is on screen 100 ms after the request
         lags.append(max(0, k - (ap_k[i] if i >= 0 else 0)))
-    jobs.shutdown()
 
     def q(a, p):
         return float(np.percentile(a, p)) if len(a) else float("nan")
@@ -183,7 +180,7 @@ def main() -> None:
         lab = []
         for k in kfi:
             st = state(k)
-            fm = FrameMaps.load(reader, int(k), jobs=jobs, session_id="bench")
+            fm = FrameMaps.load(reader, int(k), predictions=True)
             t0 = time.perf_counter()
             scene._apply_labels(st, reader, fm, vocab)  # keyframe change: the cells are draped anew
             lab.append((time.perf_counter() - t0) * 1e3)

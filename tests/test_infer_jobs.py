@@ -85,21 +85,22 @@ def test_table_i_by_hand(session):
 
 def test_li_and_pose_jobs(session):
     from terrainstudio.core.gapfill import fill_linear
-    from terrainstudio.infer.jobs import JobManager
-    from terrainstudio.server.state import SessionCache
+    from terrainstudio.infer.jobs import cached_poses
+    from terrainstudio.workspace import Workspace
 
-    sc = SessionCache(session.parent)
-    jm = JobManager(sc)
+    ws = Workspace(session.parent)
+    jm = ws.jobs
     try:
-        job = jm.submit("run", "pose", frames="keyframes", params={"map": "li"})
+        job = ws.submit_inference("run", "pose", frames="keyframes", params={"map": "li"})
         assert jm.wait(job.id, 600).status == "done", job.error
+        assert job.kind == "infer" and job.result["computed"] == job.total
         # li ran first as a dependency, for the keyframes needed
         r = SessionReader(session)
         li = get_method("li")
         maps, done = ResultCache(r).load_maps(li, li.resolve_params(None))
         assert done.all()
         np.testing.assert_allclose(maps[1], fill_linear(r.input_heightmap(1).elevation), equal_nan=True)
-        poses = jm.cached_poses(r)["li"]
+        poses = cached_poses(r)["li"]
         kfi = np.asarray(r.keyframe_indices)
         assert poses["done"][kfi].all() and poses["done"].sum() == len(kfi)
         # at a keyframe the map frame is base_link's: the ground-truth z there is 0
@@ -108,13 +109,13 @@ def test_li_and_pose_jobs(session):
         assert np.all(np.abs(poses["z"][kfi]) < 0.3)
         np.testing.assert_allclose(poses["z_world"][kfi], poses["z"][kfi] + gt[:, 2])
         # cancel before start
-        blocker = jm.submit("run", "pose", frames=[1, 2], params={"map": "ground_truth"})
-        queued = jm.submit("run", "pose", frames="all", params={"map": "input"})
+        blocker = ws.submit_inference("run", "pose", frames=[1, 2], params={"map": "ground_truth"})
+        queued = ws.submit_inference("run", "pose", frames="all", params={"map": "input"})
         jm.cancel(queued.id)
         assert jm.wait(queued.id, 600).status == "cancelled"
         assert jm.wait(blocker.id, 600).status == "done"
     finally:
-        jm.shutdown()
+        ws.close()
 
 
 def test_infer_cli(session):

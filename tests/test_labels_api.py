@@ -25,7 +25,6 @@ def client(data_dir, tmp_path):
     from terrainstudio.server.app import create_app
 
     app = create_app(data_dir, db_path=tmp_path / "labels.sqlite", start_viser=False)
-    assert "labels" in app.state.ts.routers, app.state.ts.router_errors
     with TestClient(app) as c:
         yield c
 
@@ -121,10 +120,10 @@ def test_propagation_job_and_masks(client):
     assert r.status_code == 200
     for _ in range(200):
         st = client.get("/api/sessions/stripes/labels/propagate").json()
-        if st["state"] != "running":
+        if st["status"] not in ("queued", "running"):
             break
         time.sleep(0.05)
-    assert st["state"] == "done", st
+    assert st["status"] == "done" and st["kind"] == "propagate", st
     assert st["result"]["n_images"] == 10 and st["result"]["labelled_pixels"] > 0
     raw = client.get("/api/sessions/stripes/labels/masks/front/3?style=raw")
     assert raw.status_code == 200 and raw.headers["content-type"] == "image/png"

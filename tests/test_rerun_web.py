@@ -33,7 +33,7 @@ def _wait(client, sid, timeout=60.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         st = client.get(f"/api/sessions/{sid}/rerun").json()
-        if st["recording"]["state"] in ("done", "error", "idle"):
+        if st["recording"] is None or st["recording"]["status"] in ("done", "failed", "cancelled"):
             return st
         time.sleep(0.1)
     raise AssertionError("recording did not finish")
@@ -42,10 +42,10 @@ def _wait(client, sid, timeout=60.0):
 def test_write_download_and_read_back(client):
     r = client.post("/api/sessions/run_a/rerun", json={"frames": "10:40"})
     assert r.status_code == 202, r.text
-    assert r.json()["state"] == "running"
+    assert r.json()["status"] in ("queued", "running") and r.json()["kind"] == "rerun"
     st = _wait(client, "run_a")
-    assert st["recording"]["state"] == "done", st["recording"]["error"]
-    assert st["recording"]["fraction"] == 1.0
+    assert st["recording"]["status"] == "done", st["recording"]["error"]
+    assert st["recording"]["progress"] == 1.0
     assert st["recordings"][-1]["name"] == "run_a_10-40.rrd"
     f = client.get("/api/sessions/run_a/rerun/file")
     assert f.status_code == 200 and len(f.content) == st["recordings"][-1]["bytes"]

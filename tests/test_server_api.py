@@ -191,7 +191,8 @@ def test_li_job_and_results_table(client, data_dir):
     assert res["cached"]["maps"]["li"] == 3
     # a second job finds everything cached
     j2 = st.jobs.wait(client.post("/api/jobs", json={"session_id": "run_a", "method": "li"}).json()["id"], 30)
-    assert j2.status == "done" and j2.cached == 3 and j2.total == 0
+    assert j2.status == "done" and j2.info["cached"] == 3 and j2.total == 0
+    assert client.get(f"/api/jobs/{j2.id}").json()["cached"] == 3
 
 
 def test_cancel_a_job(client):
@@ -235,24 +236,42 @@ def test_token_required(data_dir):
         assert e.value.code == 1008
 
 
-def test_missing_or_broken_router_does_not_break_the_app(data_dir, monkeypatch):
-    import importlib
+def test_app_state_is_typed_and_every_body_has_a_schema(client):
+    """create_app builds the typed state in full; the OpenAPI document names the body schema of every
+    route that takes a JSON body (no free-form ``body: dict``)."""
+    from terrainstudio.server.state import ServerState
+    from terrainstudio.workspace import Workspace
 
-    from terrainstudio.server import app as app_mod
+    st = client.app.state.ts
+    assert isinstance(st, ServerState) and isinstance(st.workspace, Workspace)
+    assert st.jobs is st.workspace.jobs and set(st.jobs.kinds()) >= {"infer", "propagate", "rerun", "import"}
+    h = client.get("/api/health").json()
+    assert set(h["routers"]) == {"sessions", "jobs", "labels", "holds", "rerun", "viewer"}
+    spec = client.get("/openapi.json").json()
+    for path, ops in spec["paths"].items():
+        for verb, op in ops.items():
+            body = op.get("requestBody", {}).get("content", {}).get("application/json")
+            if body is None:
+                continue
+            schema = body["schema"]
+            ref = schema.get("$ref") or next((s.get("$ref") for s in schema.get("anyOf", []) if "$ref" in s), None)
+            assert ref, f"{verb.upper()} {path}: the JSON body has no named schema ({schema})"
+            props = spec["components"]["schemas"][ref.rsplit("/", 1)[1]]
+            assert props.get("type") == "object" and props.get("properties"), f"{verb.upper()} {path}: {props}"
 
-    real = importlib.import_module
 
-    def fake(name, *a, **k):
-        if name.endswith(".routes.jobs"):
-            raise ImportError("simulated broken router")
-        return real(name, *a, **k)
+def test_typed_errors_map_to_statuses_by_one_table():
+    from terrainstudio.labels.store import ConflictError, LabelError
+    from terrainstudio.server.errors import status_for
+    from terrainstudio.workspace import (Conflict, InvalidRequest, InvalidSessionId, JobNotFound, SessionLoadFailed,
+                                         SessionNotFound, Unavailable)
 
-    monkeypatch.setattr(app_mod.importlib, "import_module", fake)
-    app = app_mod.create_app(data_dir, start_viser=False)
-    with TestClient(app) as c:
-        h = c.get("/api/health").json()
-        assert "jobs" in h["router_errors"] and "sessions" in h["routers"]
-        assert c.get("/api/sessions/run_a").status_code == 200
+    assert status_for(InvalidSessionId("x")) == 400
+    assert status_for(SessionNotFound("x")) == 404 and status_for(JobNotFound("x")) == 404
+    assert status_for(SessionLoadFailed("s", "bad")) == 422 and status_for(InvalidRequest("x")) == 422
+    assert status_for(ConflictError("s", "transitions", 1, 2)) == 409 and status_for(Conflict("x")) == 409
+    assert status_for(LabelError("x")) == 400 and status_for(Unavailable("x")) == 503
+    assert status_for(RuntimeError("x")) is None
 
 
 def test_pages_served(client):

@@ -208,10 +208,10 @@ def test_overlay_follows_a_new_propagation(session, viser_server, tmp_path):
 def test_refresh_session_reapplies_the_tabs_of_that_session(session):
     """After a propagation the labels route calls ViewerManager.refresh_session: every tab of the
     session gets a new version (its worker re-applies the scene) and a 'labels' event."""
-    from terrainstudio.server.state import SessionCache
+    from terrainstudio.workspace import SessionCatalogue
     from terrainstudio.server.viewer import ViewerManager
 
-    vm = ViewerManager(SessionCache(session.parent), label_classes=lambda: VOCAB)
+    vm = ViewerManager(SessionCatalogue(session.parent), label_classes=lambda: VOCAB)
     try:
         a = vm.set_state("tab-aaaa", {"session_id": "run", "frame": 3})
         va = a.version

@@ -113,10 +113,10 @@ def test_tab_scene_shows_the_frame(session, viser_server):
 
 
 def test_tab_state_validation(session):
-    from terrainstudio.server.state import SessionCache
+    from terrainstudio.workspace import SessionCatalogue
     from terrainstudio.server.viewer import ViewerManager
 
-    vm = ViewerManager(SessionCache(session.parent))
+    vm = ViewerManager(SessionCatalogue(session.parent))
     try:
         with pytest.raises(ValueError, match="tab id"):
             vm.set_state("x/../y", {"session_id": "run"})

@@ -340,7 +340,7 @@ async function initSession() {
     for (const j of jobs.slice(-8).reverse()) {
       const running = j.status === "running" || j.status === "queued"; active ||= running;
       const row = el("div", { class: "job", "data-job": j.id, "data-status": j.status },
-        el("span", {}, `${j.method}${j.params.map ? "(" + j.params.map + ")" : ""} · ${j.n_indices} idx`),
+        el("span", {}, j.kind === "infer" ? `${j.method}${j.params.map ? "(" + j.params.map + ")" : ""} · ${j.n_indices} idx` : j.title),
         el("span", { class: "progress" }, el("i", { style: `width:${Math.round(j.progress * 100)}%` })),
         el("span", { class: j.status === "failed" ? "error" : "muted" }, j.status + (j.error ? ": " + j.error : "")));
       if (running) row.append(el("button", { onclick: async () => { await api("/api/jobs/" + j.id, { method: "DELETE" }); refreshJobs(); } }, "cancel"));

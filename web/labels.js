@@ -327,13 +327,13 @@ async function propagate() {
   const job = $("#lb-job");
   try {
     let st = await api(`${S.base}/labels/propagate`, { method: "POST", body: {} });
-    while (st.state === "running") {
+    while (st.status === "queued" || st.status === "running") {
       job.textContent = `propagating… ${(100 * st.progress).toFixed(0)} % ${st.message || ""}`;
       await new Promise((r) => setTimeout(r, 300));
       st = await api(`${S.base}/labels/propagate`);
     }
-    if (st.state === "done") {
-      job.textContent = `propagated v${st.version}: ${st.result.n_footholds} footholds into ${st.result.n_images} images (${st.result.seconds.toFixed(1)} s)`;
+    if (st.status === "done") {
+      job.textContent = `propagated v${st.result.version}: ${st.result.n_footholds} footholds into ${st.result.n_images} images (${st.result.seconds.toFixed(1)} s)`;
       S.maskVersion = Date.now();
       updateOverlay();
     } else job.textContent = `propagation failed: ${st.error}`;

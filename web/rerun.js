@@ -55,17 +55,18 @@ function mount(TS) {
   }
 
   function showJob(job) {
-    if (job.state === "running") {
-      bar.hidden = false; bar.value = job.fraction || 0;
+    if (!job) return;  // no recording written in this server yet
+    if (job.status === "queued" || job.status === "running") {
+      bar.hidden = false; bar.value = job.progress || 0;
       status.textContent = `${job.stage} ${job.done}/${job.total}`;
       write.disabled = true;
     } else {
-      bar.hidden = job.state !== "done"; bar.value = job.state === "done" ? 1 : 0;
+      bar.hidden = job.status !== "done"; bar.value = job.status === "done" ? 1 : 0;
       write.disabled = false;
-      if (job.state === "done" && job.summary) {
-        const s = job.summary;
+      if (job.status === "done" && job.result) {
+        const s = job.result.summary;
         status.textContent = `written: ${s.n_frames} frames, ${s.n_keyframes} keyframes in ${s.seconds.toFixed(1)} s`;
-      } else if (job.state === "error") {
+      } else if (job.status === "failed" || job.status === "cancelled") {
         status.textContent = job.error; status.className = "error";
       }
     }
@@ -83,7 +84,7 @@ function mount(TS) {
     if (polling) return;
     polling = setInterval(async () => {
       const st = await refresh();
-      if (!st || st.recording.state !== "running") { clearInterval(polling); polling = null; }
+      if (!st || !st.recording || !["queued", "running"].includes(st.recording.status)) { clearInterval(polling); polling = null; }
     }, 500);
   }
 
@@ -107,7 +108,7 @@ function mount(TS) {
     try { await TS.api("/api/rerun/viewer", { method: "DELETE" }); status.textContent = "viewer stopped"; await refresh(); }
     catch (e) { status.textContent = e.message; status.className = "error"; }
   });
-  refresh().then((st) => { if (st && st.recording.state === "running") poll(); });
+  refresh().then((st) => { if (st && st.recording && ["queued", "running"].includes(st.recording.status)) poll(); });
 }
 
 if (window.TS && window.TS.session) mount(window.TS);

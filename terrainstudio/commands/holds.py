@@ -1,8 +1,8 @@
 """``terrainstudio holds-dataset`` / ``export-holds`` / ``import-holds`` (hold painting, doc 004).
 
-Registered from :mod:`terrainstudio.labels.cli` (``EXTRA_COMMAND_MODULES``). The session id in the
-label store is the session folder relative to the data folder (``--data-dir``, default the
-session's parent), as the server uses it; the store is ``<data-dir>/labels.sqlite`` unless ``--db``.
+The session id in the label store is the session folder relative to the data folder
+(``--data-dir``, default the session's parent), as the server uses it; the store is
+``<data-dir>/labels.sqlite`` unless ``--db`` (:class:`~terrainstudio.workspace.Workspace`).
 """
 
 from __future__ import annotations
@@ -11,19 +11,14 @@ from pathlib import Path
 
 import typer
 
+from ._common import DATA_DIR_HELP, DB_HELP, open_workspace
+from ._common import fail as _fail
+
 
 def _open(session: Path, data_dir: Path | None, db: Path | None):
-    """(reader, session id, HoldStore): the same resolution of SESSION / --data-dir / --db as the labels commands."""
-    from terrainstudio.labels.cli import _open as open_session
-    from terrainstudio.labels.holds_store import HoldStore
-
-    reader, sid, store = open_session(session, data_dir, db)
-    return reader, sid, HoldStore(store)
-
-
-def _fail(exc: Exception) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2) from None
+    """(workspace, reader, session id, HoldStore) of SESSION / --data-dir / --db."""
+    ws, sid = open_workspace(session, data_dir, db)
+    return ws, ws.reader(sid), sid, ws.hold_store
 
 
 def register(app: typer.Typer) -> None:
@@ -38,8 +33,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="augmentation seed"),
         tilt: float | None = typer.Option(None, "--tilt", help="camera tilt (rad) for cameras that recorded none"),
         compress: bool = typer.Option(False, "--compress", help="np.savez_compressed"),
-        data_dir: Path | None = typer.Option(None, "--data-dir", help="data folder of the label store (default: the session's parent)"),
-        db: Path | None = typer.Option(None, "--db", help="label database (default <data-dir>/labels.sqlite)"),
+        data_dir: Path | None = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
+        db: Path | None = typer.Option(None, "--db", help=DB_HELP),
     ) -> None:
         """Doc 004 patch dataset: 14 x 19 perspective-corrected 60 x 60 patches per masked image, x9 augmented."""
         import time
@@ -53,7 +48,7 @@ def register(app: typer.Typer) -> None:
             far = None if d_far == "image" else float(d_far)
         except ValueError:
             raise typer.BadParameter(f"expected metres or 'image', found {d_far!r}", param_hint="--d-far") from None
-        reader, sid, hs = _open(session, data_dir, db)
+        _ws, reader, sid, hs = _open(session, data_dir, db)
         t0 = time.perf_counter()
         try:
             cfg = PatchConfig(d_far=far, n_variants=variants)
@@ -76,13 +71,13 @@ def register(app: typer.Typer) -> None:
         session: Path = typer.Argument(..., help="the session folder"),
         out: Path = typer.Option(..., "--out", "-o", help="output folder"),
         color: bool = typer.Option(False, "--color", help="also write colour previews (foot blue, hand green, both red)"),
-        data_dir: Path | None = typer.Option(None, "--data-dir", help="data folder of the label store (default: the session's parent)"),
-        db: Path | None = typer.Option(None, "--db", help="label database (default <data-dir>/labels.sqlite)"),
+        data_dir: Path | None = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
+        db: Path | None = typer.Option(None, "--db", help=DB_HELP),
     ) -> None:
         """Export painted hold masks: grey PNG class maps <out>/<camera>/<m>.png and COCO JSON (pycocotools RLE)."""
         from terrainstudio.labels.holds_coco import export_session_holds
 
-        reader, sid, hs = _open(session, data_dir, db)
+        _ws, reader, sid, hs = _open(session, data_dir, db)
         try:
             res = export_session_holds(hs, sid, out, reader=reader, color=color)
         except ValueError as exc:
@@ -94,13 +89,13 @@ def register(app: typer.Typer) -> None:
         session: Path = typer.Argument(..., help="the session folder"),
         paths: list[Path] = typer.Argument(..., help="PNG masks (<camera>/<m>.png, <camera>_<m>.png) or folders of them"),
         camera: str | None = typer.Option(None, "--camera", help="camera of all files (their names are then just <m>.png)"),
-        data_dir: Path | None = typer.Option(None, "--data-dir", help="data folder of the label store (default: the session's parent)"),
-        db: Path | None = typer.Option(None, "--db", help="label database (default <data-dir>/labels.sqlite)"),
+        data_dir: Path | None = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
+        db: Path | None = typer.Option(None, "--db", help=DB_HELP),
     ) -> None:
         """Import PNG hold masks (grey 0..3 or blue / green / red) as undoable edits of the painted masks."""
         from terrainstudio.labels.holds_coco import import_png_masks
 
-        reader, sid, hs = _open(session, data_dir, db)
+        _ws, reader, sid, hs = _open(session, data_dir, db)
         try:
             done = import_png_masks(hs, sid, reader, paths, camera=camera)
         except ValueError as exc:
@@ -108,5 +103,3 @@ def register(app: typer.Typer) -> None:
         for d in done:
             typer.echo(f"{d['file']} -> {d['camera']}/{d['image']} (version {d['version']})")
 
-
-register_holds = register

@@ -7,6 +7,8 @@ from typing import Optional
 
 import typer
 
+from ._common import fail, open_workspace
+
 
 def _parse_frames(s: str):
     if s in ("all", "keyframes"):
@@ -24,50 +26,30 @@ def register(app: typer.Typer) -> None:
         method: str = typer.Option(..., help="method name: li (fill gaps) | pose (solve the pose) | a registered model"),
         frames: str = typer.Option("all", help="all | keyframes | comma-separated frame indices"),
         map: Optional[str] = typer.Option(None, "--map", help="pose: the map to solve on (li | ground_truth | input | truth_support)"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
     ) -> None:
         """Run an inference method on a session; results are cached in SESSION/derived/infer and the
         doc 000 Table I (RMS roll, pitch, z; heightmap RMS on cells with ground truth < 0.3 m) is printed."""
         import time
 
-        from terrainstudio.infer.cache import ResultCache
-        from terrainstudio.infer.jobs import JobManager
+        from terrainstudio.infer.jobs import cached_map_stacks, cached_poses
         from terrainstudio.infer.metrics import table_i
-        from terrainstudio.infer.registry import get_method, list_methods
-        from terrainstudio.server.state import SessionCache
+        from terrainstudio.workspace import WorkspaceError
 
-        session = session.resolve()
-        if not session.is_dir():
-            raise typer.BadParameter(f"expected a session folder, found {str(session)!r}", param_hint="SESSION")
-        try:
-            m = get_method(method)
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--method") from None
+        ws, sid = open_workspace(session)
         params = {"map": map} if map is not None else {}
-        sc = SessionCache(session.parent)
-        jm = JobManager(sc)
         try:
-            job = jm.submit(session.name, m.name, frames=_parse_frames(frames), params=params)
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc)) from None
-        last = -1.0
-        while not job.finished_event.wait(0.5):
-            if job.progress - last >= 0.05:
-                typer.echo(f"  {job.done}/{job.total} {job.message}", err=True)
-                last = job.progress
-        jm.shutdown()
+            job = ws.submit_inference(sid, method, frames=_parse_frames(frames), params=params)
+        except WorkspaceError as exc:
+            fail(exc)
+        ws.jobs.follow(job, bar=not quiet)
+        ws.close()
         if job.status != "done":
             typer.echo(f"job {job.status}: {job.error or job.message}", err=True)
             raise typer.Exit(1)
-        typer.echo(f"{m.name}: done ({job.total} computed, {job.cached} cached) in {time.time() - job.created_at:.1f} s")
-        reader = sc.get(session.name)
-        cache = ResultCache(reader)
-        maps = {}
-        for mm in list_methods():
-            if mm.kind == "map":
-                got = cache.load_maps(mm, mm.resolve_params(None))
-                if got is not None:
-                    maps[mm.name] = got
-        t = table_i(reader, maps, jm.cached_poses(reader))
+        typer.echo(f"{job.info['method']}: done ({job.result['computed']} computed, {job.result['cached']} cached) in {time.time() - job.created_at:.1f} s")
+        reader = ws.reader(sid)
+        t = table_i(reader, cached_map_stacks(reader), cached_poses(reader))
         cols = t["columns"]
         typer.echo(f"doc 000 Table I form (heightmap on cells with ground truth < {t['gt_height_limit']} m):")
         typer.echo("block     error          " + "".join(f"{c:>14}" for c in cols))

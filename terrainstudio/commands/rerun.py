@@ -9,9 +9,12 @@ Example::
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Optional
 
 import typer
+
+from ._common import DATA_DIR_HELP, fail, open_workspace
 
 __all__ = ["register", "log_rerun"]
 
@@ -21,9 +24,9 @@ def log_rerun(
     out: Path = typer.Option(..., "--out", "-o", help="The .rrd file to write."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Half-open frame range A:B (like a Python slice; A: and :B allowed)."),
     with_derived: bool = typer.Option(False, "--with-derived", help="Include cached predictions from <session>/derived (errors vs ground truth too)."),
-    labels: Optional[Path] = typer.Option(None, "--labels", help="Label store (labels.sqlite); default <data-dir>/labels.sqlite when it exists."),
+    db: Optional[Path] = typer.Option(None, "--db", "--labels", help="Label store (default <data-dir>/labels.sqlite, the store `serve` uses; --labels is the old name)."),
     no_labels: bool = typer.Option(False, "--no-labels", help="Leave labels out."),
-    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help="Data folder the session id is relative to (default: the session's parent)."),
+    data_dir: Optional[Path] = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
     cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated camera names (default: all)."),
     image_every: int = typer.Option(1, "--image-every", min=1, help="Log every n-th camera image."),
     depth: str = typer.Option("encoded", "--depth", help="Depth images: encoded (16-bit PNG), raw (DepthImage) or none."),
@@ -35,16 +38,15 @@ def log_rerun(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Write a rerun recording of SESSION: trajectory, robot, heightmaps, images, labels, predictions."""
-    from terrainstudio.sessions.reader import SessionReader
+    from terrainstudio.viz.rerun_log import RerunLogConfig, parse_frames
 
-    from .rerun_log import RerunLogConfig, log_session, parse_frames
-    from .rerun_sources import load_labels
-
+    if db is not None and not Path(db).is_file():
+        fail(ValueError(f"--db: expected an existing label store file, found {str(db)!r}"))
+    ws, sid = open_workspace(session, data_dir, db)
+    reader = ws.reader(sid)
     try:
-        reader = SessionReader(session)
-        rng = parse_frames(frames, int(reader.n_frames))
         cfg = RerunLogConfig(
-            frames=rng,
+            frames=parse_frames(frames, int(reader.n_frames)),
             with_derived=with_derived,
             cameras=[c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
             image_every=image_every,
@@ -55,34 +57,14 @@ def log_rerun(
             pose_method=pose_method,
             map_method=map_method,
         )
-        label_data = None
-        if not no_labels:
-            root = Path(data_dir) if data_dir is not None else Path(session).resolve().parent
-            db = labels if labels is not None else root / "labels.sqlite"
-            if labels is not None and not Path(labels).is_file():
-                raise ValueError(f"--labels: expected an existing label store file, found {str(labels)!r}")
-            try:
-                session_id = Path(session).resolve().relative_to(root.resolve()).as_posix()
-            except ValueError:
-                raise ValueError(f"--data-dir: expected a folder containing the session {str(session)!r}, found {str(root)!r}") from None
-            label_data = load_labels(db if Path(db).is_file() else None, session_id, reader)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc)) from exc
-
-    if quiet:
-        summary = log_session(reader, out, cfg, labels=label_data)
-    else:
-        with typer.progressbar(length=1000, label="log-rerun", show_pos=False) as bar:
-            state = {"shown": 0}
-
-            def progress(stage: str, done: int, total: int) -> None:
-                target = int(1000 * done / max(total, 1))
-                if target > state["shown"]:
-                    bar.label = f"log-rerun: {stage}"
-                    bar.update(target - state["shown"])
-                    state["shown"] = target
-
-            summary = log_session(reader, out, cfg, labels=label_data, progress=progress)
+        fail(exc)
+    job = ws.submit_recording(sid, cfg, labels=not no_labels, out=out)
+    ws.jobs.follow(job, bar=not quiet, desc="log-rerun")
+    ws.close()
+    if job.status != "done":
+        fail(RuntimeError(f"log-rerun {job.status}: {job.error or job.message}"))
+    summary = SimpleNamespace(**job.result["summary"])
     typer.echo(
         f"wrote {summary.path} ({summary.bytes / 1e6:.1f} MB) in {summary.seconds:.1f} s: frames {summary.frame_range[0]}:{summary.frame_range[1]}, "
         f"{summary.n_keyframes} keyframes ({summary.n_map_images} map pictures, {summary.n_meshes} meshes), "

@@ -1,69 +1,25 @@
-"""Background inference jobs: progress, cancel, results cached per session (see :mod:`.cache`).
+"""Inference runs: which indices a request means, what is cached, and the staged run of a method
+(its missing dependencies first). Pure functions over a session reader and its result cache
+(:mod:`.cache`); the job service of :mod:`terrainstudio.workspace` runs them in the background.
 
 Example:
-    >>> jm = JobManager(session_cache)                                   # doctest: +SKIP
-    >>> job = jm.submit("run_01", "pose", frames="all", params={"map": "li"})
-    >>> jm.wait(job.id).status
-    'done'
-
-Jobs run one at a time on a worker thread (the machine's cores belong to the solver's torch
-threads). A job of a method that depends on another (``pose`` on the ``li`` map) first runs the
-missing part of the dependency; its progress covers both stages.
+    >>> m = get_method("pose")                                              # doctest: +SKIP
+    >>> idx = resolve_indices(reader, m, "keyframes")                       # doctest: +SKIP
+    >>> run_inference(reader, m, m.resolve_params({"map": "li"}), idx)      # doctest: +SKIP
+    {'computed': 10, 'cached': 0}
 """
 
 from __future__ import annotations
 
-import itertools
-import logging
 import threading
-import time
-import traceback
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from .cache import ResultCache
-from .registry import Cancelled, InferenceMethod, RunContext, get_method
+from .registry import InferenceMethod, RunContext, get_method, list_methods
 
-__all__ = ["Job", "JobManager", "resolve_indices"]
-
-log = logging.getLogger("terrainstudio.infer")
-
-JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
-
-
-@dataclass
-class Job:
-    """One job (its public fields are the ``/api/jobs`` JSON)."""
-
-    id: str
-    session_id: str
-    method: str
-    params: dict
-    frames: list[int]
-    status: str = "queued"
-    progress: float = 0.0
-    done: int = 0
-    total: int = 0
-    message: str = ""
-    error: str | None = None
-    cached: int = 0  # indices of the job that were already in the cache
-    created_at: float = field(default_factory=time.time)
-    started_at: float | None = None
-    finished_at: float | None = None
-    cancel_event: threading.Event = field(default_factory=threading.Event, repr=False)
-    finished_event: threading.Event = field(default_factory=threading.Event, repr=False)
-
-    def to_json(self) -> dict:
-        n = len(self.frames)
-        return {
-            "id": self.id, "session_id": self.session_id, "method": self.method, "params": self.params,
-            "n_indices": n, "indices_preview": self.frames[:10],
-            "status": self.status, "progress": self.progress, "done": self.done, "total": self.total,
-            "message": self.message, "error": self.error, "cached": self.cached, "created_at": self.created_at,
-            "started_at": self.started_at, "finished_at": self.finished_at,
-        }
+__all__ = ["resolve_indices", "plan_stages", "run_inference", "cached_maps", "cached_map_stacks", "cached_poses"]
 
 
 def resolve_indices(reader, method: InferenceMethod, frames) -> np.ndarray:
@@ -104,176 +60,112 @@ def resolve_indices(reader, method: InferenceMethod, frames) -> np.ndarray:
     return f[kf_of >= 0].astype(int)
 
 
-class JobManager:
-    """Runs jobs in the background and answers what is cached."""
+def plan_stages(m: InferenceMethod, params: dict, reader, idx: np.ndarray, cache: ResultCache) -> list:
+    """Stages ``[(method, params, indices)]``: missing dependency results first, then the job's own
+    indices that are not cached yet (results are keyed by method, version and params)."""
+    stages = []
+    for dep_name in (m.depends_on(params) if m.depends_on else []):
+        dep = get_method(dep_name)
+        dparams = dep.resolve_params(None)
+        if dep.kind != "map":
+            raise ValueError(f"method {m.name!r}: dependency {dep_name!r} must be a map method")
+        need = np.unique([int(reader.keyframe_for_frame(int(k))) for k in idx]) if m.kind == "pose" else idx
+        got = cache.load_maps(dep, dparams)
+        if got is not None:
+            need = need[~got[1][need]]
+        if len(need):
+            stages.append((dep, dparams, need.astype(int)))
+    if m.kind == "map":
+        got = cache.load_maps(m, params)
+        todo = idx if got is None else idx[~got[1][idx]]
+    else:
+        got = cache.load_poses(m, params)
+        todo = idx if got is None or len(got["done"]) != int(reader.n_frames) else idx[~got["done"][idx]]
+    if len(todo):
+        stages.append((m, params, todo.astype(int)))
+    return stages
 
-    def __init__(self, sessions, max_workers: int = 1, keep: int = 200):
-        self.sessions = sessions
-        self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="ts-job")
-        self._jobs: dict[str, Job] = {}
-        self._lock = threading.Lock()
-        self._ids = itertools.count(1)
-        self.keep = keep
-        self._listeners: list = []
 
-    # ---------------------------------------------------------------- submit / query
-    def submit(self, session_id: str, method: str, frames="all", params: dict | None = None) -> Job:
-        """Queue a job; ValueError for unknown methods, bad params or bad frames."""
-        m = get_method(method)
-        p = m.resolve_params(params)
-        sid = self.sessions.canonical_id(session_id)
-        reader = self.sessions.get(sid)
-        idx = resolve_indices(reader, m, frames)
-        job = Job(id=f"j{next(self._ids)}", session_id=sid, method=m.name, params=p, frames=idx.tolist())
-        with self._lock:
-            self._jobs[job.id] = job
-            if len(self._jobs) > self.keep:
-                for jid in [j for j, v in self._jobs.items() if v.finished_event.is_set()][: len(self._jobs) - self.keep]:
-                    self._jobs.pop(jid, None)
-        self._pool.submit(self._run, job, m, reader, idx)
-        return job
+def run_inference(
+    reader,
+    m: InferenceMethod,
+    params: dict,
+    idx: np.ndarray,
+    progress: Callable[[str, int, int], None] = lambda stage, done, total: None,
+    cancel_event: threading.Event | None = None,
+) -> dict:
+    """Run ``m`` on ``idx`` (what is not cached yet, dependencies first) and cache the results.
 
-    def get(self, job_id: str) -> Job:
-        with self._lock:
-            if job_id not in self._jobs:
-                raise KeyError(f"job: no job {job_id!r}")
-            return self._jobs[job_id]
+    Args:
+        reader: the session reader; m, params: the method and its resolved parameters;
+        idx: ``(M,)`` indices from :func:`resolve_indices`.
+        progress: ``progress(stage, done, total)`` over all stages (stage = the running method's name).
+        cancel_event: set to stop (raises :class:`~terrainstudio.infer.registry.Cancelled`).
 
-    def list(self, session_id: str | None = None) -> list[Job]:
-        with self._lock:
-            jobs = list(self._jobs.values())
-        return [j for j in jobs if session_id is None or j.session_id == session_id]
+    Returns:
+        ``{"computed": n, "cached": c}``: indices computed (all stages) and job indices found cached.
+    """
+    cache = ResultCache(reader)
+    cancel_event = cancel_event or threading.Event()
+    stages = plan_stages(m, params, reader, idx, cache)
+    total = sum(len(s[2]) for s in stages)
+    cached = len(idx) - (len(stages[-1][2]) if stages and stages[-1][0] is m else 0)
+    progress(m.name, 0, total)
+    offset = 0
+    for meth, mparams, sidx in stages:
+        def stage_progress(done, _total, message="", _o=offset, _name=meth.name):
+            progress(_name, _o + int(done), total)
 
-    def cancel(self, job_id: str) -> Job:
-        job = self.get(job_id)
-        job.cancel_event.set()
-        if job.status == "queued":
-            job.status = "cancelled"
-            job.finished_at = time.time()
-            job.finished_event.set()
-        return job
-
-    def wait(self, job_id: str, timeout: float | None = None) -> Job:
-        job = self.get(job_id)
-        job.finished_event.wait(timeout)
-        return job
-
-    def shutdown(self) -> None:
-        for j in self.list():
-            j.cancel_event.set()
-        self._pool.shutdown(wait=False, cancel_futures=True)
-
-    def add_listener(self, fn) -> None:
-        """``fn(job)`` is called (on the worker thread) whenever a job finishes successfully."""
-        self._listeners.append(fn)
-
-    # ---------------------------------------------------------------- cached results
-    def cached_maps(self, session_id: str, reader, kf: int) -> dict:
-        """``{method name: Heightmap}`` of every map method with a cached result at keyframe ``kf``
-        (default parameters), on the grid of the keyframe's input map."""
-        from .registry import list_methods
-
-        out = {}
-        cache = ResultCache(reader)
-        base = None
-        for m in list_methods():
-            if m.kind != "map":
-                continue
-            got = cache.load_maps(m, m.resolve_params(None))
-            if got is None or kf >= len(got[1]) or not got[1][kf]:
-                continue
-            if base is None:
-                base = reader.input_heightmap(kf)
-            from terrainstudio.core import Heightmap
-
-            out[m.name] = Heightmap({"elevation": got[0][kf]}, base.resolution, base.center, base.frame,
-                                    {"method": m.name, "version": m.version})
-        return out
-
-    def cached_poses(self, reader) -> dict:
-        """``{map source: pose arrays}`` of the cached ``pose`` results (default tolerance)."""
-        from .methods.baselines import POSE, POSE_MAPS
-
-        cache = ResultCache(reader)
-        out = {}
-        for src in POSE_MAPS:
-            got = cache.load_poses(POSE, POSE.resolve_params({"map": src}))
-            if got is not None and got["done"].any():
-                out[src] = got
-        return out
-
-    # ---------------------------------------------------------------- worker
-    def _run(self, job: Job, m: InferenceMethod, reader, idx: np.ndarray) -> None:
-        if job.cancel_event.is_set():
-            job.status = "cancelled"
-            job.finished_at = time.time()
-            job.finished_event.set()
-            return
-        job.status = "running"
-        job.started_at = time.time()
-        cache = ResultCache(reader)
-        try:
-            stages = self._plan(m, job.params, reader, idx, cache)
-            total = sum(len(s[2]) for s in stages)
-            job.total = total
-            job.cached = len(idx) - (len(stages[-1][2]) if stages and stages[-1][0] is m else 0)
-            offset = 0
-            for meth, params, sidx in stages:
-                def progress(done, _total, message="", _o=offset):
-                    job.done = _o + int(done)
-                    job.progress = job.done / max(total, 1)
-                    job.message = message
-
-                ctx = RunContext(reader, sidx, params, progress, job.cancel_event, cache)
-                if meth.kind == "map":
-                    maps = meth.run_keyframes(ctx)
-                    cache.store_maps(meth, params, sidx, maps)
-                else:
-                    vals = meth.run_frames(ctx)
-                    cache.store_poses(meth, params, sidx, vals)
-                offset += len(sidx)
-            job.status = "done"
-            job.progress = 1.0
-            job.done = total
-            job.message = "done"
-        except Cancelled:
-            job.status = "cancelled"
-            job.message = "cancelled"
-        except Exception as exc:
-            job.status = "failed"
-            job.error = f"{type(exc).__name__}: {exc}"
-            log.error("job %s failed:\n%s", job.id, traceback.format_exc())
-        finally:
-            job.finished_at = time.time()
-            job.finished_event.set()
-        if job.status == "done":
-            for fn in list(self._listeners):
-                try:
-                    fn(job)
-                except Exception:
-                    log.error("job listener failed:\n%s", traceback.format_exc())
-
-    def _plan(self, m: InferenceMethod, params: dict, reader, idx: np.ndarray, cache: ResultCache) -> list:
-        """Stages ``[(method, params, indices)]``: missing dependency results first, then the job."""
-        stages = []
-        for dep_name in (m.depends_on(params) if m.depends_on else []):
-            dep = get_method(dep_name)
-            dparams = dep.resolve_params(None)
-            if dep.kind != "map":
-                raise ValueError(f"method {m.name!r}: dependency {dep_name!r} must be a map method")
-            need = np.unique([int(reader.keyframe_for_frame(int(k))) for k in idx]) if m.kind == "pose" else idx
-            got = cache.load_maps(dep, dparams)
-            if got is not None:
-                need = need[~got[1][need]]
-            if len(need):
-                stages.append((dep, dparams, need.astype(int)))
-        # what is cached already is not computed again (results are keyed by method, version, params)
-        if m.kind == "map":
-            got = cache.load_maps(m, params)
-            todo = idx if got is None else idx[~got[1][idx]]
+        ctx = RunContext(reader, sidx, mparams, stage_progress, cancel_event, cache)
+        ctx.check_cancelled()
+        if meth.kind == "map":
+            cache.store_maps(meth, mparams, sidx, meth.run_keyframes(ctx))
         else:
-            got = cache.load_poses(m, params)
-            todo = idx if got is None or len(got["done"]) != int(reader.n_frames) else idx[~got["done"][idx]]
-        if len(todo):
-            stages.append((m, params, todo.astype(int)))
-        return stages
+            cache.store_poses(meth, mparams, sidx, meth.run_frames(ctx))
+        offset += len(sidx)
+        progress(meth.name, offset, total)
+    return {"computed": total, "cached": int(cached)}
+
+
+def cached_map_stacks(reader) -> dict:
+    """``{method name: (maps (K, H, W), done (K,))}`` of every map method with cached results
+    (default parameters)."""
+    cache = ResultCache(reader)
+    out = {}
+    for mm in list_methods():
+        if mm.kind == "map":
+            got = cache.load_maps(mm, mm.resolve_params(None))
+            if got is not None:
+                out[mm.name] = got
+    return out
+
+
+def cached_maps(reader, kf: int) -> dict:
+    """``{method name: Heightmap}`` of every map method with a cached result at keyframe ``kf``
+    (default parameters), on the grid of the keyframe's input map."""
+    from terrainstudio.core import Heightmap
+
+    out = {}
+    base = None
+    for name, (maps, done) in cached_map_stacks(reader).items():
+        if kf >= len(done) or not done[kf]:
+            continue
+        if base is None:
+            base = reader.input_heightmap(kf)
+        m = get_method(name)
+        out[name] = Heightmap({"elevation": maps[kf]}, base.resolution, base.center, base.frame,
+                              {"method": name, "version": m.version})
+    return out
+
+
+def cached_poses(reader) -> dict:
+    """``{map source: pose arrays}`` of the cached ``pose`` results (default tolerance)."""
+    from .methods.baselines import POSE, POSE_MAPS
+
+    cache = ResultCache(reader)
+    out = {}
+    for src in POSE_MAPS:
+        got = cache.load_poses(POSE, POSE.resolve_params({"map": src}))
+        if got is not None and got["done"].any():
+            out[src] = got
+    return out

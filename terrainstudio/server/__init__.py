@@ -1,5 +1,5 @@
-"""FastAPI app, routes, websocket, auth: ``create_app(data_dir, token=None, db_path=None,
-viser_port=0, start_viser=True)``."""
+"""FastAPI app, routes, websocket, auth: ``create_app(workspace, token=None, db_path=None,
+viser_port=0, start_viser=True)`` over a :class:`~terrainstudio.workspace.Workspace`."""
 
 
 def create_app(*args, **kwargs):

@@ -1,23 +1,23 @@
 """The FastAPI application factory.
 
-``create_app`` builds the app that ``terrainstudio serve`` runs: the session browser and session
-pages of ``web/``, the JSON API of every router module in :mod:`terrainstudio.server.routes`
-(included dynamically: a router module that is missing or fails to import is reported in
-``GET /api/health`` and never breaks the app), the token check, and the in-process viser server
-(bound to 127.0.0.1) whose page and WebSocket are proxied behind the same token under
-``/viser/<tab>/``.
+``create_app(workspace)`` builds the app that ``terrainstudio serve`` runs: the session browser and
+session pages of ``web/``, the JSON API of the routers in :mod:`terrainstudio.server.routes`
+(included explicitly: an import error is an error), the token check, and the in-process viser
+server (bound to 127.0.0.1) whose page and WebSocket are proxied behind the same token under
+``/viser/<tab>/``. Its typed state (:class:`~terrainstudio.server.state.ServerState`) is built in
+full here and reaches every route through ``Depends``; typed errors map to HTTP statuses in one
+table (:mod:`terrainstudio.server.errors`).
 
 Example:
     >>> from terrainstudio.server import create_app
-    >>> app = create_app("sample_data", start_viser=False)   # doctest: +SKIP
+    >>> from terrainstudio.workspace import Workspace
+    >>> app = create_app(Workspace("sample_data"), start_viser=False)   # doctest: +SKIP
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib
 import logging
-import pkgutil
 import traceback
 from pathlib import Path
 
@@ -26,34 +26,21 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from .state import AppState, InvalidSessionId, SessionCache, SessionLoadFailed, SessionNotFound
+from terrainstudio.workspace import SessionLoadFailed, Workspace
+
+from .errors import STATUS
+from .state import ServerState
+from .web_assets import find_web_dir
 
 __all__ = ["create_app", "WEB_DIR"]
 
 log = logging.getLogger("terrainstudio.server")
 
-WEB_DIR = Path(__file__).resolve().parents[2] / "web"
-
-
-def _include_routers(app: FastAPI, state: AppState) -> None:
-    from . import routes as routes_pkg
-
-    for info in sorted(pkgutil.iter_modules(routes_pkg.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        modname = f"{routes_pkg.__name__}.{info.name}"
-        try:
-            mod = importlib.import_module(modname)
-            router = getattr(mod, "router")
-            app.include_router(router)
-            state.routers.append(info.name)
-        except Exception as exc:  # a broken router of another area must not break the app
-            state.router_errors[info.name] = f"{type(exc).__name__}: {exc}"
-            log.error("router %s failed to load:\n%s", modname, traceback.format_exc())
+WEB_DIR = find_web_dir()  # package data in a wheel install, else the checkout's web/
 
 
 def create_app(
-    data_dir,
+    workspace,
     token: str | None = None,
     db_path: Path | None = None,
     viser_port: int = 0,
@@ -62,40 +49,40 @@ def create_app(
     """Build the TerrainStudio web app.
 
     Args:
-        data_dir: folder of session folders (searched recursively).
+        workspace: a :class:`~terrainstudio.workspace.Workspace`, or a data folder (a workspace on it
+            is made, with ``db_path`` as its label database, and closed with the app).
         token: when given, every request and WebSocket must carry it (see
             :mod:`terrainstudio.server.auth`). ``terrainstudio serve`` always sets one when bound
             to anything but loopback.
-        db_path: label database (default ``<data_dir>/labels.sqlite``).
+        db_path: label database when ``workspace`` is a folder (default ``<data_dir>/labels.sqlite``).
         viser_port: port of the in-process viser server on 127.0.0.1 (0 = any free port; the
             bound port is read back with ``server.get_port()``).
         start_viser: False for API-only apps (tests); the 3D view routes then answer 503.
     """
-    data_dir = Path(data_dir)
-    if not data_dir.is_dir():
-        raise ValueError(f"data_dir: expected an existing folder, found {str(data_dir)!r}")
-    state = AppState(
-        data_dir=data_dir.resolve(),
-        sessions=SessionCache(data_dir),
-        token=token or None,
-        db_path=Path(db_path) if db_path else data_dir.resolve() / "labels.sqlite",
-    )
-    from terrainstudio.infer.jobs import JobManager
-
-    state.jobs = JobManager(state.sessions)
+    owned = not isinstance(workspace, Workspace)
+    if owned:
+        data_dir = Path(workspace)
+        if not data_dir.is_dir():
+            raise ValueError(f"data_dir: expected an existing folder, found {str(data_dir)!r}")
+        workspace = Workspace(data_dir, db=db_path)
+    viz = None
     if start_viser:
         from .viewer import ViewerManager
 
         def _label_classes():
-            store = state.label_store
-            return store.classes() if store is not None else []
+            return workspace.label_store.classes()
 
-        state.viz = ViewerManager(state.sessions, viser_port=viser_port, jobs=state.jobs, label_classes=_label_classes)
+        viz = ViewerManager(workspace.sessions, viser_port=viser_port, jobs=workspace.jobs, label_classes=_label_classes)
+        workspace.on_session_changed(viz.refresh_session)
+    state = ServerState(workspace=workspace, token=token or None, viz=viz)
 
     @contextlib.asynccontextmanager
     async def lifespan(_app):
         yield
-        state.jobs.shutdown()
+        if owned:
+            workspace.close()
+        elif workspace._rerun_viewer is not None:
+            workspace.rerun_viewer.stop()
         if state.viz is not None:
             state.viz.stop()
 
@@ -107,17 +94,8 @@ def create_app(
     )
     app.state.ts = state
 
-    @app.exception_handler(InvalidSessionId)
-    async def _bad_id(_: Request, exc: InvalidSessionId):
-        return JSONResponse({"detail": str(exc)}, status_code=400)
-
-    @app.exception_handler(SessionNotFound)
-    async def _not_found(_: Request, exc: SessionNotFound):
-        return JSONResponse({"detail": str(exc)}, status_code=404)
-
-    @app.exception_handler(SessionLoadFailed)
-    async def _load_failed(_: Request, exc: SessionLoadFailed):
-        return JSONResponse({"detail": str(exc), "problems": exc.problems}, status_code=422)
+    for cls, status in STATUS:
+        app.add_exception_handler(cls, _typed_handler(status))
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError):
@@ -132,7 +110,10 @@ def create_app(
         log.error("unhandled error: %s", traceback.format_exc())
         return JSONResponse({"detail": f"internal error: {type(exc).__name__}: {exc}"}, status_code=500)
 
-    _include_routers(app, state)
+    from .routes import ROUTERS
+
+    for router in ROUTERS:
+        app.include_router(router)
 
     @app.get("/", include_in_schema=False)
     def index_page():
@@ -150,6 +131,16 @@ def create_app(
 
         app.add_middleware(TokenAuthMiddleware, token=state.token)
     return app
+
+
+def _typed_handler(status: int):
+    async def handler(_: Request, exc: Exception):
+        body = {"detail": str(exc)}
+        if isinstance(exc, SessionLoadFailed):
+            body["problems"] = exc.problems
+        return JSONResponse(body, status_code=status)
+
+    return handler
 
 
 def _version() -> str:

@@ -1,30 +1,31 @@
-"""Helpers every router uses (also the ones of the labels, holds and rerun areas).
+"""What routes receive through ``Depends``.
 
-    from terrainstudio.server.deps import get_state, get_reader, check_frame
+    from terrainstudio.server.deps import State, check_frame
 
     @router.get("/api/sessions/{session_id}/something")
-    def something(session_id: str, request: Request):
-        reader = get_reader(request, session_id)     # 400 / 404 / 422 as JSON
+    def something(session_id: str, st: State):
+        reader = st.reader(session_id)     # typed errors -> 400 / 404 / 422 (server.errors)
         ...
 """
 
 from __future__ import annotations
 
-from fastapi import HTTPException, Request
+from typing import Annotated
 
-from .state import AppState
+from fastapi import Depends, HTTPException
+from starlette.requests import HTTPConnection
 
-__all__ = ["get_state", "get_reader", "check_frame"]
+from .state import ServerState
 
-
-def get_state(request: Request) -> AppState:
-    """``request.app.state.ts``."""
-    return request.app.state.ts
+__all__ = ["get_state", "State", "check_frame"]
 
 
-def get_reader(request: Request, session_id: str):
-    """The SessionReader of ``session_id`` (errors become 400 / 404 / 422 JSON responses)."""
-    return get_state(request).sessions.get(session_id)
+def get_state(conn: HTTPConnection) -> ServerState:
+    """The app's :class:`ServerState` (set once by ``create_app``), for requests and WebSockets."""
+    return conn.app.state.ts
+
+
+State = Annotated[ServerState, Depends(get_state)]
 
 
 def check_frame(reader, frame: int, name: str = "frame") -> int:

@@ -1,201 +1,68 @@
-"""Shared server state: ``app.state.ts``.
-
-Every router reaches the data folder, the session cache, the label store, the job manager and the
-viewer manager through one object, :class:`AppState`, stored as ``request.app.state.ts``. Nothing
-here imports FastAPI: routes translate the domain errors raised here into HTTP responses.
-
-Session ids are folder paths relative to the data folder, written with ``/`` between components
-(``run_01`` or ``site_a/run_01``); in URL paths the ``/`` of a nested id is written ``~``
-(``site_a~run_01``), so an id always fits one path segment. :func:`resolve_session_id` refuses
-anything that would leave the data folder.
+"""The server's typed state: one :class:`ServerState` built in full by
+:func:`~terrainstudio.server.app.create_app` and handed to every route through ``Depends``
+(:data:`terrainstudio.server.deps.State`). The domain work is the :class:`~terrainstudio.workspace.Workspace`'s;
+this adds what only a server has (the token, the 3D viewer manager).
 """
 
 from __future__ import annotations
 
-import re
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-__all__ = [
-    "AppState",
-    "SessionCache",
-    "SessionNotFound",
-    "SessionLoadFailed",
-    "InvalidSessionId",
-    "resolve_session_id",
-    "session_id_for",
-]
+from terrainstudio.workspace import Workspace
 
-_COMPONENT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._\-]*$")
+if TYPE_CHECKING:  # pragma: no cover
+    from .viewer import ViewerManager
 
-
-class InvalidSessionId(ValueError):
-    """A session id that is malformed or tries to leave the data folder (HTTP 400)."""
-
-
-class SessionNotFound(LookupError):
-    """No session folder of that id (HTTP 404)."""
-
-
-class SessionLoadFailed(RuntimeError):
-    """The folder exists but is not a valid session (HTTP 422); ``problems`` lists why."""
-
-    def __init__(self, session_id: str, message: str, problems: list[dict] | None = None):
-        super().__init__(f"session {session_id!r} failed to load: {message}")
-        self.session_id = session_id
-        self.problems = problems or []
-
-
-def session_id_for(data_dir: Path, path: Path) -> str:
-    """The id of session folder ``path`` inside ``data_dir`` (relative posix path)."""
-    return Path(path).resolve().relative_to(Path(data_dir).resolve()).as_posix()
-
-
-def resolve_session_id(data_dir: Path, session_id: str) -> Path:
-    """The folder of ``session_id`` inside ``data_dir``.
-
-    ``session_id`` is a relative path of components made of letters, digits, ``.``, ``_`` and
-    ``-`` (not starting with ``.``), separated by ``/`` or ``~``. Raises :class:`InvalidSessionId`
-    for anything else (absolute paths, ``..``, empty components, symlinks leading outside
-    ``data_dir``) and :class:`SessionNotFound` when no such folder exists.
-    """
-    if not isinstance(session_id, str) or not session_id or len(session_id) > 512:
-        raise InvalidSessionId(f"session id: expected a non-empty relative folder name, found {session_id!r}")
-    parts = session_id.replace("~", "/").split("/")
-    for p in parts:
-        if not _COMPONENT.match(p) or p in (".", ".."):
-            raise InvalidSessionId(
-                f"session id: expected folder names of letters, digits, '.', '_', '-' (not starting with '.'),"
-                f" found component {p!r} in {session_id!r}"
-            )
-    root = Path(data_dir).resolve()
-    path = (root.joinpath(*parts)).resolve()
-    try:
-        path.relative_to(root)
-    except ValueError:
-        raise InvalidSessionId(f"session id: {session_id!r} resolves outside the data folder") from None
-    if not path.is_dir():
-        raise SessionNotFound(f"session {session_id!r}: no such folder in the data folder")
-    return path
-
-
-def _problem_dict(p: Any) -> dict:
-    if isinstance(p, dict):
-        return p
-    out = {}
-    for k in ("file", "field", "expected", "found", "message", "severity"):
-        v = getattr(p, k, None)
-        if v is not None:
-            out[k] = v if isinstance(v, (str, int, float, bool)) else str(v)
-    if not out:
-        out["message"] = str(p)
-    return out
-
-
-class SessionCache:
-    """Opened :class:`~terrainstudio.sessions.SessionReader` objects by session id (thread-safe).
-
-    A session that fails to load raises :class:`SessionLoadFailed` (with the validation problems)
-    and is not cached, so a fixed session loads on the next request.
-    """
-
-    def __init__(self, data_dir: Path, max_open: int = 16):
-        self.data_dir = Path(data_dir).resolve()
-        self.max_open = max_open
-        self._readers: dict[str, Any] = {}
-        self._lock = threading.Lock()
-
-    def path(self, session_id: str) -> Path:
-        return resolve_session_id(self.data_dir, session_id)
-
-    def canonical_id(self, session_id: str) -> str:
-        return session_id_for(self.data_dir, self.path(session_id))
-
-    def get(self, session_id: str):
-        """The reader of ``session_id``; raises InvalidSessionId / SessionNotFound / SessionLoadFailed."""
-        path = self.path(session_id)
-        sid = session_id_for(self.data_dir, path)
-        with self._lock:
-            r = self._readers.get(sid)
-            if r is not None:
-                return r
-        try:
-            from terrainstudio.sessions import SessionReader
-        except ImportError as exc:  # pragma: no cover - the sessions package is part of the project
-            raise SessionLoadFailed(sid, f"the sessions package cannot be imported ({exc})") from exc
-        try:
-            reader = SessionReader(path)
-        except Exception as exc:  # SessionError or any other failure: never take the server down
-            problems = [_problem_dict(p) for p in getattr(exc, "problems", [])]
-            raise SessionLoadFailed(sid, str(exc), problems) from exc
-        with self._lock:
-            if len(self._readers) >= self.max_open:
-                self._readers.pop(next(iter(self._readers)))
-            self._readers[sid] = reader
-        return reader
-
-    def forget(self, session_id: str) -> None:
-        with self._lock:
-            self._readers.pop(session_id, None)
-
-    def scan(self) -> tuple[list[tuple[str, Path]], list[tuple[str, Path, list[dict]]]]:
-        """All sessions of the data folder: ``(valid [(id, path)], invalid [(id, path, problems)])``."""
-        from terrainstudio.sessions import find_sessions
-
-        valid, invalid = find_sessions(self.data_dir)
-        v = [(session_id_for(self.data_dir, p), Path(p)) for p in valid]
-        inv = [(session_id_for(self.data_dir, p), Path(p), [_problem_dict(x) for x in probs]) for p, probs in invalid]
-        return sorted(v), sorted(inv, key=lambda t: t[0])
+__all__ = ["ServerState"]
 
 
 @dataclass
-class AppState:
-    """What every route shares (``request.app.state.ts``).
+class ServerState:
+    """What every route shares.
 
     Attributes:
-        data_dir: the served data folder (resolved).
-        sessions: the :class:`SessionCache`.
+        workspace: the data folder's :class:`~terrainstudio.workspace.Workspace` (sessions, stores, jobs).
         token: the access token, or None when none is required.
-        db_path: the label database (default ``<data_dir>/labels.sqlite``).
-        jobs: the :class:`~terrainstudio.infer.jobs.JobManager`.
-        viz: the :class:`~terrainstudio.server.viewer.ViewerManager` (None without viser).
+        viz: the :class:`~terrainstudio.server.viewer.ViewerManager` (None without viser: 3D routes answer 503).
         started_at: unix time the app was created.
     """
 
-    data_dir: Path
-    sessions: SessionCache
+    workspace: Workspace
     token: str | None = None
-    db_path: Path | None = None
-    jobs: Any = None
-    viz: Any = None
+    viz: "ViewerManager | None" = None
     started_at: float = field(default_factory=time.time)
-    routers: list[str] = field(default_factory=list)
-    router_errors: dict[str, str] = field(default_factory=dict)
-    _label_store: Any = None
-    _label_store_error: str | None = None
-    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def data_dir(self) -> Path:
+        return self.workspace.data_dir
+
+    @property
+    def db_path(self) -> Path:
+        return self.workspace.db_path
+
+    @property
+    def sessions(self):
+        """The workspace's :class:`~terrainstudio.workspace.SessionCatalogue`."""
+        return self.workspace.sessions
+
+    @property
+    def jobs(self):
+        """The workspace's one :class:`~terrainstudio.workspace.JobService`."""
+        return self.workspace.jobs
 
     @property
     def label_store(self):
-        """The :class:`~terrainstudio.labels.LabelStore` on ``db_path`` (opened on first use), or None
-        when the labels package does not provide one."""
-        with self._lock:
-            if self._label_store is None and self._label_store_error is None:
-                LabelStore = None
-                try:
-                    from terrainstudio.labels import LabelStore  # type: ignore[attr-defined,no-redef]
-                except ImportError:
-                    try:
-                        from terrainstudio.labels.store import LabelStore  # type: ignore[no-redef]
-                    except ImportError as exc:
-                        self._label_store_error = f"terrainstudio.labels.LabelStore is not available: {exc}"
-                        return None
-                try:
-                    self._label_store = LabelStore(self.db_path or (self.data_dir / "labels.sqlite"))
-                except Exception as exc:  # a broken database must not take the server down
-                    self._label_store_error = f"label store {self.db_path}: {exc}"
-                    return None
-            return self._label_store
+        return self.workspace.label_store
+
+    @property
+    def hold_store(self):
+        return self.workspace.hold_store
+
+    def reader(self, session_id: str):
+        return self.workspace.reader(session_id)
+
+    def canonical_id(self, session_id: str) -> str:
+        return self.workspace.canonical_id(session_id)

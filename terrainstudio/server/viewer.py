@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from terrainstudio.infer.jobs import cached_poses
 from terrainstudio.viz.scene import LayerStyle, MeshCache, TabScene, ViewState
 
 __all__ = ["ViewerManager", "Tab", "TAB_ID", "tab_path"]
@@ -303,8 +304,8 @@ class ViewerManager:
             try:
                 reader = self.sessions.get(state.session_id)
                 robot = self.robot_for(reader)
-                pose_results = self.jobs.cached_poses(reader) if self.jobs is not None else None
-                summary = scene.apply(state, reader, robot, jobs=self.jobs, pose_results=pose_results,
+                pose_results = cached_poses(reader) if self.jobs is not None else None
+                summary = scene.apply(state, reader, robot, predictions=self.jobs is not None, pose_results=pose_results,
                                       solved=self._solved_lookup(state.session_id), label_classes=self.label_classes())
                 summary["version"] = version
                 t.error = None
@@ -333,7 +334,7 @@ class ViewerManager:
         if t.version != version or t.closed:
             return  # a newer state arrived: this frame is history
         try:
-            scene.prefetch(state, reader, self.jobs)
+            scene.prefetch(state, reader, predictions=self.jobs is not None)
             need = scene.solver_inputs(state)
             if need is None or t.version != version:
                 return

@@ -16,10 +16,11 @@ import asyncio
 import logging
 
 import httpx
-from fastapi import APIRouter, HTTPException, Request, WebSocket
+from fastapi import APIRouter, HTTPException, WebSocket
 from fastapi.responses import Response
 from starlette.websockets import WebSocketDisconnect
 
+from .deps import State
 from .viewer import check_tab_id, tab_path
 
 __all__ = ["router"]
@@ -38,13 +39,13 @@ def _viz(state):
 
 
 @router.get("/viser/{tab_id}/{path:path}", include_in_schema=False)
-async def viser_http(tab_id: str, path: str, request: Request):
+async def viser_http(tab_id: str, path: str, state: State):
     """The viser client page and assets."""
     try:
         check_tab_id(tab_id)
     except ValueError as exc:
         raise HTTPException(400, str(exc)) from None
-    viz = _viz(request.app.state.ts)
+    viz = _viz(state)
     if ".." in path.split("/"):
         raise HTTPException(400, "path: '..' is not allowed")
     url = f"http://127.0.0.1:{viz.port}/{path}"
@@ -56,11 +57,10 @@ async def viser_http(tab_id: str, path: str, request: Request):
 
 
 @router.websocket("/viser/{tab_id}")
-async def viser_ws(websocket: WebSocket, tab_id: str):
+async def viser_ws(websocket: WebSocket, tab_id: str, state: State):
     """The viser WebSocket of one tab."""
     import websockets
 
-    state = websocket.app.state.ts
     try:
         check_tab_id(tab_id)
     except ValueError:

@@ -1,7 +1,6 @@
-"""Background recording jobs and a local rerun web viewer, for the web app (no FastAPI here).
+"""A local rerun web viewer for the web app (no FastAPI here); recordings are written by the
+workspace's job service (job kind ``rerun``).
 
-* :class:`RerunRecorder` writes ``<session>/derived/rerun/<name>.rrd`` in a background thread per
-  session and reports progress (``state``: idle / running / done / error).
 * :class:`RerunViewer` runs the ``rerun`` CLI as a subprocess serving one recording to a browser:
   ``rerun FILE --serve-web --bind 127.0.0.1 --web-viewer-port W --port G`` — both the web page
   and the gRPC proxy listen on loopback only (the SDK's ``serve_web_viewer`` / ``serve_grpc``
@@ -27,10 +26,9 @@ import threading
 import time
 import urllib.parse
 import weakref
-from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["RerunRecorder", "RecordingJob", "RerunViewer", "rerun_executable", "recording_name"]
+__all__ = ["RerunViewer", "rerun_executable", "recording_name"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -60,86 +58,6 @@ def recording_name(session_name: str, frames: tuple[int, int], with_derived: boo
     """``<session>_<a>-<b>[_derived].rrd``."""
     safe = "".join(ch if ch.isalnum() or ch in "_-." else "_" for ch in session_name)
     return f"{safe}_{frames[0]}-{frames[1]}{'_derived' if with_derived else ''}.rrd"
-
-
-@dataclass
-class RecordingJob:
-    """One recording of one session."""
-
-    session_id: str
-    state: str = "idle"  # idle | running | done | error
-    stage: str = ""
-    done: int = 0
-    total: int = 0
-    path: str | None = None
-    summary: dict | None = None
-    error: str | None = None
-    started_at: float | None = None
-    finished_at: float | None = None
-    thread: threading.Thread | None = field(default=None, repr=False)
-
-    def to_json(self) -> dict:
-        return {
-            "session_id": self.session_id,
-            "state": self.state,
-            "stage": self.stage,
-            "done": self.done,
-            "total": self.total,
-            "fraction": (self.done / self.total) if self.total else (1.0 if self.state == "done" else 0.0),
-            "file": Path(self.path).name if self.path else None,
-            "summary": self.summary,
-            "error": self.error,
-            "started_at": self.started_at,
-            "finished_at": self.finished_at,
-        }
-
-
-class RerunRecorder:
-    """Background writing of recordings, one job per session at a time (thread-safe)."""
-
-    def __init__(self) -> None:
-        self._jobs: dict[str, RecordingJob] = {}
-        self._lock = threading.Lock()
-
-    def get(self, session_id: str) -> RecordingJob:
-        with self._lock:
-            return self._jobs.get(session_id) or RecordingJob(session_id)
-
-    def start(self, session_id: str, reader, out: Path, config, labels=None) -> RecordingJob:
-        """Start writing ``out``; raises RuntimeError when this session's job is still running."""
-        from .rerun_log import log_session
-
-        with self._lock:
-            cur = self._jobs.get(session_id)
-            if cur is not None and cur.state == "running":
-                raise RuntimeError(f"session {session_id!r}: a recording is already being written ({cur.stage}, {cur.done}/{cur.total})")
-            job = RecordingJob(session_id, state="running", stage="starting", path=str(out), started_at=time.time())
-            self._jobs[session_id] = job
-
-        def progress(stage: str, done: int, total: int) -> None:
-            job.stage, job.done, job.total = stage, done, total
-
-        def run() -> None:
-            try:
-                summary = log_session(reader, out, config, labels=labels, progress=progress)
-                job.summary = summary.as_dict()
-                job.state = "done"
-                job.stage = "done"
-            except Exception as exc:  # reported through the status, never raised into the server
-                job.error = f"{type(exc).__name__}: {exc}"
-                job.state = "error"
-            finally:
-                job.finished_at = time.time()
-
-        job.thread = threading.Thread(target=run, name=f"rerun-record-{session_id}", daemon=True)
-        job.thread.start()
-        return job
-
-    def wait(self, session_id: str, timeout: float | None = None) -> RecordingJob:
-        job = self.get(session_id)
-        if job.thread is not None:
-            job.thread.join(timeout)
-        return job
 
 
 def _free_port() -> int:

@@ -224,7 +224,7 @@ class TabScene:
         self._labels.clear()
 
     # ----------------------------------------------------------------- main update
-    def apply(self, state: ViewState, reader, robot, jobs=None, pose_results: dict | None = None, solve_now: bool = False,
+    def apply(self, state: ViewState, reader, robot, predictions: bool = False, pose_results: dict | None = None, solve_now: bool = False,
               solved=None, label_classes=None) -> dict:
         """Bring the scene to ``state`` (frame, layers, options). Returns the scene summary.
 
@@ -240,7 +240,7 @@ class TabScene:
         if state.session_id != self._session:
             self.clear_session()
             self._session = state.session_id
-        fm = FrameMaps.load(reader, k, jobs=jobs, session_id=state.session_id)
+        fm = FrameMaps.load(reader, k, predictions=predictions)
         self.frame_maps = fm
         poses = np.asarray(reader.poses, float)
         pose = poses[k]
@@ -286,7 +286,7 @@ class TabScene:
                       "wxyz": [float(v) for v in rec["handle"].wxyz], "color_mode": rec["mode"]}
         return out
 
-    def prefetch(self, state: ViewState, reader, jobs=None) -> int:
+    def prefetch(self, state: ViewState, reader, predictions: bool = False) -> int:
         """Build (into the shared cache) the visible meshes of the next keyframe; returns how many."""
         kfi = np.asarray(reader.keyframe_indices, int)
         if self.frame_maps is None:
@@ -294,7 +294,7 @@ class TabScene:
         nk = 0 if self.frame_maps.keyframe is None else self.frame_maps.keyframe + 1
         if nk >= len(kfi):
             return 0
-        nxt = FrameMaps.load(reader, int(kfi[nk]), jobs=jobs, session_id=state.session_id)
+        nxt = FrameMaps.load(reader, int(kfi[nk]), predictions=predictions)
         vr = self._color_range(nxt)
         gt = nxt.maps.get("ground_truth")
         n = 0

@@ -248,7 +248,7 @@ class FrameMaps:
     maps: dict[str, PlacedMap]
 
     @classmethod
-    def load(cls, reader, frame: int, jobs=None, session_id: str | None = None) -> "FrameMaps":
+    def load(cls, reader, frame: int, predictions: bool = False) -> "FrameMaps":
         """The maps in force at ``frame``; none (``keyframe`` None) before the first keyframe or in
         a session without keyframes (an import without point clouds)."""
         kf = int(reader.keyframe_for_frame(int(frame)))
@@ -273,8 +273,10 @@ class FrameMaps:
             place("truth_support", reader.truth_support_heightmap(kf))
         except Exception:  # optional layer of simulated runs
             pass
-        if jobs is not None and session_id is not None:
-            for method, hm in jobs.cached_maps(session_id, reader, kf).items():
+        if predictions:
+            from terrainstudio.infer.jobs import cached_maps
+
+            for method, hm in cached_maps(reader, kf).items():
                 place(f"predicted:{method}", hm, f"predicted ({method})")
         return cls(int(frame), kf, kf_frame, pose_kf, maps)
 

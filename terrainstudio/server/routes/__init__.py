@@ -1,1 +1,13 @@
-"""TerrainStudio server/routes."""
+"""The routers of the app, included by :func:`terrainstudio.server.app.create_app` in this order."""
+
+from .holds import router as holds
+from .jobs import router as jobs
+from .labels import router as labels
+from .rerun import router as rerun
+from .sessions import router as sessions
+from .viewer import router as viewer
+
+ROUTERS = [sessions, jobs, labels, holds, rerun, viewer]
+ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "rerun", "viewer"]
+
+__all__ = ["ROUTERS", "ROUTER_NAMES"]

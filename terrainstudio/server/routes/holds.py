@@ -24,7 +24,7 @@ from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 
-from ..deps import get_reader, get_state
+from ..deps import State
 
 router = APIRouter(tags=["holds"])
 _lock = threading.Lock()
@@ -32,24 +32,12 @@ PREFIX = "/api/sessions/{session_id}/holds"
 
 
 # ----------------------------------------------------------------------------- helpers
-def _hold_store(request: Request):
-    app_state = request.app.state
-    hs = getattr(app_state, "holds_store", None)
-    if hs is None:
-        with _lock:
-            hs = getattr(app_state, "holds_store", None)
-            if hs is None:
-                from terrainstudio.labels.holds_store import HoldStore
-
-                store = get_state(request).label_store
-                if store is None:
-                    raise HTTPException(503, f"label store unavailable: {get_state(request)._label_store_error}")
-                hs = app_state.holds_store = HoldStore(store)
-    return hs
+def _hold_store(st: State):
+    return st.hold_store  # Unavailable (503) when the label database cannot be opened
 
 
-def _sid(request: Request, session_id: str) -> str:
-    return get_state(request).sessions.canonical_id(session_id)
+def _sid(st: State, session_id: str) -> str:
+    return st.canonical_id(session_id)
 
 
 def _camera(reader, camera: str) -> None:
@@ -121,10 +109,10 @@ class VersionIn(BaseModel):
 
 # ----------------------------------------------------------------------------- routes
 @router.get(PREFIX)
-def holds_overview(session_id: str, request: Request) -> dict:
+def holds_overview(session_id: str, st: State) -> dict:
     """Cameras with their images (frames, tilt, depth, truth) and the painted images of the session."""
-    reader = get_reader(request, session_id)
-    sid = _sid(request, session_id)
+    reader = st.reader(session_id)
+    sid = _sid(st, session_id)
     cams = []
     for name in reader.cameras or []:
         info = reader.camera(name)
@@ -137,19 +125,19 @@ def holds_overview(session_id: str, request: Request) -> dict:
             "has_depth": bool(reader._cam(name).get("depth", False)) if hasattr(reader, "_cam") else True,
             "has_truth": bool(truth_cam.get("holds")),
         })
-    return {"session": sid, "cameras": cams, "painted": _hold_store(request).painted_images(sid),
+    return {"session": sid, "cameras": cams, "painted": _hold_store(st).painted_images(sid),
             "classes": {"0": "none", "1": "foot", "2": "hand", "3": "both"},
             "colors": {"1": "#0000ff", "2": "#00ff00", "3": "#ff0000"}}
 
 
 @router.get(PREFIX + "/{camera}/{m}/image")
-def hold_image(session_id: str, camera: str, m: int, request: Request,
+def hold_image(session_id: str, camera: str, m: int, st: State,
                view: str = Query("intensity", pattern="^(intensity|depth|rgb)$")):
     """PNG of image m: ``intensity`` (grey, what doc 004 uses), ``depth`` (turbo colours, unknown
     black, range in ``X-Depth-Min`` / ``X-Depth-Max``) or ``rgb``."""
     import cv2
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     _image(reader, camera, m)
     headers = {"Cache-Control": "private, max-age=3600"}
     if view == "depth":
@@ -177,11 +165,11 @@ def hold_image(session_id: str, camera: str, m: int, request: Request,
 
 
 @router.get(PREFIX + "/{camera}/{m}/state")
-def hold_state(session_id: str, camera: str, m: int, request: Request) -> dict:
+def hold_state(session_id: str, camera: str, m: int, st: State) -> dict:
     """Version, undo / redo availability, stroke counts, image size, frame and camera tilt."""
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
-    st = _hold_store(request).state(_sid(request, session_id), camera, m).to_dict()
+    st = _hold_store(st).state(_sid(st, session_id), camera, m).to_dict()
     tilt = _tilt(reader, camera, m)
     st.update({"width": W, "height": H, "frame": int(np.asarray(reader.camera_frames(camera))[m]),
                "tilt": tilt, "tilt_deg": None if tilt is None else float(np.degrees(tilt)),
@@ -190,32 +178,32 @@ def hold_state(session_id: str, camera: str, m: int, request: Request) -> dict:
 
 
 @router.get(PREFIX + "/{camera}/{m}/mask")
-def hold_mask(session_id: str, camera: str, m: int, request: Request,
+def hold_mask(session_id: str, camera: str, m: int, st: State,
               format: str = Query("raw", pattern="^(raw|png|color)$")):
     """The materialised class map: raw bytes (default), grey PNG (values 0..3) or colour PNG."""
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
-    mask, version = _hold_store(request).mask(_sid(request, session_id), camera, m)
+    mask, version = _hold_store(st).mask(_sid(st, session_id), camera, m)
     if mask is None:
         mask = np.zeros((H, W), np.uint8)
     return _mask_response(mask, version, format)
 
 
 @router.put(PREFIX + "/{camera}/{m}/mask")
-async def import_hold_mask(session_id: str, camera: str, m: int, request: Request,
+async def import_hold_mask(session_id: str, camera: str, m: int, st: State, request: Request,
                            base_version: int | None = Query(None, ge=0), client_id: str = Query("", max_length=128)):
     """Import a PNG mask (grey 0..3 or the blue / green / red colour coding) as one undoable edit."""
     from terrainstudio.labels.holds import read_class_png
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
     body = await request.body()
     try:
         mask = read_class_png(body, shape=(H, W), name="request body")
     except ValueError as exc:
         raise HTTPException(400, str(exc)) from None
-    hs = _hold_store(request)
-    sid = _sid(request, session_id)
+    hs = _hold_store(st)
+    sid = _sid(st, session_id)
 
     def run():
         v = hs.import_mask(sid, camera, m, mask, base_version=base_version, client_id=client_id)
@@ -225,12 +213,12 @@ async def import_hold_mask(session_id: str, camera: str, m: int, request: Reques
 
 
 @router.post(PREFIX + "/{camera}/{m}/strokes")
-def add_hold_stroke(session_id: str, camera: str, m: int, body: StrokeIn, request: Request):
+def add_hold_stroke(session_id: str, camera: str, m: int, body: StrokeIn, st: State):
     """Append a stroke (durable when this answers). Strokes never conflict: they are ordered by
     arrival; ``prev_version`` tells the tab whether someone else painted since its last answer."""
     from terrainstudio.labels.holds import unpack_bits
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
     bits = None
     bbox = None
@@ -249,8 +237,8 @@ def add_hold_stroke(session_id: str, camera: str, m: int, body: StrokeIn, reques
         except ValueError as exc:
             raise HTTPException(400, str(exc)) from None
         bbox = tuple(body.bbox)
-    hs = _hold_store(request)
-    sid = _sid(request, session_id)
+    hs = _hold_store(st)
+    sid = _sid(st, session_id)
 
     def run():
         r = hs.add_stroke(sid, camera, m, (H, W), tool=body.tool, class_id=body.class_id, radius=body.radius,
@@ -262,14 +250,14 @@ def add_hold_stroke(session_id: str, camera: str, m: int, body: StrokeIn, reques
 
 
 @router.get(PREFIX + "/{camera}/{m}/strokes")
-def list_hold_strokes(session_id: str, camera: str, m: int, request: Request) -> dict:
+def list_hold_strokes(session_id: str, camera: str, m: int, st: State) -> dict:
     """The stroke log of the image (metadata; pixels as base64 packed bits)."""
     from terrainstudio.labels.holds import pack_bits
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     _image(reader, camera, m)
     out = []
-    for s in _hold_store(request).strokes(_sid(request, session_id), camera, m):
+    for s in _hold_store(st).strokes(_sid(st, session_id), camera, m):
         d = {"id": s.id, "version": s.version, "created_at": s.created_at, "client_id": s.client_id, "tool": s.tool,
              "class_id": s.class_id, "radius": s.radius, "points": s.points, "bbox": list(s.bbox), "active": s.active}
         if s.tool != "import":
@@ -278,32 +266,32 @@ def list_hold_strokes(session_id: str, camera: str, m: int, request: Request) ->
     return {"strokes": out}
 
 
-def _undo_redo(session_id: str, camera: str, m: int, body: VersionIn, request: Request, direction: str):
-    reader = get_reader(request, session_id)
+def _undo_redo(session_id: str, camera: str, m: int, body: VersionIn, st: State, direction: str):
+    reader = st.reader(session_id)
     _image(reader, camera, m)
-    hs = _hold_store(request)
-    sid = _sid(request, session_id)
+    hs = _hold_store(st)
+    sid = _sid(st, session_id)
     fn = hs.undo if direction == "undo" else hs.redo
     return _label_errors(lambda: fn(sid, camera, m, body.base_version, body.client_id).to_dict())
 
 
 @router.post(PREFIX + "/{camera}/{m}/undo")
-def undo_hold_stroke(session_id: str, camera: str, m: int, body: VersionIn, request: Request):
+def undo_hold_stroke(session_id: str, camera: str, m: int, body: VersionIn, st: State):
     """Undo the latest active stroke; 409 when ``base_version`` is stale."""
-    return _undo_redo(session_id, camera, m, body, request, "undo")
+    return _undo_redo(session_id, camera, m, body, st, "undo")
 
 
 @router.post(PREFIX + "/{camera}/{m}/redo")
-def redo_hold_stroke(session_id: str, camera: str, m: int, body: VersionIn, request: Request):
+def redo_hold_stroke(session_id: str, camera: str, m: int, body: VersionIn, st: State):
     """Redo the most recently undone stroke; 409 when ``base_version`` is stale."""
-    return _undo_redo(session_id, camera, m, body, request, "redo")
+    return _undo_redo(session_id, camera, m, body, st, "redo")
 
 
 @router.get(PREFIX + "/{camera}/{m}/truth")
-def hold_truth(session_id: str, camera: str, m: int, request: Request,
+def hold_truth(session_id: str, camera: str, m: int, st: State,
                format: str = Query("raw", pattern="^(raw|png|color)$")):
     """The true hold class map of a simulated image (404 when the session has none)."""
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     _image(reader, camera, m)
     t = _truth(reader, camera, m)
     if t is None:
@@ -312,17 +300,17 @@ def hold_truth(session_id: str, camera: str, m: int, request: Request,
 
 
 @router.get(PREFIX + "/{camera}/{m}/compare")
-def hold_compare(session_id: str, camera: str, m: int, request: Request) -> dict:
+def hold_compare(session_id: str, camera: str, m: int, st: State) -> dict:
     """IoU of the painted mask against the true holds per class (foot, hand, both) and per usable
     group (foot-or-both, hand-or-both, any); None where both are empty."""
     from terrainstudio.labels.holds import iou_per_class
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
     t = _truth(reader, camera, m)
     if t is None:
         raise HTTPException(404, f"camera {camera!r} image {m}: the session has no true hold mask")
-    mask, version = _hold_store(request).mask(_sid(request, session_id), camera, m)
+    mask, version = _hold_store(st).mask(_sid(st, session_id), camera, m)
     if mask is None:
         mask = np.zeros((H, W), np.uint8)
     counts = {name: {"painted": int((mask == k).sum()), "truth": int((t == k).sum())}
@@ -331,13 +319,13 @@ def hold_compare(session_id: str, camera: str, m: int, request: Request) -> dict
 
 
 @router.get(PREFIX + "/{camera}/{m}/proposal")
-def hold_proposal(session_id: str, camera: str, m: int, request: Request,
+def hold_proposal(session_id: str, camera: str, m: int, st: State,
                   source: str = Query("painted", pattern="^(painted|truth)$")) -> dict:
     """Doc 004 region proposal of the image (14 x 19 vertices, patch sizes from depth) with each
     patch's foot / hand label and target from the painted (or true) mask."""
     from terrainstudio.labels.patches import proposal_summary
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
     d = reader.depth(camera, m)
     if d is None:
@@ -348,7 +336,7 @@ def hold_proposal(session_id: str, camera: str, m: int, request: Request,
             raise HTTPException(404, f"camera {camera!r} image {m}: the session has no true hold mask")
         version = 0
     else:
-        mask, version = _hold_store(request).mask(_sid(request, session_id), camera, m)
+        mask, version = _hold_store(st).mask(_sid(st, session_id), camera, m)
         if mask is None:
             mask = np.zeros((H, W), np.uint8)
     try:
@@ -359,10 +347,10 @@ def hold_proposal(session_id: str, camera: str, m: int, request: Request,
     return out
 
 
-def _export_items(request: Request, session_id: str) -> tuple[str, list[dict]]:
-    reader = get_reader(request, session_id)
-    sid = _sid(request, session_id)
-    hs = _hold_store(request)
+def _export_items(st: State, session_id: str) -> tuple[str, list[dict]]:
+    reader = st.reader(session_id)
+    sid = _sid(st, session_id)
+    hs = _hold_store(st)
     items = []
     for row in hs.painted_images(sid):
         mask, version = hs.mask(sid, row["camera"], row["image"])
@@ -374,12 +362,12 @@ def _export_items(request: Request, session_id: str) -> tuple[str, list[dict]]:
 
 
 @router.get(PREFIX + "/export/coco")
-def export_coco(session_id: str, request: Request):
+def export_coco(session_id: str, st: State):
     """COCO JSON of every painted image: one annotation per connected component per class, with a
     compressed RLE made by pycocotools (decodes to exactly the painted mask)."""
     from terrainstudio.labels.holds_coco import masks_to_coco
 
-    sid, items = _export_items(request, session_id)
+    sid, items = _export_items(st, session_id)
     coco = masks_to_coco(items, info={"session": sid})
     name = sid.replace("/", "_")
     return Response(json.dumps(coco), media_type="application/json",
@@ -387,12 +375,12 @@ def export_coco(session_id: str, request: Request):
 
 
 @router.get(PREFIX + "/export/masks.zip")
-def export_masks_zip(session_id: str, request: Request):
+def export_masks_zip(session_id: str, st: State):
     """A zip of grey PNG class maps ``<camera>/<m:06d>.png`` (+ ``_color.png`` previews) and the COCO JSON."""
     from terrainstudio.labels.holds import class_png_bytes
     from terrainstudio.labels.holds_coco import mask_file_name, masks_to_coco
 
-    sid, items = _export_items(request, session_id)
+    sid, items = _export_items(st, session_id)
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
         for it in items:

@@ -9,19 +9,17 @@ an accepted edit's response is sent only after the store committed it (durable).
 from __future__ import annotations
 
 import io
-import json
-import threading
-import time
-import traceback
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from fastapi import APIRouter, Body, HTTPException, Query, Request
+from fastapi import APIRouter, Body, HTTPException, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 
-from ..deps import get_reader, get_state
+from terrainstudio.workspace import NotFound
+
+from ..deps import State
 
 router = APIRouter(tags=["labels"])
 
@@ -86,16 +84,12 @@ class PropagateIn(BaseModel):
 
 
 # ---------------------------------------------------------------- helpers
-def _store(request: Request):
-    st = get_state(request)
-    store = st.label_store
-    if store is None:
-        raise HTTPException(503, f"label store unavailable: {getattr(st, '_label_store_error', None) or 'not configured'}")
-    return store
+def _store(st: State):
+    return st.label_store  # Unavailable (503) when the label database cannot be opened
 
 
-def _sid(request: Request, session_id: str) -> str:
-    return get_state(request).sessions.canonical_id(session_id)
+def _sid(st: State, session_id: str) -> str:
+    return st.canonical_id(session_id)
 
 
 def _labels(store, sid: str, reader) -> dict:
@@ -137,17 +131,17 @@ def _frame(reader, frame: int, name: str) -> int:
 
 # ---------------------------------------------------------------- vocabulary
 @router.get("/api/labels/classes", response_model=list[TerrainClassModel])
-def get_classes(request: Request):
+def get_classes(st: State):
     """The terrain-class vocabulary of the data folder (display order; keys 1-9 pick the first nine)."""
-    return [{"id": c.id, "name": c.name, "color": c.color} for c in _store(request).classes()]
+    return [{"id": c.id, "name": c.name, "color": c.color} for c in _store(st).classes()]
 
 
 @router.put("/api/labels/classes", response_model=list[TerrainClassModel])
-def put_classes(body: ClassesIn, request: Request):
+def put_classes(body: ClassesIn, st: State):
     """Replace the vocabulary (rename, recolour, reorder, remove unused classes)."""
     from terrainstudio.labels.store import LabelError, TerrainClass
 
-    store = _store(request)
+    store = _store(st)
     try:
         cl = store.set_classes([TerrainClass(c.id, c.name, c.color) for c in body.classes], client_id=body.client_id)
     except LabelError as exc:
@@ -156,12 +150,12 @@ def put_classes(body: ClassesIn, request: Request):
 
 
 @router.post("/api/labels/classes", response_model=TerrainClassModel)
-def add_class(body: NewClassIn, request: Request):
+def add_class(body: NewClassIn, st: State):
     """Add a class with the next free id."""
     from terrainstudio.labels.store import LabelError
 
     try:
-        c = _store(request).add_class(body.name, body.color, client_id=body.client_id)
+        c = _store(st).add_class(body.name, body.color, client_id=body.client_id)
     except LabelError as exc:
         raise HTTPException(400, str(exc)) from None
     return {"id": c.id, "name": c.name, "color": c.color}
@@ -169,18 +163,18 @@ def add_class(body: NewClassIn, request: Request):
 
 # ---------------------------------------------------------------- transitions
 @router.get("/api/sessions/{session_id}/labels", response_model=LabelsOut)
-def get_labels(session_id: str, request: Request):
+def get_labels(session_id: str, st: State):
     """The session's transitions, their version, undo / redo availability and the vocabulary."""
-    reader = get_reader(request, session_id)
-    return _labels(_store(request), _sid(request, session_id), reader)
+    reader = st.reader(session_id)
+    return _labels(_store(st), _sid(st, session_id), reader)
 
 
 @router.post("/api/sessions/{session_id}/labels/edits", response_model=LabelsOut,
              responses={409: {"description": "stale base_version: reload the labels"}, 400: {"description": "bad edit"}})
-def post_edit(session_id: str, body: EditIn, request: Request):
+def post_edit(session_id: str, body: EditIn, st: State):
     """Apply one edit; answered after the store committed it."""
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     ts = np.asarray(reader.timestamps)
     frame = _frame(reader, body.frame, "frame")
     if body.op == "insert":
@@ -202,26 +196,26 @@ def post_edit(session_id: str, body: EditIn, request: Request):
 
 
 @router.post("/api/sessions/{session_id}/labels/undo", response_model=LabelsOut)
-def post_undo(session_id: str, body: UndoIn, request: Request):
+def post_undo(session_id: str, body: UndoIn, st: State):
     """Undo the latest transitions edit (ctrl+z); works across reloads and restarts."""
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     return _run_store(lambda: store.undo(sid, body.base_version, body.client_id), store, sid, reader)
 
 
 @router.post("/api/sessions/{session_id}/labels/redo", response_model=LabelsOut)
-def post_redo(session_id: str, body: UndoIn, request: Request):
+def post_redo(session_id: str, body: UndoIn, st: State):
     """Redo the most recently undone edit (ctrl+shift+z)."""
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     return _run_store(lambda: store.redo(sid, body.base_version, body.client_id), store, sid, reader)
 
 
 @router.get("/api/sessions/{session_id}/labels/history")
-def get_history(session_id: str, request: Request, limit: int = Query(200, ge=1, le=10000)):
+def get_history(session_id: str, st: State, limit: int = Query(200, ge=1, le=10000)):
     """The edit history (newest first): when, what, which client."""
-    get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     return [
         {"id": e.id, "version": e.version, "created_at": e.created_at, "client_id": e.client_id, "op": e.op,
          "state": e.state, "target": e.target, "args": e.payload.get("args") if isinstance(e.payload, dict) else None}
@@ -231,69 +225,69 @@ def get_history(session_id: str, request: Request, limit: int = Query(200, ge=1,
 
 # ---------------------------------------------------------------- export / import
 @router.get("/api/sessions/{session_id}/labels/export.csv")
-def export_csv(session_id: str, request: Request):
+def export_csv(session_id: str, st: State):
     """Transitions CSV (session, t_start, t_end, class, class_id, frame_start, frame_end)."""
     from terrainstudio.labels.export import transitions_csv
 
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     text = transitions_csv(sid, store.transitions(sid), np.asarray(reader.timestamps), store.classes())
     name = sid.replace("/", "_")
     return Response(text, media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{name}_transitions.csv"'})
 
 
 @router.get("/api/sessions/{session_id}/labels/export.json")
-def export_json(session_id: str, request: Request):
+def export_json(session_id: str, st: State):
     """Transitions JSON (classes, transitions, intervals)."""
     from terrainstudio.labels.export import transitions_json
 
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     st = store.state(sid)
     return transitions_json(sid, st.transitions, np.asarray(reader.timestamps), store.classes(), st.version)
 
 
 @router.get("/api/sessions/{session_id}/labels/frame_class.npy")
-def export_npy(session_id: str, request: Request):
+def export_npy(session_id: str, st: State):
     """Per-frame class ``(N,) uint8`` as a .npy file (0 = unlabelled)."""
     from terrainstudio.labels.transitions import frame_classes
 
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     buf = io.BytesIO()
     np.save(buf, frame_classes(store.transitions(sid), reader.n_frames))
     return Response(buf.getvalue(), media_type="application/octet-stream")
 
 
 @router.post("/api/sessions/{session_id}/labels/export")
-def export_files(session_id: str, request: Request, body: ExportIn = Body(default_factory=ExportIn)):
+def export_files(session_id: str, st: State, body: ExportIn = Body(default_factory=ExportIn)):
     """Write the chosen formats into ``<session>/derived/labels`` (the page's Export button).
     ``png`` / ``all`` runs the propagation (seconds for long runs)."""
     from terrainstudio.labels.export import export_labels
     from terrainstudio.labels.store import LabelError
 
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     try:
         written = export_labels(reader, sid, store, formats=body.formats, progress=False)
     except LabelError as exc:
         raise HTTPException(400, str(exc)) from None
-    _refresh_3d(get_state(request), sid)
+    st.workspace.notify_changed(sid, "labels")
     root = reader.path
     return {"written": {k: [str(Path(p).relative_to(root)) for p in v] for k, v in written.items()}}
 
 
 @router.post("/api/sessions/{session_id}/labels/import", response_model=LabelsOut,
              responses={409: {"description": "stale base_version"}, 400: {"description": "bad CSV"}})
-def import_csv(session_id: str, request: Request, text: str = Body(..., media_type="text/csv"),
+def import_csv(session_id: str, st: State, text: str = Body(..., media_type="text/csv"),
                base_version: int = Query(..., ge=0), client_id: str = Query("import"),
                check_session: bool = Query(True)):
     """Replace the transitions by those of a transitions CSV (one undoable edit)."""
     from terrainstudio.labels.export import parse_transitions_csv
     from terrainstudio.labels.store import LabelError
 
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
+    reader = st.reader(session_id)
+    store, sid = _store(st), _sid(st, session_id)
     try:
         tr = parse_transitions_csv(text, np.asarray(reader.timestamps), store.classes(), sid if check_session else None)
     except LabelError as exc:
@@ -301,75 +295,24 @@ def import_csv(session_id: str, request: Request, text: str = Body(..., media_ty
     return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader)
 
 
-def _refresh_3d(app_state, sid: str) -> None:
-    """Show the new label map / footholds in the 3D view of every tab of the session."""
-    viz = getattr(app_state, "viz", None)
-    if viz is not None and hasattr(viz, "refresh_session"):
-        try:
-            viz.refresh_session(sid, "labels")
-        except Exception:  # the 3D view must never fail a label operation
-            pass
-
-
-# ---------------------------------------------------------------- propagation (background, with progress)
-_jobs: dict[tuple[int, str], dict] = {}
-_jobs_lock = threading.Lock()
-
-
-def _job_key(request: Request, sid: str) -> tuple[int, str]:
-    return (id(get_state(request)), sid)
-
-
+# ---------------------------------------------------------------- propagation: a job of the workspace's job service
 @router.post("/api/sessions/{session_id}/labels/propagate")
-def start_propagation(session_id: str, request: Request, body: PropagateIn = Body(default_factory=PropagateIn)):
+def start_propagation(session_id: str, st: State, body: PropagateIn = Body(default_factory=PropagateIn)) -> dict:
     """Start propagating the current transitions to footholds, image masks and the map
-    (``<session>/derived/labels``). Poll ``GET .../labels/propagate`` for progress."""
-    from terrainstudio.labels.propagate import PropagationConfig, propagate
-
-    reader = get_reader(request, session_id)
-    store, sid = _store(request), _sid(request, session_id)
-    key = _job_key(request, sid)
-    with _jobs_lock:
-        job = _jobs.get(key)
-        if job is not None and job["state"] == "running":
-            return job
-        st = store.state(sid)
-        job = {"session": sid, "state": "running", "progress": 0.0, "message": "starting", "version": st.version,
-               "started_at": time.time(), "result": None, "error": None}
-        _jobs[key] = job
-    cfg = PropagationConfig(radius=body.radius, class_from=body.class_from, use_depth=body.use_depth)
-    out = reader.path / "derived" / "labels"
-    app_state = get_state(request)
-
-    def progress(frac, msg):
-        job["progress"], job["message"] = float(frac), msg
-
-    def run():
-        try:
-            res = propagate(reader, st.transitions, cfg, out_dir=out, progress=progress)
-            job["result"] = {"n_footholds": len(res.footholds), "n_images": len(res.images), "seconds": res.seconds,
-                             "labelled_pixels": int(sum(s.n_labelled for s in res.images)),
-                             "images": {f"{s.camera}/{s.index}": s.n_labelled for s in res.images if s.n_labelled}}
-            (out / "propagation.json").write_text(json.dumps({"version": st.version, **job["result"]}))
-            job["state"], job["progress"], job["message"] = "done", 1.0, "done"
-            _refresh_3d(app_state, sid)
-        except Exception as exc:  # reported to the page, never raised into the server
-            job["state"], job["error"] = "failed", f"{type(exc).__name__}: {exc}"
-            job["message"] = traceback.format_exc(limit=3)
-
-    threading.Thread(target=run, name=f"propagate-{sid}", daemon=True).start()
-    return job
+    (``<session>/derived/labels``) as a job (kind ``propagate``; while one runs for the session,
+    that job is answered). Poll ``GET .../labels/propagate`` or ``GET /api/jobs/{id}``."""
+    job = st.workspace.submit_propagation(session_id, radius=body.radius, class_from=body.class_from, use_depth=body.use_depth)
+    return job.to_json()
 
 
 @router.get("/api/sessions/{session_id}/labels/propagate")
-def propagation_status(session_id: str, request: Request):
-    """State of the latest propagation of this session (``idle`` when none ran in this server)."""
-    get_reader(request, session_id)
-    sid = _sid(request, session_id)
-    job = _jobs.get(_job_key(request, sid))
+def propagation_status(session_id: str, st: State) -> dict:
+    """The latest propagation job of this session (404 when none ran in this server)."""
+    sid = _sid(st, session_id)
+    job = st.jobs.latest("propagate", sid)
     if job is None:
-        return {"session": sid, "state": "idle", "progress": 0.0}
-    return job
+        raise NotFound(f"propagation: no propagation job of session {sid!r} in this server (POST .../labels/propagate first)")
+    return job.to_json()
 
 
 def _hex_rgb(color: str) -> tuple[int, int, int]:
@@ -377,13 +320,13 @@ def _hex_rgb(color: str) -> tuple[int, int, int]:
 
 
 @router.get("/api/sessions/{session_id}/labels/masks/{camera}/{m}")
-def get_mask(session_id: str, camera: str, m: int, request: Request,
+def get_mask(session_id: str, camera: str, m: int, st: State,
              style: Literal["raw", "overlay"] = Query("overlay")):
     """The propagated mask of image ``m``: ``raw`` = 8-bit class ids, ``overlay`` = RGBA in the
     classes' colours (transparent where unlabelled). 404 before a propagation ran."""
     import cv2
 
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     if camera not in reader.cameras:
         raise HTTPException(404, f"camera: expected one of {reader.cameras}, found {camera!r}")
     n = int(len(reader.camera_frames(camera)))
@@ -396,7 +339,7 @@ def get_mask(session_id: str, camera: str, m: int, request: Request,
     if style == "raw":
         return Response(p.read_bytes(), media_type="image/png")
     lut = np.zeros((256, 4), np.uint8)
-    for c in _store(request).classes():
+    for c in _store(st).classes():
         r, g, b = _hex_rgb(c.color)
         lut[c.id] = (b, g, r, 200)  # cv2 writes BGRA
     ok, png = cv2.imencode(".png", lut[mask])
@@ -404,10 +347,10 @@ def get_mask(session_id: str, camera: str, m: int, request: Request,
 
 
 @router.get("/api/sessions/{session_id}/labels/map")
-def get_label_map(session_id: str, request: Request):
+def get_label_map(session_id: str, st: State):
     """The world label map of the latest propagation: grid geometry and the ``label`` layer
     (``(H, W)`` uint8 as nested lists, axis 0 = x, axis 1 = y; 0 = unlabelled)."""
-    reader = get_reader(request, session_id)
+    reader = st.reader(session_id)
     p = reader.path / "derived" / "labels" / "label_map.npz"
     if not p.is_file():
         raise HTTPException(404, "label map: none yet (run the propagation first)")

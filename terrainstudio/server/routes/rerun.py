@@ -14,148 +14,88 @@ rerun web viewer bound to 127.0.0.1.
 
 from __future__ import annotations
 
-import threading
-from pathlib import Path
+from typing import Literal
 
-from fastapi import APIRouter, Body, HTTPException, Request
+from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse, JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
 
-from ..deps import get_reader, get_state
+from terrainstudio.workspace import InvalidRequest
+
+from ..deps import State
 
 __all__ = ["router"]
 
 
-def _shutdown() -> None:
-    from terrainstudio.viz.rerun_service import _stop_all
-
-    _stop_all()
+router = APIRouter(tags=["rerun"])
 
 
-router = APIRouter(tags=["rerun"], on_shutdown=[_shutdown])
-_LOCK = threading.Lock()
+class RecordingIn(BaseModel):
+    """What to write (all optional)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"frames": "0:2000", "with_derived": True}]})
+
+    frames: str | None = Field(None, max_length=64, description='half-open frame range "A:B" (default: all)')
+    with_derived: bool = Field(False, description="include cached predictions and their errors")
+    labels: bool = Field(True, description="include the terrain labels")
+    cameras: list[str] | None = Field(None, max_length=64, description="camera names (default: all)")
+    image_every: int = Field(1, ge=1, le=100000, description="log every n-th camera image")
+    max_meshes: int = Field(200, ge=0, le=100000, description="at most this many keyframes get 3-D meshes")
+    depth: Literal["encoded", "raw", "none"] = "encoded"
 
 
-class _Rerun:
-    def __init__(self) -> None:
-        from terrainstudio.viz.rerun_service import RerunRecorder, RerunViewer
+class ViewerIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"file": "run_0-500.rrd"}]})
 
-        self.recorder = RerunRecorder()
-        self.viewer = RerunViewer()
-
-
-def _services(request: Request) -> _Rerun:
-    app_state = request.app.state
-    with _LOCK:
-        svc = getattr(app_state, "rerun", None)
-        if svc is None:
-            svc = _Rerun()
-            app_state.rerun = svc
-    return svc
-
-
-def _rerun_dir(reader) -> Path:
-    return Path(reader.path) / "derived" / "rerun"
-
-
-def _recordings(reader) -> list[dict]:
-    d = _rerun_dir(reader)
-    if not d.is_dir():
-        return []
-    files = sorted((p for p in d.glob("*.rrd") if p.is_file()), key=lambda p: p.stat().st_mtime)
-    return [{"name": p.name, "bytes": p.stat().st_size, "modified": p.stat().st_mtime} for p in files]
-
-
-def _recording_path(reader, name: str | None) -> Path:
-    recs = _recordings(reader)
-    if not recs:
-        raise HTTPException(404, "recording: expected a written recording of this session, found none (POST .../rerun first)")
-    if name is None:
-        return _rerun_dir(reader) / recs[-1]["name"]
-    names = [r["name"] for r in recs]
-    if name not in names:  # only names listed in the folder: no path from the request is opened
-        raise HTTPException(404, f"name: expected one of {names}, found {name!r}")
-    return _rerun_dir(reader) / name
+    file: str | None = Field(None, max_length=255, description="a recording name from the listing (default: the latest)")
 
 
 @router.post("/api/sessions/{session_id}/rerun", status_code=202)
-def write_recording(
-    session_id: str,
-    request: Request,
-    body: dict | None = Body(None, examples=[{"frames": "0:2000", "with_derived": True}]),
-):
-    """Start writing a recording of the session (202 with the job; 409 while one is running)."""
+def write_recording(session_id: str, st: State, body: RecordingIn | None = None):
+    """Start writing a recording of the session as a job (kind ``rerun``; 202 with the job, 409
+    while one is being written)."""
     from terrainstudio.viz.rerun_log import RerunLogConfig, parse_frames
-    from terrainstudio.viz.rerun_service import recording_name
-    from terrainstudio.viz.rerun_sources import load_labels
 
-    st = get_state(request)
-    reader = get_reader(request, session_id)
-    sid = st.sessions.canonical_id(session_id)
-    body = body or {}
-    if not isinstance(body, dict):
-        raise HTTPException(422, f"body: expected an object, found {type(body).__name__}")
-    allowed = {"frames", "with_derived", "labels", "cameras", "image_every", "max_meshes", "depth"}
-    extra = sorted(set(body) - allowed)
-    if extra:
-        raise HTTPException(422, f"body: expected keys among {sorted(allowed)}, found {extra}")
+    body = body or RecordingIn()
+    reader = st.reader(session_id)
     try:
-        frames = parse_frames(body.get("frames"), int(reader.n_frames))
-        cams = body.get("cameras")
-        if cams is not None and (not isinstance(cams, list) or not all(isinstance(c, str) for c in cams)):
-            raise ValueError(f"cameras: expected a list of camera names, found {cams!r}")
-        cfg = RerunLogConfig(
-            frames=frames,
-            with_derived=bool(body.get("with_derived", False)),
-            cameras=cams,
-            image_every=int(body.get("image_every", 1)),
-            max_meshes=int(body.get("max_meshes", 200)),
-            depth=str(body.get("depth", "encoded")),
-        )
-        if cams is not None:
-            unknown = [c for c in cams if c not in reader.cameras]
+        frames = parse_frames(body.frames, int(reader.n_frames))
+        if body.cameras is not None:
+            unknown = [c for c in body.cameras if c not in reader.cameras]
             if unknown:
                 raise ValueError(f"cameras: expected names from {reader.cameras}, found {unknown}")
+        cfg = RerunLogConfig(frames=frames, with_derived=body.with_derived, cameras=body.cameras,
+                             image_every=body.image_every, max_meshes=body.max_meshes, depth=body.depth)
     except (TypeError, ValueError) as exc:
-        raise HTTPException(422, str(exc)) from None
-    labels = None
-    if body.get("labels", True) and st.label_store is not None:
-        labels = load_labels(st.label_store, sid, reader)
-    out = _rerun_dir(reader) / recording_name(str(reader.name), frames, cfg.with_derived)
-    try:
-        job = _services(request).recorder.start(sid, reader, out, cfg, labels=labels)
-    except RuntimeError as exc:
-        raise HTTPException(409, str(exc)) from None
+        raise InvalidRequest(str(exc)) from None
+    job = st.workspace.submit_recording(session_id, cfg, labels=body.labels)
     return JSONResponse(job.to_json(), status_code=202)
 
 
 @router.get("/api/sessions/{session_id}/rerun")
-def recording_status(session_id: str, request: Request) -> dict:
-    """The recording job of the session, its recordings and the viewer's status."""
-    st = get_state(request)
-    reader = get_reader(request, session_id)
-    sid = st.sessions.canonical_id(session_id)
-    svc = _services(request)
-    return {"recording": svc.recorder.get(sid).to_json(), "recordings": _recordings(reader), "viewer": svc.viewer.status()}
+def recording_status(session_id: str, st: State) -> dict:
+    """The session's latest recording job (null when none ran in this server), its recordings and
+    the viewer's status."""
+    sid = st.canonical_id(session_id)
+    job = st.jobs.latest("rerun", sid)
+    return {"recording": job.to_json() if job else None, "recordings": st.workspace.recordings(sid),
+            "viewer": st.workspace.rerun_viewer.status()}
 
 
 @router.get("/api/sessions/{session_id}/rerun/file")
-def download_recording(session_id: str, request: Request, name: str | None = None):
+def download_recording(session_id: str, st: State, name: str | None = None):
     """Download a recording (``name`` from the listing; default the latest)."""
-    reader = get_reader(request, session_id)
-    path = _recording_path(reader, name)
+    path = st.workspace.recording_path(session_id, name)
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
 @router.post("/api/sessions/{session_id}/rerun/viewer")
-def start_viewer(session_id: str, request: Request, body: dict | None = Body(None, examples=[{"file": "run_0-500.rrd"}])) -> dict:
+def start_viewer(session_id: str, st: State, body: ViewerIn | None = None) -> dict:
     """Serve a recording in a local rerun web viewer on 127.0.0.1 (replaces a running one)."""
-    st = get_state(request)
-    reader = get_reader(request, session_id)
-    sid = st.sessions.canonical_id(session_id)
-    name = (body or {}).get("file") if isinstance(body, dict) else None
-    path = _recording_path(reader, name)
+    sid = st.canonical_id(session_id)
+    path = st.workspace.recording_path(sid, (body or ViewerIn()).file)
     try:
-        return _services(request).viewer.start(path, session_id=sid)
+        return st.workspace.rerun_viewer.start(path, session_id=sid)
     except FileNotFoundError as exc:
         raise HTTPException(503, str(exc)) from None
     except RuntimeError as exc:
@@ -163,11 +103,11 @@ def start_viewer(session_id: str, request: Request, body: dict | None = Body(Non
 
 
 @router.get("/api/rerun/viewer")
-def viewer_status(request: Request) -> dict:
-    return _services(request).viewer.status()
+def viewer_status(st: State) -> dict:
+    return st.workspace.rerun_viewer.status()
 
 
 @router.delete("/api/rerun/viewer")
-def stop_viewer(request: Request) -> dict:
+def stop_viewer(st: State) -> dict:
     """Stop the viewer; ``stopped`` is false when none was running."""
-    return {"stopped": _services(request).viewer.stop()}
+    return {"stopped": st.workspace.rerun_viewer.stop()}

@@ -7,10 +7,10 @@ import sqlite3
 from pathlib import Path
 
 import numpy as np
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import Response
 
-from ..deps import check_frame, get_reader, get_state
+from ..deps import State, check_frame
 
 router = APIRouter(tags=["sessions"])
 
@@ -64,25 +64,24 @@ def session_summary(state, session_id: str, reader) -> dict:
 
 
 @router.get("/api/health")
-def health(request: Request) -> dict:
-    """Version, data folder, loaded routers (and the ones that failed), viser port."""
+def health(st: State) -> dict:
+    """Version, data folder, routers, viser port."""
     from terrainstudio import __version__
 
-    st = get_state(request)
+    from . import ROUTER_NAMES
+
     return {
         "version": __version__,
         "data_dir": str(st.data_dir),
-        "routers": st.routers,
-        "router_errors": st.router_errors,
+        "routers": list(ROUTER_NAMES),
         "viser_port": st.viz.port if st.viz is not None else None,
         "token_required": bool(st.token),
     }
 
 
 @router.get("/api/sessions")
-def list_sessions(request: Request) -> dict:
+def list_sessions(st: State) -> dict:
     """Every valid session (browser rows) and every invalid one with its validation problems."""
-    st = get_state(request)
     valid, invalid = st.sessions.scan()
     rows, bad = [], []
     for sid, _path in valid:
@@ -96,11 +95,10 @@ def list_sessions(request: Request) -> dict:
 
 
 @router.get("/api/sessions/{session_id}")
-def session_detail(session_id: str, request: Request) -> dict:
+def session_detail(session_id: str, st: State) -> dict:
     """Summary plus timestamps (ns), keyframe indices, cameras with intrinsics, and frame-rate."""
-    st = get_state(request)
     sid = st.sessions.canonical_id(session_id)
-    r = get_reader(request, session_id)
+    r = st.reader(session_id)
     out = session_summary(st, sid, r)
     ts = np.asarray(r.timestamps, np.int64)
     out["timestamps_ns"] = ts.tolist()
@@ -135,10 +133,10 @@ def _list(a) -> list:
 
 
 @router.get("/api/sessions/{session_id}/signals")
-def signals(session_id: str, request: Request) -> dict:
+def signals(session_id: str, st: State) -> dict:
     """Per-frame series for the plots: time (s), roll, pitch, yaw (rad), x, y, z (m), speed (m/s),
     power (W, null when not recorded)."""
-    r = get_reader(request, session_id)
+    r = st.reader(session_id)
     ts = np.asarray(r.timestamps, np.int64)
     p = np.asarray(r.poses, float)
     return {
@@ -151,9 +149,9 @@ def signals(session_id: str, request: Request) -> dict:
 
 
 @router.get("/api/sessions/{session_id}/frames/{frame}")
-def frame_info(session_id: str, frame: int, request: Request) -> dict:
+def frame_info(session_id: str, frame: int, st: State) -> dict:
     """One frame: time, ground-truth pose, odometry, the keyframe in force, camera images in force."""
-    r = get_reader(request, session_id)
+    r = st.reader(session_id)
     k = check_frame(r, frame)
     ts = np.asarray(r.timestamps, np.int64)
     kf = int(r.keyframe_for_frame(k))  # -1: no keyframe at or before k (or none in the session)
@@ -204,11 +202,11 @@ def camera_image(
     session_id: str,
     camera: str,
     frame: int,
-    request: Request,
+    st: State,
     kind: str = Query("rgb", pattern="^(rgb|depth)$", description="rgb | depth (colourised)"),
 ):
     """PNG of the latest image of ``camera`` at or before ``frame``."""
-    r = get_reader(request, session_id)
+    r = st.reader(session_id)
     k = check_frame(r, frame)
     if camera not in (r.cameras or []):
         raise HTTPException(404, f"camera: expected one of {list(r.cameras or [])}, found {camera!r}")
@@ -228,17 +226,16 @@ def camera_image(
 @router.get("/api/sessions/{session_id}/cell")
 def cell_values(
     session_id: str,
-    request: Request,
+    st: State,
     frame: int = Query(..., description="frame index"),
     x: float = Query(..., description="world x (m)"),
     y: float = Query(..., description="world y (m)"),
 ) -> dict:
     """The map cell under world point (x, y) at ``frame``: its index and every layer's value
     (heights in world z) of every map shown for that frame (input, ground truth, support, predictions)."""
-    st = get_state(request)
-    r = get_reader(request, session_id)
+    r = st.reader(session_id)
     k = check_frame(r, frame)
     from terrainstudio.viz.scene_data import FrameMaps
 
-    maps = FrameMaps.load(r, k, jobs=st.jobs, session_id=st.sessions.canonical_id(session_id))
+    maps = FrameMaps.load(r, k, predictions=True)
     return maps.cell_report(float(x), float(y))

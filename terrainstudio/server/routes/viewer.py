@@ -5,21 +5,62 @@ from __future__ import annotations
 import asyncio
 import json
 
-from fastapi import APIRouter, Body, HTTPException, Query, Request, WebSocket
+from typing import Literal
+
+from fastapi import APIRouter, HTTPException, Query, WebSocket
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 from starlette.websockets import WebSocketDisconnect
 
-from ..deps import get_state
+from ..deps import State
+from ..state import ServerState
 from ..viser_proxy import router as proxy_router
 
 router = APIRouter(tags=["viewer"])
 router.include_router(proxy_router)
 
 
-def _viz(request_or_ws):
-    viz = request_or_ws.app.state.ts.viz
-    if viz is None:
+class LayerStyleIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    visible: StrictBool | None = None
+    opacity: float | None = Field(None, ge=0.0, le=1.0)
+
+
+class TabPatchIn(BaseModel):
+    """A change of a tab's view state (only the fields given change)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"session_id": "run_01", "frame": 10, "layers": {"input": {"visible": True, "opacity": 0.5}}}]})
+
+    session_id: str | None = Field(None, max_length=512)
+    frame: StrictInt | None = Field(None, ge=0)
+    layers: dict[str, LayerStyleIn] | None = Field(None, max_length=64, description="map name -> style")
+    color_mode: Literal["height", "error"] | None = None
+    robot_map: str | None = Field(None, max_length=200, description="the map the robot's collisions and solver pose use")
+    contact_tol: float | None = Field(None, gt=0.0, lt=1.0, description="m")
+    show_robot: StrictBool | None = None
+    show_solver: StrictBool | None = None
+    show_trajectories: StrictBool | None = None
+    show_lidar: StrictBool | None = None
+    show_camera: StrictBool | None = None
+
+    def patch(self) -> dict:
+        return self.model_dump(exclude_none=True)
+
+
+class PickIn(BaseModel):
+    """A ray in the world frame."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"origin": [0, 0, 10], "direction": [0, 0, -1]}]})
+
+    origin: tuple[float, float, float]
+    direction: tuple[float, float, float]
+
+
+def _viz(st: ServerState):
+    if st.viz is None:
         raise HTTPException(503, "the 3D viewer (viser) is not running in this server")
-    return viz
+    return st.viz
 
 
 def _tab_json(t) -> dict:
@@ -55,30 +96,30 @@ def _set(viz, tab_id: str, patch, wait: float | None):
 @router.put("/api/tabs/{tab_id}")
 def put_tab_state(
     tab_id: str,
-    request: Request,
-    patch: dict = Body(..., examples=[{"session_id": "run_01", "frame": 10, "layers": {"input": {"visible": True, "opacity": 0.5}}}]),
+    body: TabPatchIn,
+    st: State,
     wait: float = Query(0.0, ge=0.0, le=30.0, description="seconds to wait until the scene shows this state"),
 ) -> dict:
     """Change what tab ``tab_id`` shows (fields: session_id, frame, layers {name: {visible, opacity}},
     color_mode height|error, robot_map, contact_tol, show_robot, show_solver, show_trajectories,
     show_lidar, show_camera). Unknown fields -> 422, frame out of range -> 404."""
-    t = _set(_viz(request), tab_id, patch, wait or None)
+    t = _set(_viz(st), tab_id, body.patch(), wait or None)
     return _tab_json(t)
 
 
 @router.get("/api/tabs/{tab_id}")
-def get_tab_state(tab_id: str, request: Request) -> dict:
-    viz = _viz(request)
+def get_tab_state(tab_id: str, st: State) -> dict:
+    viz = _viz(st)
     t = _existing_tab(viz, tab_id)
     return _tab_json(t)
 
 
 @router.get("/api/tabs/{tab_id}/scene")
-def get_tab_scene(tab_id: str, request: Request, wait: float = Query(0.0, ge=0.0, le=30.0)) -> dict:
+def get_tab_scene(tab_id: str, st: State, wait: float = Query(0.0, ge=0.0, le=30.0)) -> dict:
     """What the tab's viser scene holds now (server side): frame, keyframe, each map node (pose,
     visibility, opacity, geometry checksum), the robot at the ground-truth pose (collision and
     contact counts), the solver robot, lidar and camera nodes, the last update time."""
-    viz = _viz(request)
+    viz = _viz(st)
     t = _existing_tab(viz, tab_id)
     if wait:
         viz.wait_applied(tab_id, None, wait)
@@ -87,17 +128,11 @@ def get_tab_scene(tab_id: str, request: Request, wait: float = Query(0.0, ge=0.0
 
 
 @router.post("/api/tabs/{tab_id}/pick")
-def pick(tab_id: str, request: Request, body: dict = Body(..., examples=[{"origin": [0, 0, 10], "direction": [0, 0, -1]}])) -> dict:
+def pick(tab_id: str, body: PickIn, st: State) -> dict:
     """Intersect a ray (world frame) with the tab's visible maps, like a click in the 3D view; returns
     the cell under the hit: x, y and every layer's value of every map."""
-    viz = _viz(request)
-    try:
-        o = [float(v) for v in body["origin"]]
-        d = [float(v) for v in body["direction"]]
-        if len(o) != 3 or len(d) != 3:
-            raise ValueError
-    except (KeyError, TypeError, ValueError):
-        raise HTTPException(422, "body: expected {origin: [x, y, z], direction: [dx, dy, dz]}") from None
+    viz = _viz(st)
+    o, d = list(body.origin), list(body.direction)
     try:
         rep = viz.click(tab_id, o, d)
     except KeyError as exc:
@@ -110,11 +145,11 @@ def pick(tab_id: str, request: Request, body: dict = Body(..., examples=[{"origi
 
 
 @router.websocket("/api/tabs/{tab_id}/events")
-async def tab_events(websocket: WebSocket, tab_id: str):
+async def tab_events(websocket: WebSocket, tab_id: str, st: State):
     """Tab event stream. Send ``{"type": "state", "patch": {...}}`` to change the state (as PUT);
     receive ``{"type": "applied", frame, update_ms}``, ``{"type": "click", report}``,
     ``{"type": "job", job}`` and ``{"type": "error", detail}``."""
-    viz = websocket.app.state.ts.viz
+    viz = st.viz
     await websocket.accept()
     if viz is None:
         await websocket.send_json({"type": "error", "detail": "the 3D viewer is not running"})
@@ -148,9 +183,10 @@ async def tab_events(websocket: WebSocket, tab_id: str):
             msg = await websocket.receive_text()
             try:
                 data = json.loads(msg)
-                if data.get("type") != "state":
-                    raise ValueError(f"type: expected 'state', found {data.get('type')!r}")
-                await loop.run_in_executor(None, lambda: viz.set_state(tab_id, data.get("patch", {})))
+                if not isinstance(data, dict) or data.get("type") != "state":
+                    raise ValueError(f"type: expected 'state', found {data.get('type') if isinstance(data, dict) else data!r}")
+                patch = TabPatchIn.model_validate(data.get("patch", {})).patch()
+                await loop.run_in_executor(None, lambda: viz.set_state(tab_id, patch))
             except Exception as exc:  # a bad message answers an error, never closes the stream
                 await websocket.send_json({"type": "error", "detail": str(exc)})
     except WebSocketDisconnect:
