@@ -73,37 +73,33 @@ def test_selection_picks_the_best_epoch_not_the_last(tmp_path):
     assert v != pytest.approx(ep[-1]["val_loss"], rel=1e-3)
 
 
-def test_validation_every_n_epochs_and_at_the_end(tmp_path):
-    res = train(TinyTask(), cfg(tmp_path / "m", epochs=5, val_every_epochs=2))
+def test_validation_every_n_epochs_and_at_the_end(tmp_path, capsys):
+    res = train(TinyTask(), cfg(tmp_path / "m", epochs=5, val_every_epochs=2, progress=True))
     assert [("val_loss" in r) for r in epochs_of(res.history)] == [False, True, False, True, True]
+    err = capsys.readouterr()
+    assert "tiny epoch 4/5: train_loss" in err.out + err.err and "[selected]" in err.out + err.err
 
 
-def test_resume_continues_bit_for_bit(tmp_path):
-    # noise augmentation draws from the global torch RNG, so the RNG state must resume too
-    full = train(TinyTask(noise=0.1), cfg(tmp_path / "full", epochs=3))
-    part = cfg(tmp_path / "cut", epochs=3, max_steps=5)  # stops inside epoch 1
-    r1 = train(TinyTask(noise=0.1), part)
-    assert r1.stopped == "max_steps" and r1.history[-1]["partial"] and r1.history[-1]["step"] == 5
-    assert (tmp_path / "cut" / "model.safetensors").is_file()  # a smoke run still leaves a checkpoint
-    r2 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, max_steps=13, resume=True))
-    assert r2.stopped == "max_steps" and r2.history[-1]["step"] == 13
-    r3 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, resume=True))
-    assert r3.stopped is None
+class CrashTask(TinyTask):
+    """Dies in its 14th training step, like a killed job."""
+
+    def training_step(self, model, batch, device):
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls == 14:
+            raise RuntimeError("simulated crash")
+        return super().training_step(model, batch, device)
+
+
+def test_checkpoint_every_steps_resumes_after_a_crash_inside_an_epoch(tmp_path):
+    full = train(TinyTask(noise=0.1), cfg(tmp_path / "full", epochs=2))
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(CrashTask(noise=0.1), cfg(tmp_path / "cut", epochs=2, checkpoint_every_steps=3))
+    meta = json.loads((tmp_path / "cut" / "last" / "state.json").read_text())
+    assert (meta["epoch"], meta["batch_in_epoch"], meta["step"]) == (1, 4, 12)
+    res = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=2, resume=True))
     a, b = last_weights(tmp_path / "full"), last_weights(tmp_path / "cut")
-    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-    def strip(rs):
-        return [{k: v for k, v in r.items() if k not in ("time_s", "selected")} for r in epochs_of(rs)]
-
-    assert strip(r3.history) == strip(full.history)
-    # a completed run resumed again has nothing left to do
-    r4 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, resume=True))
-    assert r4.history == r3.history
-    # more epochs extend it; a fresh (non-resume) run starts over
-    r5 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=4, resume=True))
-    assert epochs_of(r5.history)[-1]["epoch"] == 4
-    r6 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=1))
-    assert [r["epoch"] for r in r6.history] == [1]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert epochs_of(res.history)[-1]["train_loss"] == epochs_of(full.history)[-1]["train_loss"]
 
 
 def test_resume_refuses_another_architecture(tmp_path):

@@ -27,6 +27,7 @@ _EXPORTS = {
         "register_architecture",
         "save_checkpoint",
         "session_content_hash",
+        "write_card",
     ],
     "splits": ["split_by_session", "split_by_time_blocks"],
 }

@@ -55,6 +55,7 @@ __all__ = [
     "render_card_markdown",
     "save_checkpoint",
     "session_content_hash",
+    "write_card",
     "write_loss_curve",
 ]
 
@@ -360,6 +361,20 @@ def save_checkpoint(
         curve = write_loss_curve(out / CURVE_FILE, history, select_metric=card.config.get("select_metric"))
     _atomic_write(out / CARD_FILE, card.to_json().encode())
     _atomic_write(out / README_FILE, render_card_markdown(card, curve is not None).encode())
+    return out
+
+
+def write_card(out_dir: str | Path, card: ModelCard) -> Path:
+    """Rewrite ``card.json`` and ``README.md`` of a checkpoint (e.g. to add evaluation metrics).
+
+    The weights stay as they are; their sha256 must still be the card's.
+    """
+    out = Path(out_dir)
+    weights = out / WEIGHTS_FILE
+    if not weights.is_file() or file_sha256(weights) != card.weights_sha256:
+        raise ValueError(f"checkpoint {out}: the card's weights_sha256 is not that of {WEIGHTS_FILE}")
+    _atomic_write(out / CARD_FILE, card.to_json().encode())
+    _atomic_write(out / README_FILE, render_card_markdown(card, (out / CURVE_FILE).is_file()).encode())
     return out
 
 

@@ -479,7 +479,7 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
             batch_sampler=batches[st.batch_in_epoch :],
             collate_fn=collate,
             num_workers=cfg.num_workers,
-            generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch),
+            generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch + 7_919 * ctx.rank),
         )
         model.train()
         bar = tqdm(
@@ -584,6 +584,12 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
             record["time_s"] = st.train_time_s
             log(record)
         save_last()
+        if cfg.progress and ctx.main:
+            shown = ", ".join(f"{k} {v:.4g}" for k, v in record.items() if k.startswith(("train_loss", "val_")))
+            tqdm.write(
+                f"{task.name} epoch {record['epoch']}/{cfg.epochs}{' (partial)' if record.get('partial') else ''}: "
+                f"{shown}{'  [selected]' if record.get('selected') else ''}"
+            )
 
     if ctx.world > 1:
         dist.barrier()
@@ -592,7 +598,12 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
         shutil.rmtree(last, ignore_errors=True)
     if ctx.world > 1:
         dist.barrier()
-    card = read_card(out)
+    try:
+        card = read_card(out)
+    except ValueError:
+        if ctx.main:
+            raise
+        card = _make_card(task, cfg, arch, st)  # rank > 0 on a node without rank 0's out_dir
     return TrainResult(
         best_dir=out,
         card=card,
