@@ -102,6 +102,34 @@ def test_checkpoint_every_steps_resumes_after_a_crash_inside_an_epoch(tmp_path):
     assert epochs_of(res.history)[-1]["train_loss"] == epochs_of(full.history)[-1]["train_loss"]
 
 
+def test_resume_continues_bit_for_bit(tmp_path):
+    # noise augmentation draws from the global torch RNG, so the RNG state must resume too
+    full = train(TinyTask(noise=0.1), cfg(tmp_path / "full", epochs=3))
+    part = cfg(tmp_path / "cut", epochs=3, max_steps=5)  # stops inside epoch 1
+    r1 = train(TinyTask(noise=0.1), part)
+    assert r1.stopped == "max_steps" and r1.history[-1]["partial"] and r1.history[-1]["step"] == 5
+    assert (tmp_path / "cut" / "model.safetensors").is_file()  # a smoke run still leaves a checkpoint
+    r2 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, max_steps=13, resume=True))
+    assert r2.stopped == "max_steps" and r2.history[-1]["step"] == 13
+    r3 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, resume=True))
+    assert r3.stopped is None
+    a, b = last_weights(tmp_path / "full"), last_weights(tmp_path / "cut")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    def strip(rs):
+        return [{k: v for k, v in r.items() if k not in ("time_s", "selected")} for r in epochs_of(rs)]
+
+    assert strip(r3.history) == strip(full.history)
+    # a completed run resumed again has nothing left to do
+    r4 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, resume=True))
+    assert r4.history == r3.history
+    # more epochs extend it; a fresh (non-resume) run starts over
+    r5 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=4, resume=True))
+    assert epochs_of(r5.history)[-1]["epoch"] == 4
+    r6 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=1))
+    assert [r["epoch"] for r in r6.history] == [1]
+
+
 def test_resume_refuses_another_architecture(tmp_path):
     train(TinyTask(), cfg(tmp_path / "m", epochs=1))
     with pytest.raises(ValueError, match="architecture"):
@@ -197,3 +225,18 @@ def test_ddp_two_processes_gloo_equals_single_process(tmp_path):
     for x, y in zip(hs, epochs_of(hd)):
         assert y["train_loss"] == pytest.approx(x["train_loss"], rel=1e-4)
         assert y["val_loss"] == pytest.approx(x["val_loss"], rel=1e-4)
+
+
+class NanValTask(TinyTask):
+    def validate(self, model, dataset, device):
+        out = super().validate(model, dataset, device)
+        self.calls = getattr(self, "calls", 0) + 1
+        return {**out, "val_loss": float("nan") if self.calls != 2 else out["val_loss"]}
+
+
+def test_non_finite_validation_never_wins_but_a_checkpoint_exists(tmp_path):
+    res = train(NanValTask(), cfg(tmp_path / "m", epochs=3))
+    assert [r.get("selected", False) for r in res.history] == [True, True, False]
+    assert res.card.metrics["epoch"] == 2
+    res = train(NanValTask(), cfg(tmp_path / "m1", epochs=1))
+    assert res.card.metrics["epoch"] == 1  # only NaN so far: the first model is still written

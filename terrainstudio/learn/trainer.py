@@ -28,6 +28,7 @@ import random
 import shutil
 import time
 import warnings
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -526,6 +527,11 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
 
         done = st.batch_in_epoch >= len(batches)
         keys = sorted(k for k in st.acc if k != "n")
+        if ctx.world > 1:
+            sig = float(zlib.crc32(",".join(keys).encode()))
+            hi = _all_reduce([sig, -sig], ctx, device, op="max")
+            if hi[0] != -hi[1]:
+                raise ValueError(f"task {task.name!r}: training_step returned other metric names on other ranks ({keys})")
         sums = _all_reduce([st.acc.get("n", 0.0)] + [st.acc[k] for k in keys], ctx, device)
         record: dict[str, Any] = {
             "kind": "epoch",
@@ -556,8 +562,8 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
                 )
             record.update(vm)
             value = vm.get(cfg.select_metric, float("nan"))
-            if val_ds is None:
-                better = True  # no validation set: the latest model is the selected one
+            if val_ds is None or st.best_metrics is None:
+                better = True  # no validation set: the latest model; else the first one until a finite value
             elif not math.isfinite(value):
                 better = False
             elif st.best_value is None:
