@@ -1,0 +1,134 @@
+"""The shipped support checkpoints (models/) on held-out simulated runs: issue 13's done-criterion.
+
+Every support checkpoint in ``models/`` is evaluated by ``evaluate_support`` on two runs simulated
+here with a seed the training script does not use (``terrainstudio simulate --seed 7 --duration
+20``; the test checks that no checkpoint's training data has the same content hash):
+
+* Table I (``indoor_obstacles``, rigid): heightmap RMS ``li > r >= r+kkt`` and r+kkt's roll, pitch,
+  z RMS no worse than r's;
+* Table II (``outdoor_flexible``, flexible, against the true support): the soft r+kkt model lowers
+  roll, pitch and z RMS each by at least 50 % against r, and the heightmap RMS by at least 20 %.
+
+Margins: a strict ordering must hold by :data:`STRICT_MARGIN` (li at least 5 % above r); a "no
+worse" one within :data:`NO_WORSE_TOL` (a tie in expectation, so the tolerance absorbs the noise of
+one short run: r+kkt at most 5 % above r on the heightmap, 10 % on each pose row). Reductions are
+the issue's (``FLEX_POSE_CUT``, ``FLEX_HM_CUT``). The test is skipped only while ``models/`` holds
+no support checkpoint (``TERRAINSTUDIO_TEST_MODELS=DIR`` evaluates the checkpoints of DIR instead).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+REPO = Path(__file__).resolve().parents[1]
+MODELS = Path(os.environ.get("TERRAINSTUDIO_TEST_MODELS", REPO / "models"))  # another folder of candidates
+HELD_OUT_SEED = 7
+DURATION_S = 20
+KEYFRAMES = 10  # evenly spaced keyframes per run (of 20)
+STRICT_MARGIN = 0.05
+NO_WORSE_TOL = {"heightmap": 0.05, "roll": 0.10, "pitch": 0.10, "z": 0.10}
+FLEX_POSE_CUT = 0.50
+FLEX_HM_CUT = 0.20
+
+
+def _support_checkpoints() -> list[Path]:
+    from terrainstudio.learn.checkpoint import read_card
+
+    if not MODELS.is_dir():
+        return []
+    out = []
+    for p in sorted(MODELS.iterdir()):
+        if (p / "card.json").is_file() and read_card(p).task == "support":
+            out.append(p)
+    return out
+
+
+@pytest.fixture(scope="session")
+def checkpoints() -> list[Path]:
+    cps = _support_checkpoints()
+    if not cps:
+        why = f"{MODELS} does not exist" if not MODELS.is_dir() else f"{MODELS} holds no support checkpoint (no */card.json with task 'support')"
+        print(f"test_learn_shipped skipped: {why}")
+        pytest.skip(why)
+    return cps
+
+
+@pytest.fixture(scope="session")
+def held_out(tmp_path_factory) -> dict[str, Path]:
+    """The two held-out runs, simulated through the command line."""
+    from terrainstudio.cli import app
+
+    out = tmp_path_factory.mktemp("held_out")
+    runs = {}
+    for world in ("indoor_obstacles", "outdoor_flexible"):
+        res = CliRunner().invoke(app, ["simulate", "--world", world, "--seed", str(HELD_OUT_SEED),
+                                       "--duration", str(DURATION_S), "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        runs[world] = out / f"{world}_s{HELD_OUT_SEED}"
+        assert (runs[world] / "manifest.json").is_file(), res.output
+    return runs
+
+
+@pytest.fixture(scope="session")
+def result(checkpoints, held_out) -> dict:
+    from terrainstudio.learn.support.evaluate import evaluate_support, format_text
+
+    res = evaluate_support(checkpoints, [held_out["indoor_obstacles"], held_out["outdoor_flexible"]], keyframes=KEYFRAMES)
+    print(format_text(res))
+    return res
+
+
+def _roles(res: dict) -> dict:
+    """``{"r": column, "r+p": ..., "r+kkt": ..., "soft r+kkt": ...}`` of the rigid and soft models."""
+    roles = {}
+    for col, m in res["methods"].items():
+        if col == "li":
+            continue
+        method = m["method"].replace("soft", "").strip(" _-")
+        key = f"soft {method}" if m["soft"] else method
+        roles.setdefault(key, col)
+    return roles
+
+
+def test_held_out_runs_were_not_trained_on(checkpoints, held_out):
+    from terrainstudio.learn.checkpoint import read_card, session_content_hash
+
+    hashes = {session_content_hash(p): p.name for p in held_out.values()}
+    for cp in checkpoints:
+        card = read_card(cp)
+        assert card.robot == "tracked_flippers", cp
+        used = {d.get("hash") for d in card.data}
+        clash = sorted(hashes[h] for h in used if h in hashes)
+        assert not clash, f"{cp.name} was trained on the held-out run(s) {clash}: pick other training seeds"
+
+
+def test_table_i_rigid_ordering(result):
+    t = result["tables"]["rigid"]
+    assert t is not None and t["sessions"] == [f"indoor_obstacles_s{HELD_OUT_SEED}"], result["sessions"]
+    roles = _roles(result)
+    for need in ("r", "r+kkt"):
+        assert need in roles, f"models/ has no rigid {need!r} checkpoint (found {roles})"
+    a = t["blocks"]["all"]
+    r, kkt = roles["r"], roles["r+kkt"]
+    assert a["heightmap"]["li"] > (1 + STRICT_MARGIN) * a["heightmap"][r], a["heightmap"]
+    assert a["heightmap"][kkt] <= (1 + NO_WORSE_TOL["heightmap"]) * a["heightmap"][r], a["heightmap"]
+    for row in ("roll", "pitch", "z"):
+        assert a[row][kkt] <= (1 + NO_WORSE_TOL[row]) * a[row][r], (row, a[row])
+
+
+def test_table_ii_flexible_soft_model_halves_the_pose_errors(result):
+    t = result["tables"]["flexible"]
+    assert t is not None and t["sessions"] == [f"outdoor_flexible_s{HELD_OUT_SEED}"], result["sessions"]
+    assert t["reference"] == "truth_support"
+    roles = _roles(result)
+    for need in ("r", "soft r+kkt"):
+        assert need in roles, f"models/ has no {need!r} checkpoint (found {roles})"
+    a = t["blocks"]["all"]
+    r, soft = roles["r"], roles["soft r+kkt"]
+    for row in ("roll", "pitch", "z"):
+        assert a[row][soft] <= (1 - FLEX_POSE_CUT) * a[row][r], (row, a[row])
+    assert a["heightmap"][soft] <= (1 - FLEX_HM_CUT) * a["heightmap"][r], a["heightmap"]
