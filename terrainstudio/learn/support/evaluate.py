@@ -101,10 +101,14 @@ def li_column(max_hole_cells: int | None = None) -> Column:
 
 
 def _is_soft(card) -> bool:
-    for d in (card.extra or {}, card.config or {}):
+    """A soft-terrain model: ``extra.kind == "soft"``, a ``soft`` option, or a soft architecture."""
+    extra = card.extra or {}
+    if extra.get("kind") in ("soft", "rigid"):
+        return extra["kind"] == "soft"
+    for d in (extra.get("options"), extra, card.config):
         if isinstance(d, dict) and "soft" in d:
             return bool(d["soft"])
-    return "soft" in str(card.architecture.get("name", ""))
+    return "soft" in str(card.architecture.get("name", "")) or "soft" in str(card.method)
 
 
 def predict_support_maps(model, card, reader, kfs, device: str = "cpu", batch_size: int = 4) -> np.ndarray:
@@ -148,7 +152,8 @@ def model_column(path, device: str = "cpu", name: str | None = None) -> Column:
     def predict(reader, kfs):
         return predict_support_maps(model, card, reader, kfs, device)
 
-    return Column(name or path.name, str(card.method), _is_soft(card), predict, info, robot=card.robot)
+    method = " ".join(w for w in str(card.method).split() if w != "soft")  # "r+kkt soft" -> "r+kkt" (+ soft flag)
+    return Column(name or path.name, method, _is_soft(card), predict, info, robot=card.robot)
 
 
 def expand_models(paths) -> list[Path]:
