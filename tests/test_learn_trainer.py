@@ -240,3 +240,17 @@ def test_non_finite_validation_never_wins_but_a_checkpoint_exists(tmp_path):
     assert res.card.metrics["epoch"] == 2
     res = train(NanValTask(), cfg(tmp_path / "m1", epochs=1))
     assert res.card.metrics["epoch"] == 1  # only NaN so far: the first model is still written
+
+
+def test_process_wide_torch_settings_are_restored(tmp_path):
+    before = torch.get_num_threads()
+    train(TinyTask(), cfg(tmp_path / "m", epochs=1, threads=1 if before != 1 else 2, deterministic=True))
+    assert torch.get_num_threads() == before and not torch.are_deterministic_algorithms_enabled()
+
+
+def test_history_and_card_are_strict_json(tmp_path):
+    res = train(NanValTask(), cfg(tmp_path / "m", epochs=1))
+    for line in (tmp_path / "m" / "history.jsonl").read_text().splitlines():
+        json.loads(line, parse_constant=lambda c: pytest.fail(f"{c} in history.jsonl"))
+    json.loads((tmp_path / "m" / "card.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in card.json"))
+    assert res.history[0]["val_loss"] is None and res.card.metrics["val_loss"] is None

@@ -89,7 +89,7 @@ class ModelCard:
         return dataclasses.asdict(self)
 
     def to_json(self) -> str:
-        return json.dumps(_jsonable(self.to_dict()), indent=2, sort_keys=False, allow_nan=True) + "\n"
+        return json.dumps(_jsonable(self.to_dict()), indent=2, sort_keys=False, allow_nan=False) + "\n"
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ModelCard:
@@ -130,9 +130,11 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, Path):
         return str(x)
     if isinstance(x, torch.Tensor) and x.numel() == 1:
-        return x.item()
+        return _jsonable(x.item())
     if hasattr(x, "item") and callable(x.item) and getattr(x, "shape", None) == ():
-        return x.item()
+        return _jsonable(x.item())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None  # strict JSON (browsers reject NaN): an undefined metric is null
     if x is None or isinstance(x, (str, int, float, bool)):
         return x
     return str(x)

@@ -370,6 +370,9 @@ def _load_last(last: Path) -> tuple[dict, dict[str, torch.Tensor]]:
 
 def train(task: TrainTask, cfg: TrainConfig) -> TrainResult:
     """Train ``task``'s network as ``cfg`` says; returns the selected checkpoint and the history."""
+    threads = torch.get_num_threads()
+    deterministic = (torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled())
+    benchmark = torch.backends.cudnn.benchmark
     ctx, device = _setup_distributed(cfg)
     try:
         result = _train(task, cfg, ctx, device)
@@ -379,6 +382,10 @@ def train(task: TrainTask, cfg: TrainConfig) -> TrainResult:
     finally:
         if ctx.created_group and dist.is_initialized():
             dist.destroy_process_group()
+        # process-wide torch settings go back to what they were
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(deterministic[0], warn_only=deterministic[1])
+        torch.backends.cudnn.benchmark = benchmark
 
 
 def _metric_name(k: str) -> str:
@@ -439,7 +446,7 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
             (out / name).unlink(missing_ok=True)
     if ctx.main:
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_write(out / HISTORY_FILE, "".join(json.dumps(r) + "\n" for r in st.history).encode())
+        _atomic_write(out / HISTORY_FILE, "".join(json.dumps(r, allow_nan=False) + "\n" for r in st.history).encode())
 
     net = model
     if ctx.world > 1:
@@ -456,10 +463,11 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
     stopped: str | None = None
 
     def log(record: dict) -> None:
+        record = _jsonable(record)  # non-finite values become null, in memory as in the file
         st.history.append(record)
         if ctx.main:
             with open(out / HISTORY_FILE, "a") as f:
-                f.write(json.dumps(_jsonable(record)) + "\n")
+                f.write(json.dumps(record, allow_nan=False) + "\n")
 
     def save_last() -> None:
         st.train_time_s = time_before + time.monotonic() - started
@@ -635,7 +643,7 @@ def _resume(last: Path, st: _State, model: nn.Module, opt: torch.optim.Optimizer
     st.batch_in_epoch = int(meta["batch_in_epoch"])
     st.step = int(meta["step"])
     st.train_time_s = float(meta["train_time_s"])
-    st.acc = {k: float(v) for k, v in meta["acc"].items()}
+    st.acc = {k: float(v) for k, v in meta["acc"].items() if v is not None}
     st.best_value = meta["best_value"]
     st.best_metrics = meta["best_metrics"]
     st.history = list(meta["history"])
