@@ -228,6 +228,13 @@ def test_flexible_run_is_scored_against_the_true_support(plane_flexible):
     assert evaluate_session(plane_flexible, [_col("gt", _gt)], keyframes=1, terrain="rigid")["blocks"]["all"]["heightmap"]["gt"] < 1e-6
 
 
+def test_flexible_needs_a_support_layer(plane):
+    with pytest.raises(ValueError, match="true support layer"):
+        evaluate_session(plane, [_col("gt", _gt)], keyframes=1, terrain="flexible")
+    with pytest.raises(ValueError, match="terrain"):
+        evaluate_session(plane, [_col("gt", _gt)], terrain="soft")
+
+
 def test_select_keyframes():
     assert select_keyframes(7).tolist() == list(range(7))
     assert select_keyframes(7, 3).tolist() == [0, 3, 6]
