@@ -27,6 +27,7 @@ def register(app: typer.Typer) -> None:
         frames: str = typer.Option("all", help="all | keyframes | comma-separated frame indices"),
         map: Optional[str] = typer.Option(None, "--map", help="pose: the map to solve on (li | ground_truth | input | truth_support)"),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+        models: list[Path] = typer.Option([], "--models", help="a folder of checkpoints (or one checkpoint) to offer besides models/ (repeatable)"),
     ) -> None:
         """Run an inference method on a session; results are cached in SESSION/derived/infer and the
         doc 000 Table I (RMS roll, pitch, z; heightmap RMS on cells with ground truth < 0.3 m) is printed."""
@@ -37,6 +38,8 @@ def register(app: typer.Typer) -> None:
         from terrainstudio.workspace import WorkspaceError
 
         ws, sid = open_workspace(session)
+        if models:
+            ws.add_models(models)
         params = {"map": map} if map is not None else {}
         try:
             job = ws.submit_inference(sid, method, frames=_parse_frames(frames), params=params)

@@ -56,7 +56,16 @@ class ResultCache:
         self.reader = reader
 
     def folder(self, method, params: dict) -> Path:
-        return Path(self.reader.derived_dir) / "infer" / method.name / f"v{method.version}" / params_key(params)
+        """``derived/infer/<method>/v<version>/<params key>``; the key also holds the versions of the
+        methods this one depends on (a pose solved on a retrained model's maps is not reused)."""
+        key_params = dict(params)
+        if getattr(method, "depends_on", None):
+            from .registry import get_method
+
+            deps = {d: get_method(d).version for d in method.depends_on(params)}
+            if deps and any(d != "li" for d in deps):  # li's results keep their historical key
+                key_params["_depends_on_versions"] = deps
+        return Path(self.reader.derived_dir) / "infer" / method.name / f"v{method.version}" / params_key(key_params)
 
     def _lock(self, folder: Path) -> threading.Lock:
         with self._locks_guard:

@@ -160,11 +160,11 @@ def cached_maps(reader, kf: int) -> dict:
 
 def cached_poses(reader) -> dict:
     """``{map source: pose arrays}`` of the cached ``pose`` results (default tolerance)."""
-    from .methods.baselines import POSE, POSE_MAPS
+    from .methods.baselines import POSE, pose_map_sources
 
     cache = ResultCache(reader)
     out = {}
-    for src in POSE_MAPS:
+    for src in pose_map_sources():
         got = cache.load_poses(POSE, POSE.resolve_params({"map": src}))
         if got is not None and got["done"].any():
             out[src] = got

@@ -38,6 +38,7 @@ __all__ = [
     "RunContext",
     "Cancelled",
     "register_method",
+    "unregister_method",
     "get_method",
     "list_methods",
     "PLUGIN_MODULES",
@@ -47,7 +48,7 @@ log = logging.getLogger("terrainstudio.infer")
 
 PLUGIN_MODULES: list[str] = [
     "terrainstudio.infer.methods.baselines",
-    "terrainstudio.learn.infer_methods",  # learned models register here once they exist
+    "terrainstudio.infer.methods.learned",  # every support-terrain checkpoint of models/
 ]
 
 
@@ -105,6 +106,7 @@ class InferenceMethod:
     run_keyframes: Callable[[RunContext], np.ndarray] | None = None
     run_frames: Callable[[RunContext], dict] | None = None
     depends_on: Callable[[dict], list[str]] | None = None
+    info: dict = field(default_factory=dict)  # extra facts for the UI (learned models: their card)
 
     def __post_init__(self) -> None:
         if self.kind not in ("map", "pose"):
@@ -125,7 +127,8 @@ class InferenceMethod:
         return out
 
     def describe(self) -> dict:
-        return {"name": self.name, "version": self.version, "kind": self.kind, "title": self.title, "params": self.params}
+        return {"name": self.name, "version": self.version, "kind": self.kind, "title": self.title, "params": self.params,
+                **({"info": self.info} if self.info else {})}
 
 
 _REGISTRY: dict[str, InferenceMethod] = {}
@@ -140,6 +143,12 @@ def register_method(method: InferenceMethod, replace: bool = False) -> Inference
             raise ValueError(f"method name: {method.name!r} is already registered")
         _REGISTRY[method.name] = method
     return method
+
+
+def unregister_method(name: str) -> None:
+    """Forget the method ``name`` (no error when unknown)."""
+    with _LOCK:
+        _REGISTRY.pop(name, None)
 
 
 def _load_plugins() -> None:

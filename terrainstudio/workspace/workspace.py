@@ -124,10 +124,25 @@ class Workspace:
 
     # ---------------------------------------------------------------- inference
     def methods(self) -> list[dict]:
-        """Registered inference methods (name, version, kind, title, default params)."""
+        """Registered inference methods (name, version, kind, title, default params; learned models
+        with their card in ``info``)."""
         from terrainstudio.infer.registry import list_methods
 
         return [m.describe() for m in list_methods()]
+
+    def add_models(self, folders) -> list[str]:
+        """Offer every support-terrain checkpoint of ``folders`` (a checkpoint folder or a folder of
+        them) as an inference method besides ``models/``; returns their names."""
+        from terrainstudio.infer.methods.learned import register_model_dirs
+
+        return [m.name for m in register_model_dirs(list(folders))]
+
+    @staticmethod
+    def model_errors() -> dict:
+        """``{folder: reason}`` of model folders that are not offered."""
+        from terrainstudio.infer.methods.learned import LOAD_ERRORS
+
+        return dict(LOAD_ERRORS)
 
     def submit_inference(self, session_id: str, method: str, frames="all", params: dict | None = None) -> Job:
         """Queue an inference job: ``method`` on ``frames`` ("all", "keyframes", an index or a list).

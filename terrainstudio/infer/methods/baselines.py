@@ -7,7 +7,8 @@
   ``"li"`` (default: the li baseline, doc 000 Table I column "li"), ``"ground_truth"``,
   ``"input"`` or ``"truth_support"``. Each frame's pose is solved on the map of the keyframe in
   force, in that map's frame: x, y, yaw are the frame's ground-truth values relative to the
-  keyframe pose, the solver returns z, roll, pitch.
+  keyframe pose, the solver returns z, roll, pitch. Any other map method (a learned model of
+  ``models/``) is a valid ``map`` too: its cached maps are read, computed first when missing.
 """
 
 from __future__ import annotations
@@ -16,9 +17,23 @@ import numpy as np
 
 from ..registry import InferenceMethod, RunContext, register_method
 
-__all__ = ["LI", "POSE", "POSE_MAPS", "map_stack_for_keyframes"]
+__all__ = ["LI", "POSE", "POSE_MAPS", "SESSION_MAPS", "pose_map_sources", "map_stack_for_keyframes"]
 
-POSE_MAPS = ("li", "ground_truth", "input", "truth_support")
+SESSION_MAPS = ("ground_truth", "input", "truth_support")  # maps the session itself holds
+POSE_MAPS = ("li",) + SESSION_MAPS  # the built-in ones; learned map methods add theirs
+
+
+def pose_map_sources() -> tuple[str, ...]:
+    """Every valid ``map`` of the pose method: the session's maps and every registered map method."""
+    from ..registry import list_methods
+
+    return SESSION_MAPS + tuple(m.name for m in list_methods() if m.kind == "map")
+
+
+def _map_method(source: str):
+    from ..registry import list_methods
+
+    return next((m for m in list_methods() if m.kind == "map" and m.name == source), None)
 
 
 def _run_li(ctx: RunContext) -> np.ndarray:
@@ -54,11 +69,12 @@ def map_stack_for_keyframes(reader, source: str, kfs: np.ndarray, cache=None) ->
     computed yet; the other sources are read from the session.
     """
     kfs = np.asarray(kfs, int)
-    if source == "li":
-        got = cache.load_maps(LI, LI.resolve_params(None)) if cache is not None else None
+    m = _map_method(source) if source not in SESSION_MAPS else None
+    if m is not None:
+        got = cache.load_maps(m, m.resolve_params(None)) if cache is not None else None
         if got is None or not got[1][kfs].all():
             missing = kfs if got is None else kfs[~got[1][kfs]]
-            raise LookupError(f"li maps of keyframes {missing.tolist()} are not computed")
+            raise LookupError(f"{source} maps of keyframes {missing.tolist()} are not computed")
         return got[0][kfs]
     if source == "ground_truth":
         return np.stack([reader.ground_truth_heightmap(int(k)).elevation for k in kfs]).astype(np.float32)
@@ -69,7 +85,7 @@ def map_stack_for_keyframes(reader, source: str, kfs: np.ndarray, cache=None) ->
         if any(m is None for m in maps):
             raise ValueError("map: 'truth_support' is not recorded in this session (simulated runs only)")
         return np.stack([m.elevation for m in maps]).astype(np.float32)
-    raise ValueError(f"map: expected one of {list(POSE_MAPS)}, found {source!r}")
+    raise ValueError(f"map: expected one of {list(pose_map_sources())}, found {source!r}")
 
 
 def _run_pose(ctx: RunContext) -> dict:
@@ -78,8 +94,8 @@ def _run_pose(ctx: RunContext) -> dict:
 
     r = ctx.reader
     source = ctx.params["map"]
-    if source not in POSE_MAPS:
-        raise ValueError(f"map: expected one of {list(POSE_MAPS)}, found {source!r}")
+    if source not in pose_map_sources():
+        raise ValueError(f"map: expected one of {list(pose_map_sources())}, found {source!r}")
     robot = r.robot()
     frames = np.asarray(ctx.indices, int)
     poses = np.asarray(r.poses, float)
@@ -128,7 +144,7 @@ POSE = register_method(
         title="solve the pose on this map (first-principle model, doc 000 eq. 1)",
         params={"map": "li", "tol": 1e-3},
         run_frames=_run_pose,
-        depends_on=lambda p: ["li"] if p.get("map") == "li" else [],
+        depends_on=lambda p: [p["map"]] if p.get("map") not in SESSION_MAPS and _map_method(p.get("map")) is not None else [],
     ),
     replace=True,
 )

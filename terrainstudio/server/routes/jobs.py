@@ -31,8 +31,9 @@ class JobIn(BaseModel):
 
 @router.get("/api/methods")
 def methods(st: State) -> dict:
-    """Registered inference methods (name, version, kind map|pose, title, default params)."""
-    return {"methods": st.workspace.methods()}
+    """Registered inference methods (name, version, kind map|pose, title, default params; learned
+    models with ``info.card``) and the model folders that are not offered with the reason."""
+    return {"methods": st.workspace.methods(), "model_errors": st.workspace.model_errors()}
 
 
 @router.post("/api/jobs", status_code=202)
