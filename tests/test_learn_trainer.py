@@ -111,6 +111,8 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert (tmp_path / "cut" / "model.safetensors").is_file()  # a smoke run still leaves a checkpoint
     r2 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, max_steps=13, resume=True))
     assert r2.stopped == "max_steps" and r2.history[-1]["step"] == 13
+    again = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, max_steps=13, resume=True))
+    assert again.stopped == "max_steps" and again.history == r2.history  # already at its cap: no step
     r3 = train(TinyTask(noise=0.1), cfg(tmp_path / "cut", epochs=3, resume=True))
     assert r3.stopped is None
     a, b = last_weights(tmp_path / "full"), last_weights(tmp_path / "cut")

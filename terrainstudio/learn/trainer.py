@@ -477,6 +477,9 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
     from tqdm.auto import tqdm
 
     while st.epoch < cfg.epochs and stopped is None:
+        if cfg.max_steps is not None and st.step >= cfg.max_steps:  # a resumed run already at its cap
+            stopped = "max_steps"
+            break
         epoch = st.epoch
         sampler.set_epoch(epoch)
         if hasattr(task, "set_epoch"):
