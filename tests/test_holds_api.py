@@ -136,13 +136,15 @@ def test_export_coco_round_trip_and_zip_and_import(client):
     assert {"arm/000000.png", "arm/000001.png", "arm/000000_color.png", "holds_coco.json"} <= set(z.namelist())
     # import the truth as a colour PNG into image 1: one undoable edit
     st = client.get(f"{BASE}/arm/1/state").json()
-    r = client.put(f"{BASE}/arm/1/mask", params={"base_version": st["version"]}, content=class_png_bytes(wall_truth(), color=True))
+    png_type = {"content-type": "image/png"}
+    r = client.put(f"{BASE}/arm/1/mask", params={"base_version": st["version"]}, content=class_png_bytes(wall_truth(), color=True),
+                   headers=png_type)
     assert r.status_code == 200
     assert np.array_equal(_mask(client, 1)[0], wall_truth())
     assert client.get(f"{BASE}/arm/1/compare").json()["iou"]["foot"] == 1.0
-    r = client.put(f"{BASE}/arm/1/mask", params={"base_version": 0}, content=class_png_bytes(wall_truth()))
+    r = client.put(f"{BASE}/arm/1/mask", params={"base_version": 0}, content=class_png_bytes(wall_truth()), headers=png_type)
     assert r.status_code == 409
-    r = client.put(f"{BASE}/arm/1/mask", content=b"not a png")
+    r = client.put(f"{BASE}/arm/1/mask", params={"base_version": 2}, content=b"not a png", headers=png_type)
     assert r.status_code == 400 and "expected a PNG" in r.json()["detail"]
     png = client.get(f"{BASE}/arm/1/mask", params={"format": "png"})
     assert png.headers["content-type"] == "image/png"

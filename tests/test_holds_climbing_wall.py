@@ -41,7 +41,8 @@ def test_truth_dataset_and_painter_check(wall_run):
 
     c = TestClient(create_app(wall_run, start_viser=False))
     url = f"/api/sessions/climbing_wall/holds/{cam}/0"
-    assert c.put(url + "/mask", content=class_png_bytes(truth, color=True)).status_code == 200
+    assert c.put(url + "/mask", params={"base_version": 0}, content=class_png_bytes(truth, color=True),
+                 headers={"content-type": "image/png"}).status_code == 200
     iou = c.get(url + "/compare").json()["iou"]
     for k, cls in (("foot", 1), ("hand", 2), ("both", 3)):
         assert iou[k] == (1.0 if (truth == cls).any() else None)

@@ -45,6 +45,7 @@ def create_app(
     db_path: Path | None = None,
     viser_port: int = 0,
     start_viser: bool = True,
+    security=None,
 ) -> FastAPI:
     """Build the TerrainStudio web app.
 
@@ -58,6 +59,9 @@ def create_app(
         viser_port: port of the in-process viser server on 127.0.0.1 (0 = any free port; the
             bound port is read back with ``server.get_port()``).
         start_viser: False for API-only apps (tests); the 3D view routes then answer 503.
+        security: a :class:`~terrainstudio.server.security.SecurityConfig` (Host allow-list, body
+            limit; default: the loopback names and 16 MiB). Always on: Host, Origin / Referer,
+            content-type and body-size checks (:mod:`terrainstudio.server.security`).
     """
     owned = not isinstance(workspace, Workspace)
     if owned:
@@ -130,6 +134,9 @@ def create_app(
         from .auth import TokenAuthMiddleware
 
         app.add_middleware(TokenAuthMiddleware, token=state.token)
+    from .security import SecurityConfig, SecurityMiddleware
+
+    app.add_middleware(SecurityMiddleware, config=security or SecurityConfig(), fastapi_app=app)  # outermost
     return app
 
 

@@ -189,10 +189,13 @@ def hold_mask(session_id: str, camera: str, m: int, st: State,
     return _mask_response(mask, version, format)
 
 
-@router.put(PREFIX + "/{camera}/{m}/mask")
+@router.put(PREFIX + "/{camera}/{m}/mask", openapi_extra={"requestBody": {"required": True, "content": {
+    "image/png": {"schema": {"type": "string", "format": "binary"}}}}})
 async def import_hold_mask(session_id: str, camera: str, m: int, st: State, request: Request,
-                           base_version: int | None = Query(None, ge=0), client_id: str = Query("", max_length=128)):
-    """Import a PNG mask (grey 0..3 or the blue / green / red colour coding) as one undoable edit."""
+                           base_version: int = Query(..., ge=0, le=2**62, description="the image's version the mask replaces"),
+                           client_id: str = Query("", max_length=128)):
+    """Import a PNG mask (grey 0..3 or the blue / green / red colour coding, ``Content-Type:
+    image/png``) as one undoable edit; 409 when ``base_version`` is stale."""
     from terrainstudio.labels.holds import read_class_png
 
     reader = st.reader(session_id)

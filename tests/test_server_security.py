@@ -1,0 +1,124 @@
+"""HTTP hardening (issue 14): Host allow-list, Origin / Referer on state-changing requests and
+WebSockets, content types per route, body size limit, the `serve --allow-host` option."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from terrainstudio.server import create_app
+from terrainstudio.server.security import SecurityConfig, host_allowed, origin_allowed
+
+
+@pytest.fixture(scope="module")
+def client(small_session, copy_session):
+    data = copy_session(small_session).parent
+    app = create_app(data, start_viser=False, security=SecurityConfig.for_bind("127.0.0.1", allow_hosts=["studio.lan"],
+                                                                                   max_body_bytes=64 * 1024))
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
+        yield c
+
+
+def test_host_allow_list():
+    cfg = SecurityConfig.for_bind("127.0.0.1", allow_hosts=["studio.lan,other.lan"])
+    for ok in ("127.0.0.1:8000", "localhost", "LOCALHOST:1", "[::1]:8000", "studio.lan:8000", "other.lan"):
+        assert host_allowed(ok, cfg), ok
+    for bad in ("evil.example", "evil.example:8000", "127.0.0.1.evil.example", "", None, "a@127.0.0.1", "::1", "[::1"):
+        assert not host_allowed(bad, cfg), bad
+    assert host_allowed("anything", SecurityConfig.for_bind("127.0.0.1", allow_hosts=["*"]))
+    assert "192.0.2.7" in SecurityConfig.for_bind("192.0.2.7").allowed_hosts
+
+
+def test_origin_rules():
+    cfg = SecurityConfig.for_bind("127.0.0.1")
+    assert origin_allowed("http://127.0.0.1:8000", "127.0.0.1:8000", cfg)
+    assert origin_allowed("http://localhost:8000", "127.0.0.1:8000", cfg)  # the same app under another loopback name
+    assert origin_allowed("http://127.0.0.1:8000/session/x?y=1", "127.0.0.1:8000", cfg)  # a Referer
+    for bad in ("http://evil.example", "http://127.0.0.1:9000", "null", "file://", "http://evil.example:8000",
+                "ftp://127.0.0.1:8000", "http://u@127.0.0.1:8000", ""):
+        assert not origin_allowed(bad, "127.0.0.1:8000", cfg), bad
+
+
+def test_http_checks(client):
+    assert client.get("/api/health").status_code == 200
+    r = client.get("/api/health", headers={"host": "evil.example:8000"})
+    assert r.status_code == 400 and "host" in r.json()["detail"]
+    assert client.get("/api/health", headers={"host": "studio.lan:8000"}).status_code == 200
+    body = {"name": "mud", "color": "#112233"}
+    # cross-site: refused before anything happens, whatever the route
+    for origin in ("http://evil.example", "http://127.0.0.1:9999", "null"):
+        r = client.post("/api/labels/classes", json=body, headers={"origin": origin})
+        assert r.status_code == 403 and "origin" in r.json()["detail"], origin
+    r = client.post("/api/labels/classes", json=body, headers={"referer": "http://evil.example/page"})
+    assert r.status_code == 403 and "referer" in r.json()["detail"]
+    r = client.request("DELETE", "/api/jobs/x", headers={"origin": "http://evil.example"})
+    assert r.status_code == 403
+    assert client.get("/api/labels/classes", headers={"origin": "http://evil.example"}).status_code == 200  # reads pass
+    names = [c["name"] for c in client.get("/api/labels/classes").json()]
+    assert "mud" not in names
+    # the app's own origin, or no browser headers at all: accepted
+    assert client.post("/api/labels/classes", json=body, headers={"origin": "http://127.0.0.1:8000"}).status_code == 200
+
+
+def test_content_types(client):
+    sid = client.get("/api/sessions").json()["sessions"][0]["id"]
+    v = client.get(f"/api/sessions/{sid}/labels").json()["version"]
+    # the CSRF of the issue: a text/plain CSV import
+    r = client.post(f"/api/sessions/{sid}/labels/import", params={"base_version": v}, content=b"session,t_start\n",
+                    headers={"content-type": "text/plain"})
+    assert r.status_code == 415 and "text/csv" in r.json()["detail"]
+    for ct in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x", None):
+        h = {"content-type": ct} if ct else {}
+        r = client.post("/api/jobs", content=b'{"session_id": "x", "method": "li"}', headers=h)
+        assert r.status_code == 415, ct
+    r = client.post("/api/jobs", content=b'{"session_id": "x", "method": "li"}', headers={"content-type": "application/json; charset=utf-8"})
+    assert r.status_code != 415
+    r = client.request("DELETE", "/api/jobs/nope", content=b"x", headers={"content-type": "text/plain"})
+    assert r.status_code == 415 and "no request body" in r.json()["detail"]
+    assert client.request("DELETE", "/api/jobs/nope").status_code == 404
+
+
+def test_body_limit(client):
+    big = b'{"name": "' + b"a" * (65 * 1024) + b'", "color": "#000000"}'
+    r = client.post("/api/labels/classes", content=big, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+
+    def chunks():
+        for _ in range(100):
+            yield b"a" * 1024
+
+    r = client.post("/api/labels/classes", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    r = client.post("/api/labels/classes", content=iter([b'{"name": "chunked", ', b'"color": "#010203"}']),
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 200 and r.json()["name"] == "chunked"
+    assert client.get("/api/health").status_code == 200
+
+
+def test_websocket_origin(client):
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect("/api/tabs/abc/events", headers={"origin": "http://evil.example"}) as ws:
+            ws.receive_text()
+    assert exc.value.code == 1008
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect("/viser/abc", headers={"origin": "http://localhost:1234"}) as ws:
+            ws.receive_text()
+    assert exc.value.code == 1008
+    with pytest.raises(WebSocketDisconnect) as exc:
+        with client.websocket_connect("/api/tabs/abc/events", headers={"host": "evil.example"}) as ws:
+            ws.receive_text()
+    assert exc.value.code == 1008
+    # the app's own origin is let through (no viser here: the stream answers an error and closes)
+    own = {"host": "127.0.0.1:8000", "origin": "http://127.0.0.1:8000"}  # (the test client's WebSocket says testserver)
+    with client.websocket_connect("/api/tabs/abc/events", headers=own) as ws:
+        assert ws.receive_json()["type"] == "error"
+
+
+def test_serve_allow_host_option():
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    out = CliRunner().invoke(app, ["serve", "--help"], env={"COLUMNS": "200"}).output
+    assert "--allow-host" in out and "--max-body-mb" in out
