@@ -38,7 +38,8 @@ from scipy.ndimage import gaussian_filter
 from scipy.optimize import nnls
 
 from terrainstudio.physics import _buffers, kkt_loss, solve_pose
-from terrainstudio.physics.kkt import _Lookup, _pose_rows, kkt_system
+from terrainstudio.core import world_to_uv
+from terrainstudio.physics.kkt import kkt_system
 from terrainstudio.robots import load_robot
 
 
@@ -88,9 +89,10 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
     t_fwd = _best(forward, repeats) / B
     t_torch = _best(lambda: run("torch"), max(2, repeats // 2)) / B if torch_baseline else float("nan")
     # the output buffer alone: a fresh lazily zeroed (B, H, W) array with the 4N-per-sample entries written
-    P64 = torch.as_tensor(robot.points)[None].transpose(1, 2)
-    rows = _pose_rows(P64, poses.double(), 0.1, torch.zeros(1, 2, dtype=torch.float64), (H, H))
-    idx = _Lookup(heights, rows[:, 0:2]).idx
+    xw, yw, _, _, _ = kkt_system(torch.as_tensor(robot.points)[None], torch.as_tensor(robot.masses), poses.double())
+    ij = world_to_uv(torch.stack([xw, yw], -1), 0.1, (H, H)).floor().long().clamp(0, H - 2)  # first corners (B, N, 2)
+    base = ij[..., 0] * H + ij[..., 1]
+    idx = (base[:, None, :] + torch.tensor([0, H, 1, H + 1])[None, :, None]).reshape(B, -1)  # the four corners
     vals = torch.ones(idx.shape, dtype=torch.float32)
     t_buf = _best(lambda: torch.from_numpy(np.zeros((B, H * H), np.float32)).scatter_add_(1, idx, vals), repeats) / B
     # ... and a recycled one (what the backward uses: physics/_buffers.py, madvise-zeroed mappings)

@@ -113,11 +113,11 @@ def main() -> None:
     args = ap.parse_args()
 
     from terrainstudio.core import rpy_to_matrix
-    from terrainstudio.physics import _kernels
+    from terrainstudio.physics.warmup import warmup
     from terrainstudio.sessions import SessionReader
 
     # one-time cost of a process (numba import, cached kernels loaded), kept out of the stage timings
-    print(f"physics kernels loaded in {_kernels.warmup():.1f} s (once per process)")
+    print(f"physics kernels loaded in {warmup():.1f} s (once per process)")
     from terrainstudio.sessions.simulate.raycast import WorldScene
     from terrainstudio.sessions.simulate.run import SimConfig, simulate, true_poses
     from terrainstudio.sessions.simulate.sensors import CameraConfig

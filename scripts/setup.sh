@@ -31,6 +31,6 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   .venv/bin/python -m pip install -q "torch==2.13.0"
   .venv/bin/python -m pip install -q -e ".[test]"
   # compile the physics kernels once (numba caches them next to the source)
-  .venv/bin/python -c "from terrainstudio.physics._kernels import warmup; print(f'setup: physics kernels compiled in {warmup():.0f} s')"
+  .venv/bin/python -c "from terrainstudio.physics.warmup import warmup; print(f'setup: physics kernels compiled in {warmup():.0f} s')"
   touch "$STAMP"
 fi

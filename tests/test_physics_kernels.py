@@ -47,7 +47,7 @@ def test_kernel_lookup_matches_core_sample_bilinear(with_nan):
     np.testing.assert_array_equal(np.isnan(out), np.isnan(ref))
     np.testing.assert_allclose(np.nan_to_num(out), np.nan_to_num(ref), atol=2e-5)
     if not with_nan:  # the NaN-aware path gives the same numbers on a fully known grid
-        out2 = np.array([[_kernels._lookup_padded(val, m, u, v, 20, 17) for u, v in uv[m]] for m in range(2)])
+        out2 = np.array([[_kernels._corners(val, m, u, v, 20, 17)[0] for u, v in uv[m]] for m in range(2)])
         np.testing.assert_allclose(np.nan_to_num(out2), np.nan_to_num(ref), atol=2e-5)
 
 
@@ -246,10 +246,12 @@ def test_results_do_not_depend_on_threads(tracked, per_pose_maps):
 
 
 def test_tensors_off_the_cpu_get_a_clear_error():
+    """The kernels are CPU-only (asked for by name: a clear error); poses and heights share a device."""
     robot = load_robot("kkt_reference")
     h = torch.zeros(1, 16, 16, device="meta")
-    poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0]])
-    with pytest.raises(ValueError, match=r"heights: expected a CPU tensor, found one on meta .*heights.cpu\(\)"):
-        kkt_loss(h, poses, robot)
-    with pytest.raises(ValueError, match=r"poses: expected a CPU tensor, found one on meta"):
+    poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0]], device="meta")
+    with pytest.raises(ValueError, match=r"heights: expected a CPU tensor for backend='kernels', found one on meta .*heights.cpu\(\)"):
+        kkt_loss(h, poses, robot, backend="kernels")
+    with pytest.raises(ValueError, match=r"poses: expected a tensor on the heights' device cpu, found one on meta"):
         kkt_loss(torch.zeros(1, 16, 16), torch.zeros(1, 6, device="meta"), robot)
+

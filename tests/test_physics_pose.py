@@ -43,10 +43,10 @@ def test_prepared_grid_matches_core_sample_bilinear(with_nan, maps, monkeypatch)
         g[rng.random(g.shape) < 0.3] = np.nan
     uv = torch.as_tensor(rng.uniform(-1.5, 19.5, (maps, 500, 2)), dtype=torch.float32)
     ref = sample_bilinear(torch.as_tensor(g), uv)
-    for cap in (1 << 22, 1):  # packed coefficients, and the four-gather layout
+    for cap in (1 << 22, 1):  # packed coefficients, and the general (core) rule
         monkeypatch.setattr("terrainstudio.physics._grid._COEF_MAX_CELLS", cap)
         pg = PreparedGrid(torch.as_tensor(g), 0.1, torch.zeros(1, 2))
-        assert pg.mode == ("nan" if with_nan else ("coef" if cap > 1 else "dense"))
+        assert pg.mode == ("general" if with_nan or cap == 1 else "coef")
         out = pg.sample_uv(uv[..., 0], uv[..., 1], pg.offsets(maps))
         np.testing.assert_array_equal(torch.isnan(out).numpy(), torch.isnan(ref).numpy())
         np.testing.assert_allclose(out.nan_to_num(0).numpy(), ref.nan_to_num(0).numpy(), atol=2e-5)

@@ -2,6 +2,8 @@
 
 from .dem import bin_points, build_dem
 from .gapfill import fill_heightmap, fill_linear, fill_plane, hole_mask
+from . import grid as _grid
+from .grid import *  # noqa: F403  the numpy grid geometry (its __all__)
 from .heightmap import CATEGORICAL_LAYERS, HEIGHT_LAYERS, ROBOT_CENTRIC_RESOLUTION, ROBOT_CENTRIC_SHAPE, Heightmap
 from .rotations import (
     matrix_to_rpy,
@@ -11,7 +13,9 @@ from .rotations import (
     rpy_to_matrix_torch,
     rpy_to_quat_wxyz,
     rpy_to_quat_xyzw,
+    wrap_angle,
 )
+from .poses import matrix_to_pose, pose_to_matrix, relative_pose, rigid_transform
 
 _LAZY = {"sample_bilinear", "sample_nearest", "uv_to_world", "world_to_uv"}
 
@@ -43,8 +47,14 @@ __all__ = [
     "rpy_to_quat_xyzw",
     "quat_wxyz_to_xyzw",
     "quat_xyzw_to_wxyz",
+    "wrap_angle",
+    "rigid_transform",
+    "pose_to_matrix",
+    "matrix_to_pose",
+    "relative_pose",
     "sample_bilinear",
     "sample_nearest",
     "world_to_uv",
     "uv_to_world",
+    *_grid.__all__,
 ]

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import grid
 from .rotations import rpy_to_matrix
 
 __all__ = ["Heightmap", "HEIGHT_LAYERS", "CATEGORICAL_LAYERS", "ROBOT_CENTRIC_SHAPE", "ROBOT_CENTRIC_RESOLUTION"]
@@ -117,78 +118,36 @@ class Heightmap:
 
     def cell_to_world(self, i, j) -> np.ndarray:
         """Centres of cells ``(i, j)`` (arrays of one shape ``S``) as ``(*S, 2)`` metric (x, y)."""
-        H, W = self.shape
-        i = np.asarray(i, float)
-        j = np.asarray(j, float)
-        x = self.center[0] + (i - (H - 1) / 2) * self.resolution
-        y = self.center[1] + (j - (W - 1) / 2) * self.resolution
-        return np.stack([x, y], -1)
+        return grid.cell_to_world(i, j, self.shape, self.resolution, self.center)
 
     def world_to_uv(self, xy) -> np.ndarray:
         """Continuous indices ``(*S, 2)`` of points ``xy: (*S, 2)`` (cell centres at integers)."""
-        H, W = self.shape
-        xy = np.asarray(xy, float)
-        u = (xy[..., 0] - self.center[0]) / self.resolution + (H - 1) / 2
-        v = (xy[..., 1] - self.center[1]) / self.resolution + (W - 1) / 2
-        return np.stack([u, v], -1)
+        return grid.world_to_uv_np(xy, self.shape, self.resolution, self.center)
 
     def world_to_cell(self, xy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cell indices ``(i, j)`` containing points ``xy: (*S, 2)``, and an inside-the-map mask."""
-        H, W = self.shape
-        uv = self.world_to_uv(xy)
-        i = np.floor(uv[..., 0] + 0.5).astype(np.int64)
-        j = np.floor(uv[..., 1] + 0.5).astype(np.int64)
-        inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-        return i, j, inside
+        return grid.uv_to_cell(self.world_to_uv(xy), self.shape)
 
     def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
         """``X, Y`` of shape ``(H, W)``: the metric centre of every cell (``X[i, j]``, ``Y[i, j]``)."""
         H, W = self.shape
-        ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-        c = self.cell_to_world(ii, jj)
-        return c[..., 0], c[..., 1]
+        return np.meshgrid(grid.axis_centers(H, self.resolution, self.center[0]), grid.axis_centers(W, self.resolution, self.center[1]), indexing="ij")
 
     # ------------------------------------------------------------------ sampling
     def sample(self, xy, layer: str = "elevation", mode: str = "bilinear") -> np.ndarray:
         """Sample ``layer`` at points ``xy: (*S, 2)``; NaN outside the map or where unknown.
 
         ``mode`` is ``"bilinear"`` (NaN-aware: unknown corners are left out and the known corners'
-        weights renormalised, exactly as :func:`terrainstudio.core.sampling.sample_bilinear`, which is
-        the batched differentiable torch version) or ``"nearest"``. Pure numpy, float64.
+        weights renormalised: :func:`terrainstudio.core.grid.sample_bilinear_np`, the same rule as
+        the batched differentiable torch :func:`terrainstudio.core.sampling.sample_bilinear`) or
+        ``"nearest"``. Pure numpy, float64, O(points).
         """
         if mode not in ("bilinear", "nearest"):
             raise ValueError(f"mode: expected 'bilinear' or 'nearest', found {mode!r}")
-        xy = np.asarray(xy, np.float64)
-        S = xy.shape[:-1]
-        grid = np.asarray(self.layers[layer], np.float64)
-        H, W = grid.shape
-        uv = self.world_to_uv(xy.reshape(-1, 2))
-        u, v = uv[:, 0], uv[:, 1]
+        corners = grid.BilinearCorners(self.world_to_uv(xy), self.shape)
         if mode == "nearest":
-            i = np.floor(u + 0.5).astype(np.int64)
-            j = np.floor(v + 0.5).astype(np.int64)
-            inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-            out = np.full(u.shape, np.nan)
-            out[inside] = grid[i[inside], j[inside]]
-            return out.reshape(S)
-        u0 = np.floor(u).astype(np.int64)
-        v0 = np.floor(v).astype(np.int64)
-        du, dv = u - u0, v - v0
-        num = np.zeros_like(u)
-        den = np.zeros_like(u)
-        for di, dj, w in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
-            ii, jj = u0 + di, v0 + dj
-            inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-            val = grid[np.clip(ii, 0, H - 1), np.clip(jj, 0, W - 1)]
-            ok = inside & np.isfinite(val)
-            wk = np.where(ok, w, 0.0)
-            num += wk * np.where(ok, val, 0.0)
-            den += wk
-        in_map = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
-        good = in_map & (den > 1e-9)
-        out = np.full(u.shape, np.nan)
-        out[good] = num[good] / den[good]
-        return out.reshape(S)
+            return corners.nearest(self.layers[layer]).astype(np.float64)
+        return corners.bilinear(self.layers[layer])
 
     def known_fraction(self, layer: str = "elevation") -> float:
         """Fraction of cells whose ``layer`` value is known (finite)."""
@@ -224,24 +183,20 @@ class Heightmap:
         Returns:
             a :class:`Heightmap` with ``frame="base_link"`` and ``center=(0, 0)``.
         """
-        out = Heightmap.zeros(shape, resolution, (0.0, 0.0), "base_link")
-        X, Y = out.cell_centers()
-        c, s = np.cos(yaw), np.sin(yaw)
-        wx = c * X - s * Y + x
-        wy = s * X + c * Y + y
-        wxy = np.stack([wx, wy], -1)
+        corners = grid.BilinearCorners(self.world_to_uv(grid.robot_centric_xy(x, y, yaw, shape, resolution)), self.shape)
         new_layers = {}
         for name in layers or list(self.layers):
-            mode = "nearest" if name in CATEGORICAL_LAYERS else "bilinear"
-            vals = self.sample(wxy, name, mode)
+            if name in CATEGORICAL_LAYERS:
+                arr = self.layers[name]
+                vals = corners.nearest(arr, np.nan if np.issubdtype(arr.dtype, np.floating) else 0)
+                new_layers[name] = vals.astype(arr.dtype)
+                continue
+            vals = corners.bilinear(self.layers[name])
             if name in HEIGHT_LAYERS:
                 vals = vals - z
-            dtype = self.layers[name].dtype if name in CATEGORICAL_LAYERS else np.float32
-            if name in CATEGORICAL_LAYERS and not np.issubdtype(dtype, np.floating):
-                vals = np.nan_to_num(vals, nan=0)
-            new_layers[name] = vals.astype(dtype)
+            new_layers[name] = vals.astype(np.float32)
         if "elevation" not in new_layers:
-            new_layers["elevation"] = (self.sample(wxy, "elevation") - z).astype(np.float32)
+            new_layers["elevation"] = (corners.bilinear(self.elevation) - z).astype(np.float32)
         meta = {"pose_xyz_yaw": [float(x), float(y), float(z), float(yaw)]}
         return Heightmap(new_layers, resolution, (0.0, 0.0), "base_link", meta)
 

@@ -50,50 +50,53 @@ def uv_to_world(
     return (uv - half) * resolution + c
 
 
-def _gather(grid_flat: torch.Tensor, ii: torch.Tensor, jj: torch.Tensor, W: int) -> torch.Tensor:
-    return torch.gather(grid_flat, 1, ii * W + jj)
-
-
-def sample_bilinear(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+def sample_bilinear(grid: torch.Tensor, uv: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
     """Bilinear interpolation of ``grid`` at continuous indices, NaN-aware and differentiable.
 
     Unknown cells (NaN) are left out and the weights of the known corners are renormalised, so a
     point next to a hole still gets a value from its known neighbours. The result is NaN where all
     four corners are unknown or where the point lies outside the map (``u < -0.5`` or
     ``u > H - 0.5``, same for ``v``). Points in the outer half-cell interpolate one-sidedly.
-    Gradients flow to ``grid`` (known cells only) and to ``uv``.
+    Gradients flow to ``grid`` (known cells only) and to ``uv``. Reads only the four corners of
+    each point (O(points), not O(cells)); any device (only tensor ops, no host copies).
+    The same rule as :func:`terrainstudio.core.grid.sample_bilinear_np` (numpy) and the compiled
+    ``_corners`` of :mod:`terrainstudio.physics._kernels` (tested against each other).
 
     Args:
-        grid: ``(B, H, W)`` values (float32 or float64).
+        grid: ``(M, H, W)`` values (float32 or float64): ``M = B`` (one map per row), ``M = 1``
+            (one map shared by every row) or any ``M`` with ``index``.
         uv: ``(B, N, 2)`` continuous indices (see :func:`world_to_uv`).
+        index: optional ``(B,)`` long: the map of each row.
 
     Returns:
         ``(B, N)`` sampled values.
     """
     if grid.dim() != 3:
         raise ValueError(f"grid: expected shape (B, H, W), found {tuple(grid.shape)}")
-    if uv.dim() != 3 or uv.shape[-1] != 2 or uv.shape[0] != grid.shape[0]:
-        raise ValueError(f"uv: expected shape ({grid.shape[0]}, N, 2), found {tuple(uv.shape)}")
-    B, H, W = grid.shape
+    M, H, W = grid.shape
+    if uv.dim() != 3 or uv.shape[-1] != 2 or (index is None and uv.shape[0] != M and M != 1):
+        raise ValueError(f"uv: expected shape ({M}, N, 2), found {tuple(uv.shape)}")
+    B = uv.shape[0]
     u, v = uv[..., 0], uv[..., 1]
-    u0f, v0f = torch.floor(u), torch.floor(v)
+    u0f, v0f = torch.floor(u.detach()), torch.floor(v.detach())
     du, dv = u - u0f, v - v0f
-    u0, v0 = u0f.long(), v0f.long()
-    flat = grid.reshape(B, H * W)
-    known = torch.isfinite(flat)
-    flat0 = torch.where(known, flat, torch.zeros((), dtype=flat.dtype, device=flat.device))
-    num = torch.zeros_like(u)
-    den = torch.zeros_like(u)
-    for di, dj, w in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
-        ii, jj = u0 + di, v0 + dj
-        inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-        iic, jjc = ii.clamp(0, H - 1), jj.clamp(0, W - 1)
-        idx = iic * W + jjc
-        val = torch.gather(flat0, 1, idx)
-        ok = inside & torch.gather(known, 1, idx)
-        wk = torch.where(ok, w, torch.zeros_like(w))
-        num = num + wk * val
-        den = den + wk
+    # clamp as floats first: a huge or NaN index cannot wrap into the map (such points are outside)
+    i0 = torch.nan_to_num(u0f, nan=-2.0).clamp(-2, H + 1).long()
+    j0 = torch.nan_to_num(v0f, nan=-2.0).clamp(-2, W + 1).long()
+    ii = torch.stack([i0, i0 + 1, i0, i0 + 1], 1)  # (B, 4, N): corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)
+    jj = torch.stack([j0, j0, j0 + 1, j0 + 1], 1)
+    ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+    idx = ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1)
+    if index is not None:
+        idx = idx + (index.to(idx.device) * (H * W))[:, None, None]
+    elif M > 1:
+        idx = idx + (torch.arange(B, device=idx.device) * (H * W))[:, None, None]
+    val = grid.reshape(-1).take(idx)
+    ok = ok & torch.isfinite(val.detach())
+    wk = torch.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], 1)
+    wk = torch.where(ok, wk, torch.zeros((), dtype=wk.dtype, device=wk.device))
+    num = (wk * torch.where(ok, val, torch.zeros((), dtype=val.dtype, device=val.device))).sum(1)
+    den = wk.sum(1)
     in_map = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
     good = in_map & (den > 1e-9)
     out = num / torch.where(good, den, torch.ones_like(den))

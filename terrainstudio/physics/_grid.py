@@ -1,21 +1,14 @@
 """Height grids prepared once for many bilinear look-ups (internal to ``terrainstudio.physics``).
 
-:func:`terrainstudio.core.sampling.sample_bilinear` scans the whole ``(B, H, W)`` grid for NaNs on
-every call; the pose solver looks heights up ~20 times per solve, so the grid is prepared once,
-padded by one cell on every side so that the four corners of any point inside the map are valid
-indices. Three layouts, chosen automatically:
-
-* ``coef`` (no unknown cell, small enough): per cell the bilinear coefficients
-  ``(a, b, c, d)`` with ``h = a + b du + c dv + d du dv``, one row gather per point; the padding
-  replicates the border, which reproduces ``sample_bilinear``'s one-sided interpolation in the
-  outer half cell;
-* ``dense`` (no unknown cell, large): four value gathers, same padding;
-* ``nan`` (some unknown cells): values with NaN -> 0 and a known mask, unknown corners left out
-  and the weights of the known ones renormalised.
-
-All three have exactly the semantics of ``sample_bilinear`` (NaN outside the map or where all four
-corners are unknown; tested against it in ``tests/test_physics_pose.py``) and use the continuous
-indices of :func:`terrainstudio.core.sampling.world_to_uv` (cell centres on integers).
+The pose solver's torch path looks heights up ~20 times per solve. Fully known grids that are
+small enough (``coef``) are prepared once: padded by one cell on every side (the border
+replicated, which reproduces the one-sided interpolation in the outer half cell) and packed as
+per-cell bilinear coefficients ``(a, b, c, d)`` with ``h = a + b du + c dv + d du dv``, one row
+gather per point. Every other grid (unknown cells, or too large to pack) is looked up by the one
+NaN-aware torch rule, :func:`terrainstudio.core.sampling.sample_bilinear` (O(points)). Both have
+the semantics of ``sample_bilinear`` (tested against it in ``tests/test_physics_pose.py``) and use
+the continuous indices of :func:`terrainstudio.core.sampling.world_to_uv` (cell centres on
+integers).
 """
 
 from __future__ import annotations
@@ -25,6 +18,7 @@ import torch
 import torch.nn.functional as Fnn
 
 from terrainstudio.core import Heightmap
+from terrainstudio.core.sampling import sample_bilinear
 
 __all__ = ["PreparedGrid", "heights_to_tensor"]
 
@@ -88,26 +82,17 @@ class PreparedGrid:
         self.any_known = known.reshape(M, -1).any(1)
         self.all_known = bool(known.all())
         self.center = center.to(torch.float64).expand(M, 2) if center.shape[0] == 1 else center.to(torch.float64)
-        if self.all_known:
+        if self.all_known and M * self.Hp * self.Wp <= _COEF_MAX_CELLS:
+            self.mode = "coef"
             pad = Fnn.pad(h[:, None], (1, 1, 1, 1), mode="replicate")[:, 0]  # (M, Hp, Wp)
-            if M * self.Hp * self.Wp <= _COEF_MAX_CELLS:
-                self.mode = "coef"
-                v00 = pad
-                v10 = torch.roll(pad, -1, 1)  # (i+1, j)
-                v01 = torch.roll(pad, -1, 2)  # (i, j+1)
-                v11 = torch.roll(pad, (-1, -1), (1, 2))
-                self.coef = torch.stack([v00, v10 - v00, v01 - v00, v00 - v10 - v01 + v11], -1).reshape(-1, 4).contiguous()
-            else:
-                self.mode = "dense"
-                self.val = pad.reshape(-1).contiguous()
+            v00 = pad
+            v10 = torch.roll(pad, -1, 1)  # (i+1, j)
+            v01 = torch.roll(pad, -1, 2)  # (i, j+1)
+            v11 = torch.roll(pad, (-1, -1), (1, 2))
+            self.coef = torch.stack([v00, v10 - v00, v01 - v00, v00 - v10 - v01 + v11], -1).reshape(-1, 4).contiguous()
         else:
-            self.mode = "nan"
-            val = torch.zeros((M, self.Hp, self.Wp), dtype=dtype)
-            kn = torch.zeros((M, self.Hp, self.Wp), dtype=dtype)
-            val[:, 1:-1, 1:-1] = torch.where(known, h, torch.zeros((), dtype=dtype))
-            kn[:, 1:-1, 1:-1] = known.to(dtype)
-            self.val = val.reshape(-1)
-            self.known = kn.reshape(-1)
+            self.mode = "general"
+            self.h = h
 
     def offsets(self, B: int, map_index: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, 1)`` flat offsets of each pose's map."""
@@ -131,6 +116,9 @@ class PreparedGrid:
         ``interior=True`` promises that every point lies inside the map (skips the checks).
         """
         H, W, Wp = self.H, self.W, self.Wp
+        if self.mode == "general":
+            index = None if self.M == 1 else offset.reshape(-1) // (self.Hp * self.Wp)
+            return sample_bilinear(self.h, torch.stack([u, v], -1), index)
         if not interior:
             inside = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
             u = u.clamp(-1.0, H - 0.01)  # keeps the +1 corner inside the padded grid
@@ -144,27 +132,9 @@ class PreparedGrid:
         idx = i0.long() * Wp + j0.long()
         if self.M > 1:
             idx = idx + offset
-        if self.mode == "coef":
-            cf = self.coef.index_select(0, idx.reshape(-1)).reshape(*idx.shape, 4)
-            a, b, c, d = cf.unbind(-1)
-            out = a + b * du + (c + d * du) * dv
-        elif self.mode == "dense":
-            v00 = self.val.take(idx)
-            v10 = self.val.take(idx + Wp)
-            v01 = self.val.take(idx + 1)
-            v11 = self.val.take(idx + (Wp + 1))
-            out = v00 + (v10 - v00) * du + ((v01 - v00) + (v00 - v10 - v01 + v11) * du) * dv
-        else:
-            num = torch.zeros_like(u)
-            den = torch.zeros_like(u)
-            for dd, wk in ((0, (1 - du) * (1 - dv)), (Wp, du * (1 - dv)), (1, (1 - du) * dv), (Wp + 1, du * dv)):
-                ii = idx + dd if dd else idx
-                num = num + self.val.take(ii) * wk
-                den = den + self.known.take(ii) * wk
-            good = den > 1e-9
-            out = num / torch.where(good, den, torch.ones_like(den))
-            out = torch.where(good if interior else good & inside, out, torch.full_like(out, float("nan")))
-            return out
+        cf = self.coef.index_select(0, idx.reshape(-1)).reshape(*idx.shape, 4)
+        a, b, c, d = cf.unbind(-1)
+        out = a + b * du + (c + d * du) * dv
         if not interior:
             out = torch.where(inside, out, torch.full_like(out, float("nan")))
         return out

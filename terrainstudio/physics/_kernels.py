@@ -14,10 +14,14 @@ and the torch code otherwise (``TERRAINSTUDIO_KERNELS=torch`` in the environment
 the CPU (the KKT-loss asks for ``heights.cpu()``; gradients flow back through the copy).
 Both are tested to agree (``tests/test_physics_kernels.py``).
 
-Look-up semantics are those of :func:`terrainstudio.core.sampling.sample_bilinear`: continuous cell
-indices ``u = (x - cx) / res + (H - 1) / 2`` (cell centres on integers), NaN outside
+Look-up semantics are those of :func:`terrainstudio.core.sampling.sample_bilinear` and
+:func:`terrainstudio.core.grid.sample_bilinear_np`: continuous cell indices
+``u = (x - cx) / res + (H - 1) / 2`` (cell centres on integers), NaN outside
 ``[-0.5, H - 0.5] x [-0.5, W - 0.5]``, unknown (NaN) corners left out and the known weights
-renormalised, NaN where no corner is known.
+renormalised, NaN where no corner is known. :func:`_corners` is the one compiled copy of that
+rule (the pose solver's packed coefficients of fully known grids are a faster form of the plain
+bilinear case; ``tests/test_core_grid.py`` checks both against numpy, torch and a loop). The
+warm-up that compiles these kernels ahead of use is :mod:`terrainstudio.physics.warmup`.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ except Exception:  # pragma: no cover - exercised only where numba is missing
     _nb = None
     _HAVE_NUMBA = False
 
-__all__ = ["available", "use_kernels", "warmup", "batch_ranges", "run_parts", "padded_grids", "pose_kernel", "pose_final_kernel", "kkt_forward_kernel", "kkt_backward_kernel"]
+__all__ = ["available", "use_kernels", "batch_ranges", "run_parts", "padded_grids", "pose_kernel", "pose_final_kernel", "kkt_forward_kernel", "kkt_backward_kernel"]
 
 
 def available() -> bool:
@@ -107,37 +111,6 @@ def run_parts(fn, parts):
     return [first] + [f.result() for f in futs]
 
 
-def warmup() -> float:
-    """Compile (or load from the cache) the kernels for the common argument types; seconds taken.
-
-    Run once by ``scripts/setup.sh`` so that the first solve or loss in the app does not wait for
-    the compiler (~1 minute on a fresh machine; ~1 s once cached).
-    """
-    import time
-
-    import torch
-
-    from terrainstudio.robots import load_robot
-
-    from .kkt import kkt_loss
-    from .pose import solve_pose
-
-    t0 = time.perf_counter()
-    if not _HAVE_NUMBA:
-        return 0.0
-    robot = load_robot("kkt_reference")
-    poses = torch.tensor([[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [0.1, 0.0, 0.1, 0.05, 0.0, 0.3]])
-    for dt in (torch.float32, torch.float64):
-        maps = torch.zeros(2, 16, 16, dtype=dt)
-        maps[1, 0, 0] = float("nan")
-        for M in (1, 2):  # one shared map / one map per pose, fully known / with unknown cells
-            solve_pose(maps[:M].numpy(), poses[:, 0].numpy(), poses[:, 1].numpy(), poses[:, 5].numpy(), robot, backend="kernels")
-            for sparse in (False, True):
-                h = maps[:M].clone().requires_grad_(True)
-                kkt_loss(h, poses.to(dt), robot, backend="kernels", sparse_grad=sparse).loss.sum().backward()
-    return time.perf_counter() - t0
-
-
 def _jit(fn):
     if not _HAVE_NUMBA:
         return fn
@@ -172,52 +145,6 @@ def _solve_sym3(a, b, c, d, e, f, g0, g1, g2, out):
     out[2] = x2
 
 
-@_jit
-def _lookup_padded(val, m, u, v, H, W):
-    """Height at unpadded continuous indices ``(u, v)`` of map ``m`` of a NaN-padded grid.
-
-    ``val``: ``(M, H + 2, W + 2)`` with a NaN border (so every corner of an inside point is a valid
-    index). NaN outside the map or where all four corners are unknown.
-    """
-    if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
-        return np.nan
-    uc = u + 1.0
-    vc = v + 1.0
-    i0 = int(math.floor(uc))
-    j0 = int(math.floor(vc))
-    du = uc - i0
-    dv = vc - j0
-    v00 = val[m, i0, j0]
-    v10 = val[m, i0 + 1, j0]
-    v01 = val[m, i0, j0 + 1]
-    v11 = val[m, i0 + 1, j0 + 1]
-    if math.isfinite(v00) and math.isfinite(v10) and math.isfinite(v01) and math.isfinite(v11):
-        a = v00 + (v10 - v00) * du
-        b = v01 + (v11 - v01) * du
-        return a + (b - a) * dv
-    num = 0.0
-    den = 0.0
-    w = (1.0 - du) * (1.0 - dv)
-    if math.isfinite(v00):
-        num += w * v00
-        den += w
-    w = du * (1.0 - dv)
-    if math.isfinite(v10):
-        num += w * v10
-        den += w
-    w = (1.0 - du) * dv
-    if math.isfinite(v01):
-        num += w * v01
-        den += w
-    w = du * dv
-    if math.isfinite(v11):
-        num += w * v11
-        den += w
-    if den > 1e-9:
-        return num / den
-    return np.nan
-
-
 def _jit_inline(fn):
     if not _HAVE_NUMBA:
         return fn
@@ -225,10 +152,78 @@ def _jit_inline(fn):
 
 
 @_jit_inline
+def _corners(heights, m, u, v, H, W):
+    """NaN-aware bilinear look-up (``sample_bilinear`` semantics) with its corner weights.
+
+    Returns ``(h, i0, j0, w00, w10, w01, w11)``: the height (NaN outside the map or with no known
+    corner) and the renormalised weights of the corners ``(i0, j0), (i0+1, j0), (i0, j0+1),
+    (i0+1, j0+1)`` of map ``m`` (0 for unknown or outside corners, all 0 where h is NaN).
+    """
+    i0 = int(u)  # truncation: the floor for u >= 0 (only used once u, v are known to be in range)
+    j0 = int(v)
+    if u >= 0.0 and v >= 0.0 and u < H - 1 and v < W - 1:  # float tests: a huge u cannot wrap
+        # all four corners inside: plain bilinear, kept when all four are known (NaN propagates)
+        du = u - i0
+        dv = v - j0
+        h00 = heights[m, i0, j0]
+        h10 = heights[m, i0 + 1, j0]
+        h01 = heights[m, i0, j0 + 1]
+        h11 = heights[m, i0 + 1, j0 + 1]
+        ha = h00 + (h10 - h00) * du
+        hb = h01 + (h11 - h01) * du
+        h = ha + (hb - ha) * dv
+        if math.isfinite(h):
+            return h, i0, j0, (1.0 - du) * (1.0 - dv), du * (1.0 - dv), (1.0 - du) * dv, du * dv
+    # general case: near or over the border, or an unknown corner
+    if u < i0:
+        i0 -= 1
+    if v < j0:
+        j0 -= 1
+    du = u - i0
+    dv = v - j0
+    w00 = (1.0 - du) * (1.0 - dv)
+    w10 = du * (1.0 - dv)
+    w01 = (1.0 - du) * dv
+    w11 = du * dv
+    if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
+        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
+    in_i0 = i0 >= 0
+    in_i1 = i0 + 1 < H
+    in_j0 = j0 >= 0
+    in_j1 = j0 + 1 < W
+    if not (in_i0 and in_j0 and math.isfinite(heights[m, i0, j0])):
+        w00 = 0.0
+    if not (in_i1 and in_j0 and math.isfinite(heights[m, i0 + 1, j0])):
+        w10 = 0.0
+    if not (in_i0 and in_j1 and math.isfinite(heights[m, i0, j0 + 1])):
+        w01 = 0.0
+    if not (in_i1 and in_j1 and math.isfinite(heights[m, i0 + 1, j0 + 1])):
+        w11 = 0.0
+    den = w00 + w10 + w01 + w11
+    if not den > 1e-9:
+        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
+    w00 /= den
+    w10 /= den
+    w01 /= den
+    w11 /= den
+    h = 0.0
+    if w00 > 0.0:
+        h += w00 * heights[m, i0, j0]
+    if w10 > 0.0:
+        h += w10 * heights[m, i0 + 1, j0]
+    if w01 > 0.0:
+        h += w01 * heights[m, i0, j0 + 1]
+    if w11 > 0.0:
+        h += w11 * heights[m, i0 + 1, j0 + 1]
+    return h, i0, j0, w00, w10, w01, w11
+
+
+@_jit_inline
 def _height(coef, val, allknown, m, u, v, H, W):
     """Height at continuous indices ``(u, v)``: one gather of packed coefficients on a fully known
     grid (``coef (M, H + 2, W + 2, 4)``: ``h = a + b du + (c + d du) dv`` with the border
-    replicated, i.e. one-sided interpolation in the outer half cell), else :func:`_lookup_padded`."""
+    replicated, i.e. one-sided interpolation in the outer half cell: the same values, tested), else
+    the NaN-aware rule :func:`_corners` on the heights ``val (M, H, W)``."""
     if allknown:
         if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
             return np.nan
@@ -239,14 +234,14 @@ def _height(coef, val, allknown, m, u, v, H, W):
         du = uc - iu
         dv = vc - iv
         return coef[m, iu, iv, 0] + coef[m, iu, iv, 1] * du + (coef[m, iu, iv, 2] + coef[m, iu, iv, 3] * du) * dv
-    return _lookup_padded(val, m, u, v, H, W)
+    return _corners(val, m, u, v, H, W)[0]
 
 
 def padded_grids(h: np.ndarray):
-    """``(val, coef, allknown)`` for :func:`_height` from ``(M, H, W)`` heights (float32 / float64)."""
+    """``(val, coef, allknown)`` for :func:`_height` from ``(M, H, W)`` heights (float32 / float64):
+    the heights themselves, and for a fully known grid the packed per-cell coefficients."""
     M, H, W = h.shape
-    val = np.full((M, H + 2, W + 2), np.nan, h.dtype)
-    val[:, 1:-1, 1:-1] = h
+    val = np.ascontiguousarray(h)
     allknown = bool(np.isfinite(h).all())
     if not allknown:
         return val, np.zeros((1, 1, 1, 4), h.dtype), False
@@ -843,73 +838,6 @@ def _kkt_point(P, pp, i, cr, sr, cp, sp, cy, sy, u0, v0, inv):
     y_ = cr * py - sr * pz
     z = cp * a - sp * px
     return u0 + (cy * x_ - sy * y_) * inv, v0 + (sy * x_ + cy * y_) * inv, z, x_, y_
-
-
-@_jit_inline
-def _corners(heights, m, u, v, H, W):
-    """NaN-aware bilinear look-up (``sample_bilinear`` semantics) with its corner weights.
-
-    Returns ``(h, i0, j0, w00, w10, w01, w11)``: the height (NaN outside the map or with no known
-    corner) and the renormalised weights of the corners ``(i0, j0), (i0+1, j0), (i0, j0+1),
-    (i0+1, j0+1)`` of map ``m`` (0 for unknown or outside corners, all 0 where h is NaN).
-    """
-    i0 = int(u)  # truncation: the floor for u >= 0 (only used once u, v are known to be in range)
-    j0 = int(v)
-    if u >= 0.0 and v >= 0.0 and u < H - 1 and v < W - 1:  # float tests: a huge u cannot wrap
-        # all four corners inside: plain bilinear, kept when all four are known (NaN propagates)
-        du = u - i0
-        dv = v - j0
-        h00 = heights[m, i0, j0]
-        h10 = heights[m, i0 + 1, j0]
-        h01 = heights[m, i0, j0 + 1]
-        h11 = heights[m, i0 + 1, j0 + 1]
-        ha = h00 + (h10 - h00) * du
-        hb = h01 + (h11 - h01) * du
-        h = ha + (hb - ha) * dv
-        if math.isfinite(h):
-            return h, i0, j0, (1.0 - du) * (1.0 - dv), du * (1.0 - dv), (1.0 - du) * dv, du * dv
-    # general case: near or over the border, or an unknown corner
-    if u < i0:
-        i0 -= 1
-    if v < j0:
-        j0 -= 1
-    du = u - i0
-    dv = v - j0
-    w00 = (1.0 - du) * (1.0 - dv)
-    w10 = du * (1.0 - dv)
-    w01 = (1.0 - du) * dv
-    w11 = du * dv
-    if not (u >= -0.5 and u <= H - 0.5 and v >= -0.5 and v <= W - 0.5):
-        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
-    in_i0 = i0 >= 0
-    in_i1 = i0 + 1 < H
-    in_j0 = j0 >= 0
-    in_j1 = j0 + 1 < W
-    if not (in_i0 and in_j0 and math.isfinite(heights[m, i0, j0])):
-        w00 = 0.0
-    if not (in_i1 and in_j0 and math.isfinite(heights[m, i0 + 1, j0])):
-        w10 = 0.0
-    if not (in_i0 and in_j1 and math.isfinite(heights[m, i0, j0 + 1])):
-        w01 = 0.0
-    if not (in_i1 and in_j1 and math.isfinite(heights[m, i0 + 1, j0 + 1])):
-        w11 = 0.0
-    den = w00 + w10 + w01 + w11
-    if not den > 1e-9:
-        return np.nan, i0, j0, 0.0, 0.0, 0.0, 0.0
-    w00 /= den
-    w10 /= den
-    w01 /= den
-    w11 /= den
-    h = 0.0
-    if w00 > 0.0:
-        h += w00 * heights[m, i0, j0]
-    if w10 > 0.0:
-        h += w10 * heights[m, i0 + 1, j0]
-    if w01 > 0.0:
-        h += w01 * heights[m, i0, j0 + 1]
-    if w11 > 0.0:
-        h += w11 * heights[m, i0 + 1, j0 + 1]
-    return h, i0, j0, w00, w10, w01, w11
 
 
 @_jit

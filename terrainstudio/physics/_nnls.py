@@ -7,7 +7,8 @@ Implementation notes (performance): every per-point quantity is one batched op o
 (``a_i . y`` for all points is one ``bmm``, the six entries of the Newton matrix
 ``I + sum_active a_i a_i^T / D_i`` another, from precomputed per-point products); active sets are
 float 0/1 indicators (boolean tensor ops are several times slower on CPU); plain Newton steps first,
-the Armijo-globalised version only for the samples whose active sets cycle.
+the Armijo-globalised version only for the samples whose active sets cycle. Device-agnostic:
+every tensor is made on the inputs' device (the KKT-loss's torch reference runs it on a GPU).
 """
 
 from __future__ import annotations
@@ -52,25 +53,26 @@ def nnls_dual(
         A = A.contiguous()
     invD = 1.0 / D  # 0 for removed points
     Bn, _, N = A.shape
-    dt = b.dtype
+    dt, dev = b.dtype, b.device
+    sym = _SYM_T.to(dev)
     # per-point products for the Newton matrix J = I + sum_active a_i a_i^T / D_i: its six entries
     # are one bmm per step; active sets as float 0/1 indicators (boolean tensors are slow on CPU)
     if Q is None:
         a0, a1, a2 = A[:, 0], A[:, 1], A[:, 2]
         Q = torch.stack([a0 * a0, a0 * a1, a0 * a2, a1 * a1, a1 * a2, a2 * a2], 1)
-    eye6 = torch.tensor([1.0, 0.0, 0.0, 1.0, 0.0, 1.0], dtype=dt)
+    eye6 = torch.tensor([1.0, 0.0, 0.0, 1.0, 0.0, 1.0], dtype=dt, device=dev)
     y = b.clone()
     ind = torch.bmm(b[:, None, :], A)[:, 0].sign_().clamp_min_(0.0)  # active set at y = b
     work = None  # indices of the working samples (None: all)
     Aw, Qw, iDw, bw, yw = A, Q, invD, b, y
-    done = torch.zeros((Bn, 1), dtype=dt)  # 1 = exact, frozen
+    done = torch.zeros((Bn, 1), dtype=dt, device=dev)  # 1 = exact, frozen
     n_done = 0
     it = 0
     for it in range(1, int(newton_iters) + 1):
         # on the current piece F(y) = J y - b, so the Newton point is J^-1 b: computed directly
         # (not as y - J^-1 F, which would cancel |b|-sized numbers when D is tiny)
         j6 = torch.bmm((ind * iDw)[:, None, :], Qw.transpose(1, 2))[:, 0] + eye6
-        target = torch.linalg.solve(j6.index_select(1, _SYM_T).view(-1, 3, 3), bw).contiguous()
+        target = torch.linalg.solve(j6.index_select(1, sym).view(-1, 3, 3), bw).contiguous()
         ind_new = torch.bmm(target[:, None, :], Aw)[:, 0].sign_().clamp_min_(0.0)
         same = ((ind_new - ind).abs_().sum(1, keepdim=True) == 0).to(dt)
         yw = torch.lerp(target, yw, done)  # frozen samples keep their solution
@@ -107,10 +109,10 @@ def nnls_dual(
 def _nnls_dual_armijo(A: torch.Tensor, b: torch.Tensor, invD: torch.Tensor, y0: torch.Tensor, max_iters: int) -> tuple[torch.Tensor, int]:
     """Globalised semismooth Newton (Armijo on the dual objective) from ``y0``; ``(y, iterations)``."""
     B = b.shape[0]
-    dt = b.dtype
-    eye = torch.eye(3, dtype=dt)
+    dt, dev = b.dtype, b.device
+    eye = torch.eye(3, dtype=dt, device=dev)
     y = y0.clone()
-    work = torch.arange(B)
+    work = torch.arange(B, device=dev)
     yw, bw, Aw, iDw = y0, b, A, invD
     sw = torch.bmm(yw[:, None, :], Aw)[:, 0]
     it = 0
@@ -126,8 +128,8 @@ def _nnls_dual_armijo(A: torch.Tensor, b: torch.Tensor, invD: torch.Tensor, y0: 
         slope = (F * step).sum(1)
         psi0 = 0.5 * (yw * yw).sum(1) + 0.5 * _rowdot(u, sw) - (bw * yw).sum(1)
         tol = 1e-14 * (1.0 + psi0.abs())
-        t = torch.ones(len(yw), dtype=dt)
-        acc = torch.zeros(len(yw), dtype=torch.bool)
+        t = torch.ones(len(yw), dtype=dt, device=dev)
+        acc = torch.zeros(len(yw), dtype=torch.bool, device=dev)
         dsw = torch.bmm(step[:, None, :], Aw)[:, 0]
         for _ in range(30):
             yt = yw + t[:, None] * step

@@ -40,16 +40,14 @@ min-value equals the partial derivative at fixed ``lambda*``. Hence, w.r.t. the 
 W.r.t. the poses (if they require grad) all three terms carry gradient (``A``, ``b``, ``z_i`` and the
 look-up positions move with the pose), again exact by the same argument.
 
-**Three code paths, same values.** Poses without gradient (the training case: ground-truth poses)
+**Two code paths, same values.** Poses without gradient (the training case: ground-truth poses)
 on the CPU take the compiled kernels (:mod:`._kernels`: one pass per sample, the heights' gradient
 scattered by a compiled backward, dense or with ``sparse_grad=True`` as a sparse COO tensor).
-With ``backend="torch"`` (or without numba) they take the torch fast path: every per-point quantity (grid indices, z, the rows of ``A`` and the products the
-Newton matrix needs) from one ``addmm``; the four bilinear corners from one ``gather``; the heights'
-gradient by a custom ``autograd.Function`` whose backward computes ``dL/dh_i = 2 d_i (lambda_i^2 +
-C [d_i > 0])`` per point and scatters it onto the four corners (at most 4N non-zeros per sample) into
-a lazily zeroed buffer (fresh pages, only those touched are paid for) instead of autograd's
-gather-backward chain and a memset of the whole ``(B, H, W)``. First-order only (no double
-backward). Poses that require grad take the plain autograd path (tested equal).
+Everything else takes the **torch reference**: plain autograd through the look-up
+(:func:`terrainstudio.core.sampling.sample_bilinear`) and the system, the inner NNLS solved
+exactly in float64 on the tensors' own device. It is device-agnostic (CUDA tensors stay on the
+GPU: no host copies on its path; tested under a device guard), returns tensors, and is what
+``backend="torch"``, GPU tensors and poses that require grad get (tested equal to the kernels).
 
 Example:
     >>> import torch
@@ -70,11 +68,12 @@ import numpy as np
 import torch
 
 from terrainstudio.core import rpy_to_matrix_torch
+from terrainstudio.core.sampling import sample_bilinear, world_to_uv
 
 from . import _buffers, _kernels
 from ._checks import body_points, check_poses, check_robot
 from ._kernels import use_kernels
-from ._nnls import GRAVITY, _rowdot, nnls_dual
+from ._nnls import GRAVITY, nnls_dual
 
 __all__ = ["KKTResult", "kkt_loss", "nnls_dual", "sample_heights", "kkt_system"]
 
@@ -109,9 +108,9 @@ class KKTResult:
 def sample_heights(heights: torch.Tensor, x: torch.Tensor, y: torch.Tensor, resolution: float, center: torch.Tensor) -> torch.Tensor:
     """Differentiable NaN-aware bilinear look-up at world points (gathers only the needed cells).
 
-    Same semantics and continuous indices as :func:`terrainstudio.core.sampling.sample_bilinear`
-    / ``world_to_uv`` but without scanning the whole grid: unknown corners are left out, the known
-    weights renormalised; NaN outside the map or where all four corners are unknown.
+    :func:`terrainstudio.core.sampling.world_to_uv` and ``sample_bilinear`` (the one torch rule):
+    unknown corners left out, the known weights renormalised; NaN outside the map or where all
+    four corners are unknown. Any device.
 
     Args:
         heights: ``(M, H, W)``, M = 1 or B.
@@ -122,34 +121,8 @@ def sample_heights(heights: torch.Tensor, x: torch.Tensor, y: torch.Tensor, reso
     Returns:
         ``(B, N)`` heights, differentiable w.r.t. ``heights``, ``x`` and ``y``.
     """
-    M, H, W = heights.shape
-    B = x.shape[0]
-    c = center.to(x.dtype)
-    u = (x - c[:, 0:1]) / resolution + (H - 1) / 2.0
-    v = (y - c[:, 1:2]) / resolution + (W - 1) / 2.0
-    inside = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
-    u0 = u.detach().floor()
-    v0 = v.detach().floor()
-    du = u - u0
-    dv = v - v0
-    i0 = u0.long()
-    j0 = v0.long()
-    # the four corners in one gather (one zero-filled gradient buffer in backward)
-    ii = torch.stack([i0, i0 + 1, i0, i0 + 1], 1)  # (B, 4, N)
-    jj = torch.stack([j0, j0, j0 + 1, j0 + 1], 1)
-    ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-    idx = ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1)
-    if M > 1:
-        idx = idx + (torch.arange(M) * (H * W))[:, None, None]
-    val = heights.reshape(-1).take(idx)
-    ok = ok & torch.isfinite(val.detach())
-    wk = torch.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], 1)
-    wk = torch.where(ok, wk, torch.zeros_like(wk))
-    num = (wk * torch.where(ok, val, torch.zeros_like(val))).sum(1)
-    den = wk.sum(1)
-    good = inside & (den > 1e-9)
-    out = num / torch.where(good, den, torch.ones_like(den))
-    return torch.where(good, out, torch.full_like(out, float("nan")))
+    uv = world_to_uv(torch.stack([x, y], -1), resolution, tuple(heights.shape[1:]), center.to(x.dtype)[:, None, :])
+    return sample_bilinear(heights, uv)
 
 
 def kkt_system(P: torch.Tensor, masses: torch.Tensor, poses: torch.Tensor):
@@ -177,176 +150,6 @@ def kkt_system(P: torch.Tensor, masses: torch.Tensor, poses: torch.Tensor):
     return W[..., 0], W[..., 1], W[..., 2], A, b
 
 
-def _pose_rows(PT: torch.Tensor, poses: torch.Tensor, resolution: float, center: torch.Tensor, shape) -> torch.Tensor:
-    """All per-point quantities of the KKT system in one matrix product (no autograd).
-
-    Rows 0-5 are linear in the body point ``p`` (``row_k(p) = M_k . p + o_k``) and come out of a
-    single ``addmm`` (``baddbmm`` for per-sample points); rows 6-8 are the products the inner
-    NNLS needs for its Newton matrix.
-
-    Args:
-        PT: ``(1 or B, 3, N)`` body points (transposed); poses: ``(B, 6)``; center: ``(M, 2)``.
-
-    Returns:
-        ``(B, 9, N)``: continuous grid indices ``u, v`` (cell centres on integers, as
-        :func:`terrainstudio.core.sampling.world_to_uv`), world ``z``, the three rows of ``A``
-        (``1``, ``a_r = d z / d roll``, ``a_p = d z / d pitch``), then ``a_r^2, a_r a_p, a_p^2``.
-    """
-    Bn = poses.shape[0]
-    N = PT.shape[2]
-    H, W = shape
-    dt = poses.dtype
-    cs = torch.cat([poses[:, 3:6].cos(), poses[:, 3:6].sin()], 1)
-    cr, cp, cy, sr, sp, sy = cs.unbind(1)
-    inv = 1.0 / resolution
-    # R = Rz(yaw) Ry(pitch) Rx(roll); rows of Ry Rx: x' and y' (yaw-free), z
-    rx = torch.stack([cp, sp * sr, sp * cr], 1)
-    ry = torch.stack([torch.zeros_like(cr), cr, -sr], 1)
-    rz = torch.stack([-sp, cp * sr, cp * cr], 1)
-    z3 = torch.zeros_like(rz)
-    # rows 6-8 (products, filled below) get zero coefficients: one contiguous (B, 9, N) output
-    M = torch.stack(
-        [(cy[:, None] * rx - sy[:, None] * ry) * inv, (sy[:, None] * rx + cy[:, None] * ry) * inv, rz, z3, cp[:, None] * ry, -rx, z3, z3, z3],
-        1,
-    )  # (B, 9, 3)
-    c = center if center.shape[0] == Bn else center.expand(Bn, 2)
-    off = torch.zeros((Bn, 9), dtype=dt)
-    off[:, 0:2] = (poses[:, 0:2] - c) * inv
-    off[:, 0] += (H - 1) / 2.0
-    off[:, 1] += (W - 1) / 2.0
-    off[:, 2] = poses[:, 2]
-    off[:, 3] = 1.0
-    if PT.shape[0] == 1:
-        rows = torch.addmm(off.view(-1, 1), M.view(-1, 3), PT[0]).view(Bn, 9, N)
-    else:
-        rows = torch.baddbmm(off[:, :, None], M, PT)
-    torch.mul(rows[:, 4], rows[:, 4], out=rows[:, 6])
-    torch.mul(rows[:, 4], rows[:, 5], out=rows[:, 7])
-    torch.mul(rows[:, 5], rows[:, 5], out=rows[:, 8])
-    return rows
-
-
-class _Lookup:
-    """Bilinear look-up at continuous indices, keeping what the heights' backward needs.
-
-    ``h (B, N)`` (NaN where unknown / outside the map); ``idx (B, 4N)`` flat indices of the four
-    corners (``(i, j), (i+1, j), (i, j+1), (i+1, j+1)``) into each sample's map
-    ``heights.reshape(M, -1)``; either ``du, dv (B, N)`` (all four corners known and inside:
-    plain bilinear weights) or ``wts (B, 4, N)`` (renormalised weights of the known corners, 0 for
-    the others), same semantics as ``sample_bilinear``.
-    """
-
-    __slots__ = ("h", "known", "all_known", "idx", "du", "dv", "wts")
-
-    def __init__(self, heights: torch.Tensor, UV: torch.Tensor):
-        M, H, W = heights.shape
-        Bn, _, N = UV.shape
-        flat = heights.reshape(M, H * W)
-        if M != Bn:
-            flat = flat.expand(Bn, -1)
-        lo = UV.amin(dim=(0, 2)).tolist()
-        hi = UV.amax(dim=(0, 2)).tolist()
-        if lo[0] >= 0 and lo[1] >= 0 and hi[0] < H - 1 and hi[1] < W - 1:
-            ij = UV.floor()
-            duv = (UV - ij).to(heights.dtype)
-            base = torch.add(ij[:, 1], ij[:, 0], alpha=W).long()
-            idx = (base[:, None, :] + torch.tensor([0, W, 1, W + 1])[None, :, None]).view(Bn, 4 * N)
-            val = flat.gather(1, idx).view(Bn, 4, N)
-            if bool(torch.isfinite(val.sum())):
-                tb = torch.lerp(val[:, 0::2], val[:, 1::2], duv[:, 0:1])  # (B, 2, N): interpolated along i
-                self.h = torch.lerp(tb[:, 0], tb[:, 1], duv[:, 1])
-                self.known = None
-                self.all_known = True
-                self.idx, self.du, self.dv, self.wts = idx, duv[:, 0], duv[:, 1], None
-                return
-        # general case: points near the border or outside, unknown corners
-        U, V = UV[:, 0], UV[:, 1]
-        inside = (U >= -0.5) & (U <= H - 0.5) & (V >= -0.5) & (V <= W - 0.5)
-        i0 = U.floor()
-        j0 = V.floor()
-        du = (U - i0).to(heights.dtype)
-        dv = (V - j0).to(heights.dtype)
-        i0 = i0.long()
-        j0 = j0.long()
-        ii = torch.stack([i0, i0 + 1, i0, i0 + 1], 1)  # (B, 4, N)
-        jj = torch.stack([j0, j0, j0 + 1, j0 + 1], 1)
-        ok = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-        idx = (ii.clamp(0, H - 1) * W + jj.clamp(0, W - 1)).view(Bn, 4 * N)
-        val = flat.gather(1, idx).view(Bn, 4, N)
-        ok = ok & torch.isfinite(val)
-        wk = torch.stack([(1 - du) * (1 - dv), du * (1 - dv), (1 - du) * dv, du * dv], 1)
-        wk = torch.where(ok, wk, torch.zeros_like(wk))
-        den = wk.sum(1)
-        good = inside & (den > 1e-9)
-        wk = wk / torch.where(good, den, torch.ones_like(den))[:, None]
-        wk = torch.where(good[:, None], wk, torch.zeros_like(wk))
-        num = (wk * torch.where(ok, val, torch.zeros_like(val))).sum(1)
-        self.h = torch.where(good, num, torch.full_like(num, float("nan")))
-        self.known = good
-        self.all_known = bool(good.all())
-        self.idx, self.du, self.dv, self.wts = idx, None, None, wk
-
-
-_NP_DTYPE = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16}
-
-
-class _HeightTerms(torch.autograd.Function):
-    """Complementarity and feasibility ``(B,)`` as functions of the heights (lambda* fixed).
-
-    Forward gets the already computed per-point residuals; backward writes the gradient of the
-    heights directly: per point ``g_i = 2 d_i (gc lambda_i^2 + gf C [d_i > 0])`` spread onto its
-    four bilinear corners (at most 4N non-zeros per sample) with one lazily zeroed buffer + ``scatter_add_``
-    (instead of autograd's gather-backward chain). First-order only (no double backward).
-    """
-
-    @staticmethod
-    def forward(ctx, heights, d0, lam, C, look):
-        comp, feas = _terms(d0, lam, C)
-        ctx.save_for_backward(d0, lam)
-        ctx.look = look
-        ctx.C = C
-        ctx.shape = heights.shape
-        ctx.hdtype = heights.dtype
-        return comp, feas
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, gc, gf):
-        d0, lam = ctx.saved_tensors
-        look = ctx.look
-        if gc is None:
-            gc = torch.zeros(d0.shape[0], dtype=d0.dtype)
-        if gf is None:
-            gf = torch.zeros(d0.shape[0], dtype=d0.dtype)
-        g = (2.0 * gc)[:, None] * (lam * lam * d0) + (2.0 * ctx.C * gf)[:, None] * d0.clamp_min(0.0)
-        g = g.to(ctx.hdtype)
-        Bn, N = g.shape
-        if look.wts is None:
-            vals = torch.empty((Bn, 4, N), dtype=g.dtype)  # corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)
-            du, dv = look.du.to(g.dtype), look.dv.to(g.dtype)
-            gv = g * dv
-            torch.mul(gv, du, out=vals[:, 3])  # g du dv
-            torch.sub(gv, vals[:, 3], out=vals[:, 2])  # g (1 - du) dv
-            torch.sub(g, gv, out=vals[:, 0])  # g (1 - dv)
-            torch.mul(vals[:, 0], du, out=vals[:, 1])  # g du (1 - dv)
-            vals[:, 0] -= vals[:, 1]  # g (1 - du) (1 - dv)
-        else:
-            vals = look.wts.to(g.dtype) * g[:, None, :]
-        M, H, W = ctx.shape
-        vals = vals.view(Bn, 4 * N)
-        # the gradient has at most 4N non-zeros per sample: lazily zeroed pages (recycled when large, _buffers)
-        # instead of torch.zeros' memset of the whole (M, H, W) buffer; only touched pages are paid
-        if g.dtype in _NP_DTYPE:
-            grad = torch.from_numpy(_buffers.zeros((M, H * W), _NP_DTYPE[g.dtype]))
-        else:
-            grad = torch.zeros((M, H * W), dtype=g.dtype)
-        if M == Bn:
-            grad.scatter_add_(1, look.idx, vals)
-        else:  # one map shared by all samples
-            grad.view(-1).scatter_add_(0, look.idx.view(-1), vals.view(-1))
-        return grad.view(M, H, W), None, None, None, None
-
-
 def kkt_loss(
     heights,
     poses,
@@ -363,20 +166,24 @@ def kkt_loss(
 
     Args:
         heights: ``(B, H, W)`` tensor (or ``(1, H, W)`` shared by all poses); float32 or float64;
-            NaN = unknown. Gradients flow to it (and to any network that produced it).
+            NaN = unknown; on any device (CPU tensors can take the compiled kernels, others the
+            torch reference on their own device). Gradients flow to it (and to any network that
+            produced it).
         poses: ``(B, 6)`` ``[x, y, z, roll, pitch, yaw]`` in the grid frame (for robot-centric maps:
             x = y = yaw = 0 and z relative to base_link). May require grad.
         robot: a :class:`~terrainstudio.robots.RobotModel` (its default configuration unless
             ``joint_angles``: a mode, ``(J,)`` or ``(B, J)``).
         resolution: cell size (m); center: ``(2,)`` or ``(B, 2)`` map centre(s).
         C: weight of the primal-feasibility term (doc 000 uses 100).
-        backend: ``"auto"`` (compiled CPU kernels for CPU tensors when numba is available, else
-            torch), ``"kernels"`` or ``"torch"``; same values either way (poses that require grad
-            always take the torch autograd path).
+        backend: ``"auto"`` (compiled CPU kernels for CPU tensors when numba is available, the
+            torch reference otherwise, e.g. for CUDA tensors), ``"kernels"`` (CPU tensors only) or
+            ``"torch"``; same values either way (poses that require grad always take the torch
+            reference).
         sparse_grad: give the heights a sparse COO gradient (at most 4N entries per sample, like
             ``torch.nn.Embedding(sparse=True)``) instead of a dense ``(B, H, W)`` one. For a leaf
             heights tensor (a map optimised directly) or sparse-aware optimisers (``torch.optim.SGD``,
             ``SparseAdam``); a network's backward needs the dense default. CPU kernels only.
+            Results are tensors on the heights' device.
         threads: the kernels' threads (samples split into contiguous parts); ``None`` follows
             ``torch.get_num_threads()``. Results do not depend on it.
 
@@ -386,21 +193,24 @@ def kkt_loss(
         Danskin's theorem with the detached inner minimiser).
 
     Raises:
-        ValueError: wrong shapes, NaN / inf poses, an empty robot, a non-positive C, or a sample
-            with no known cell under the robot.
+        ValueError: wrong shapes, NaN / inf poses, an empty robot, a non-positive C, a sample
+            with no known cell under the robot, poses on another device than the heights, or
+            ``backend="kernels"`` for tensors that are not on the CPU.
     """
     robot = check_robot(robot)
     if not isinstance(heights, torch.Tensor):
         heights = torch.as_tensor(np.asarray(heights))
     if heights.dim() != 3 or not heights.dtype.is_floating_point or heights.shape[1] < 2 or heights.shape[2] < 2:
         raise ValueError(f"heights: expected a floating (B, H, W) tensor with H, W >= 2, found {tuple(heights.shape)} {heights.dtype}")
-    dtype = heights.dtype
-    for name, t in (("heights", heights), ("poses", poses)):
-        if isinstance(t, torch.Tensor) and t.device.type != "cpu":
-            raise ValueError(
-                f"{name}: expected a CPU tensor, found one on {t.device} (the KKT-loss runs on the CPU: pass {name}.cpu(); "
-                "gradients flow back through the copy)"
-            )
+    dtype, dev = heights.dtype, heights.device
+    on_cpu = dev.type == "cpu"
+    if backend == "kernels" and not on_cpu:
+        raise ValueError(
+            f"heights: expected a CPU tensor for backend='kernels', found one on {dev} (the compiled kernels run on the CPU: "
+            "pass heights.cpu(), gradients flow back through the copy, or use backend='auto' / 'torch', which runs on any device)"
+        )
+    if isinstance(poses, torch.Tensor) and poses.device != dev:
+        raise ValueError(f"poses: expected a tensor on the heights' device {dev}, found one on {poses.device}")
     poses = check_poses(poses, None)
     B = poses.shape[0]
     if heights.shape[0] not in (1, B):
@@ -411,24 +221,22 @@ def kkt_loss(
         raise ValueError(f"threads: expected a positive number of threads or None, found {threads!r}")
     if not (np.isfinite(resolution) and resolution > 0):
         raise ValueError(f"resolution: expected a positive number of metres, found {resolution!r}")
-    cen = torch.as_tensor(np.asarray(center, np.float64) if not isinstance(center, torch.Tensor) else center, dtype=dtype)
+    cen = torch.as_tensor(np.asarray(center, np.float64) if not isinstance(center, torch.Tensor) else center, dtype=dtype, device=dev)
     if cen.shape == (2,):
         cen = cen[None]
     if cen.dim() != 2 or cen.shape[1] != 2 or cen.shape[0] not in (1, heights.shape[0]):
         raise ValueError(f"center: expected (2,) or ({heights.shape[0]}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
-    kernels = use_kernels(backend)
     pose_grad = poses.requires_grad and torch.is_grad_enabled()
-    if sparse_grad and (pose_grad or not kernels):
+    kernels = use_kernels(backend) and on_cpu and not pose_grad
+    if sparse_grad and not kernels:
+        why = f"backend={backend!r}" + (" and poses that require grad" if pose_grad else "") + ("" if on_cpu else f" and tensors on {dev}")
         raise ValueError(
-            f"sparse_grad: expected False with backend={backend!r}{' and poses that require grad' if pose_grad else ''}, found True "
-            "(sparse gradients come from the CPU kernels, for poses without gradient)"
+            f"sparse_grad: expected False with {why}, found True (sparse gradients come from the CPU kernels, for poses without gradient)"
         )
-    if pose_grad:  # poses with gradient: plain autograd
-        return _kkt_loss_autograd(heights, poses.to(dtype), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
     if kernels:
         return _kkt_loss_kernels(heights, poses.detach(), Pn, robot, resolution, cen, C, sparse_grad, threads)
-    return _kkt_loss_fast(heights, poses.detach(), torch.as_tensor(Pn, dtype=dtype), robot, resolution, cen, C)
+    return _kkt_loss_torch(heights, poses.to(dev, dtype), torch.as_tensor(Pn, dtype=dtype, device=dev), robot, resolution, cen, C)
 
 
 def _no_known_cell(known: torch.Tensor) -> None:
@@ -438,49 +246,6 @@ def _no_known_cell(known: torch.Tensor) -> None:
         raise ValueError(
             f"heights: expected at least one known cell under the robot, found none (all NaN or outside the map) for samples {bad}"
         )
-
-
-def _kkt_loss_fast(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
-    """Poses without gradient: fused float64 system, one-gather look-up, scatter backward."""
-    dtype = heights.dtype
-    f64 = torch.float64
-    with torch.no_grad():
-        rows = _pose_rows(P.to(f64).transpose(1, 2), poses.to(f64), resolution, cen.to(f64), heights.shape[1:])
-        look = _Lookup(heights.detach(), rows[:, 0:2])
-        zw = rows[:, 2]
-        A = rows[:, 3:6]
-        mg = torch.as_tensor(robot.masses * GRAVITY, dtype=f64)[None, None, :]
-        b = torch.bmm(mg.expand(A.shape[0], 1, -1), A.transpose(1, 2))[:, 0]
-        d = look.h.to(f64) - zw  # (B, N), NaN where unknown
-        if look.all_known:
-            d0 = d
-            D = (d * d).clamp_min(D_FLOOR * D_FLOOR)
-        else:
-            _no_known_cell(look.known)
-            d0 = torch.where(look.known, d, torch.zeros_like(d))
-            D = torch.where(look.known, (d0 * d0).clamp_min(D_FLOOR * D_FLOOR), torch.full_like(d0, float("inf")))
-        # ---- inner NNLS (eq. 4), exact, float64, no gradient (Danskin)
-        lam, _, iters = nnls_dual(A, b, D, Q=rows[:, 3:9])
-        resid = b - torch.bmm(lam[:, None, :], A.transpose(1, 2))[:, 0]
-        stationarity = (resid * resid).sum(1)
-    if heights.requires_grad and torch.is_grad_enabled():
-        complementarity, feasibility = _HeightTerms.apply(heights, d0, lam, float(C), look)
-    else:
-        with torch.no_grad():
-            complementarity, feasibility = _terms(d0, lam, float(C))
-    complementarity = complementarity.to(dtype)
-    feasibility = feasibility.to(dtype)
-    stationarity = stationarity.to(dtype)
-    return KKTResult(
-        loss=stationarity + complementarity + feasibility,
-        multipliers=lam.to(dtype),
-        stationarity=stationarity,
-        complementarity=complementarity,
-        feasibility=feasibility,
-        d=d.to(dtype),
-        b_norm2=(b * b).sum(1).to(dtype),
-        newton_iterations=iters,
-    )
 
 
 class _KernelHeightTerms(torch.autograd.Function):
@@ -527,7 +292,7 @@ class _KernelHeightTerms(torch.autograd.Function):
 
 
 def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad=False, threads=None) -> KKTResult:
-    """Poses without gradient through the compiled kernels (same values as :func:`_kkt_loss_fast`)."""
+    """Poses without gradient through the compiled kernels (same values as :func:`_kkt_loss_torch`)."""
     dtype = heights.dtype
     h = heights.detach()
     if h.dtype not in (torch.float32, torch.float64):
@@ -585,16 +350,13 @@ def _kkt_loss_kernels(heights, poses, Pn, robot, resolution, cen, C, sparse_grad
     )
 
 
-def _terms(d0: torch.Tensor, lam: torch.Tensor, C: float):
-    ld = lam * d0
-    dp = d0.clamp_min(0.0)
-    return _rowdot(ld, ld), C * _rowdot(dp, dp)
+def _kkt_loss_torch(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
+    """The torch reference: plain autograd through the look-up and the system (exact; any device).
 
-
-def _kkt_loss_autograd(heights, poses, P, robot, resolution, cen, C) -> KKTResult:
-    """Poses with gradient: plain autograd through the look-up and the system (exact, slower)."""
-    dtype = heights.dtype
-    m = torch.as_tensor(robot.masses, dtype=dtype)
+    Every tensor lives on ``heights.device``; nothing on this path copies to the host.
+    """
+    dtype, dev = heights.dtype, heights.device
+    m = torch.as_tensor(robot.masses, dtype=dtype, device=dev)
     xw, yw, zw, A, b = kkt_system(P, m, poses)
     h = sample_heights(heights, xw, yw, resolution, cen)
     known = torch.isfinite(h)

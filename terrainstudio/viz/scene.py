@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from terrainstudio.core import rpy_to_matrix, rpy_to_quat_wxyz
+from terrainstudio.core import pose_to_matrix, rpy_to_quat_wxyz
 from terrainstudio.core.rotations import matrix_to_rpy
 
 from .scene_colors import apply_colormap, error_colors
@@ -527,10 +527,7 @@ class TabScene:
                 continue
             info = reader.camera(name)
             f = int(cf[m])
-            T_wb = np.eye(4)
-            T_wb[:3, :3] = rpy_to_matrix(*poses[f][3:])
-            T_wb[:3, 3] = poses[f][:3]
-            T = T_wb @ np.asarray(info.T_base_camera, float)
+            T = pose_to_matrix(poses[f]) @ np.asarray(info.T_base_camera, float)
             r, p, y = matrix_to_rpy(T[:3, :3])
             wxyz = rpy_to_quat_wxyz(r, p, y)
             if rec is None or rec["m"] != m:

@@ -24,7 +24,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from terrainstudio.core import HEIGHT_LAYERS, Heightmap, rpy_to_matrix
+from terrainstudio.core import HEIGHT_LAYERS, Heightmap, relative_pose, rpy_to_matrix
+from terrainstudio.core import sample_bilinear_np as sample_bilinear_points  # re-exported for the viewer's callers
 
 __all__ = [
     "PlacedMap",
@@ -83,54 +84,6 @@ def heightmap_mesh(hm: Heightmap, values: np.ndarray | None = None) -> tuple[np.
     f = grid_faces(H, W)
     keep = known[f].all(axis=1)
     return v, f[keep], known
-
-
-def sample_bilinear_points(layer: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """NaN-aware bilinear sampling of one ``(H, W)`` layer at continuous indices ``uv: (*S, 2)``.
-
-    The same rule as :func:`terrainstudio.core.sampling.sample_bilinear` (unknown corners left out,
-    weights renormalised, NaN outside ``[-0.5, H - 0.5]``), but reads only the four corner cells of
-    each point, so it costs O(points), not O(cells) -- what a per-frame query of a few hundred robot
-    points needs.
-    """
-    grid = np.asarray(layer)
-    H, W = grid.shape
-    uv = np.asarray(uv, float)
-    u, v = uv[..., 0], uv[..., 1]
-    u0, v0 = np.floor(u), np.floor(v)
-    du, dv = u - u0, v - v0
-    u0, v0 = u0.astype(np.int64), v0.astype(np.int64)
-    num = np.zeros(u.shape)
-    den = np.zeros(u.shape)
-    for di, dj, w in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
-        ii, jj = u0 + di, v0 + dj
-        inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-        val = grid[np.clip(ii, 0, H - 1), np.clip(jj, 0, W - 1)].astype(float)
-        ok = inside & np.isfinite(val)
-        wk = np.where(ok, w, 0.0)
-        num += wk * np.where(ok, val, 0.0)
-        den += wk
-    good = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5) & (den > 1e-9)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(good, num / np.where(good, den, 1.0), np.nan)
-
-
-def relative_pose(pose, ref) -> np.ndarray:
-    """Pose ``(B, 6)`` expressed in the gravity- and yaw-aligned frame of ``ref: (6,)``.
-
-    Returns ``(B, 6)`` ``[x, y, z, roll, pitch, yaw]`` with x, y rotated by ``-yaw_ref``, z minus
-    ``z_ref``, yaw minus ``yaw_ref`` (wrapped), roll and pitch unchanged.
-    """
-    p = np.atleast_2d(np.asarray(pose, float))
-    ref = np.asarray(ref, float)
-    c, s = np.cos(ref[5]), np.sin(ref[5])
-    dx, dy = p[:, 0] - ref[0], p[:, 1] - ref[1]
-    out = p.copy()
-    out[:, 0] = c * dx + s * dy
-    out[:, 1] = -s * dx + c * dy
-    out[:, 2] = p[:, 2] - ref[2]
-    out[:, 5] = (p[:, 5] - ref[5] + np.pi) % (2 * np.pi) - np.pi
-    return out
 
 
 @dataclass

@@ -90,7 +90,7 @@ def map_stack_for_keyframes(reader, source: str, kfs: np.ndarray, cache=None) ->
 
 def _run_pose(ctx: RunContext) -> dict:
     from terrainstudio.physics import solve_pose
-    from terrainstudio.viz.scene_data import relative_pose
+    from terrainstudio.core import relative_pose
 
     r = ctx.reader
     source = ctx.params["map"]

@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from terrainstudio.core.rotations import matrix_to_rpy, rpy_to_matrix
+from terrainstudio.core.rotations import matrix_to_rpy, rpy_to_matrix, wrap_angle
 
 from .errors import ImporterError
 from .geometry import (
@@ -566,8 +566,7 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
     if velocity is not None:
         velocity = velocity[keep]
     pose = pose_from_transform(T)
-    pose[:, 5] = np.unwrap(pose[:, 5])
-    pose[:, 5] = (pose[:, 5] + np.pi) % (2 * np.pi) - np.pi
+    pose[:, 5] = wrap_angle(np.unwrap(pose[:, 5]))
     odom = pose.copy() if source == "odom" else None
 
     imu = None

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrainstudio.core.rotations import matrix_to_rpy, quat_wxyz_to_matrix, rpy_to_matrix
+from terrainstudio.core.poses import matrix_to_pose, pose_to_matrix, rigid_transform
+from terrainstudio.core.rotations import quat_wxyz_to_matrix
 
 __all__ = [
     "register_depth",
@@ -38,31 +39,12 @@ def quat_xyzw_to_matrix(q_xyzw) -> np.ndarray:
 
 def transform_from_xyz_quat(xyz, q_xyzw) -> np.ndarray:
     """``xyz: (..., 3)``, ``q_xyzw: (..., 4)`` -> ``(..., 4, 4)``."""
-    xyz = np.asarray(xyz, float)
-    R = quat_xyzw_to_matrix(q_xyzw)
-    T = np.zeros(R.shape[:-2] + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = xyz
-    T[..., 3, 3] = 1.0
-    return T
+    return rigid_transform(quat_xyzw_to_matrix(q_xyzw), xyz)
 
 
-def transform_from_pose(pose) -> np.ndarray:
-    """``pose: (..., 6)`` x, y, z, roll, pitch, yaw -> ``(..., 4, 4)``."""
-    pose = np.asarray(pose, float)
-    R = rpy_to_matrix(pose[..., 3], pose[..., 4], pose[..., 5])
-    T = np.zeros(pose.shape[:-1] + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = pose[..., :3]
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def pose_from_transform(T) -> np.ndarray:
-    """``(..., 4, 4)`` -> ``(..., 6)`` x, y, z, roll, pitch, yaw."""
-    T = np.asarray(T, float)
-    r, p, y = matrix_to_rpy(T[..., :3, :3])
-    return np.concatenate([T[..., :3, 3], np.stack([r, p, y], -1)], -1)
+# a pose (..., 6) <-> (..., 4, 4): the one definition in terrainstudio.core.poses
+transform_from_pose = pose_to_matrix
+pose_from_transform = matrix_to_pose
 
 
 def invert(T) -> np.ndarray:

@@ -22,12 +22,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from terrainstudio.core.dem import DEM_STATISTICS
+from terrainstudio.core.grid import BilinearCorners, robot_centric_xy
 from terrainstudio.core.heightmap import Heightmap
 from terrainstudio.core.gapfill import FILL_METHODS, fill_heightmap
 
 from .errors import ImporterError
 
-__all__ = ["MapConfig", "ScanAccumulator", "WorldGrid", "select_keyframes", "keyframe_maps", "keep_tiles_for"]
+__all__ = [
+    "MapConfig",
+    "ScanAccumulator",
+    "WorldGrid",
+    "select_keyframes",
+    "keyframe_maps",
+    "keep_tiles_for",
+    "crop_geometry",
+    "window_cells",
+    "CropSampler",
+]
 
 
 @dataclass
@@ -312,7 +323,7 @@ class WorldGrid:
         return Heightmap({"elevation": val.astype(np.float32), "count": count}, self.res, center, "map")
 
 
-def _crop_geometry(cfg: MapConfig) -> tuple[tuple[float, float], float]:
+def crop_geometry(cfg: MapConfig) -> tuple[tuple[float, float], float]:
     """World-grid cell offset (so that a crop at the origin with yaw 0 is cell-aligned) and the
     radius [m] around base_link that a crop's bilinear samples can reach."""
     H, W = cfg.shape
@@ -322,9 +333,9 @@ def _crop_geometry(cfg: MapConfig) -> tuple[tuple[float, float], float]:
     return offset, radius
 
 
-def _window_cells(grid: WorldGrid, x: float, y: float, radius: float) -> tuple[int, int, int, int]:
-    """Cells ``(n0, m0, h, w)`` covering a disc of ``radius`` around ``(x, y)``, plus the bilinear
-    neighbours."""
+def window_cells(grid: WorldGrid, x: float, y: float, radius: float) -> tuple[int, int, int, int]:
+    """Cells ``(n0, m0, h, w)`` of ``grid`` covering a disc of ``radius`` around ``(x, y)``, plus the
+    bilinear neighbours (what :meth:`WorldGrid.window` takes)."""
     (n_lo, n_hi), (m_lo, m_hi) = (
         (int(np.floor((c - radius - o) / grid.res)) - 1, int(np.ceil((c + radius - o) / grid.res)) + 1)
         for c, o in ((x, grid.offset[0]), (y, grid.offset[1]))
@@ -332,56 +343,28 @@ def _window_cells(grid: WorldGrid, x: float, y: float, radius: float) -> tuple[i
     return n_lo, m_lo, n_hi - n_lo + 1, m_hi - m_lo + 1
 
 
-class _CropSampler:
-    """Where the cells of a robot-centric crop fall in a map-frame window: the same geometry and
-    NaN-aware bilinear / nearest rules as :meth:`Heightmap.crop_robot_centric` (tested equal), in
-    numpy, computed once per keyframe and applied to both the sparse and the ground-truth window.
+class CropSampler:
+    """Where the cells of a robot-centric crop at ``(x, y, z, yaw)`` fall in a map-frame window.
 
-    (``crop_robot_centric`` samples through torch per layer; with the CPU shared by other work its
-    intra-op threads made one 256 x 256 crop cost ~1 s here, against ~10 ms for this.)
+    The geometry of :meth:`Heightmap.crop_robot_centric` (:func:`terrainstudio.core.grid.robot_centric_xy`)
+    and the core's NaN-aware bilinear / nearest rules (:class:`terrainstudio.core.grid.BilinearCorners`),
+    computed once per keyframe and applied to any number of windows and layers that share the
+    window's grid (the sparse and the ground-truth window, feature channels). Tested equal to
+    ``crop_robot_centric``.
     """
 
     def __init__(self, window: Heightmap, x: float, y: float, z: float, yaw: float, shape: tuple[int, int], resolution: float) -> None:
-        H, W = shape
-        ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-        X = (ii - (H - 1) / 2) * resolution
-        Y = (jj - (W - 1) / 2) * resolution
-        c, s = np.cos(yaw), np.sin(yaw)
-        Hw, Ww = window.shape
-        u = ((c * X - s * Y + x) - window.center[0]) / window.resolution + (Hw - 1) / 2
-        v = ((s * X + c * Y + y) - window.center[1]) / window.resolution + (Ww - 1) / 2
-        u, v = u.ravel(), v.ravel()
-        u0, v0 = np.floor(u), np.floor(v)
-        du, dv = u - u0, v - v0
-        u0, v0 = u0.astype(np.int64), v0.astype(np.int64)
-        idx, inside, w = [], [], []
-        for di, dj, wk in ((0, 0, (1 - du) * (1 - dv)), (1, 0, du * (1 - dv)), (0, 1, (1 - du) * dv), (1, 1, du * dv)):
-            i, j = u0 + di, v0 + dj
-            inside.append((i >= 0) & (i < Hw) & (j >= 0) & (j < Ww))
-            idx.append(np.clip(i, 0, Hw - 1) * Ww + np.clip(j, 0, Ww - 1))
-            w.append(wk)
-        self.idx, self.inside, self.w = np.stack(idx), np.stack(inside), np.stack(w)  # (4, N)
-        self.in_map = (u >= -0.5) & (u <= Hw - 0.5) & (v >= -0.5) & (v <= Ww - 0.5)
-        ni, nj = np.floor(u + 0.5).astype(np.int64), np.floor(v + 0.5).astype(np.int64)
-        self.n_inside = (ni >= 0) & (ni < Hw) & (nj >= 0) & (nj < Ww)
-        self.n_idx = np.clip(ni, 0, Hw - 1) * Ww + np.clip(nj, 0, Ww - 1)
-        self.shape, self.z, self.resolution = (H, W), float(z), float(resolution)
+        self.corners = BilinearCorners(window.world_to_uv(robot_centric_xy(x, y, yaw, shape, resolution)), window.shape)
+        self.shape, self.z, self.resolution = (int(shape[0]), int(shape[1])), float(z), float(resolution)
         self.pose = [float(x), float(y), float(z), float(yaw)]
 
-    def bilinear(self, layer: np.ndarray) -> np.ndarray:
-        vals = np.asarray(layer, np.float64).ravel()[self.idx]
-        ok = self.inside & np.isfinite(vals)
-        w = np.where(ok, self.w, 0.0)
-        num = (w * np.where(ok, vals, 0.0)).sum(0)
-        den = w.sum(0)
-        good = self.in_map & (den > 1e-9)
-        out = np.full(num.shape, np.nan)
-        out[good] = num[good] / den[good]
-        return out.reshape(self.shape)
+    def bilinear(self, layer: np.ndarray, dtype=np.float64) -> np.ndarray:
+        """``(*C, H, W)`` NaN-aware bilinear values of window layers ``(*C, Hw, Ww)``."""
+        return self.corners.bilinear(layer, dtype)
 
     def nearest(self, layer: np.ndarray) -> np.ndarray:
-        out = np.asarray(layer).ravel()[self.n_idx]
-        return np.where(self.n_inside, out, 0).reshape(self.shape)
+        """``(*C, H, W)`` values of the containing window cells (0 outside the window)."""
+        return self.corners.nearest(layer, 0)
 
     def crop(self, window: Heightmap) -> Heightmap:
         """Robot-centric map: ``elevation`` (bilinear, minus z; NaN where the world cell under the
@@ -392,13 +375,16 @@ class _CropSampler:
         return Heightmap({"elevation": elev, "count": count}, self.resolution, (0.0, 0.0), "base_link", {"pose_xyz_yaw": list(self.pose)})
 
 
+_CropSampler = CropSampler  # the former private name (kept for existing callers)
+
+
 def keep_tiles_for(poses_rel_xy: np.ndarray, cfg: MapConfig) -> set[int]:
     """Tile keys that the crops at ``poses_rel_xy: (K, 2)`` (relative x, y) read."""
-    offset, radius = _crop_geometry(cfg)
+    offset, radius = crop_geometry(cfg)
     g = WorldGrid(cfg.resolution, offset)
     keys: set[int] = set()
     for x, y in np.asarray(poses_rel_xy, np.float64).reshape(-1, 2):
-        keys.update(g.tiles_for_window(*_window_cells(g, x, y, radius)).tolist())
+        keys.update(g.tiles_for_window(*window_cells(g, x, y, radius)).tolist())
     return keys
 
 
@@ -430,7 +416,7 @@ def keyframe_maps(acc: ScanAccumulator, t_ns: np.ndarray, poses: np.ndarray, key
     z_max_scan = acc.robot_z + cfg.ceiling if cfg.ceiling is not None else None
     poses_rel = np.asarray(poses, np.float64)[keyframes].copy()
     poses_rel[:, :3] -= acc.origin
-    offset, radius = _crop_geometry(cfg)
+    offset, radius = crop_geometry(cfg)
     keep = keep_tiles_for(poses_rel[:, :2], cfg)
     moments = cfg.statistic != "max"
 
@@ -460,9 +446,9 @@ def keyframe_maps(acc: ScanAccumulator, t_ns: np.ndarray, poses: np.ndarray, key
             add_scans(sparse_grid, done_scans, upto)
             done_scans = upto
         x, y, z, yaw = (float(poses_rel[n, i]) for i in (0, 1, 2, 5))
-        cells = _window_cells(full, x, y, radius)
+        cells = window_cells(full, x, y, radius)
         gt_win = full.window(*cells, cfg.statistic)
-        sampler = _CropSampler(gt_win, x, y, z, yaw, cfg.shape, cfg.resolution)
+        sampler = CropSampler(gt_win, x, y, z, yaw, cfg.shape, cfg.resolution)
         sparse = sampler.crop(sparse_grid.window(*cells, cfg.statistic))
         gt = sampler.crop(gt_win)
         if cfg.fill is not None:

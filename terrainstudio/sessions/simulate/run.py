@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrainstudio.core import Heightmap, rpy_to_matrix
+from terrainstudio.core import BilinearCorners, Heightmap, pose_to_matrix, robot_centric_xy, rpy_to_matrix, wrap_angle
 
 from .driver import DriverConfig, plan_drive
 from .legged import GaitConfig, legged_signals
@@ -184,28 +184,6 @@ def true_poses(world: World, robot, x, y, yaw, joints=None, chunk: int = 512):
 
 
 # ------------------------------------------------------------------------------------ keyframe maps
-def _bilinear_channels(sampler, layers: np.ndarray) -> np.ndarray:
-    """``_CropSampler.bilinear`` of C layers that share one NaN pattern, in one gather.
-
-    Args:
-        sampler: an ``importers.maps._CropSampler`` (its ``idx``, ``w``, ``inside``: ``(4, H*W)``).
-        layers: ``(C, Hw, Ww)`` window layers, NaN in the same cells in every channel.
-
-    Returns:
-        ``(C, H, W)`` float32 (NaN where no neighbour has a value).
-    """
-    C = len(layers)
-    vals = layers.reshape(C, -1)[:, sampler.idx]  # (C, 4, N)
-    ok = sampler.inside & np.isfinite(vals[0])
-    w = np.where(ok, sampler.w, 0.0).astype(np.float32)
-    den = w.sum(0)
-    num = np.einsum("cfn,fn->cn", np.where(ok, vals, np.float32(0.0)), w)
-    good = sampler.in_map & (den > 1e-9)
-    out = np.full((C, len(den)), np.nan, np.float32)
-    out[:, good] = num[:, good] / den[good]
-    return out.reshape((C,) + sampler.shape)
-
-
 def keyframe_maps(
     scans_world: list[np.ndarray],
     t_ns: np.ndarray,
@@ -242,7 +220,7 @@ def keyframe_maps(
         ``elevation`` and ``count``) and ``(C, H, W)`` float32 or ``None``.
     """
     from terrainstudio.sessions.importers.maps import (
-        MapConfig, ScanAccumulator, WorldGrid, _crop_geometry, _CropSampler, _window_cells, keep_tiles_for,
+        CropSampler, MapConfig, ScanAccumulator, WorldGrid, crop_geometry, keep_tiles_for, window_cells,
     )
     from terrainstudio.sessions.importers.maps import keyframe_maps as import_keyframe_maps
 
@@ -253,7 +231,7 @@ def keyframe_maps(
         acc.add(int(t_ns[k]), p, float(pose[k, 2]))
     feats = None
     if values is not None:
-        offset, radius = _crop_geometry(cfg)
+        offset, radius = crop_geometry(cfg)
         keep = keep_tiles_for(np.asarray(pose, float)[keyframes, :2], cfg)
         pts = acc.points
         counts = acc.counts
@@ -278,10 +256,10 @@ def keyframe_maps(
                     g.add(pv[done:upto[n]])
                 done = int(upto[n])
             x, y, _, _, _, yaw = (float(v) for v in pose[k])
-            cells = _window_cells(grids[0][0], x, y, radius)
+            cells = window_cells(grids[0][0], x, y, radius)
             wins = [g.window(*cells, "mean") for g, _ in grids]
-            sampler = _CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
-            feats.append(_bilinear_channels(sampler, np.stack([w.elevation for w in wins])))
+            sampler = CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
+            feats.append(sampler.bilinear(np.stack([w.elevation for w in wins]), np.float32))
     out = []
     for n, (k, sp, gt) in enumerate(import_keyframe_maps(acc, t_ns, pose, keyframes, cfg)):
         fe = None
@@ -295,37 +273,22 @@ def keyframe_maps(
 def truth_crops(world: World, poses: np.ndarray, shape=(256, 256), res: float = 0.1):
     """Robot-centric crops of the true support and class map at ``poses (K, 6)`` (numpy, batched).
 
-    The same geometry as :meth:`terrainstudio.core.Heightmap.crop_robot_centric` (cell ``(i, j)``
-    centre ``p`` taken from the world at ``Rz(yaw) p + (x, y)``, heights minus ``z``): the support
-    bilinearly, the class by nearest cell; NaN / 0 outside the world.
+    The geometry and sampling rules of :meth:`terrainstudio.core.Heightmap.crop_robot_centric`
+    (:func:`terrainstudio.core.grid.robot_centric_xy`, :class:`~terrainstudio.core.grid.BilinearCorners`:
+    cell ``(i, j)`` centre ``p`` taken from the world at ``Rz(yaw) p + (x, y)``, heights minus
+    ``z``): the support bilinearly, the class by nearest cell; NaN / 0 outside the world.
 
     Returns:
         ``support (K, H, W) float32``, ``classes (K, H, W) int16``.
     """
     g = world.grid
-    Hm, Wm = shape
-    a = (np.arange(Hm) - (Hm - 1) / 2) * res
-    b = (np.arange(Wm) - (Wm - 1) / 2) * res
-    X, Y = np.meshgrid(a, b, indexing="ij")
     sup_w, mat_w = world.support, world.grid.layers["material"]
-    H, W = g.shape
-    out_s = np.empty((len(poses), Hm, Wm), np.float32)
-    out_c = np.empty((len(poses), Hm, Wm), np.int16)
+    out_s = np.empty((len(poses),) + tuple(shape), np.float32)
+    out_c = np.empty((len(poses),) + tuple(shape), np.int16)
     for n, (x, y, z, _, _, yaw) in enumerate(np.asarray(poses, float)):  # one crop per keyframe
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        u = (c * X - s_ * Y + x - g.center[0]) / g.resolution + (H - 1) / 2
-        v = (s_ * X + c * Y + y - g.center[1]) / g.resolution + (W - 1) / 2
-        inside = (u >= -0.5) & (u <= H - 0.5) & (v >= -0.5) & (v <= W - 0.5)
-        uc, vc = np.clip(u, 0, H - 1), np.clip(v, 0, W - 1)
-        i0 = np.minimum(np.floor(uc).astype(np.int64), H - 2)
-        j0 = np.minimum(np.floor(vc).astype(np.int64), W - 2)
-        du, dv = uc - i0, vc - j0
-        h = (sup_w[i0, j0] * (1 - du) * (1 - dv) + sup_w[i0 + 1, j0] * du * (1 - dv)
-             + sup_w[i0, j0 + 1] * (1 - du) * dv + sup_w[i0 + 1, j0 + 1] * du * dv)
-        out_s[n] = np.where(inside, h - z, np.nan)
-        ii = np.clip(np.floor(u + 0.5).astype(np.int64), 0, H - 1)
-        jj = np.clip(np.floor(v + 0.5).astype(np.int64), 0, W - 1)
-        out_c[n] = np.where(inside, mat_w[ii, jj], 0)
+        corners = BilinearCorners(g.world_to_uv(robot_centric_xy(x, y, yaw, shape, res)), g.shape)
+        out_s[n] = corners.bilinear(sup_w) - z
+        out_c[n] = corners.nearest(mat_w, 0)
     return out_s, out_c
 
 
@@ -336,7 +299,7 @@ def slam_pose(true_pose: np.ndarray, t_s: np.ndarray, rng: np.random.Generator) 
     err = np.stack([_smooth(t_s, rng, s, 15.0) for s in std], -1)
     err += rng.normal(0.0, 1.0, err.shape) * std * 0.1
     out = true_pose + err
-    out[:, 5] = (out[:, 5] + np.pi) % (2 * np.pi) - np.pi
+    out[:, 5] = wrap_angle(out[:, 5])
     return out
 
 
@@ -365,7 +328,7 @@ def odometry(true_pose: np.ndarray, t_s: np.ndarray, mats: np.ndarray, rng: np.r
     roll_o = true_pose[:, 3] + rng.normal(0, np.radians(0.2), N)
     pitch_o = true_pose[:, 4] + rng.normal(0, np.radians(0.2), N)
     z_o = true_pose[0, 2] + np.cumsum(-np.sin(pitch_o) * vx_m * dt)
-    odom = np.stack([x_o, y_o, z_o, roll_o, pitch_o, (yaw_o + np.pi) % (2 * np.pi) - np.pi], -1)
+    odom = np.stack([x_o, y_o, z_o, roll_o, pitch_o, wrap_angle(yaw_o)], -1)
     return odom, np.stack([vx_m, vy_m, wz_m], -1)
 
 
@@ -503,9 +466,7 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
             T_bc = T0 @ Rt
         else:
             T_bc = np.broadcast_to(T0, (len(cam_k), 4, 4))
-        T_wb = np.tile(np.eye(4), (len(cam_k), 1, 1))
-        T_wb[:, :3, :3] = rpy_to_matrix(pose[cam_k, 3], pose[cam_k, 4], pose[cam_k, 5])
-        T_wb[:, :3, 3] = pose[cam_k, :3]
+        T_wb = pose_to_matrix(pose[cam_k])
         T_wc = T_wb @ T_bc
         imgs = render_cameras(scene, cam_cfg, T_wc, rngs["camera"])  # all images, batched ray casts
         tilts = np.arcsin(np.clip(T_wc[:, 2, 2], -1, 1))  # elevation of the optical axis

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainstudio.core import rpy_to_matrix
+from terrainstudio.core import rigid_transform, rpy_to_matrix
 
 from .materials import MATERIALS
 from .raycast import WorldScene
@@ -78,11 +78,7 @@ class CameraConfig:
         """``(4, 4)`` optical-frame-to-base_link transform at tilt 0 (camera pitched down by ``pitch_deg``)."""
         # optical axes in a forward-looking body frame: z_opt = x_body, x_opt = -y_body, y_opt = -z_body
         R_body_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-        R = rpy_to_matrix(0.0, np.radians(self.pitch_deg), 0.0) @ R_body_opt
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = self.xyz
-        return T
+        return rigid_transform(rpy_to_matrix(0.0, np.radians(self.pitch_deg), 0.0) @ R_body_opt, self.xyz)
 
 
 @dataclass
