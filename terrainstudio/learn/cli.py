@@ -1,0 +1,100 @@
+"""``terrainstudio train support --method r|r+p|r+kkt [--soft] --data DIR... --out models/NAME``.
+
+Bad input (a session folder that does not exist, a session without keyframes, an init checkpoint
+of another robot or with other input channels) prints one ``error:`` line and exits with code 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+__all__ = ["register", "train_app"]
+
+train_app = typer.Typer(name="train", help="Train learned models (doc 000 support terrain, ...).", no_args_is_help=True,
+                        add_completion=False, pretty_exceptions_enable=False)
+
+
+def _sessions(data: List[Path]) -> list[Path]:
+    """Session folders: each DIR is a session (has manifest.json) or a folder of sessions."""
+    out = []
+    for d in data:
+        d = Path(d)
+        if (d / "manifest.json").is_file():
+            out.append(d)
+        elif d.is_dir():
+            found = sorted(p for p in d.iterdir() if (p / "manifest.json").is_file())
+            if not found:
+                raise ValueError(f"--data {d}: neither a session nor a folder of sessions")
+            out.extend(found)
+        else:
+            raise ValueError(f"--data {d}: no such folder")
+    return out
+
+
+def _config(out: Path, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress):
+    from terrainstudio.learn.trainer import TrainConfig
+
+    return TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=max_steps,
+                       time_limit_s=time_limit, seed=seed, device=device, resume=resume, progress=progress,
+                       keep_last=False)
+
+
+@train_app.command("support")
+def support_cmd(
+    method: str = typer.Option("r", "--method", help="r | r+kkt | r+p (doc 000 Table I)"),
+    soft: bool = typer.Option(False, "--soft", help="soft-terrain network (sec. III-A2): support = h_r - relu(diff)"),
+    data: List[Path] = typer.Option(..., "--data", help="session folder or folder of sessions (repeatable)"),
+    out: Path = typer.Option(..., "--out", help="checkpoint folder to write, e.g. models/rigid_r_kkt"),
+    val: Optional[List[Path]] = typer.Option(None, "--val", help="validation sessions (default: split --data)"),
+    features: Optional[bool] = typer.Option(None, "--features/--no-features", help="visual feature channels (default: on with --soft)"),
+    init: Optional[Path] = typer.Option(None, "--init", help="start from this checkpoint (r -> r+kkt; rigid -> the soft model's h_r)"),
+    regressor: Optional[Path] = typer.Option(None, "--regressor", help="r+p: the frozen pose regressor checkpoint"),
+    epochs: int = typer.Option(10, "--epochs"),
+    crop: int = typer.Option(128, "--crop", help="training crop size in cells (multiple of 4); 0: whole maps"),
+    val_crop: int = typer.Option(128, "--val-crop", help="validation crop (centred on the keyframe); 0: whole maps"),
+    batch: int = typer.Option(8, "--batch"),
+    lr: float = typer.Option(1e-4, "--lr", help="Adam learning rate (doc 000: 1e-4)"),
+    width: int = typer.Option(12, "--width", help="channels of the networks' first stage"),
+    soft_width: int = typer.Option(8, "--soft-width", help="channels of the soft adjustment's first stage"),
+    max_poses: int = typer.Option(32, "--max-poses", help="ground-truth poses per sample"),
+    w_kkt: float = typer.Option(1.0, "--w-kkt", help="weight of the KKT-loss"),
+    w_l2: float = typer.Option(0.01, "--w-l2", help="soft: weight of mean((support - h_r)^2)"),
+    w_p: float = typer.Option(1.0, "--w-p", help="r+p: weight of the pose-predicting loss"),
+    asym: float = typer.Option(1.0, "--asym", help="asymmetry a of the reconstruction loss (1: L2)"),
+    pose_source: str = typer.Option("auto", "--pose-source", help="auto | truth | recorded"),
+    threads: Optional[int] = typer.Option(None, "--threads", help="torch threads on the CPU"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="stop after this many optimiser steps"),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="stop after this many seconds"),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda[:i]"),
+    resume: bool = typer.Option(False, "--resume", help="continue from OUT/last/"),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Train a doc 000 support-terrain network and write its checkpoint (safetensors + model card)."""
+    from terrainstudio.learn.support.losses import LossWeights
+    from terrainstudio.learn.support.train import SupportOptions, train_support
+
+    try:
+        sessions = _sessions(data)
+        opts = SupportOptions(
+            method=method, soft=soft, features=features, crop=crop or None, val_crop=val_crop or None,
+            max_poses=max_poses, width=width, soft_width=soft_width, pose_source=pose_source,
+            weights=LossWeights(a=asym, kkt=w_kkt, l2=w_l2, p=w_p), init=str(init) if init else None,
+            regressor=str(regressor) if regressor else None,
+            val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
+        )
+        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress)
+        res = train_support(sessions, opts, cfg)
+    except (ValueError, FileNotFoundError) as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    m = res.card.metrics
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in m.items() if isinstance(v, (int, float)))
+    typer.echo(f"wrote {res.best_dir} ({res.card.method}, {res.card.n_parameters} parameters, {res.card.train_time_s:.0f} s): {shown}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(train_app, name="train")

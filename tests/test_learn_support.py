@@ -1,0 +1,212 @@
+"""Doc 000 support terrain: dataset, networks, losses and `train support` (terrainstudio.learn.support).
+
+Independent references: the samples are compared with the SessionReader's arrays and a pose
+transform written out here; the mirror augmentation is checked physically (the KKT-loss of a
+mirrored sample equals the original's); the asymmetric loss against hand-computed values.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from terrainstudio.learn.support.dataset import SupportDataset, collate_support, joint_mirror_permutation, mirror_sample
+from terrainstudio.learn.support.losses import LossWeights, kkt_consistency_loss, method_loss, reconstruction_loss
+from terrainstudio.learn.support.networks import RigidTerrainNet, SoftTerrainNet, push_pull_fill
+from terrainstudio.sessions import SessionReader
+
+
+@pytest.fixture(scope="module")
+def indoor(repo_root):
+    return repo_root / "sample_data" / "indoor_obstacles"
+
+
+@pytest.fixture(scope="module")
+def flexible(repo_root):
+    return repo_root / "sample_data" / "outdoor_flexible"
+
+
+def test_sample_matches_the_session_arrays(indoor):
+    r = SessionReader(indoor)
+    ds = SupportDataset([indoor], crop=None, max_poses=400)
+    kf = 2
+    s = ds[kf]
+    sparse = r.input_heightmap(kf).elevation
+    assert s["input"].shape == (2, 256, 256) and ds.input_channels == ["height", "known"]
+    np.testing.assert_array_equal(s["input"][1], np.isfinite(sparse).astype(np.float32))
+    np.testing.assert_array_equal(s["input"][0], np.nan_to_num(sparse, nan=0.0))
+    np.testing.assert_array_equal(s["target"], r.ground_truth_heightmap(kf).elevation)
+    np.testing.assert_array_equal(s["support"], r.truth_support_heightmap(kf).elevation)
+    # poses: true poses of the frames on the map, in the frame of the recorded keyframe pose
+    ref = np.asarray(r.poses[r.keyframe_indices[kf]], float)
+    tp = np.asarray(r.truth_poses, float)
+    dx, dy = tp[:, 0] - ref[0], tp[:, 1] - ref[1]
+    x = math.cos(ref[5]) * dx + math.sin(ref[5]) * dy
+    y = -math.sin(ref[5]) * dx + math.cos(ref[5]) * dy
+    half = 12.8 - 0.8 - 0.05  # margin 0.8 m inside the 25.6 m map (cell centres at +-12.75)
+    on = (np.abs(x) <= half) & (np.abs(y) <= half)
+    n = int(s["pose_mask"].sum())
+    assert n == on.sum() and n > 0
+    P = s["poses"][s["pose_mask"]]
+    np.testing.assert_allclose(P[:, 0], x[on], atol=1e-4)
+    np.testing.assert_allclose(P[:, 1], y[on], atol=1e-4)
+    np.testing.assert_allclose(P[:, 2], tp[on, 2] - ref[2], atol=1e-4)
+    np.testing.assert_allclose(P[:, 3:5], tp[on, 3:5], atol=1e-6)
+    np.testing.assert_allclose(s["joints"][s["pose_mask"]], np.asarray(r.joints)[on], atol=1e-6)
+    np.testing.assert_array_equal(s["center"], [0.0, 0.0])
+
+
+def test_crop_geometry_and_features(flexible):
+    r = SessionReader(flexible)
+    ds = SupportDataset([flexible], crop=64, features=True)
+    assert ds.input_channels == ["height", "known", *r.feature_names]
+    s = ds[1]
+    assert s["input"].shape == (2 + len(r.feature_names), 64, 64) and np.isfinite(s["input"]).all()
+    # an unaugmented crop is centred on the keyframe: cells 96..159 of the full map
+    np.testing.assert_array_equal(s["target"], r.ground_truth_heightmap(1).elevation[96:160, 96:160])
+    np.testing.assert_allclose(s["center"], [0.0, 0.0], atol=1e-6)
+    # augmented crops: the crop's centre names where its cells are in the keyframe frame
+    aug = SupportDataset([flexible], crop=64, augment=True, seed=3)
+    full = r.ground_truth_heightmap(1)
+    seen = set()
+    for e in range(6):
+        aug.set_epoch(e)
+        a = aug[1]
+        cx, cy = (float(v) for v in a["center"])
+        i0 = int(round(cx / 0.1 + 127.5 - 31.5))  # centre -> first cell (axis 0 = x, axis 1 = y)
+
+        def window(y):
+            j0 = int(round(y / 0.1 + 127.5 - 31.5))
+            return full.elevation[i0 : i0 + 64, j0 : j0 + 64]
+
+        if np.array_equal(a["target"], window(cy), equal_nan=True):
+            seen.add("plain")
+        else:  # mirrored: the crop at -cy, flipped along y
+            assert np.array_equal(a["target"][:, ::-1], window(-cy), equal_nan=True)
+            seen.add("mirrored")
+    assert seen == {"plain", "mirrored"}
+
+
+def test_mirror_keeps_the_kkt_loss(indoor):
+    """A mirrored sample is the same physical situation: equal KKT-loss for every pose."""
+    r = SessionReader(indoor)
+    robot = r.robot()
+    perm = joint_mirror_permutation(r.joint_names)
+    assert perm.tolist() == [1, 0, 3, 2]
+    ds = SupportDataset([indoor], crop=64, max_poses=16)
+    s = ds[3]
+    s["center"] = np.array([0.3, -0.7], np.float32)  # an off-centre crop, to check the centre's sign
+    m = mirror_sample(s, perm)
+    hm = torch.from_numpy(np.nan_to_num(s["support"], nan=0.0))
+    hm_m = torch.from_numpy(np.nan_to_num(m["support"], nan=0.0))
+    # a rough map makes the check sensitive to any axis or sign slip
+    g = torch.Generator().manual_seed(0)
+    bump = torch.rand(64, 64, generator=g) * 0.05
+    b0 = collate_support([s])
+    b1 = collate_support([m])
+    _, r0 = kkt_consistency_loss((hm + bump)[None], b0, robot)
+    _, r1 = kkt_consistency_loss((hm_m + bump.flip(1))[None], b1, robot)
+    assert r0["kkt_poses"] == r1["kkt_poses"] > 0
+    assert r0["kkt"] == pytest.approx(r1["kkt"], rel=1e-5, abs=1e-12)
+    # and not by accident: the unmirrored poses on the mirrored map give another loss
+    _, r2 = kkt_consistency_loss((hm_m + bump.flip(1))[None], b0, robot)
+    assert abs(r2["kkt"] - r0["kkt"]) > 1e-3 * r0["kkt"]
+
+
+def test_soft_network_only_lowers_the_rigid_output():
+    torch.manual_seed(0)
+    net = SoftTerrainNet(in_channels=6, width=4, soft_width=4)
+    x = torch.randn(2, 6, 32, 32)
+    x[:, 1] = (x[:, 1] > 0).float()
+    support, h_r = net(x, parts=True)
+    assert support.shape == h_r.shape == (2, 32, 32)
+    assert bool((support <= h_r).all()) and bool((support < h_r).any())
+    torch.testing.assert_close(h_r, net.rigid(x))
+    torch.testing.assert_close(net(x), support)
+
+
+def test_rigid_network_starts_as_the_fill_and_keeps_measurements():
+    net = RigidTerrainNet(2, width=4)
+    h = torch.zeros(1, 16, 16)
+    k = torch.zeros(1, 16, 16)
+    h[0, 2, 3], k[0, 2, 3] = 0.4, 1
+    h[0, 12, 12], k[0, 12, 12] = -0.2, 1
+    with torch.no_grad():
+        out = net(torch.stack([h, k], 1))
+    torch.testing.assert_close(out, push_pull_fill(h, k))
+    assert float(out[0, 2, 3]) == pytest.approx(0.4) and float(out[0, 12, 12]) == pytest.approx(-0.2)
+    assert float(out.min()) >= -0.2 - 1e-6 and float(out.max()) <= 0.4 + 1e-6  # an average of the known
+    with pytest.raises(ValueError, match=r"expected \(B, 2, H, W\)"):
+        net(torch.zeros(1, 3, 16, 16))
+
+
+def test_asymmetric_reconstruction_loss_by_hand():
+    h = torch.tensor([[[0.0, 1.0, float("nan")], [2.0, 0.5, 0.0]]])
+    pred = torch.tensor([[[0.5, 0.0, 9.0], [2.0, 0.7, -0.4]]])
+    # errors pred - h on the 5 known cells: +0.5 (over), -1 (under), 0, +0.2 (over), -0.4 (under)
+    for a in (1.0, 0.5, 0.0):
+        want = (0.5**2 + (a * 1.0) ** 2 + 0 + 0.2**2 + (a * 0.4) ** 2) / 5
+        assert float(reconstruction_loss(pred, h, a)) == pytest.approx(want, rel=1e-6)
+    p = pred.clone().requires_grad_(True)
+    reconstruction_loss(p, h, 1.0).backward()
+    assert float(p.grad[0, 0, 2]) == 0.0  # an unknown cell gets no gradient
+    with pytest.raises(ValueError):
+        reconstruction_loss(pred, h, 1.5)
+
+
+def test_method_losses_and_kkt_gradient(indoor):
+    r = SessionReader(indoor)
+    ds = SupportDataset([indoor], crop=32, max_poses=8)
+    b = collate_support([ds[2], ds[3]])
+    torch.manual_seed(0)
+    net = RigidTerrainNet(2, width=4)
+    w = LossWeights(kkt=2.0)
+    loss_r, m_r = method_loss("r", False, net, b, r.robot(), w)
+    loss_k, m_k = method_loss("r+kkt", False, net, b, r.robot(), w)
+    assert m_r["rec"] == pytest.approx(m_k["rec"]) and m_k["kkt_poses"] == int(b["pose_mask"].sum())
+    assert float(loss_k) == pytest.approx(m_k["rec"] + 2.0 * m_k["kkt"], rel=1e-5)
+    loss_k.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
+    with pytest.raises(ValueError, match="method"):
+        method_loss("r+x", False, net, b, r.robot(), w)
+
+
+def test_train_support_cli_smoke(tmp_path, indoor, flexible):
+    from terrainstudio.cli import app
+    from terrainstudio.learn.checkpoint import load_checkpoint
+
+    run = CliRunner().invoke
+    out = tmp_path / "tiny_r"
+    res = run(app, ["train", "support", "--method", "r", "--data", str(indoor), "--out", str(out), "--crop", "16",
+                    "--val-crop", "16", "--batch", "2", "--width", "4", "--max-steps", "3", "--epochs", "1",
+                    "--threads", "1", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    model, card = load_checkpoint(out, task="support", robot="tracked_flippers")
+    assert card.method == "r" and card.input_channels == ["height", "known"]
+    assert card.extra["kind"] == "rigid" and {d["split"] for d in card.data} == {"train", "val"}
+    assert all(len(d["hash"]) > 8 for d in card.data)
+    assert model(torch.zeros(1, 2, 256, 256)).shape == (1, 256, 256)
+    # soft r+kkt with features, its rigid part started from a rigid r checkpoint of the same channels
+    base = tmp_path / "flex_r"
+    common = ["--crop", "16", "--val-crop", "16", "--batch", "2", "--width", "4", "--soft-width", "4",
+              "--max-steps", "2", "--epochs", "1", "--threads", "1", "--no-progress"]
+    res = run(app, ["train", "support", "--method", "r", "--features", "--data", str(flexible), "--out", str(base), *common])
+    assert res.exit_code == 0, res.output
+    soft = tmp_path / "soft"
+    res = run(app, ["train", "support", "--method", "r+kkt", "--soft", "--init", str(base), "--data", str(flexible),
+                    "--out", str(soft), *common])
+    assert res.exit_code == 0, res.output
+    model, card = load_checkpoint(soft, task="support")
+    assert card.extra["kind"] == "soft" and card.input_channels[2:] == SessionReader(flexible).feature_names
+    assert json.loads((soft / "card.json").read_text())["method"] == "r+kkt soft"
+    # bad input: one error line, exit code 2
+    res = run(app, ["train", "support", "--method", "r+kkt", "--init", str(base), "--data", str(indoor), "--out",
+                    str(tmp_path / "bad"), *common])
+    assert res.exit_code == 2 and "input channels" in res.output
+    res = run(app, ["train", "support", "--method", "r", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2 and "no such folder" in res.output
