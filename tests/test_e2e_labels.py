@@ -35,7 +35,7 @@ def _server_labels(base):
 
 
 def _page_labels(page):
-    return page.evaluate("() => window.TSLabels.transitions.map(t => [t.frame, t.class_id])")
+    return page.evaluate("() => window.TS.labels.transitions.map(t => [t.frame, t.class_id])")
 
 
 def _wait_saved(page, version=None, timeout=20_000):
@@ -71,7 +71,7 @@ def test_label_while_playing_nudge_undo_reload(server, chromium_path):
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(f"{server}/session/walk")
-            page.wait_for_function("() => window.TSLabels && window.TSLabels.ready", timeout=60_000)
+            page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", timeout=60_000)
             _wait_saved(page, 0)
             assert page.text_content("#lb-classes").count("asphalt") == 1
             ui = Counter(page)
@@ -118,7 +118,7 @@ def test_label_while_playing_nudge_undo_reload(server, chromium_path):
             assert ui.n <= 20, f"{ui.n} key presses and clicks in total"
             # ---- reload: the labels are as left (also in the bands), and undo still works
             page.reload()
-            page.wait_for_function("() => window.TSLabels && window.TSLabels.ready", timeout=60_000)
+            page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", timeout=60_000)
             _wait_saved(page, 11)
             assert [tuple(t) for t in _page_labels(page)] == left_as
             assert page.locator("#timeline-bands .lb-band").count() == 8
@@ -145,7 +145,7 @@ def test_stale_tab_gets_conflict_and_reloads(server, chromium_path):
             a, b = ctx.new_page(), ctx.new_page()
             for pg in (a, b):
                 pg.goto(f"{server}/session/walk")
-                pg.wait_for_function("() => window.TSLabels && window.TSLabels.ready", timeout=60_000)
+                pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", timeout=60_000)
             v0, _ = _server_labels(server)
             # tab b edits first
             b.evaluate("() => window.TS.seek(300)")

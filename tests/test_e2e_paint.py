@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 ARGS = CHROMIUM_ARGS
 W, H = 640, 480
-MASK_JS = """() => { const m = window.__paint.mask; let s = ""; for (let i = 0; i < m.length; i += 0x8000)
+MASK_JS = """() => { const m = window.TS.paint.mask; let s = ""; for (let i = 0; i < m.length; i += 0x8000)
   s += String.fromCharCode.apply(null, m.subarray(i, i + 0x8000)); return btoa(s); }"""
 
 
@@ -53,9 +53,9 @@ def _open(browser, port):
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"http://127.0.0.1:{port}/session/wall")
-    page.wait_for_function("window.__paint && window.__paint.loaded", timeout=60_000)
+    page.wait_for_function("window.TS && window.TS.paint && window.TS.paint.loaded", timeout=60_000)
     page.click("#paint-expand")
-    page.evaluate("window.__paint.fit()")
+    page.evaluate("window.TS.paint.fit()")
     page._holds_errors = errors  # noqa: SLF001
     return page
 
@@ -70,7 +70,7 @@ def _server_mask(port, m=0) -> tuple[np.ndarray, int]:
 
 
 def _settle(page, timeout=30_000):
-    page.wait_for_function("window.__paint.queued === 0 && !window.__paint.stroke", timeout=timeout)
+    page.wait_for_function("window.TS.paint.queued === 0 && !window.TS.paint.stroke", timeout=timeout)
 
 
 def _to_screen(page, x, y):
@@ -92,7 +92,7 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
     port = server["port"]
     page = _open(browser, port)
     assert "tilt 11.5°" in page.inner_text("#paint-tilt")
-    page.evaluate("window.__paint.stats.probe = true")
+    page.evaluate("window.TS.paint.stats.probe = true")
 
     _stroke(page, [(100, 100), (200, 140), (260, 100)])  # foot (default class)
     page.click("#paint-class-hand")
@@ -109,7 +109,7 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
     page.mouse.move(*_to_screen(page, 320, 200))
     page.keyboard.press("Control+z")  # undo the eraser stroke
     _settle(page)
-    page.wait_for_function("window.__paint.stale === false")
+    page.wait_for_function("window.TS.paint.stale === false")
     time.sleep(0.3)
     mask = _local_mask(page)
     assert mask[120, 150] == 1 and (mask == 2).sum() > 100 and (mask == 3).sum() > 100
@@ -124,7 +124,7 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
     page.mouse.down(button="right")
     page.mouse.move(b["x"] + 150, b["y"] + 170, steps=4)
     page.mouse.up(button="right")
-    zoom = page.evaluate("window.__paint.zoom")
+    zoom = page.evaluate("window.TS.paint.zoom")
     assert zoom > 1.2
     _stroke(page, [(520, 400)])
     _settle(page)
@@ -148,7 +148,7 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
         assert np.array_equal(full_js, full_py)
 
     # latency: every probed pointer event had its pixel on the overlay at the next animation frame
-    stats = page.evaluate("({lat: window.__paint.stats.latencies, h: window.__paint.stats.handlerMs, miss: window.__paint.stats.misses})")
+    stats = page.evaluate("({lat: window.TS.paint.stats.latencies, h: window.TS.paint.stats.handlerMs, miss: window.TS.paint.stats.misses})")
     lat, hms = np.array(stats["lat"]), np.array(stats["h"])
     print(f"\nstroke latency event->next frame: median {np.median(lat):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms, "
           f"max {lat.max():.1f} ms over {lat.size} events; paint handler median {np.median(hms):.2f} ms, p95 {np.percentile(hms, 95):.2f} ms")
@@ -172,20 +172,20 @@ def test_paint_switch_erase_undo_zoom_reload_export(server, browser):
         assert shown == f"{cmp['iou'][k]:.3f}"
     assert page.locator("#paint-view-truth").is_visible()
     page.check("#paint-grid")
-    page.wait_for_function("window.__paint.proposal && window.__paint.proposal.version === 6", timeout=20_000)
-    prop = page.evaluate("window.__paint.proposal")
+    page.wait_for_function("window.TS.paint.proposal && window.TS.paint.proposal.version === 6", timeout=20_000)
+    prop = page.evaluate("window.TS.paint.proposal")
     assert len(prop["centers"]) == 266 and any(prop["foot"]) and any(prop["hand"])
 
     # reload: the mask is as left, undo / redo still work
     painted = _local_mask(page)
     page.reload()
-    page.wait_for_function("window.__paint && window.__paint.loaded", timeout=60_000)
+    page.wait_for_function("window.TS && window.TS.paint && window.TS.paint.loaded", timeout=60_000)
     time.sleep(0.3)
     assert np.array_equal(_local_mask(page), painted)
-    assert page.evaluate("window.__paint.version") == 6
+    assert page.evaluate("window.TS.paint.version") == 6
     page.click("#paint-undo")  # takes back the dot (survives the reload)
     _settle(page)
-    page.wait_for_function("window.__paint.stale === false && window.__paint.version === 7")
+    page.wait_for_function("window.TS.paint.stale === false && window.TS.paint.version === 7")
     assert _local_mask(page)[400, 520] == 0 and _server_mask(port)[0][400, 520] == 0
     assert not page._holds_errors or all("viser" in e or "3D viewer" in e for e in page._holds_errors)  # noqa: SLF001
 
@@ -196,14 +196,14 @@ def test_two_tabs_and_sigkill_after_acknowledged_stroke(server, browser):
     b = _open(browser, port)
     _stroke(a, [(100, 100), (200, 100)])
     _settle(a)
-    a.evaluate("window.__paint.poll = () => {}")  # A does not look at the server until it acts
+    a.evaluate("window.TS.paint.poll = () => {}")  # A does not look at the server until it acts
     b.click("#paint-class-hand")
     _stroke(b, [(150, 80), (150, 130)])  # crosses A's stroke
     _settle(b)
-    b.wait_for_function("window.__paint.version === 2 && window.__paint.stale === false")
+    b.wait_for_function("window.TS.paint.version === 2 && window.TS.paint.stale === false")
     # A, unaware of B's stroke, presses undo: refused (409), told, reloaded -- B's stroke is kept
     a.click("#paint-undo")
-    a.wait_for_function("window.__paint.version === 2 && window.__paint.queued === 0 && !window.__paint.stale", timeout=20_000)
+    a.wait_for_function("window.TS.paint.version === 2 && window.TS.paint.queued === 0 && !window.TS.paint.stale", timeout=20_000)
     assert "undo refused: another tab changed this image" in a.inner_text("#paint-status")
     time.sleep(0.3)
     server_mask, v = _server_mask(port)
@@ -214,14 +214,14 @@ def test_two_tabs_and_sigkill_after_acknowledged_stroke(server, browser):
     a.click("#paint-class-both")
     _stroke(a, [(400, 300), (450, 350)])
     _settle(a)
-    a.wait_for_function("window.__paint.version === 3")
+    a.wait_for_function("window.TS.paint.version === 3")
     acked = _local_mask(a)
     assert (acked == 3).sum() > 50
     kill_hard(server["proc"])
     server["proc"] = start_server(server["data"], port)
     a.reload()
-    a.wait_for_function("window.__paint && window.__paint.loaded", timeout=60_000)
+    a.wait_for_function("window.TS && window.TS.paint && window.TS.paint.loaded", timeout=60_000)
     time.sleep(0.3)
-    assert a.evaluate("window.__paint.version") == 3
+    assert a.evaluate("window.TS.paint.version") == 3
     assert np.array_equal(_local_mask(a), acked)
     assert np.array_equal(_server_mask(port)[0], acked)

@@ -28,8 +28,8 @@ pytestmark = pytest.mark.e2e
 ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 SHOTS = os.environ.get("TS_SCREENSHOT_DIR")
 VIEWPORT = {"width": 1600, "height": 1000} if SHOTS else {"width": 1100, "height": 720}
-# records every ts:session event of the page (the panels of other areas mount on it)
-TS_EVENTS = "window.__tsSession = []; document.addEventListener('ts:session', () => window.__tsSession.push(Date.now()));"
+# the labels, paint and rerun panels: each mounts once, when the page's store has the session
+PANELS = ["#lb-root", "#paint", "#rerun-panel"]
 
 
 def _bare_session(out: Path, name: str = "bare_import", n: int = 30) -> Path:
@@ -100,10 +100,15 @@ def _wait_scene(base: str, tab: str, pred, timeout: float = 90.0) -> dict:
 def _new_page(browser, errors: list | None = None):
     page = browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(120000)  # software WebGL on a shared CPU is slow
-    page.add_init_script(TS_EVENTS)
     if errors is not None:
         page.on("pageerror", lambda e: errors.append(str(e)))
     return page
+
+
+def _panels_mounted_once(page) -> None:
+    for sel in PANELS:
+        page.wait_for_selector(sel, state="attached")
+    assert page.evaluate(f"{PANELS!r}.map((s) => document.querySelectorAll(s).length)") == [1] * len(PANELS)
 
 
 def _open_index(browser, base: str):
@@ -196,7 +201,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     _shot(page, "session_browser.png")
     page.click('a.session-link[href$="/session/demo_run"]')
     page.wait_for_function("window.TS && window.TS.nFrames === 60", polling=100)
-    assert page.evaluate("window.__tsSession.length") == 1
+    _panels_mounted_once(page)
     tab = page.evaluate("window.TS.tabId")
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
 
@@ -360,7 +365,7 @@ def test_imported_session_without_keyframes_or_cameras(server, browser):
     robot and no map, scrubbing works, no page error."""
     base, _ = server
     page, errors = _open_session(browser, base, "bare_import", 30)
-    assert page.evaluate("window.__tsSession.length") == 1
+    _panels_mounted_once(page)
     tab = page.evaluate("window.TS.tabId")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
     assert sc["scene"]["maps"] == {} and sc["scene"]["keyframe"] is None
@@ -376,8 +381,8 @@ def test_imported_session_without_keyframes_or_cameras(server, browser):
 
 
 def test_panels_mount_without_the_3d_view(data_dir, browser):
-    """Without viser (PUT /api/tabs answers 503) the page still dispatches ts:session once, the
-    labels, paint and rerun panels mount, the timeline works and the 3D view says why it is off."""
+    """Without viser (PUT /api/tabs answers 503) the page still loads the session: the labels, paint
+    and rerun panels mount once, the timeline works and the 3D view says why it is off."""
     from terrainstudio.server import create_app
 
     app = create_app(data_dir, start_viser=False)
@@ -385,7 +390,7 @@ def test_panels_mount_without_the_3d_view(data_dir, browser):
         page, errors = _open_session(browser, base, "demo_run", 60)
         page.wait_for_selector("#viewer-off")
         assert "3D view unavailable" in page.inner_text("#viewer-off")
-        assert page.evaluate("window.__tsSession.length") == 1
+        _panels_mounted_once(page)
         page.wait_for_selector("#labels-panel button")
         page.wait_for_selector("#rerun-panel")
         page.wait_for_selector("#paint-panel[data-mounted]", state="attached")

@@ -1,49 +1,11 @@
-// TerrainStudio front end (plain ES module, no build step).
-// Shared: token handling and api(); page logic for the session browser (index.html) and the
-// session view (session.html). The session page exposes window.TS for the labels / paint / rerun
-// modules and dispatches `ts:session` (once loaded) and `ts:frame` (every frame change) on document.
+// TerrainStudio front end (plain ES module, no build step): the page logic of the session browser
+// (index.html) and of the session view (session.html). On the session page it fills the shared
+// store `page` of lib.js (session, frame, ...) that the labels / paint / rerun panels subscribe to,
+// and provides page.seek(k).
+
+import { $, api, el, fmt, page, sidPath, token, withToken } from "./lib.js";
 
 const params = new URLSearchParams(location.search);
-if (params.get("token")) sessionStorage.setItem("ts_token", params.get("token"));
-export const token = sessionStorage.getItem("ts_token") || null;
-
-/** fetch() against the API with the token; JSON in and out; throws Error(detail) on 4xx / 5xx. */
-export async function api(path, opts = {}) {
-  const o = { ...opts, headers: { ...(opts.headers || {}) } };
-  if (token) o.headers["Authorization"] = "Bearer " + token;
-  if (o.body !== undefined && typeof o.body !== "string" && !(o.body instanceof FormData) && !(o.body instanceof Blob)) {
-    o.body = JSON.stringify(o.body);
-    o.headers["Content-Type"] = "application/json";
-  }
-  const r = await fetch(path, o);
-  const ct = r.headers.get("content-type") || "";
-  const data = ct.includes("application/json") ? await r.json() : await r.text();
-  if (!r.ok) {
-    const msg = (data && data.detail) ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : String(data);
-    const err = new Error(`${r.status}: ${msg}`);
-    err.status = r.status; err.data = data;
-    throw err;
-  }
-  return data;
-}
-
-export function withToken(url) {
-  if (!token) return url;
-  return url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(token);
-}
-
-const $ = (s, root = document) => root.querySelector(s);
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v; else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null) e.setAttribute(k, v);
-  }
-  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
-  return e;
-};
-const fmt = (v, d = 3) => (v === null || v === undefined || Number.isNaN(v)) ? "—" : Number(v).toFixed(d);
-const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
 
 // ------------------------------------------------------------------ session browser
 async function initIndex() {
@@ -143,10 +105,9 @@ class Plot {
 async function initSession() {
   const sid = decodeURIComponent(location.pathname.split("/session/")[1] || "").replaceAll("~", "/");
   const tabId = makeTabId();
-  const TS = window.TS = {
-    sessionId: sid, tabId, frame: 0, nFrames: 0, timestamps: [], token, api, session: null,
-    seek: (k) => seek(k),
-  };
+  page.set({ sessionId: sid, tabId });
+  page.seek = (k) => seek(k);
+  const cur = () => page.get().frame;
   let info;
   try {
     info = await api("/api/sessions/" + sidPath(sid));
@@ -154,7 +115,7 @@ async function initSession() {
     $("#status").textContent = String(e.message); $("#status").className = "error";
     return;
   }
-  TS.session = info; TS.nFrames = info.n_frames; TS.timestamps = info.timestamps_ns;
+  page.set({ nFrames: info.n_frames, timestamps: info.timestamps_ns });
   const tS = info.t_s;
   $("#session-name").textContent = `${info.name} · ${info.robot} · ${info.n_frames} frames · ${fmt(info.duration_s, 1)} s`;
   document.title = "TerrainStudio — " + info.name;
@@ -193,31 +154,31 @@ async function initSession() {
   function seek(k, fromPlay = false) {
     k = Math.max(0, Math.min(info.n_frames - 1, Math.round(k)));
     if (!fromPlay) playT = tS[k];
-    if (k === TS.frame && lastSent === k) return;
-    TS.frame = k; slider.value = k; frameInput.value = k;
+    if (k === cur() && lastSent === k) return;
+    slider.value = k; frameInput.value = k;
     $("#time-label").textContent = `t = ${fmt(tS[k], 2)} s`;
     plot.setCursor(tS[k]); errPlot.setCursor(tS[k]);
     updateCamera();
     if (lastSent !== k) { sendState({ frame: k }); lastSent = k; }
-    document.dispatchEvent(new CustomEvent("ts:frame", { detail: { frame: k } }));
+    page.set({ frame: k });  // the panels follow
   }
   slider.addEventListener("input", () => seek(+slider.value));
   frameInput.addEventListener("change", () => seek(+frameInput.value));
   $("#time-input").addEventListener("change", (e) => seek(frameAtTime(+e.target.value)));
   $("#play").addEventListener("click", () => togglePlay());
   $("#speed").addEventListener("change", (e) => { speed = +e.target.value; });
-  $("#step-back").addEventListener("click", () => seek(TS.frame - 1));
-  $("#step-fwd").addEventListener("click", () => seek(TS.frame + 1));
+  $("#step-back").addEventListener("click", () => seek(cur() - 1));
+  $("#step-fwd").addEventListener("click", () => seek(cur() + 1));
   function togglePlay() {
     playing = !playing; $("#play").textContent = playing ? "⏸ pause" : "▶ play";
-    if (playing) { if (TS.frame >= info.n_frames - 1) seek(0); playT = tS[TS.frame]; lastTs = null; requestAnimationFrame(tick); }
+    if (playing) { if (cur() >= info.n_frames - 1) seek(0); playT = tS[cur()]; lastTs = null; requestAnimationFrame(tick); }
   }
   function tick(ts) {
     if (!playing) return;
     if (lastTs !== null) playT += (ts - lastTs) / 1000 * speed;
     lastTs = ts;
     const k = frameAtTime(playT);
-    if (k !== TS.frame) seek(k, true);
+    if (k !== cur()) seek(k, true);
     if (k >= info.n_frames - 1) { togglePlay(); return; }
     requestAnimationFrame(tick);
   }
@@ -225,8 +186,8 @@ async function initSession() {
     if (e.target && (e.target.tagName === "INPUT" || e.target.tagName === "SELECT" || e.target.tagName === "TEXTAREA")) return;
     const big = Math.max(1, Math.round(info.n_frames / 20));
     if (e.code === "Space") { e.preventDefault(); togglePlay(); }
-    else if (e.key === "ArrowRight") { e.preventDefault(); seek(TS.frame + (e.shiftKey ? big : 1)); }
-    else if (e.key === "ArrowLeft") { e.preventDefault(); seek(TS.frame - (e.shiftKey ? big : 1)); }
+    else if (e.key === "ArrowRight") { e.preventDefault(); seek(cur() + (e.shiftKey ? big : 1)); }
+    else if (e.key === "ArrowLeft") { e.preventDefault(); seek(cur() - (e.shiftKey ? big : 1)); }
   });
 
   // ---- camera
@@ -240,13 +201,13 @@ async function initSession() {
     camTimer = setTimeout(() => {
       const kind = $("#camera-kind").value;
       const img = $("#camera-img");
-      img.src = withToken(`/api/sessions/${sidPath(sid)}/cameras/${encodeURIComponent(camSel.value)}/frames/${TS.frame}?kind=${kind}`);
+      img.src = withToken(`/api/sessions/${sidPath(sid)}/cameras/${encodeURIComponent(camSel.value)}/frames/${cur()}?kind=${kind}`);
     }, playing ? 60 : 0);
   }
   camSel.addEventListener("change", updateCamera); $("#camera-kind").addEventListener("change", updateCamera);
   $("#camera-img").addEventListener("error", () => { $("#camera-img").alt = "no image at this frame"; });
 
-  // ---- signal plots (filled once the signals arrive, after ts:session)
+  // ---- signal plots (filled once the signals arrive, after the session is loaded)
   const plot = new Plot($("#plots"), (t) => seek(frameAtTime(t)));
   const errPlot = new Plot($("#error-plots"), (t) => seek(frameAtTime(t)));
   async function loadSignals() {
@@ -308,7 +269,7 @@ async function initSession() {
   function showCell(rep) {
     const lines = [`x = ${fmt(rep.x)}  y = ${fmt(rep.y)}  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
     if (rep.label) {
-      const cls = ((window.TSLabels && window.TSLabels.classes) || []).find((c) => c.id === rep.label.class_id);
+      const cls = page.get().labelClasses.find((c) => c.id === rep.label.class_id);
       lines.push(`label: ${rep.label.class_id === 0 ? "unlabelled" : (cls ? cls.name : "class " + rep.label.class_id)}`);
     }
     for (const [name, m] of Object.entries(rep.maps)) {
@@ -323,7 +284,7 @@ async function initSession() {
   async function runJob(method, scope) {
     const params = method === "pose" ? { map: $("#pose-map").value } : {};
     try {
-      await api("/api/jobs", { method: "POST", body: { session_id: sid, method, frames: scope === "frame" ? TS.frame : "all", params } });
+      await api("/api/jobs", { method: "POST", body: { session_id: sid, method, frames: scope === "frame" ? cur() : "all", params } });
       refreshJobs();
     } catch (e) { showStatus(e.message, true); }
   }
@@ -377,7 +338,7 @@ async function initSession() {
   const kfs = info.keyframe_indices || [];
   const askedFrame = parseInt(params.get("frame") || "", 10);
   seek(Number.isFinite(askedFrame) ? Math.max(0, Math.min(info.n_frames - 1, askedFrame)) : (kfs.length ? kfs[0] : 0));
-  document.dispatchEvent(new CustomEvent("ts:session", { detail: { sessionId: sid, session: info } }));
+  page.set({ session: info });
   loadSignals().catch((e) => showStatus("signals: " + e.message, true));
   refreshJobs().catch((e) => showStatus("jobs: " + e.message, true));
   refreshResults().catch((e) => showStatus("results: " + e.message, true));
@@ -386,7 +347,7 @@ async function initSession() {
   // ---- 3D view (one viser client per tab, proxied through this app)
   async function startViewer() {
     try {
-      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: TS.frame, ...(pending || {}) } });
+      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: cur(), ...(pending || {}) } });
     } catch (e) {
       viewerOff = true;
       $("#viewer").replaceWith(el("div", { id: "viewer-off", class: "muted viewer-off" }, "3D view unavailable: " + e.message));
@@ -394,7 +355,7 @@ async function initSession() {
       return;
     }
     pending = null; tabReady = true;
-    if (lastSent !== TS.frame) sendState({ frame: TS.frame });
+    if (lastSent !== cur()) sendState({ frame: cur() });
     const frameEl = $("#viewer");
     frameEl.dataset.tab = tabId;
     frameEl.addEventListener("load", () => forwardViewerKeys(frameEl));

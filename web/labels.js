@@ -6,31 +6,19 @@
 // Every edit is sent with the version it was made against; the "saved" mark appears only after
 // the server confirmed the commit; a 409 conflict reloads the current labels.
 //
-// Uses window.TS {sessionId, frame, nFrames, timestamps, seek, api} and the ts:session / ts:frame
-// events of app.js; renders into #labels-panel and #timeline-bands.
+// Reads the session page's store (lib.js `page`: session, frame, seek) and publishes the class
+// vocabulary to it; renders into #labels-panel and #timeline-bands.
 
-const $ = (s, root = document) => root.querySelector(s);
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v;
-    else if (k === "style") e.style.cssText = v;
-    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : v);
-  }
-  for (const c of kids) if (c !== null && c !== undefined) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
-  return e;
-};
-const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+import { $, api, el, page, sidPath, testHandle, withToken } from "./lib.js";
 
 const S = {
   ready: false, sid: null, base: null, version: 0, transitions: [], classes: [], nFrames: 0, ts: [],
   canUndo: false, canRedo: false, selected: null, queue: Promise.resolve(), pending: 0, generation: 0,
   clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, cameras: [],
 };
-window.TSLabels = S; // for tests and other modules (read-only by convention)
-
-function api(path, opts) { return window.TS.api(path, opts); }
+testHandle.labels = S; // for the tests (read-only by convention)
+const frameNow = () => page.get().frame || 0;
+const useLabels = () => page.set({ activeTool: "labels" });
 
 // ------------------------------------------------------------------ state
 function applyServer(lab) {
@@ -182,16 +170,16 @@ function renderBands() {
         `background:${sel ? "#ffffff" : "#111"};border:1px solid ${sel ? "#4fa3ff" : "#ddd"};border-radius:2px;z-index:2`,
     }));
   });
-  kids.push(el("div", { id: "lb-cursor", style: `position:absolute;top:-4px;bottom:-4px;width:2px;left:${pct(window.TS.frame || 0)};background:#ffd34f;z-index:3;pointer-events:none` }));
+  kids.push(el("div", { id: "lb-cursor", style: `position:absolute;top:-4px;bottom:-4px;width:2px;left:${pct(frameNow())};background:#ffd34f;z-index:3;pointer-events:none` }));
   track.replaceChildren(...kids);
 }
 
 function updateCursor() {
   const c = $("#lb-cursor");
-  if (c) c.style.left = (100 * (window.TS.frame || 0) / Math.max(1, S.nFrames - 1)) + "%";
+  if (c) c.style.left = (100 * frameNow() / Math.max(1, S.nFrames - 1)) + "%";
   const cur = $("#lb-current");
   if (cur) {
-    const k = classAt(window.TS.frame || 0);
+    const k = classAt(frameNow());
     cur.textContent = k ? `now: ${classById(k).name}` : "now: unlabelled";
   }
 }
@@ -209,14 +197,14 @@ function frameFromX(track, clientX) {
 
 function onTrackDown(e) {
   const track = e.currentTarget;
-  window.TS.activeTool = "labels";
+  useLabels();
   const h = e.target.closest(".lb-handle");
   if (!h) {
     // a click on a band selects the boundary that starts it and seeks there
     const f = frameFromX(track, e.clientX);
     const b = e.target.closest(".lb-band");
     if (b) { S.selected = +b.dataset.frame; render(); }
-    window.TS.seek(f);
+    page.seek(f);
     return;
   }
   e.preventDefault();
@@ -253,8 +241,8 @@ function renderPanel() {
       el("div", { id: "lb-classes", style: "display:flex;flex-wrap:wrap;gap:4px;margin:4px 0" }),
       el("div", { id: "lb-selected", style: "margin:4px 0" }),
       el("div", { style: "display:flex;flex-wrap:wrap;gap:4px;margin:4px 0" },
-        el("button", { id: "lb-undo", title: "ctrl+z", onclick: () => { window.TS.activeTool = "labels"; undo(); } }, "↶ undo"),
-        el("button", { id: "lb-redo", title: "ctrl+shift+z", onclick: () => { window.TS.activeTool = "labels"; redo(); } }, "↷ redo"),
+        el("button", { id: "lb-undo", title: "ctrl+z", onclick: () => { useLabels(); undo(); } }, "↶ undo"),
+        el("button", { id: "lb-redo", title: "ctrl+shift+z", onclick: () => { useLabels(); redo(); } }, "↷ redo"),
         el("button", { id: "lb-propagate", onclick: propagate, title: "project the labelled footholds into every image and the map" }, "propagate"),
         el("button", { id: "lb-export", onclick: exportAll, title: "write CSV, JSON, .npy and PNG masks into <session>/derived/labels" }, "export"),
         el("label", {}, el("input", { type: "checkbox", id: "lb-overlay", checked: S.overlay, onchange: (e) => { S.overlay = e.target.checked; updateOverlay(); } }), " mask overlay")),
@@ -267,7 +255,7 @@ function renderPanel() {
   // class buttons (click = insert at the current frame, like the key)
   $("#lb-classes").replaceChildren(...S.classes.map((c, i) => el("button", {
     class: "lb-class", "data-class-id": c.id, title: i < 9 ? `key ${i + 1}` : "",
-    onclick: () => { window.TS.activeTool = "labels"; insertAt(window.TS.frame || 0, c.id); },
+    onclick: () => { useLabels(); insertAt(frameNow(), c.id); },
     style: `border-left:10px solid ${c.color}`,
   }, (i < 9 ? `${i + 1} ` : "") + c.name)));
   const selBox = $("#lb-selected");
@@ -287,7 +275,7 @@ function renderPanel() {
   $("#lb-undo").disabled = !S.canUndo && S.pending === 0;
   $("#lb-redo").disabled = !S.canRedo && S.pending === 0;
   $("#lb-list").replaceChildren(el("tr", {}, el("th", {}, "frame"), el("th", {}, "t [s]"), el("th", {}, "class")),
-    ...S.transitions.map((t) => el("tr", { class: t.frame === S.selected ? "selected" : "", onclick: () => { S.selected = t.frame; window.TS.seek(t.frame); render(); } },
+    ...S.transitions.map((t) => el("tr", { class: t.frame === S.selected ? "selected" : "", onclick: () => { S.selected = t.frame; page.seek(t.frame); render(); } },
       el("td", {}, t.frame), el("td", {}, ((S.ts[t.frame] - S.ts[0]) / 1e9).toFixed(2)),
       el("td", {}, el("span", { style: `display:inline-block;width:10px;height:10px;background:${classById(t.class_id).color}` }), " ", classById(t.class_id).name))));
   renderVocab();
@@ -319,7 +307,10 @@ async function addClass() {
   catch (e) { setMsg(e.message, true); }
 }
 
-function render() { renderBands(); renderPanel(); updateCursor(); }
+function render() {
+  if (page.get().labelClasses !== S.classes) page.set({ labelClasses: S.classes });  // the cell report names them
+  renderBands(); renderPanel(); updateCursor();
+}
 
 // ------------------------------------------------------------------ propagation, export, overlay
 async function propagate() {
@@ -372,7 +363,7 @@ function updateOverlay() {
   const camName = ($("#camera-select") || {}).value;
   const cam = S.cameras.find((c) => c.name === camName);
   if (!S.overlay || !S.maskVersion || !cam || ($("#camera-kind") || {}).value === "depth") { ov.style.display = "none"; return; }
-  const m = imageIndexAt(cam.frames, window.TS.frame || 0);
+  const m = imageIndexAt(cam.frames, frameNow());
   if (m < 0) { ov.style.display = "none"; return; }
   const url = `${S.base}/labels/masks/${encodeURIComponent(cam.name)}/${m}?style=overlay&v=${S.maskVersion}`;
   if (ov.dataset.url !== url) { ov.dataset.url = url; ov.src = withToken(url); }
@@ -385,11 +376,6 @@ function placeOverlay() {
   ov.style.width = img.offsetWidth + "px"; ov.style.height = img.offsetHeight + "px";
 }
 
-function withToken(url) {
-  const t = window.TS.token;
-  return t ? url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(t) : url;
-}
-
 // ------------------------------------------------------------------ keys
 function onKey(e) {
   if (!S.ready || e.defaultPrevented) return;
@@ -400,7 +386,8 @@ function onKey(e) {
   const ctrl = e.ctrlKey || e.metaKey;
   if (ctrl && (e.key === "z" || e.key === "Z")) {
     // the paint panel has its own undo: only act when labelling was the last tool used
-    if (window.TS.activeTool && window.TS.activeTool !== "labels") return;
+    const tool = page.get().activeTool;
+    if (tool && tool !== "labels") return;
     e.preventDefault();
     if (e.shiftKey) redo(); else undo();
     return;
@@ -408,7 +395,7 @@ function onKey(e) {
   if (ctrl || e.altKey) return;
   if (/^Digit[1-9]$/.test(e.code) || /^Numpad[1-9]$/.test(e.code)) {
     const k = +e.code.slice(-1);
-    if (k <= S.classes.length) { e.preventDefault(); window.TS.activeTool = "labels"; insertAt(window.TS.frame || 0, S.classes[k - 1].id); }
+    if (k <= S.classes.length) { e.preventDefault(); useLabels(); insertAt(frameNow(), S.classes[k - 1].id); }
     return;
   }
   if (S.selected === null) return;
@@ -420,11 +407,9 @@ function onKey(e) {
 }
 
 // ------------------------------------------------------------------ start
-async function init() {
-  const TS = window.TS;
-  if (!TS || !TS.session || S.ready) return;
-  S.sid = TS.sessionId; S.base = `/api/sessions/${sidPath(S.sid)}`;
-  S.nFrames = TS.nFrames; S.ts = TS.timestamps; S.cameras = TS.session.cameras || [];
+async function init(pg) {
+  S.sid = pg.sessionId; S.base = `/api/sessions/${sidPath(S.sid)}`;
+  S.nFrames = pg.nFrames; S.ts = pg.timestamps; S.cameras = pg.session.cameras || [];
   try {
     applyServer(await api(`${S.base}/labels`));
   } catch (e) {
@@ -441,13 +426,12 @@ async function init() {
   setSaved("saved");
   updateOverlay();
   document.addEventListener("keydown", onKey);
-  document.addEventListener("ts:frame", () => { updateCursor(); updateOverlay(); });
+  page.watch("frame", () => { updateCursor(); updateOverlay(); });
   const cs = $("#camera-select"); if (cs) cs.addEventListener("change", updateOverlay);
   const ck = $("#camera-kind"); if (ck) ck.addEventListener("change", updateOverlay);
   document.addEventListener("pointerdown", (e) => {
-    if (e.target.closest && e.target.closest("#labels-panel, #timeline-bands")) window.TS.activeTool = "labels";
+    if (e.target.closest && e.target.closest("#labels-panel, #timeline-bands")) useLabels();
   }, true);
 }
 
-document.addEventListener("ts:session", init);
-if (window.TS && window.TS.session) init();
+page.when((pg) => pg.session, init);

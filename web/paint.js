@@ -14,6 +14,10 @@
 // Keys (while the pointer is over the panel): 1 / 2 / 3 foot / hand / both, b brush, e eraser,
 // [ and ] brush size, ctrl+z undo, ctrl+shift+z or ctrl+y redo, 0 reset zoom. Wheel zooms at the
 // pointer; middle / right drag or alt+drag pans.
+//
+// Mounts when the session page's store (lib.js `page`) has the session; follows its frame.
+
+import { api, apiRaw, el, page, sidPath, testHandle, withToken } from "./lib.js";
 
 const CLASS_RGB = { 1: [0, 0, 255], 2: [0, 255, 0], 3: [255, 0, 0] };
 const CLASS_NAME = { 1: "foot", 2: "hand", 3: "both" };
@@ -38,17 +42,6 @@ const STYLE = `
 #paint-panel .sw { display:inline-block; width:10px; height:10px; margin-right:3px; vertical-align:middle; }
 `;
 
-const el = (tag, attrs = {}, ...kids) => {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v;
-    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : v);
-  }
-  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
-  return e;
-};
-const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
 const round2 = (v) => Math.round(v * 100) / 100;
 
 /** Rasterise the capsule a-b of radius r into `bits` (Uint8Array W*H) and call set(idx) for each new pixel.
@@ -78,36 +71,21 @@ function b64encode(bytes) {
 }
 
 class PaintPanel {
-  constructor(root, TS) {
-    this.root = root; this.TS = TS;
-    this.sid = TS.sessionId; this.clientId = TS.tabId || ("p" + Math.random().toString(16).slice(2));
+  constructor(root, pg) {
+    this.root = root;
+    this.sid = pg.sessionId; this.clientId = pg.tabId || ("p" + Math.random().toString(16).slice(2));
     this.cameras = []; this.cam = null; this.m = -1; this.W = 0; this.H = 0;
     this.mask = null; this.version = 0; this.pending = []; this.queue = Promise.resolve(); this.queued = 0;
     this.stale = false; this.tool = "brush"; this.cls = 1; this.radius = 6; this.opacity = 0.6;
     this.view = "intensity"; this.zoom = 1; this.tx = 0; this.ty = 0; this.stroke = null; this.pan = null;
     this.hover = false; this.follow = true; this.seq = 0; this.loadToken = 0;
     this.stats = { latencies: [], handlerMs: [], misses: 0, probe: false };
-    window.__paint = this; // test / debugging hook
+    testHandle.paint = this; // test / debugging hook
     this.build();
   }
 
   // ------------------------------------------------------------------ http
   url(path) { return `/api/sessions/${sidPath(this.sid)}/holds${path}`; }
-  imgUrl(path) { return this.TS.token ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(this.TS.token)}` : path; }
-  async raw(path, opts = {}) {
-    const headers = { ...(opts.headers || {}) };
-    if (this.TS.token) headers["Authorization"] = "Bearer " + this.TS.token;
-    const r = await fetch(path, { ...opts, headers });
-    if (!r.ok) { const e = new Error(`${r.status}: ${(await r.text()).slice(0, 300)}`); e.status = r.status; throw e; }
-    return r;
-  }
-  async json(path, opts = {}) {
-    const headers = { ...(opts.headers || {}) };
-    let body = opts.body;
-    if (body !== undefined && typeof body !== "string") { body = JSON.stringify(body); headers["Content-Type"] = "application/json"; }
-    const r = await this.raw(path, { ...opts, headers, body });
-    return r.json();
-  }
 
   // ------------------------------------------------------------------ ui
   build() {
@@ -115,7 +93,7 @@ class PaintPanel {
     const btn = (label, title, fn, attrs = {}) => el("button", { title, onclick: fn, ...attrs }, label);
     this.$cam = el("select", { id: "paint-camera", onchange: () => this.selectCamera(this.$cam.value) });
     this.$img = el("select", { id: "paint-image", onchange: () => { this.follow = false; this.$follow.checked = false; this.load(this.cam, +this.$img.value); } });
-    this.$follow = el("input", { type: "checkbox", id: "paint-follow", checked: true, onchange: () => { this.follow = this.$follow.checked; if (this.follow) this.onFrame(this.TS.frame); } });
+    this.$follow = el("input", { type: "checkbox", id: "paint-follow", checked: true, onchange: () => { this.follow = this.$follow.checked; if (this.follow) this.onFrame(page.get().frame); } });
     this.$view = el("select", { id: "paint-view", onchange: () => { this.view = this.$view.value; this.loadImage(); } },
       el("option", { value: "intensity" }, "intensity"), el("option", { value: "depth" }, "depth"), el("option", { value: "rgb" }, "rgb"));
     this.$tilt = el("span", { id: "paint-tilt", class: "muted" }, "tilt —");
@@ -182,7 +160,7 @@ class PaintPanel {
     this.box.addEventListener("pointerenter", () => { this.hover = true; });
     this.box.addEventListener("pointerleave", () => { this.hover = false; });
     window.addEventListener("keydown", (e) => this.onKey(e), true);
-    document.addEventListener("ts:frame", (e) => this.onFrame(e.detail.frame));
+    page.watch("frame", (k) => this.onFrame(k));
     new ResizeObserver(() => { if (!this.userZoomed) this.fit(); }).observe(v);
     setInterval(() => this.poll(), 3000);
   }
@@ -201,14 +179,14 @@ class PaintPanel {
   // ------------------------------------------------------------------ data
   async start() {
     let ov;
-    try { ov = await this.json(this.url("")); } catch (e) { this.status("holds API unavailable: " + e.message, true); return; }
+    try { ov = await api(this.url("")); } catch (e) { this.status("holds API unavailable: " + e.message, true); return; }
     this.cameras = ov.cameras;
     if (!this.cameras.length) { this.status("this session has no camera images to paint"); return; }
     this.$cam.innerHTML = "";
     for (const c of this.cameras) this.$cam.append(el("option", { value: c.name }, c.name));
     this.$export.innerHTML = "";
-    this.$export.append(el("a", { href: this.imgUrl(this.url("/export/coco")), id: "paint-export-coco", download: "" }, "COCO JSON"), " · ",
-      el("a", { href: this.imgUrl(this.url("/export/masks.zip")), id: "paint-export-zip", download: "" }, "PNG masks (zip)"), " · ",
+    this.$export.append(el("a", { href: withToken(this.url("/export/coco")), id: "paint-export-coco", download: "" }, "COCO JSON"), " · ",
+      el("a", { href: withToken(this.url("/export/masks.zip")), id: "paint-export-zip", download: "" }, "PNG masks (zip)"), " · ",
       (this.$maskLink = el("a", { href: "#", id: "paint-export-png", download: "" }, "this mask (PNG)")), " ");
     this.selectCamera(this.cameras[0].name);
   }
@@ -219,7 +197,7 @@ class PaintPanel {
     this.$img.innerHTML = "";
     c.frames.forEach((f, m) => this.$img.append(el("option", { value: m }, `${m} (frame ${f})`)));
     this.$truth.disabled = !c.has_truth;
-    if (this.follow) this.onFrame(this.TS.frame ?? 0, true); else this.load(name, 0);
+    if (this.follow) this.onFrame(page.get().frame, true); else this.load(name, 0);
   }
 
   onFrame(k, force = false) {
@@ -246,7 +224,7 @@ class PaintPanel {
     const tilt = c.tilt ? c.tilt[m] : null;
     this.$tilt.textContent = tilt === null ? "tilt not recorded" : `tilt ${(tilt * 180 / Math.PI).toFixed(1)}° (${tilt.toFixed(3)} rad)`;
     this.$tilt.dataset.tilt = tilt === null ? "" : String(tilt);
-    if (this.$maskLink) this.$maskLink.href = this.imgUrl(this.url(`/${encodeURIComponent(cam)}/${m}/mask?format=png`));
+    if (this.$maskLink) this.$maskLink.href = withToken(this.url(`/${encodeURIComponent(cam)}/${m}/mask?format=png`));
     this.userZoomed = false; this.fit();
     await Promise.all([this.loadImage(), this.reloadMask()]);
     if (this.$truth.checked) this.loadTruth();
@@ -257,7 +235,7 @@ class PaintPanel {
   async loadImage() {
     if (!this.cam) return;
     const img = new Image();
-    img.src = this.imgUrl(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/image?view=${this.view}`));
+    img.src = withToken(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/image?view=${this.view}`));
     try { await img.decode(); } catch (e) { this.status("image failed to load: " + this.view, true); return; }
     for (const cv of [this.base, this.truthBase]) cv.getContext("2d").drawImage(img, 0, 0, this.W, this.H);
   }
@@ -265,7 +243,7 @@ class PaintPanel {
   async reloadMask() {
     const cam = this.cam, m = this.m;
     let r;
-    try { r = await this.raw(this.url(`/${encodeURIComponent(cam)}/${m}/mask`)); } catch (e) { this.status("mask failed to load: " + e.message, true); return; }
+    try { r = await apiRaw(this.url(`/${encodeURIComponent(cam)}/${m}/mask`)); } catch (e) { this.status("mask failed to load: " + e.message, true); return; }
     const buf = new Uint8Array(await r.arrayBuffer());
     if (cam !== this.cam || m !== this.m) return;
     const v = +r.headers.get("X-Hold-Version");
@@ -280,7 +258,7 @@ class PaintPanel {
 
   async refreshState() {
     try {
-      const st = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/state`));
+      const st = await api(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/state`));
       this.nActive = st.n_active; this.$undo.disabled = !st.can_undo; this.$redo.disabled = !st.can_redo;
       if (this.queued === 0 && st.version !== this.version && !this.reloading) { this.reloading = true; await this.reloadMask(); this.reloading = false; return; }
       this.saveStatus();
@@ -405,7 +383,7 @@ class PaintPanel {
     const path = this.url(`/${encodeURIComponent(rec.cam)}/${rec.m}/strokes`);
     for (let attempt = 0; ; attempt++) {
       try {
-        const r = await this.json(path, { method: "POST", body: rec.body });
+        const r = await api(path, { method: "POST", body: rec.body });
         this.pending = this.pending.filter((x) => x !== rec);
         if (rec.cam === this.cam && rec.m === this.m) {
           if (r.prev_version !== this.version) this.stale = true; // another tab painted in between
@@ -428,7 +406,7 @@ class PaintPanel {
     const cam = this.cam, m = this.m;
     this.enqueue(async () => {
       try {
-        const r = await this.json(this.url(`/${encodeURIComponent(cam)}/${m}/${dir}`), { method: "POST", body: { base_version: this.version, client_id: this.clientId } });
+        const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/${dir}`), { method: "POST", body: { base_version: this.version, client_id: this.clientId } });
         if (cam === this.cam && m === this.m) { this.version = r.version; this.stale = true; }
       } catch (e) {
         if (e.status === 409) { this.stale = true; throw new Error(`${dir} refused: another tab changed this image; reloaded — ${dir} again to apply`); }
@@ -442,7 +420,7 @@ class PaintPanel {
     const f = this.$import.files[0]; if (!f) return;
     const cam = this.cam, m = this.m;
     this.enqueue(async () => {
-      await this.raw(this.url(`/${encodeURIComponent(cam)}/${m}/mask?base_version=${this.version}&client_id=${encodeURIComponent(this.clientId)}`),
+      await apiRaw(this.url(`/${encodeURIComponent(cam)}/${m}/mask?base_version=${this.version}&client_id=${encodeURIComponent(this.clientId)}`),
         { method: "PUT", body: await f.arrayBuffer(), headers: { "Content-Type": "image/png" } });
       this.stale = true;
     });
@@ -453,7 +431,7 @@ class PaintPanel {
   toggleTruth() { this.box.classList.toggle("truth-on", this.$truth.checked); if (this.$truth.checked) this.loadTruth(); else this.$iou.innerHTML = ""; this.fit(); }
   async loadTruth() {
     try {
-      const r = await this.raw(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/truth`));
+      const r = await apiRaw(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/truth`));
       const t = new Uint8Array(await r.arrayBuffer());
       const g = this.truthOverlay.getContext("2d"), img = g.createImageData(this.W, this.H), d = img.data;
       for (let i = 0; i < t.length; i++) { const c = t[i]; if (c) { const col = CLASS_RGB[c]; d[4 * i] = col[0]; d[4 * i + 1] = col[1]; d[4 * i + 2] = col[2]; d[4 * i + 3] = 255; } }
@@ -465,7 +443,7 @@ class PaintPanel {
     clearTimeout(this._iouT);
     this._iouT = setTimeout(async () => {
       try {
-        const c = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/compare`));
+        const c = await api(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/compare`));
         const f = (v) => v === null ? "—" : v.toFixed(3);
         const rows = ["foot", "hand", "both", "foot_usable", "hand_usable", "any"].map((k) =>
           el("tr", { "data-class": k }, el("td", {}, k.replace("_", " ")), el("td", { class: "iou" }, f(c.iou[k])),
@@ -482,7 +460,7 @@ class PaintPanel {
     clearTimeout(this._gridT);
     this._gridT = setTimeout(async () => {
       let p;
-      try { p = await this.json(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/proposal`)); } catch (e) { this.status("proposal: " + e.message, true); return; }
+      try { p = await api(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/proposal`)); } catch (e) { this.status("proposal: " + e.message, true); return; }
       g.clearRect(0, 0, this.W, this.H);
       this.proposal = p;
       for (let i = 0; i < p.centers.length; i++) {
@@ -550,18 +528,11 @@ class PaintPanel {
   }
 }
 
-function mount() {
+function mount(pg) {
   const root = document.getElementById("paint-panel");
-  if (!root || !window.TS || root.dataset.mounted) return;
+  if (!root || root.dataset.mounted) return;
   root.dataset.mounted = "1";
-  const p = new PaintPanel(root, window.TS);
-  p.start();
+  new PaintPanel(root, pg).start();
 }
 
-// Mount on ts:session; also as soon as window.TS.session exists (the page may skip the event when a
-// later part of its start fails, e.g. without the 3D viewer).
-if (window.TS && window.TS.session) mount();
-else {
-  document.addEventListener("ts:session", mount, { once: true });
-  const timer = setInterval(() => { if (window.TS && window.TS.session) { clearInterval(timer); mount(); } }, 250);
-}
+page.when((pg) => pg.session, mount);

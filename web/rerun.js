@@ -1,30 +1,16 @@
 // Rerun action of the session page: write a .rrd of the session (optionally a frame range and the
 // cached predictions), show progress, download it, and start / stop a local rerun web viewer
-// (bound to 127.0.0.1 by the server). Lives in #actions; needs window.TS (app.js).
+// (bound to 127.0.0.1 by the server). Lives in #actions; mounts when the session page's store
+// (lib.js `page`) has the session.
 
-const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
+import { api, el, page, sidPath, withToken } from "./lib.js";
 
-function el(tag, attrs = {}, ...kids) {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) {
-    if (k === "class") e.className = v;
-    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null) e.setAttribute(k, v);
-  }
-  for (const c of kids) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
-  return e;
-}
-
-function withToken(url, token) {
-  return token ? url + (url.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(token) : url;
-}
-
-function mount(TS) {
+function mount(pg) {
   const host = document.getElementById("actions");
   if (!host || document.getElementById("rerun-panel")) return;
-  const base = `/api/sessions/${sidPath(TS.sessionId)}/rerun`;
+  const base = `/api/sessions/${sidPath(pg.sessionId)}/rerun`;
 
-  const frames = el("input", { id: "rerun-frames", type: "text", size: "11", placeholder: `0:${TS.nFrames}`, title: "half-open frame range A:B (empty: whole run)" });
+  const frames = el("input", { id: "rerun-frames", type: "text", size: "11", placeholder: `0:${pg.nFrames}`, title: "half-open frame range A:B (empty: whole run)" });
   const derived = el("input", { id: "rerun-derived", type: "checkbox", title: "include cached predictions (derived/)" });
   const write = el("button", { id: "rerun-write", class: "primary", title: "write a rerun recording (.rrd) of this session" }, "Rerun .rrd");
   const bar = el("progress", { id: "rerun-progress", max: "1", value: "0", hidden: "" });
@@ -44,11 +30,11 @@ function mount(TS) {
     if (last) {
       download.hidden = false;
       download.textContent = `${last.name} (${(last.bytes / 1e6).toFixed(1)} MB)`;
-      download.href = withToken(`${base}/file?name=${encodeURIComponent(last.name)}`, TS.token);
+      download.href = withToken(`${base}/file?name=${encodeURIComponent(last.name)}`);
       open.hidden = false;
     }
     const v = st.viewer || {};
-    const mine = v.running && v.session_id === TS.sessionId;
+    const mine = v.running && v.session_id === pg.sessionId;
     stop.hidden = !v.running;
     link.hidden = !mine;
     if (mine) { link.href = v.url; link.textContent = `viewer :${v.web_port}`; }
@@ -74,7 +60,7 @@ function mount(TS) {
 
   async function refresh() {
     try {
-      const st = await TS.api(base);
+      const st = await api(base);
       showJob(st.recording); showFiles(st);
       return st;
     } catch (e) { status.textContent = e.message; status.className = "error"; return null; }
@@ -92,24 +78,23 @@ function mount(TS) {
     status.className = "muted"; status.textContent = "starting…";
     const body = { with_derived: derived.checked };
     if (frames.value.trim()) body.frames = frames.value.trim();
-    try { showJob(await TS.api(base, { method: "POST", body })); poll(); }
+    try { showJob(await api(base, { method: "POST", body })); poll(); }
     catch (e) { status.textContent = e.message; status.className = "error"; }
   });
   open.addEventListener("click", async () => {
     status.className = "muted"; status.textContent = "starting viewer…";
     try {
-      const v = await TS.api(`${base}/viewer`, { method: "POST", body: {} });
+      const v = await api(`${base}/viewer`, { method: "POST", body: {} });
       status.textContent = "viewer running on 127.0.0.1";
       await refresh();
       window.open(v.url, "_blank", "noopener");
     } catch (e) { status.textContent = e.message; status.className = "error"; }
   });
   stop.addEventListener("click", async () => {
-    try { await TS.api("/api/rerun/viewer", { method: "DELETE" }); status.textContent = "viewer stopped"; await refresh(); }
+    try { await api("/api/rerun/viewer", { method: "DELETE" }); status.textContent = "viewer stopped"; await refresh(); }
     catch (e) { status.textContent = e.message; status.className = "error"; }
   });
   refresh().then((st) => { if (st && st.recording && ["queued", "running"].includes(st.recording.status)) poll(); });
 }
 
-if (window.TS && window.TS.session) mount(window.TS);
-else document.addEventListener("ts:session", () => mount(window.TS), { once: true });
+page.when((s) => s.session, mount);
