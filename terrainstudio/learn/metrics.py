@@ -100,14 +100,13 @@ def poses_in_keyframe_frames(reader, truth: bool = False) -> tuple[np.ndarray, n
         rel = np.full_like(poses, np.nan)
         rel[:, 3:5] = poses[:, 3:5]
         return rel, kf_of, src
-    ref = rec[np.asarray(reader.keyframe_indices, int)[kf_of]]
-    c, s = np.cos(ref[:, 5]), np.sin(ref[:, 5])
-    d = poses[:, :3] - ref[:, :3]
+    from terrainstudio.core.poses import relative_pose
+
+    kfi = np.asarray(reader.keyframe_indices, int)
     rel = poses.copy()
-    rel[:, 0] = c * d[:, 0] + s * d[:, 1]
-    rel[:, 1] = c * d[:, 1] - s * d[:, 0]
-    rel[:, 2] = d[:, 2]
-    rel[:, 5] = (poses[:, 5] - ref[:, 5] + np.pi) % (2 * np.pi) - np.pi
+    for k in np.unique(kf_of):
+        sel = kf_of == k
+        rel[sel] = relative_pose(poses[sel], rec[kfi[k]])
     return rel, kf_of, src
 
 
@@ -134,13 +133,12 @@ def footprint_cells(hm, poses, robot, joint_angles=None) -> tuple[np.ndarray, np
         ``(i, j, inside)``, each ``(F, N)``: the cell containing each point and whether it lies in
         the map.
     """
-    from terrainstudio.core.rotations import rpy_to_matrix
+    from terrainstudio.core.poses import pose_to_matrix
 
-    p = np.asarray(poses, float).reshape(-1, 6)
+    T = pose_to_matrix(np.asarray(poses, float).reshape(-1, 6))
     P = robot.points_at(joint_angles)
-    P = np.broadcast_to(P if P.ndim == 3 else P[None], (len(p), robot.n_points, 3))
-    R = rpy_to_matrix(p[:, 3], p[:, 4], p[:, 5])
-    xy = np.einsum("fab,fnb->fna", R[:, :2], P) + p[:, None, :2]
+    P = np.broadcast_to(P if P.ndim == 3 else P[None], (len(T), robot.n_points, 3))
+    xy = np.einsum("fab,fnb->fna", T[:, :2, :3], P) + T[:, None, :2, 3]
     return hm.world_to_cell(xy)
 
 
