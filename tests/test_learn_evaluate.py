@@ -286,19 +286,34 @@ def test_cli_li_on_indoor_obstacles(repo_root):
     assert res.exit_code == 0 and "| **measured** | roll [deg] |" in res.stdout
 
 
-def _checkpoint(path, robot="tracked_flippers"):
+def _checkpoint(path, robot="tracked_flippers", features=()):
     import torch
 
     from terrainstudio.learn.checkpoint import ModelCard, save_checkpoint
-    from terrainstudio.learn.support.networks import RIGID_ARCH, RigidTerrainNet
+    from terrainstudio.learn.support.networks import RIGID_ARCH, SOFT_ARCH, RigidTerrainNet, SoftTerrainNet
 
     torch.manual_seed(0)
-    net = RigidTerrainNet(2, width=4)
-    card = ModelCard(name=path.name, task="support", method="r", robot=robot,
-                     architecture={"name": RIGID_ARCH, "kwargs": {"in_channels": 2, "width": 4}},
-                     input_channels=["height", "known"], data=[], config={}, git_commit=None, metrics={},
-                     train_time_s=0.0, n_parameters=0, weights_sha256="", created="")
+    C = 2 + len(features)
+    if features:
+        net, arch, method = SoftTerrainNet(C, 4, 4), {"name": SOFT_ARCH, "kwargs": {"in_channels": C, "width": 4, "soft_width": 4}}, "r+kkt soft"
+    else:
+        net, arch, method = RigidTerrainNet(2, width=4), {"name": RIGID_ARCH, "kwargs": {"in_channels": 2, "width": 4}}, "r"
+    card = ModelCard(name=path.name, task="support", method=method, robot=robot, architecture=arch,
+                     input_channels=["height", "known", *features], data=[], config={}, git_commit=None, metrics={},
+                     train_time_s=0.0, n_parameters=0, weights_sha256="", created="",
+                     extra={"kind": "soft" if features else "rigid"})
     return save_checkpoint(path, net, card)
+
+
+def test_a_soft_model_is_skipped_on_a_run_without_features(tmp_path, repo_root):
+    feats = SessionReader(repo_root / "sample_data" / "outdoor_flexible").feature_names
+    soft = _checkpoint(tmp_path / "soft", features=tuple(feats))
+    res = evaluate_support([soft], [repo_root / "sample_data" / "indoor_obstacles"], keyframes=1)
+    assert res["methods"]["soft"]["soft"] and res["methods"]["soft"]["method"] == "r+kkt"
+    assert res["tables"]["rigid"]["blocks"]["all"]["heightmap"]["soft"] is None
+    assert res["tables"]["rigid"]["blocks"]["all"]["heightmap"]["li"] is not None
+    assert "visual feature channels" in res["sessions"][0]["skipped"]["soft"]
+    assert "soft not evaluated on indoor_obstacles" in format_text(res)
 
 
 def test_cli_with_a_checkpoint_and_bad_input(tmp_path, repo_root):

@@ -55,6 +55,7 @@ __all__ = [
     "FLEX_FRACTION",
     "MEASURED_RULE",
     "Column",
+    "MissingInputs",
     "li_column",
     "model_column",
     "expand_models",
@@ -69,6 +70,11 @@ __all__ = [
 ]
 
 TASK = "support"
+
+
+class MissingInputs(ValueError):
+    """A model needs input channels (visual features) that a session does not have."""
+
 FLEX_MARGIN = 0.10
 FLEX_FRACTION = 0.20
 MEASURED_RULE = ("measured: frames whose keyframe input is known in every cell under the robot's mass points "
@@ -124,8 +130,8 @@ def predict_support_maps(model, card, reader, kfs, device: str = "cpu", batch_si
     want = list(card.input_channels)
     feats = want[2:]
     if feats and list(reader.feature_names) != feats:
-        raise ValueError(f"model {card.name!r} needs the visual feature channels {feats}; session {reader.name!r} has "
-                         f"{list(reader.feature_names) or 'none'}")
+        raise MissingInputs(f"model {card.name!r} needs the visual feature channels {feats}; session {reader.name!r} has "
+                            f"{list(reader.feature_names) or 'none'}")
     ds = SupportDataset([reader.path], crop=None, augment=False, features=bool(feats), max_poses=1,
                         keyframes={0: np.asarray(kfs, int)})
     if ds.input_channels != want:
@@ -253,7 +259,8 @@ def evaluate_session(path, columns: list[Column], keyframes="all", tol: float = 
     Returns:
         ``{"name", "path", "terrain", "flexible_fraction", "reference", "pose_source", "keyframes",
         "n_frames", "n_measured_frames", "n_measured_keyframes", "converged": {column: fraction},
-        "failed": {column: poses without a solution}, "blocks", "counts", "_pose_errors",
+        "failed": {column: poses without a solution}, "skipped": {column: why it could not run},
+        "blocks", "counts", "_pose_errors",
         "_map_errors"}`` (the ``_`` entries hold the arrays pooled by :func:`evaluate_support`).
     """
     from terrainstudio.core.rotations import wrap_angle
@@ -285,11 +292,15 @@ def evaluate_session(path, columns: list[Column], keyframes="all", tol: float = 
         kind, frac = terrain, None
     ref = _reference_maps(reader, kfs, kind)
     gt = rel[:, [3, 4, 2]]
-    pose_errors, map_errors, converged, failed = {}, {}, {}, {}
+    pose_errors, map_errors, converged, failed, skipped = {}, {}, {}, {}, {}
     for col in columns:
         if progress:
             progress(f"{reader.name}: {col.name} on {len(kfs)} keyframes")
-        maps = np.asarray(col.predict(reader, kfs), np.float32)
+        try:
+            maps = np.asarray(col.predict(reader, kfs), np.float32)
+        except MissingInputs as e:  # e.g. a soft model (visual features) on a run without features
+            skipped[col.name] = str(e)
+            continue
         if maps.shape != ref.shape:
             raise ValueError(f"{col.name}: expected maps of shape {ref.shape}, found {maps.shape}")
         map_errors[col.name] = {"err": [heightmap_errors(maps[n : n + 1], ref[n : n + 1])[0] for n in range(len(kfs))],
@@ -317,18 +328,22 @@ def evaluate_session(path, columns: list[Column], keyframes="all", tol: float = 
         "name": reader.name, "path": str(path), "robot": reader.robot_name, "terrain": kind,
         "flexible_fraction": frac, "reference": REFERENCES[kind], "pose_source": pose_src,
         "keyframes": kfs.tolist(), "n_frames": int(len(frames)), "n_measured_frames": int(frame_meas[frames].sum()),
-        "n_measured_keyframes": int(kf_meas.sum()), "converged": converged, "failed": failed,
+        "n_measured_keyframes": int(kf_meas.sum()), "converged": converged, "failed": failed, "skipped": skipped,
         "blocks": blocks, "counts": counts, "_pose_errors": pose_errors, "_map_errors": map_errors,
     }
 
 
 def _pool(columns: list[str], runs: list[dict]) -> tuple[dict, dict]:
+    """Pooled blocks of the runs (a column counts only the runs it ran on)."""
     pose, maps = {}, {}
     for c in columns:
-        pose[c] = {"err": np.concatenate([r["_pose_errors"][c]["err"] for r in runs]),
-                   "measured": np.concatenate([r["_pose_errors"][c]["measured"] for r in runs])}
-        maps[c] = {"err": [e for r in runs for e in r["_map_errors"][c]["err"]],
-                   "measured": np.concatenate([r["_map_errors"][c]["measured"] for r in runs])}
+        ran = [r for r in runs if c in r["_pose_errors"]]
+        if not ran:
+            continue
+        pose[c] = {"err": np.concatenate([r["_pose_errors"][c]["err"] for r in ran]),
+                   "measured": np.concatenate([r["_pose_errors"][c]["measured"] for r in ran])}
+        maps[c] = {"err": [e for r in ran for e in r["_map_errors"][c]["err"]],
+                   "measured": np.concatenate([r["_map_errors"][c]["measured"] for r in ran])}
     return error_table(columns, pose, maps)
 
 
@@ -386,7 +401,7 @@ def evaluate_support(model_dirs, sessions, *, keyframes="all", include_li: bool 
         }
     return {
         "columns": cols,
-        "methods": {c.name: {"method": c.method, "soft": c.soft, **c.info} for c in columns},
+        "methods": {c.name: {**c.info, "method": c.method, "soft": c.soft} for c in columns},
         "tables": tables,
         "sessions": [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs],
         "units": {"roll": "rad", "pitch": "rad", "z": "m", "heightmap": "m"},
@@ -424,6 +439,9 @@ def _grid(res: dict) -> tuple[list[str], list[list[str]], list[str]]:
         notes.append(f"{'I' if k == 'rigid' else 'II'} = {t['title']} ({len(t['sessions'])} run(s): {', '.join(t['sessions'])}; "
                      f"heightmap vs {ref} on cells below {res['gt_height_limit']} m; measured {t['n_measured_frames']}/"
                      f"{t['n_frames']} frames, {t['n_measured_keyframes']}/{t['n_keyframes']} keyframes)")
+    for r in res["sessions"]:
+        for c, why in r.get("skipped", {}).items():
+            notes.append(f"{c} not evaluated on {r['name']}: {why}")
     methods = res["methods"]
     notes.append("methods: " + ", ".join(f"{c} = {methods[c]['method']}{' (soft)' if methods[c]['soft'] else ''}" for c in cols))
     notes.append(res["measured_rule"] + "; pose = solve_pose on each map vs the true pose")
