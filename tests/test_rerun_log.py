@@ -30,6 +30,9 @@ from terrainstudio.testing.rerun_testdata import write_rerun_test_session  # noq
 SESSION_ID = "rerun_test"
 RANGE = (12, 71)
 TRANSITIONS = [(0, 1), (20, 3), (50, 5), (75, 2)]  # the one at 75 lies outside RANGE
+TINY = "tiny_model"  # a map method registered by the test (like a learned model of models/)
+# the pose method's results per map source: (frame step, roll, pitch, z offsets) of the cached predictions
+POSE_OFFSETS = {"li": (2, 0.01, -0.02, 0.05), TINY: (3, -0.03, 0.015, -0.04)}
 
 
 @pytest.fixture(autouse=True)
@@ -40,7 +43,9 @@ def strict_mode():
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory) -> Path:
+def cached(tmp_path_factory) -> SimpleNamespace:
+    """The session, its labels and cached predictions of two map methods (li and TINY) and of the
+    pose method on both (written through the real infer cache); the stored arrays."""
     d = tmp_path_factory.mktemp("rerun_data")
     write_rerun_test_session(d, SESSION_ID, n_frames=80, keyframe_every=10, image_every=5)
     from terrainstudio.labels.store import LabelStore
@@ -59,26 +64,40 @@ def data_dir(tmp_path_factory) -> Path:
     from terrainstudio.labels.propagate import propagate
 
     propagate(reader, store.transitions(SESSION_ID), out_dir=d / SESSION_ID / "derived" / "labels", progress=False)
-    # cached predictions in the infer cache layout (written by the infer cache itself)
+    # cached predictions, written by the infer cache itself with registered methods
     from terrainstudio.infer.cache import ResultCache
+    from terrainstudio.infer.registry import InferenceMethod, get_method, register_method, unregister_method
 
+    li, pose = get_method("li"), get_method("pose")
+    tiny = InferenceMethod(name=TINY, version="3", kind="map", title="test map method", run_keyframes=lambda ctx: None)
     cache = ResultCache(reader)
-    N = reader.n_frames
-    idx = np.arange(0, N, 2)  # every other frame predicted
-    poses = np.asarray(reader.poses)
-    values = {
-        "roll": poses[idx, 3] + 0.01,
-        "pitch": poses[idx, 4] - 0.02,
-        "z": np.zeros(len(idx)),
-        "z_world": poses[idx, 2] + 0.05,
-        "max_violation": np.zeros(len(idx)),
-    }
-    cache.store_poses(SimpleNamespace(name="test-pose", version="1"), {}, idx, values)
     K = len(reader.keyframe_indices)
-    kf = np.arange(0, K, 2)
-    maps = np.stack([reader.ground_truth_heightmap(int(k)).elevation + 0.1 for k in kf])
-    cache.store_maps(SimpleNamespace(name="test-map", version="1"), {}, kf, maps)
-    return d
+    gt = np.stack([reader.ground_truth_heightmap(k).elevation for k in range(K)])
+    ramp = 0.004 * np.arange(gt.shape[1])[:, None]  # varies along x
+    stored = SimpleNamespace(path=d, maps={}, poses={})
+    stored.maps["li"] = (np.arange(0, K, 2), gt[::2] + 0.1)  # every other keyframe
+    stored.maps[TINY] = (np.arange(K), (gt - 0.15 + ramp).astype(np.float32))
+    register_method(tiny)
+    try:
+        # an older version of TINY, superseded by v3 (written later): never logged
+        cache.store_maps(SimpleNamespace(name=TINY, version="2"), {}, np.arange(K), gt - 5.0)
+        cache.store_maps(li, li.resolve_params(None), *stored.maps["li"])
+        cache.store_maps(tiny, tiny.resolve_params(None), *stored.maps[TINY])
+        poses = np.asarray(reader.poses)
+        for src, (step, dr, dp, dz) in POSE_OFFSETS.items():
+            idx = np.arange(0, reader.n_frames, step)
+            values = {"roll": poses[idx, 3] + dr, "pitch": poses[idx, 4] + dp, "z": np.zeros(len(idx)),
+                      "z_world": poses[idx, 2] + dz, "max_violation": np.zeros(len(idx))}
+            cache.store_poses(pose, pose.resolve_params({"map": src}), idx, values)
+            stored.poses[src] = (idx, values)
+    finally:
+        unregister_method(TINY)
+    return stored
+
+
+@pytest.fixture(scope="module")
+def data_dir(cached) -> Path:
+    return cached.path
 
 
 @pytest.fixture(scope="module")
@@ -247,25 +266,112 @@ def test_transitions_are_text_log_entries(recording):
     assert truth and truth[0]["frame"] == RANGE[0]
 
 
-def test_predictions_and_their_errors(recording, reader):
+def _series(rows, entity) -> np.ndarray:
+    got = _temporal(rows, entity, "Scalars:scalars")
+    assert [r["frame"] for r in got] == list(range(*RANGE)), entity
+    return np.array([r["Scalars:scalars"][0] for r in got])
+
+
+def test_every_pose_source_its_predictions_and_errors(recording, reader, cached):
     assert recording.summary.with_predictions
+    assert recording.summary.pose_sources == ["li", TINY]
     poses = np.asarray(reader.poses)
-    err = _temporal(recording.rows, "/plots/error/roll", "Scalars:scalars")
-    assert [r["frame"] for r in err] == list(range(*RANGE))
-    vals = np.array([r["Scalars:scalars"][0] for r in err])
     frames = np.arange(*RANGE)
-    predicted = frames % 2 == 0
-    np.testing.assert_allclose(vals[predicted], np.degrees(0.01), atol=1e-9)
-    assert np.isnan(vals[~predicted]).all()
-    zp = _temporal(recording.rows, "/plots/z/predicted", "Scalars:scalars")
-    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in zp if r["frame"] % 2 == 0], poses[frames[predicted], 2] + 0.05)
-    # predicted support pictures at every keyframe in range (unknown where not predicted), meshes too
+    for src, (idx, values) in cached.poses.items():
+        step, dr, dp, dz = POSE_OFFSETS[src]
+        predicted = np.isin(frames, idx)
+        at = np.searchsorted(idx, frames[predicted])  # rows of the stored arrays
+        assert 0 < predicted.sum() < len(frames)
+        for entity, want in ((f"/plots/attitude/roll/predicted/{src}", np.degrees(values["roll"][at])),
+                             (f"/plots/attitude/pitch/predicted/{src}", np.degrees(values["pitch"][at])),
+                             (f"/plots/z/predicted/{src}", values["z_world"][at]),
+                             (f"/plots/error/{src}/roll", np.degrees(values["roll"][at] - poses[frames[predicted], 3])),
+                             (f"/plots/error/{src}/pitch", np.degrees(values["pitch"][at] - poses[frames[predicted], 4])),
+                             (f"/plots/error/{src}/z", values["z_world"][at] - poses[frames[predicted], 2])):
+            vals = _series(recording.rows, entity)
+            np.testing.assert_allclose(vals[predicted], want, rtol=0, atol=1e-9, err_msg=entity)
+            assert np.isnan(vals[~predicted]).all(), entity
+        np.testing.assert_allclose(_series(recording.rows, f"/plots/error/{src}/roll")[predicted], np.degrees(dr), atol=1e-9)
+        # the error magnitude: the angle between the predicted and the true base z axes (rotation matrices)
+        mag = _series(recording.rows, f"/plots/error/{src}/magnitude")
+        for k, j in zip(frames[predicted], at):
+            up_pred = rpy_to_matrix(values["roll"][j], values["pitch"][j], poses[k, 5])[:, 2]
+            up_gt = rpy_to_matrix(*poses[k, 3:])[:, 2]
+            ref = np.degrees(np.arccos(np.clip(up_pred @ up_gt, -1.0, 1.0)))
+            assert abs(mag[k - RANGE[0]] - ref) < 1e-4, (src, k)
+        assert np.isnan(mag[~predicted]).all()
+        traj = [r for r in recording.rows[f"/world/trajectory/predicted/{src}"] if r.get("LineStrips3D:strips")]
+        np.testing.assert_allclose(np.asarray(traj[0]["LineStrips3D:strips"][0])[:, 2], values["z_world"][at], atol=1e-5)
+    for old in ("/plots/error/roll", "/plots/z/predicted", "/maps/predicted_support", "/maps/support_error"):
+        assert old not in recording.rows
+
+
+def _picture(row) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(bytes(row["EncodedImage:blob"][0]), np.uint8), cv2.IMREAD_COLOR)[..., ::-1].astype(int)
+
+
+def _legend_range(recording) -> tuple[float, float]:
+    import re
+
+    legend = [r for r in recording.rows["/maps/legend"] if r.get("TextDocument:text")][0]["TextDocument:text"][0]
+    return tuple(float(v) for v in re.search(r"from (-?[\d.]+) m \(blue\) to (-?[\d.]+) m", legend).groups())
+
+
+def test_every_map_method_its_layer_error_and_mesh(recording, reader, cached):
+    assert recording.summary.map_methods == ["li", TINY]  # TINY once: only its newest version (v3)
     kff = np.asarray(reader.keyframe_indices)
-    kff = kff[(kff >= RANGE[0]) & (kff < RANGE[1])]
-    for layer in ("sparse", "ground_truth", "truth_support", "predicted_support", "support_error"):
+    in_range = np.nonzero((kff >= RANGE[0]) & (kff < RANGE[1]))[0]
+    for layer in ("sparse", "ground_truth", "truth_support", "predicted/li", f"predicted/{TINY}", "error/li", f"error/{TINY}"):
         rows = _temporal(recording.rows, f"/maps/{layer}", "EncodedImage:blob")
-        assert [r["frame"] for r in rows] == kff.tolist(), layer
-    assert _temporal(recording.rows, "/world/terrain/predicted_support", "Mesh3D:vertex_positions")
+        assert [r["frame"] for r in rows] == kff[in_range].tolist(), layer
+    lo, hi = _legend_range(recording)
+    turbo, diverging = colormap_lut("turbo"), colormap_lut("diverging")
+    mesh_seen = 0
+    for m, (kfs, stack) in cached.maps.items():
+        pics = {r["frame"]: r for r in _temporal(recording.rows, f"/maps/predicted/{m}", "EncodedImage:blob")}
+        errs = {r["frame"]: r for r in _temporal(recording.rows, f"/maps/error/{m}", "EncodedImage:blob")}
+        meshes = {r["frame"]: r for r in _temporal(recording.rows, f"/world/terrain/predicted/{m}", "Mesh3D:vertex_positions")}
+        assert meshes, m
+        for kf in in_range:
+            f = int(kff[kf])
+            hit = np.nonzero(kfs == kf)[0]
+            if not len(hit):  # not predicted here: an all-black (unknown) picture and an empty mesh
+                assert _picture(pics[f]).max() < 10 and _picture(errs[f]).max() < 10
+                assert f not in meshes or len(meshes[f]["Mesh3D:vertex_positions"]) == 0
+                continue
+            h = stack[hit[0]]
+            ref = colorize(map_picture_view(h), lo, hi, turbo)
+            assert np.abs(_picture(pics[f]) - ref).mean() < 6.0, (m, kf)  # JPEG, rounded legend range
+            truth = reader.truth_support_heightmap(int(kf)).elevation
+            ref_err = colorize(map_picture_view(h - truth), -0.3, 0.3, diverging)
+            assert np.abs(_picture(errs[f]) - ref_err).mean() < 6.0, (m, kf)
+            if f in meshes:
+                z = np.asarray(meshes[f]["Mesh3D:vertex_positions"])[:, 2]
+                np.testing.assert_allclose(z, h[::4, ::4].ravel(), atol=1e-5)
+                mesh_seen += 1
+    assert mesh_seen >= 2
+    # the error pictures differ between the methods (li: +0.1 m everywhere; TINY: a ramp)
+    f = int(kff[in_range[0]])
+    assert not np.array_equal(_picture(_temporal(recording.rows, "/maps/error/li", "EncodedImage:blob")[0]),
+                              _picture(_temporal(recording.rows, f"/maps/error/{TINY}", "EncodedImage:blob")[0]))
+
+
+def test_load_predictions_newest_result_per_method_and_filters(reader, cached):
+    p = load_predictions(reader)
+    assert [m.method for m in p.maps] == ["li", TINY] and [m.version for m in p.maps] == ["1", "3"]
+    assert [q.source for q in p.poses] == ["li", TINY] and {q.method for q in p.poses} == {"pose"}
+    kfs, stack = cached.maps[TINY]
+    np.testing.assert_array_equal(p.maps[1].support(2).elevation, stack[2])
+    assert p.maps[0].support(1) is None and p.maps[0].n_support == len(cached.maps["li"][0])
+    one = load_predictions(reader, pose_method=TINY, map_method=["li"])  # the old single-method case
+    assert [m.method for m in one.maps] == ["li"] and [q.source for q in one.poses] == [TINY]
+    assert [q.source for q in load_predictions(reader, pose_method="pose", map_method=f"li,{TINY}").poses] == ["li", TINY]
+    with pytest.raises(ValueError, match="map_method.*nope"):
+        load_predictions(reader, map_method="li,nope")
+    with pytest.raises(ValueError, match="pose_method"):
+        load_predictions(reader, pose_method=["ground_truth"])
 
 
 def test_time_series_values(recording, reader):
@@ -313,6 +419,18 @@ def test_blueprint_is_written(recording):
     paths = {c.entity_path for c in RrdReader(recording.path).stream(store=bps[0])}
     assert sum(p.startswith("/view/") for p in paths) >= 5  # 3D, text log, camera, maps, time series
     assert any(p.startswith("/container/") for p in paths)
+    # a view for every map layer (each method's prediction and error), error views comparing the pose sources
+    origins, queries = set(), []
+    for c in RrdReader(recording.path).stream(store=bps[0]):
+        rb = c.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins.update(v for row in rb.column("ViewBlueprint:space_origin").to_pylist() if row for v in row)
+        if "ViewContents:query" in rb.schema.names:
+            queries += [row for row in rb.column("ViewContents:query").to_pylist() if row]
+    for layer in ("ground_truth", "predicted/li", f"predicted/{TINY}", "error/li", f"error/{TINY}"):
+        assert f"maps/{layer}" in origins, layer
+    for q in ("roll", "pitch", "z", "magnitude"):
+        assert [f"+ /plots/error/li/{q}", f"+ /plots/error/{TINY}/{q}"] in queries, q
 
 
 def test_progress_reaches_the_total(recording):
@@ -324,7 +442,7 @@ def test_progress_reaches_the_total(recording):
 def test_without_labels_or_predictions(reader, tmp_path):
     s = log_session(reader, tmp_path / "plain.rrd", RerunLogConfig(frames=(0, 30), depth="raw", max_meshes=0))
     rows = _read_rows(tmp_path / "plain.rrd")
-    assert "/log/transitions" not in rows and "/plots/error/roll" not in rows
+    assert "/log/transitions" not in rows and not any(p.startswith(("/plots/error", "/maps/predicted")) for p in rows)
     assert not s.with_predictions and s.n_meshes == 0
     cf = np.asarray(reader.camera_frames("front"))
     d = _temporal(rows, "/world/robot/front/depth", "DepthImage:buffer")
@@ -347,11 +465,17 @@ def test_cli_log_rerun(data_dir, tmp_path):
     from terrainstudio.cli import app
 
     out = tmp_path / "cli.rrd"
-    res = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--frames", "5:40", "--with-derived", "-q"])
+    res = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--frames", "5:40", "--with-derived", "-q",
+                                   "--map-method", TINY, "--pose-method", "li", "--max-meshes", "0"])
     assert res.exit_code == 0, res.output
     assert "3 transitions" not in res.output and "with predictions" in res.output
-    rows = _temporal(_read_rows(out), "/world/robot", "Transform3D:translation")
+    all_rows = _read_rows(out)
+    rows = _temporal(all_rows, "/world/robot", "Transform3D:translation")
     assert [r["frame"] for r in rows] == list(range(5, 40))
+    assert f"/maps/predicted/{TINY}" in all_rows and "/maps/predicted/li" not in all_rows  # the filters
+    assert "/plots/error/li/roll" in all_rows and f"/plots/error/{TINY}/roll" not in all_rows
+    unknown = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--with-derived", "--map-method", "nope"])
+    assert unknown.exit_code != 0 and "nope" in unknown.output
     bad = CliRunner().invoke(app, ["log-rerun", str(data_dir / SESSION_ID), "--out", str(out), "--frames", "50:10"])
     assert bad.exit_code != 0 and "frames" in bad.output
 

@@ -3,6 +3,7 @@
 Example::
 
     terrainstudio log-rerun data/run1 --out run1.rrd --frames 0:2000 --with-derived
+    terrainstudio log-rerun data/run1 --out li.rrd --with-derived --map-method li --pose-method li,rigid_r_kkt
     rerun run1.rrd            # open it in the rerun viewer
 """
 
@@ -23,7 +24,9 @@ def log_rerun(
     session: Path = typer.Argument(..., help="Session folder."),
     out: Path = typer.Option(..., "--out", "-o", help="The .rrd file to write."),
     frames: Optional[str] = typer.Option(None, "--frames", help="Half-open frame range A:B (like a Python slice; A: and :B allowed)."),
-    with_derived: bool = typer.Option(False, "--with-derived", help="Include cached predictions from <session>/derived (errors vs ground truth too)."),
+    with_derived: bool = typer.Option(
+        False, "--with-derived", help="Include every cached map method's maps and every pose source's poses from <session>/derived, with their errors vs ground truth."
+    ),
     db: Optional[Path] = typer.Option(None, "--db", "--labels", help="Label store (default <data-dir>/labels.sqlite, the store `serve` uses; --labels is the old name)."),
     no_labels: bool = typer.Option(False, "--no-labels", help="Leave labels out."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
@@ -33,8 +36,13 @@ def log_rerun(
     max_meshes: int = typer.Option(200, "--max-meshes", min=0, help="At most this many keyframes get 3-D terrain meshes."),
     mesh_stride: int = typer.Option(4, "--mesh-stride", min=1, help="Mesh decimation (4: 256x256 -> 64x64 vertices)."),
     lidar_every: int = typer.Option(0, "--lidar-every", min=0, help="Log every n-th lidar scan as points (0: none)."),
-    pose_method: Optional[str] = typer.Option(None, "--pose-method", help="Cached pose method to use (default: the latest)."),
-    map_method: Optional[str] = typer.Option(None, "--map-method", help="Cached map method to use (default: the latest)."),
+    pose_method: Optional[str] = typer.Option(
+        None, "--pose-method",
+        help="With --with-derived: comma-separated pose methods or pose sources (the map a pose was solved on: li, a model name, ...) to log (default: all, each its newest result).",
+    ),
+    map_method: Optional[str] = typer.Option(
+        None, "--map-method", help="With --with-derived: comma-separated cached map methods to log (default: all, each its newest result)."
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Write a rerun recording of SESSION: trajectory, robot, heightmaps, images, labels, predictions."""
@@ -69,7 +77,8 @@ def log_rerun(
         f"wrote {summary.path} ({summary.bytes / 1e6:.1f} MB) in {summary.seconds:.1f} s: frames {summary.frame_range[0]}:{summary.frame_range[1]}, "
         f"{summary.n_keyframes} keyframes ({summary.n_map_images} map pictures, {summary.n_meshes} meshes), "
         f"images {summary.images}, {summary.n_transitions} transitions"
-        + (", with predictions" if summary.with_predictions else "")
+        + (f", with predictions (maps: {', '.join(summary.map_methods) or '-'}; poses on: {', '.join(summary.pose_sources) or '-'})"
+           if summary.with_predictions else "")
     )
     for note in summary.notes:
         typer.echo(f"note: {note}")

@@ -12,17 +12,20 @@ What goes where (entity paths; all documented in docs/RERUN.md):
   ``depth="raw"``), ``labels`` (``SegmentationImage`` of label masks), ``truth_class`` and
   ``truth_holds`` (simulator truth);
 * ``world/terrain`` the keyframe pose (yaw-aligned, gravity-aligned) and below it
-  ``ground_truth`` / ``predicted_support`` as ``Mesh3D`` for an evenly spaced subset of keyframes
-  (``max_meshes``, decimated by ``mesh_stride``); ``world/truth_terrain`` the simulator's world
-  support map as one static mesh;
+  ``ground_truth`` / ``predicted/<map method>`` as ``Mesh3D`` for an evenly spaced subset of
+  keyframes (``max_meshes``, decimated by ``mesh_stride``); ``world/truth_terrain`` the simulator's
+  world support map as one static mesh;
 * ``maps/<layer>`` every keyframe's robot-centric maps as colormapped JPEG images (sparse input,
-  ground truth, truth support, predicted support, prediction error), seen from above with +x up;
-  ``maps/truth_class`` / ``maps/labels`` as ``SegmentationImage``;
+  ground truth, truth support, ``predicted/<map method>`` and ``error/<map method>`` for every
+  cached map method), seen from above with +x up; ``maps/truth_class`` / ``maps/labels`` as
+  ``SegmentationImage``;
 * ``world/labels/footholds`` the labelled footholds / track contacts (``Points3D`` with class ids);
 * ``log/transitions`` terrain transitions (``TextLog``); ``log/truth_transitions`` the
   simulator's class changes;
-* ``plots/...`` ``Scalars`` time series: roll, pitch (degrees) and z ground truth vs predicted,
-  their errors, speed, power, cost of transport ``CoT = P / (m g v)`` (doc 003 eq. 1).
+* ``plots/...`` ``Scalars`` time series: roll, pitch (degrees) and z ground truth vs the
+  prediction of every cached pose source (``.../predicted/<source>``), their errors
+  ``plots/error/<source>/{roll,pitch,z,magnitude}``, speed, power, cost of transport
+  ``CoT = P / (m g v)`` (doc 003 eq. 1).
 
 Per-frame series go through ``send_columns`` in one call per entity; keyframe maps and images
 go in batches.
@@ -43,11 +46,10 @@ from typing import Callable
 
 import numpy as np
 
-from terrainstudio.core.grid import axis_centers
 from terrainstudio.core.rotations import rpy_to_quat_xyzw, wrap_angle
 
 from .rerun_colormap import colorize, colormap_lut, encode_jpeg, encode_png, map_picture_view, robust_range
-from .rerun_sources import LabelData, Predictions, TerrainClass, load_predictions, truth_classes
+from .rerun_sources import LabelData, Predictions, TerrainClass, load_predictions, name_list, truth_classes
 
 __all__ = [
     "RerunLogConfig",
@@ -67,6 +69,8 @@ ProgressFn = Callable[[str, int, int], None]
 #: Hold classes of doc 004 painting (foot = blue, hand = green, both = red).
 HOLD_CLASSES = [TerrainClass(1, "foothold", (0, 0, 255)), TerrainClass(2, "handhold", (0, 255, 0)), TerrainClass(3, "both", (255, 0, 0))]
 
+#: Map picture layers; ``predicted_support`` stands for ``maps/predicted/<method>`` of every cached
+#: map method and ``support_error`` for their errors ``maps/error/<method>``.
 MAP_LAYERS = ("sparse", "ground_truth", "truth_support", "predicted_support", "support_error")
 
 
@@ -86,8 +90,10 @@ class RerunLogConfig:
         max_meshes: at most this many keyframes get 3-D meshes (evenly spaced); 0 = none.
         segmentation_stride: decimation of the map class masks.
         lidar_every: log every n-th lidar scan as points (0 = none).
-        pose_method, map_method: which cached results to use with ``with_derived`` (None = the
-            most recently updated pose / map result).
+        pose_method, map_method: which cached results to log with ``with_derived``: None = all
+            (the newest result of every pose source / map method), else names (a list or a
+            comma-separated string): pose methods or pose sources (the ``map`` the pose was
+            solved on: ``li``, a model name, ...), map methods.
         application_id, recording_id: rerun store identity (recording_id defaults to the session name).
         batch: images / maps per ``send_columns`` call.
         workers: threads that colour-map and encode keyframe maps (OpenCV releases the GIL).
@@ -104,8 +110,8 @@ class RerunLogConfig:
     max_meshes: int = 200
     segmentation_stride: int = 2
     lidar_every: int = 0
-    pose_method: str | None = None
-    map_method: str | None = None
+    pose_method: tuple[str, ...] | str | None = None
+    map_method: tuple[str, ...] | str | None = None
     application_id: str = "terrainstudio"
     recording_id: str | None = None
     batch: int = 64
@@ -121,6 +127,7 @@ class RerunLogConfig:
             raise ValueError(f"max_meshes, lidar_every: expected >= 0, found {self.max_meshes}, {self.lidar_every}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"jpeg_quality: expected 1..100, found {self.jpeg_quality}")
+        self.pose_method, self.map_method = name_list(self.pose_method), name_list(self.map_method)
         bad = [m for m in self.map_layers if m not in MAP_LAYERS]
         if bad:
             raise ValueError(f"map_layers: expected names from {MAP_LAYERS}, found {bad}")
@@ -141,6 +148,8 @@ class RerunLogSummary:
     n_transitions: int = 0
     n_label_classes: int = 0
     with_predictions: bool = False
+    map_methods: list[str] = field(default_factory=list)
+    pose_sources: list[str] = field(default_factory=list)
     bytes: int = 0
     seconds: float = 0.0
     cpu_seconds: float = 0.0
@@ -212,7 +221,11 @@ def heightmap_mesh(heights: np.ndarray, resolution: float, center=(0.0, 0.0), st
     h = np.asarray(heights, np.float32)[::stride, ::stride]
     Hs, Ws = h.shape
     H, W = np.asarray(heights).shape
-    X, Y = np.meshgrid(axis_centers(H, resolution, center[0])[::stride], axis_centers(W, resolution, center[1])[::stride], indexing="ij")
+    ii = np.arange(0, H, stride)
+    jj = np.arange(0, W, stride)
+    x = center[0] + (ii - (H - 1) / 2.0) * resolution
+    y = center[1] + (jj - (W - 1) / 2.0) * resolution
+    X, Y = np.meshgrid(x, y, indexing="ij")
     known = np.isfinite(h)
     fill = np.nanmin(h) if known.any() else 0.0
     Z = np.where(known, h, fill)
@@ -233,9 +246,17 @@ def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in str(name)) or "_"
 
 
-def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: bool):
+def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: bool = False, pose_sources: list[str] = ()):
     """The default layout: 3-D view and terrain transitions on the left; camera images and map
-    pictures (tabs) and time series (tabs) on the right; the time panel on the ``frame`` timeline."""
+    pictures (tabs) and time series (tabs) on the right; the time panel on the ``frame`` timeline.
+
+    Args:
+        cameras: camera names; map_layers: entity names under ``maps/`` (``predicted/<m>`` and
+            ``error/<m>`` included: the errors get a grid of their own).
+        has_predictions: an ``errors`` view of all of ``plots/error`` (when no ``pose_sources``).
+        pose_sources: the pose sources of ``plots/error/<source>``: one error view per quantity
+            (roll, pitch, z, magnitude) comparing the sources.
+    """
     import rerun.blueprint as rrb
 
     left = rrb.Vertical(
@@ -244,15 +265,20 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
         row_shares=[4, 1],
     )
     image_views = [rrb.Spatial2DView(origin=f"world/robot/{_slug(c)}", name=c) for c in cameras]
-    if map_layers:
-        image_views.append(
-            rrb.Grid(*[rrb.Spatial2DView(origin=f"maps/{m}", name=m) for m in map_layers], name="keyframe maps")
-        )
+    errors = [m for m in map_layers if m.startswith("error/")]
+    heights = [m for m in map_layers if m not in errors]
+    for name, group in (("keyframe maps", heights), ("map errors (pred - truth)", errors)):
+        if group:
+            image_views.append(rrb.Grid(*[rrb.Spatial2DView(origin=f"maps/{m}", name=m) for m in group], name=name))
     plots = [
         rrb.TimeSeriesView(origin="plots/attitude", name="roll, pitch [deg]"),
         rrb.TimeSeriesView(origin="plots/z", name="z [m]"),
     ]
-    if has_predictions:
+    if pose_sources:
+        for q, title in (("magnitude", "error magnitude [deg]"), ("roll", "roll error [deg]"), ("pitch", "pitch error [deg]"), ("z", "z error [m]")):
+            contents = [f"+ /plots/error/{_slug(src)}/{q}" for src in pose_sources]
+            plots.append(rrb.TimeSeriesView(origin="plots/error", contents=contents, name=title))
+    elif has_predictions:
         plots.append(rrb.TimeSeriesView(origin="plots/error", name="errors"))
     plots.append(rrb.TimeSeriesView(origin="plots/energy", name="power, speed, CoT"))
     right_parts = []
@@ -322,6 +348,7 @@ def log_session(
         predictions = load_predictions(reader, cfg.pose_method, cfg.map_method)
     if not cfg.with_derived:
         predictions = None
+    pose_preds = predictions.poses if predictions is not None else []
 
     frames = np.arange(a, b, dtype=np.int64)
     t_ns = np.asarray(reader.timestamps, np.int64)
@@ -342,8 +369,10 @@ def log_session(
     summary = RerunLogSummary(out, (a, b), b - a, len(kf_sel), 0, 0)
     if cfg.with_derived and predictions is None:
         summary.notes.append("with_derived: no cached predictions in <session>/derived/infer")
+    if predictions is not None:
+        summary.map_methods = [mp.method for mp in predictions.maps]
     present_layers = _present_map_layers(reader, kf_sel, cfg, predictions)
-    blueprint = build_blueprint([c for c in cameras], present_layers, predictions is not None)
+    blueprint = build_blueprint([c for c in cameras], present_layers, bool(pose_preds), [p.source for p in pose_preds])
 
     tmp = out.with_name(out.name + ".partial")
     rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or str(reader.name))
@@ -468,26 +497,7 @@ def _log_robot_and_series(rec, rr, reader, frames, idx, predictions: Predictions
 
     if predictions is not None:
         summary.with_predictions = True
-        for name, gt, pred, scale, unit, col in (
-            ("roll", roll, predictions.roll, deg, "deg", [31, 119, 180]),
-            ("pitch", pitch, predictions.pitch, deg, "deg", [255, 127, 14]),
-            ("z", z, predictions.z, 1.0, "m", [44, 160, 44]),
-        ):
-            if pred is None:
-                continue
-            p = np.asarray(pred, np.float64)[frames]
-            err = wrap_angle(p - gt) if name != "z" else p - gt
-            base = "plots/z" if name == "z" else f"plots/attitude/{name}"
-            rec.log(f"{base}/predicted", rr.SeriesLines(colors=[[int(c * 0.6) for c in col]], names=[f"{name} predicted [{unit}]"], widths=[2.0]), static=True)
-            rec.send_columns(f"{base}/predicted", indexes=ix, columns=rr.Scalars.columns(scalars=p * scale))
-            rec.log(f"plots/error/{name}", rr.SeriesLines(colors=[col], names=[f"{name} error (pred - GT) [{unit}]"]), static=True)
-            rec.send_columns(f"plots/error/{name}", indexes=ix, columns=rr.Scalars.columns(scalars=err * scale))
-        zp = np.asarray(predictions.z, np.float64)[frames] if predictions.z is not None else z
-        xyp = np.asarray(predictions.xy, np.float64)[frames] if predictions.xy is not None else poses[:, :2]
-        traj = np.column_stack([xyp, zp])
-        traj = traj[np.isfinite(traj).all(axis=1)]
-        if len(traj) > 1:
-            rec.log("world/trajectory/predicted", rr.LineStrips3D([traj], colors=[[200, 40, 200]], radii=[0.015], labels=[f"predicted ({predictions.method})"]), static=True)
+        _log_pose_predictions(rec, rr, poses, frames, ix, predictions, summary)
 
     # speed, power, cost of transport
     vel = getattr(reader, "velocity", None)
@@ -507,6 +517,54 @@ def _log_robot_and_series(rec, rr, reader, frames, idx, predictions: Predictions
             cot = cost_of_transport(P, float(robot.total_mass), v)
             rec.log("plots/energy/cot", rr.SeriesLines(colors=[[148, 103, 189]], names=["cost of transport P/(m g v)"]), static=True)
             rec.send_columns("plots/energy/cot", indexes=ix, columns=rr.Scalars.columns(scalars=cot))
+
+
+#: Colours of the prediction sources (series and trajectories), in the order they are logged.
+PREDICTION_COLORS = [(214, 39, 40), (148, 103, 189), (23, 190, 207), (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127)]
+
+
+def tilt_error(roll_pred, pitch_pred, roll_gt, pitch_gt) -> np.ndarray:
+    """Angle (rad) between the predicted and the true base z axes: the attitude error magnitude
+    (yaw drops out, both poses share it). The z axis of ``Rz(yaw) Ry(pitch) Rx(roll)`` is
+    ``Rz(yaw) (sin p cos r, -sin r, cos p cos r)``; NaN where an input is NaN."""
+
+    def up(r, p):
+        r, p = np.asarray(r, np.float64), np.asarray(p, np.float64)
+        return np.stack([np.sin(p) * np.cos(r), -np.sin(r), np.cos(p) * np.cos(r)], -1)
+
+    a, b = up(roll_pred, pitch_pred), up(roll_gt, pitch_gt)
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+def _log_pose_predictions(rec, rr, poses: np.ndarray, frames: np.ndarray, ix, predictions: Predictions, summary) -> None:
+    """Every pose source: ``plots/attitude/{roll,pitch}/predicted/<source>``, ``plots/z/predicted/<source>``,
+    errors ``plots/error/<source>/{roll,pitch,z,magnitude}`` (pred - GT, angles wrapped, in
+    degrees; magnitude = :func:`tilt_error`), ``world/trajectory/predicted/<source>``; one
+    ``send_columns`` per entity."""
+    deg = 180.0 / np.pi
+    z, roll, pitch = poses[:, 2], poses[:, 3], poses[:, 4]
+    for i, pp in enumerate(predictions.poses):
+        src, col = _slug(pp.source), [PREDICTION_COLORS[i % len(PREDICTION_COLORS)]]
+        summary.pose_sources.append(pp.source)
+        pr, pq, pz = (np.asarray(v, np.float64)[frames] for v in (pp.roll, pp.pitch, pp.z))
+        series = {
+            f"plots/attitude/roll/predicted/{src}": (pr * deg, f"roll {pp.source} [deg]"),
+            f"plots/attitude/pitch/predicted/{src}": (pq * deg, f"pitch {pp.source} [deg]"),
+            f"plots/z/predicted/{src}": (pz, f"z {pp.source} [m]"),
+            f"plots/error/{src}/roll": (wrap_angle(pr - roll) * deg, f"{pp.source}: roll error (pred - GT) [deg]"),
+            f"plots/error/{src}/pitch": (wrap_angle(pq - pitch) * deg, f"{pp.source}: pitch error (pred - GT) [deg]"),
+            f"plots/error/{src}/z": (pz - z, f"{pp.source}: z error (pred - GT) [m]"),
+            f"plots/error/{src}/magnitude": (tilt_error(pr, pq, roll, pitch) * deg, f"{pp.source}: tilt error [deg]"),
+        }
+        for path, (vals, label) in series.items():
+            rec.log(path, rr.SeriesLines(colors=col, names=[label], widths=[2.0 if "/predicted/" in path else 1.0]), static=True)
+            rec.send_columns(path, indexes=ix, columns=rr.Scalars.columns(scalars=vals))
+        xyp = np.asarray(pp.xy, np.float64)[frames] if pp.xy is not None else poses[:, :2]
+        traj = np.column_stack([xyp, pz])
+        traj = traj[np.isfinite(traj).all(axis=1)]
+        if len(traj) > 1:
+            label = f"predicted ({pp.method} v{pp.version}{f' on {pp.map}' if pp.map else ''})"
+            rec.log(f"world/trajectory/predicted/{src}", rr.LineStrips3D([traj], colors=col, radii=[0.015], labels=[label]), static=True)
 
 
 def _joints_for_robot(J: np.ndarray, reader, robot) -> np.ndarray:
@@ -582,27 +640,28 @@ def _layer_getters(reader, predictions: Predictions | None):
     def tsupport(kf):
         return reader.truth_support_heightmap(kf) if hasattr(reader, "truth_support_heightmap") else None
 
-    def psupport(kf):
-        return predictions.support(kf) if predictions is not None and predictions.support is not None else None
-
-    return {"sparse": sparse, "ground_truth": gt, "truth_support": tsupport, "predicted_support": psupport}
+    get = {"sparse": sparse, "ground_truth": gt, "truth_support": tsupport}
+    for mp in predictions.maps if predictions is not None else []:
+        get[f"predicted/{_slug(mp.method)}"] = mp.support
+    return get
 
 
 def _present_map_layers(reader, kf_sel, cfg: RerunLogConfig, predictions) -> list[str]:
-    """The map layers of ``cfg.map_layers`` this session has (judged on its first selected keyframe;
-    predicted layers when any keyframe has a prediction)."""
+    """The entity names under ``maps/`` of the layers of ``cfg.map_layers`` this session has (judged
+    on its first selected keyframe): ``predicted_support`` / ``support_error`` become
+    ``predicted/<method>`` / ``error/<method>`` of every map method with a prediction."""
     if len(kf_sel) == 0:
         return []
     get = _layer_getters(reader, predictions)
     kf0 = int(kf_sel[0])
-    has_pred = predictions is not None and predictions.support is not None and predictions.n_support > 0
+    methods = [_slug(mp.method) for mp in (predictions.maps if predictions is not None else []) if mp.n_support > 0]
     present = []
     for name in cfg.map_layers:
-        if name in ("predicted_support", "support_error"):
-            ok = has_pred
-        else:
-            ok = get[name](kf0) is not None
-        if ok:
+        if name == "predicted_support":
+            present += [f"predicted/{m}" for m in methods]
+        elif name == "support_error":
+            present += [f"error/{m}" for m in methods]
+        elif get[name](kf0) is not None:
             present.append(name)
     return present
 
@@ -626,14 +685,18 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
     legend = (
         f"Keyframe maps (robot-centric, yaw- and gravity-aligned, seen from above: +x forward up, +y left to the left).\n\n"
         f"Heights relative to base_link, turbo colormap from {lo:.2f} m (blue) to {hi:.2f} m (red); black = unknown.\n"
-        f"support_error = predicted - truth support (or ground truth), blue -{err_span} m .. white 0 .. red +{err_span} m."
+        f"error/<method> = predicted/<method> - truth support (or ground truth), blue -{err_span} m .. white 0 .. red +{err_span} m."
     )
     rec.log("maps/legend", rr.TextDocument(legend, media_type="text/markdown"), static=True)
 
     mesh_kf = set()
     if cfg.max_meshes > 0:
         mesh_kf = set(kf_sel[np.unique(np.linspace(0, len(kf_sel) - 1, min(cfg.max_meshes, len(kf_sel))).astype(int))].tolist())
-    mesh_layers = ["ground_truth"] + (["predicted_support"] if "predicted_support" in layers else [])
+    mesh_layers = ["ground_truth"] + [m for m in layers if m.startswith("predicted/")]
+    errors = [m for m in layers if m.startswith("error/")]
+    # the layers a keyframe reads: those shown, ground truth (colour range, meshes) and what the errors need
+    needed = list(dict.fromkeys(["ground_truth"] + [m for m in layers if m not in errors] + [f"predicted/{m[6:]}" for m in errors]
+                                + (["truth_support"] if errors else [])))
     if mesh_kf:
         rec.log("world/terrain", rr.TransformAxes3D(axis_length=0.5), static=True)
     truth_classes_ = truth_classes(reader)
@@ -647,23 +710,20 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
     def one_keyframe(kf: int, f: int) -> dict:
         """Pictures, masks and meshes of one keyframe (pure; runs in worker threads: OpenCV and
         numpy release the GIL)."""
-        maps = {}
-        for m in ("sparse", "ground_truth", "truth_support", "predicted_support"):
-            if m in layers or (m == "ground_truth") or (m in ("truth_support", "predicted_support") and "support_error" in layers):
-                maps[m] = get[m](kf)
+        maps = {m: get[m](kf) for m in needed}
         el = {m: _elev(h) for m, h in maps.items()}
         out: dict = {"blobs": {}, "seg_t": None, "seg_l": None, "mesh": {}}
         for m in layers:
-            if m == "support_error":
+            if m in errors:
                 ref = el.get("truth_support") if el.get("truth_support") is not None else el.get("ground_truth")
-                pred = el.get("predicted_support")
+                pred = el.get(f"predicted/{m[6:]}")
                 if pred is None:  # not predicted at this keyframe: an all-unknown picture
                     out["blobs"][m] = _unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality)
                     continue
                 rgb = colorize(map_picture_view(pred - ref), -err_span, err_span, diverging)
             else:
                 if el.get(m) is None:
-                    if m != "predicted_support":
+                    if not m.startswith("predicted/"):
                         raise ValueError(f"keyframe {kf}: layer {m!r} is missing here but present at the first keyframe")
                     out["blobs"][m] = _unknown_picture(el["ground_truth"].shape, cfg.jpeg_quality)
                     continue

@@ -15,7 +15,18 @@ import numpy as np
 
 from .rerun_colormap import default_class_color, hex_to_rgb
 
-__all__ = ["TerrainClass", "LabelData", "Predictions", "load_labels", "load_predictions", "truth_classes"]
+__all__ = [
+    "TerrainClass",
+    "LabelData",
+    "MapPrediction",
+    "PosePrediction",
+    "Predictions",
+    "load_labels",
+    "load_predictions",
+    "name_list",
+    "pose_source",
+    "truth_classes",
+]
 
 
 @dataclass
@@ -55,27 +66,64 @@ class LabelData:
 
 
 @dataclass
-class Predictions:
-    """Cached inference results of one session (from ``<session>/derived/infer``).
+class MapPrediction:
+    """The cached keyframe maps of one map method (its newest result).
 
     Attributes:
-        method: ``"<pose method> / <map method>"`` names of the results used.
-        roll, pitch, z: ``(N,)`` predicted pose per frame (z in the world frame), NaN where not
-            predicted; None when no pose method has results.
-        xy: ``(N, 2)`` predicted positions or None (pose methods predict roll, pitch and z at the
-            recorded x, y).
-        support: ``keyframe position -> Heightmap | None`` (None where not computed), or None
-            when no map method has results.
+        method, version: the method's name and version (``meta.json``).
+        support: ``keyframe position -> Heightmap | None`` (None where not computed).
         n_support: number of keyframes with a predicted map.
+        updated_at: ``meta.json`` ``updated_at`` (seconds since the epoch).
     """
 
     method: str
-    roll: np.ndarray | None = None
-    pitch: np.ndarray | None = None
-    z: np.ndarray | None = None
-    xy: np.ndarray | None = None
-    support: Callable[[int], object | None] | None = None
+    version: str
+    support: Callable[[int], object | None]
     n_support: int = 0
+    updated_at: float = 0.0
+
+
+@dataclass
+class PosePrediction:
+    """The cached per-frame poses of one pose source (the newest result of a pose method on one map).
+
+    Attributes:
+        source: what the recording calls it: the map the ``pose`` method was solved on (``li``,
+            ``ground_truth``, ``input``, ``truth_support`` or a map method's name); the method's
+            name for another pose method (``<method>-<map>`` when it has a ``map`` parameter too).
+        method, version, map: the pose method, its version and its ``map`` parameter (or None).
+        roll, pitch, z: ``(N,)`` predicted pose per frame (z in the world frame), NaN where not
+            predicted.
+        xy: ``(N, 2)`` predicted positions or None (pose methods predict roll, pitch and z at the
+            recorded x, y).
+        updated_at: ``meta.json`` ``updated_at``.
+    """
+
+    source: str
+    method: str
+    version: str
+    roll: np.ndarray
+    pitch: np.ndarray
+    z: np.ndarray
+    map: str | None = None
+    xy: np.ndarray | None = None
+    updated_at: float = 0.0
+
+
+@dataclass
+class Predictions:
+    """Cached inference results of one session (from ``<session>/derived/infer``): every map method
+    and every pose source, each with its newest result, oldest first."""
+
+    maps: list[MapPrediction] = field(default_factory=list)
+    poses: list[PosePrediction] = field(default_factory=list)
+
+    @property
+    def method(self) -> str:
+        """One line naming the results used, e.g. ``"pose(li) v1, pose(tiny) v1 / li v1, tiny v3"``."""
+        poses = ", ".join(f"{p.method}({p.map}) v{p.version}" if p.map else f"{p.method} v{p.version}" for p in self.poses)
+        maps = ", ".join(f"{m.method} v{m.version}" for m in self.maps)
+        return " / ".join(x for x in (poses, maps) if x)
 
 
 def _class_color(raw, class_id: int) -> tuple[int, int, int]:
@@ -186,59 +234,102 @@ def _cached_results(derived: Path) -> list[tuple[float, str, Path, dict]]:
     return out
 
 
-def load_predictions(reader, pose_method: str | None = None, map_method: str | None = None) -> Predictions | None:
+def name_list(value) -> tuple[str, ...] | None:
+    """A method filter as a tuple of names: None stays None; ``"a,b"`` or ``["a", "b,c"]`` are split
+    at commas (blanks dropped); an empty result is None (no filter)."""
+    if value is None:
+        return None
+    items = [value] if isinstance(value, str) else list(value)
+    names = tuple(n.strip() for item in items for n in str(item).split(",") if n.strip())
+    return names or None
+
+
+def _newest(rows: list[tuple[float, str, Path, dict]], key: Callable[[dict], str]) -> dict[str, tuple[float, str, Path, dict]]:
+    """The newest row (largest ``updated_at``) per ``key(meta)``, in the order of those rows."""
+    out: dict[str, tuple[float, str, Path, dict]] = {}
+    for r in rows:  # sorted by updated_at: later rows replace earlier ones
+        out.pop(key(r[3]), None)
+        out[key(r[3])] = r
+    return out
+
+
+def pose_source(meta: dict) -> str:
+    """The name a pose result has in a recording: the ``map`` it was solved on for the ``pose``
+    method, the method's name otherwise (``<method>-<map>`` when it has a ``map`` parameter)."""
+    method = str(meta.get("method"))
+    m = (meta.get("params") or {}).get("map")
+    if m is None:
+        return method
+    return str(m) if method == "pose" else f"{method}-{m}"
+
+
+def _pick(newest: dict, names: tuple[str, ...] | None, kind: str, aliases: Callable[[dict], set[str]]) -> list:
+    if names is None:
+        return list(newest.values())
+    have = sorted(set().union(*(aliases(r[3]) for r in newest.values())))
+    unknown = [n for n in names if not any(n in aliases(r[3]) for r in newest.values())]
+    if unknown:
+        raise ValueError(f"{kind}_method: expected names of cached {kind} results {have}, found {unknown}")
+    return [r for r in newest.values() if aliases(r[3]) & set(names)]
+
+
+def _load_pose(reader, row) -> PosePrediction:
+    updated, _, d, meta = row
+    N = int(reader.n_frames)
+    done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
+    if len(done) != N:
+        raise ValueError(f"{d / 'done.npy'}: expected {N} frames, found {len(done)}")
+    vals = {}
+    for k, fname in (("roll", "roll"), ("pitch", "pitch"), ("z", "z_world")):
+        a = np.load(d / f"{fname}.npy", allow_pickle=False).astype(np.float64)
+        vals[k] = np.where(done, a, np.nan)
+    m = (meta.get("params") or {}).get("map")
+    return PosePrediction(pose_source(meta), str(meta.get("method")), str(meta.get("version")), vals["roll"], vals["pitch"], vals["z"],
+                          map=None if m is None else str(m), updated_at=updated)
+
+
+def _load_maps(reader, row) -> MapPrediction:
+    updated, _, d, meta = row
+    stack = np.load(d / "maps.npy", mmap_mode="r", allow_pickle=False)
+    done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
+    grid = getattr(reader, "keyframe_grid", None) or {}
+    from terrainstudio.core.heightmap import Heightmap
+
+    def support(kf: int):
+        if not (0 <= kf < len(done)) or not done[kf]:
+            return None
+        return Heightmap({"elevation": np.array(stack[kf], np.float32)}, float(grid.get("resolution", 0.1)),
+                         tuple(grid.get("center", (0.0, 0.0))), str(grid.get("frame", "base_link")))
+
+    return MapPrediction(str(meta.get("method")), str(meta.get("version")), support, int(done.sum()), updated)
+
+
+def load_predictions(reader, pose_method=None, map_method=None) -> Predictions | None:
     """Cached predictions of a session from ``<session>/derived/infer/<method>/v<version>/<params>/``
-    (the layout of ``terrainstudio.infer.cache``): the most recently updated pose result and map
-    result (or those of the named methods). None when nothing is cached.
+    (the layout of ``terrainstudio.infer.cache``): every map method and every pose source (one per
+    pose method and ``map`` parameter), each with its most recently updated result (``meta.json``
+    ``updated_at``; older versions and parameters are ignored).
+
+    Args:
+        reader: the session.
+        pose_method: None (all) or names (a list, or a comma-separated string): a pose method's
+            name (all its sources) or a pose source (``li``, a model name, ...).
+        map_method: None (all) or map method names.
+
+    Returns:
+        :class:`Predictions` (oldest first), or None when nothing is cached or selected. A name
+        that matches no cached result raises ValueError naming the cached ones.
     """
     root = getattr(reader, "path", None)
     if root is None:
         return None
-    derived = Path(root) / "derived"
-    results = _cached_results(derived)
+    results = _cached_results(Path(root) / "derived")
     if not results:
         return None
-
-    def pick(kind: str, name: str | None):
-        rows = [r for r in results if r[1] == kind and (name is None or r[3].get("method") == name)]
-        if name is not None and not rows:
-            have = sorted({r[3].get("method") for r in results if r[1] == kind})
-            raise ValueError(f"{kind}_method: expected one of the cached {kind} methods {have}, found {name!r}")
-        return rows[-1] if rows else None
-
-    pose = pick("pose", pose_method)
-    maps = pick("map", map_method)
-    if pose is None and maps is None:
+    poses = _newest([r for r in results if r[1] == "pose"], pose_source)
+    maps = _newest([r for r in results if r[1] == "map"], lambda m: str(m.get("method")))
+    pose_rows = _pick(poses, name_list(pose_method), "pose", lambda m: {pose_source(m), str(m.get("method"))})
+    map_rows = _pick(maps, name_list(map_method), "map", lambda m: {str(m.get("method"))})
+    if not pose_rows and not map_rows:
         return None
-    names = []
-    pred = Predictions(method="")
-    N = int(reader.n_frames)
-    if pose is not None:
-        d = pose[2]
-        done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
-        if len(done) != N:
-            raise ValueError(f"{d / 'done.npy'}: expected {N} frames, found {len(done)}")
-        vals = {}
-        for k, fname in (("roll", "roll"), ("pitch", "pitch"), ("z", "z_world")):
-            a = np.load(d / f"{fname}.npy", allow_pickle=False).astype(np.float64)
-            vals[k] = np.where(done, a, np.nan)
-        pred.roll, pred.pitch, pred.z = vals["roll"], vals["pitch"], vals["z"]
-        names.append(f"{pose[3].get('method')} v{pose[3].get('version')}")
-    if maps is not None:
-        d = maps[2]
-        stack = np.load(d / "maps.npy", mmap_mode="r", allow_pickle=False)
-        done = np.load(d / "done.npy", allow_pickle=False).astype(bool)
-        grid = getattr(reader, "keyframe_grid", None) or {}
-        from terrainstudio.core.heightmap import Heightmap
-
-        def support(kf: int, stack=stack, done=done, grid=grid):
-            if not (0 <= kf < len(done)) or not done[kf]:
-                return None
-            return Heightmap({"elevation": np.array(stack[kf], np.float32)}, float(grid.get("resolution", 0.1)),
-                             tuple(grid.get("center", (0.0, 0.0))), str(grid.get("frame", "base_link")))
-
-        pred.support = support
-        pred.n_support = int(done.sum())
-        names.append(f"{maps[3].get('method')} v{maps[3].get('version')}")
-    pred.method = " / ".join(names)
-    return pred
+    return Predictions(maps=[_load_maps(reader, r) for r in map_rows], poses=[_load_pose(reader, r) for r in pose_rows])
