@@ -59,6 +59,7 @@ __all__ = [
     "build_blueprint",
     "heightmap_mesh",
     "cost_of_transport",
+    "tilt_error",
     "HOLD_CLASSES",
     "G",
 ]
