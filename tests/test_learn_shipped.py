@@ -2,7 +2,8 @@
 
 Every support checkpoint in ``models/`` is evaluated by ``evaluate_support`` on two runs simulated
 here with a seed the training script does not use (``terrainstudio simulate --seed 7 --duration
-20``; the test checks that no checkpoint's training data has the same content hash):
+20 --no-camera``: the maps and visual features come from the lidar, as in scripts/train_models.sh;
+the test checks that no checkpoint's training data has the same content hash):
 
 * Table I (``indoor_obstacles``, rigid): heightmap RMS ``li > r >= r+kkt`` and r+kkt's roll, pitch,
   z RMS no worse than r's;
@@ -59,14 +60,14 @@ def checkpoints() -> list[Path]:
 
 @pytest.fixture(scope="session")
 def held_out(tmp_path_factory) -> dict[str, Path]:
-    """The two held-out runs, simulated through the command line."""
+    """The two held-out runs, simulated through the command line (no camera: faster, same maps)."""
     from terrainstudio.cli import app
 
     out = tmp_path_factory.mktemp("held_out")
     runs = {}
     for world in ("indoor_obstacles", "outdoor_flexible"):
         res = CliRunner().invoke(app, ["simulate", "--world", world, "--seed", str(HELD_OUT_SEED),
-                                       "--duration", str(DURATION_S), "--out", str(out)])
+                                       "--duration", str(DURATION_S), "--no-camera", "--out", str(out)])
         assert res.exit_code == 0, res.output
         runs[world] = out / f"{world}_s{HELD_OUT_SEED}"
         assert (runs[world] / "manifest.json").is_file(), res.output
