@@ -277,8 +277,9 @@ def test_typed_errors_map_to_statuses_by_one_table():
 def test_pages_served(client):
     assert "sessions" in client.get("/").text
     page = client.get("/session/run_a").text
-    for hook in ('id="labels-panel"', 'id="paint-panel"', 'id="timeline-bands"', 'id="actions"',
-                 'src="/web/labels.js"', 'src="/web/paint.js"', 'src="/web/rerun.js"'):
+    for hook in ('id="labels-panel"', 'id="paint-panel"', 'id="timeline-bands"', 'id="actions"', 'src="/web/app.js"'):
         assert hook in page
+    app_js = client.get("/web/app.js").text  # it loads the panels on the session page
+    assert all(f'"./{m}.js"' in app_js for m in ("labels", "paint", "rerun"))
     assert client.get("/session/..~x").status_code == 400
     assert client.get("/web/app.js").status_code == 200

@@ -65,7 +65,7 @@ def test_wheel_install_serves_the_web_app(tmp_path):
     assert not (site / "web").exists()
 
     names = sorted(p.name for p in WEB.iterdir() if p.is_file())
-    assert {"index.html", "session.html", "app.js", "style.css"} <= set(names)
+    assert {"index.html", "lib.js", "app.js", "style.css"} <= set(names)
     env = {**os.environ, "PYTHONPATH": str(site)}  # ahead of the editable install's finder
     r = subprocess.run([sys.executable, "-c", CHILD, str(data), *names], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=300)
@@ -74,7 +74,7 @@ def test_wheel_install_serves_the_web_app(tmp_path):
 
     assert Path(out["package"]).resolve().is_relative_to(site.resolve()), out["package"]
     assert out["sessions"] == ["run"]
-    want = {"/": WEB / "index.html", "/session/run": WEB / "session.html", **{"/web/" + n: WEB / n for n in names}}
+    want = {"/": WEB / "index.html", "/session/run": WEB / "index.html", **{"/web/" + n: WEB / n for n in names}}
     for path, f in want.items():
         status, body = out["files"][path]
         assert status == 200, path

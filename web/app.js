@@ -1,5 +1,5 @@
 // TerrainStudio front end (plain ES module, no build step): the page logic of the session browser
-// (index.html) and of the session view (session.html). On the session page it fills the shared
+// and of the session view (both in index.html). On the session page it fills the shared
 // store `page` of lib.js (session, frame, ...) that the labels / paint / rerun panels subscribe to,
 // and provides page.seek(k).
 
@@ -387,5 +387,17 @@ function forwardViewerKeys(frameEl) {
   });
 }
 
-if (document.body.dataset.page === "index") initIndex();
-else if (document.body.dataset.page === "session") initSession();
+// ------------------------------------------------------------------ start
+// index.html is the one page: "/" shows the session browser, "/session/{id}" the session view and
+// its panels (labels, paint, rerun: they mount once the store `page` has the session).
+const route = location.pathname.startsWith("/session/") ? "session" : "index";
+document.body.dataset.page = route;
+document.body.prepend(document.getElementById("page-" + route).content.cloneNode(true));
+if (route === "index") {
+  document.title = "TerrainStudio — sessions";
+  initIndex();
+} else {
+  document.title = "TerrainStudio — session";
+  initSession();
+  for (const m of ["./labels.js", "./paint.js", "./rerun.js"]) import(m).catch((e) => console.error(`${m} failed to load`, e));
+}

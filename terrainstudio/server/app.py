@@ -126,7 +126,7 @@ def create_app(
     @app.get("/session/{session_id}", include_in_schema=False)
     def session_page(session_id: str):
         state.sessions.path(session_id)  # 400 / 404 for bad ids before the page loads
-        return FileResponse(WEB_DIR / "session.html")
+        return FileResponse(WEB_DIR / "index.html")  # one page; app.js shows the session view
 
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
 

@@ -20,7 +20,7 @@ _CHECKOUT_WEB = Path(__file__).resolve().parents[2] / "web"
 
 
 def find_web_dir() -> Path:
-    """The folder holding ``index.html``, ``session.html`` and the JS / CSS modules.
+    """The folder holding ``index.html`` (the one page) and the JS / CSS modules.
 
     Raises:
         FileNotFoundError: neither the package data nor a checkout's ``web/`` holds ``index.html``.
