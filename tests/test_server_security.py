@@ -122,3 +122,73 @@ def test_serve_allow_host_option():
 
     out = CliRunner().invoke(app, ["serve", "--help"], env={"COLUMNS": "200"}).output
     assert "--allow-host" in out and "--max-body-mb" in out
+
+
+def test_tabs_per_client_bounded_and_reaped(small_session):
+    """3,000 tab ids from one client leave at most max_tabs_per_client tabs (and worker threads);
+    idle tabs expire; a client whose tabs all have a connected view gets 429."""
+    import threading
+    import time
+
+    from terrainstudio.server.viewer import ViewerManager
+    from terrainstudio.workspace import SessionCatalogue
+    from terrainstudio.workspace.errors import TooMany
+
+    viz = ViewerManager(SessionCatalogue(small_session.parent), viser_port=0)
+    try:
+        viz.max_tabs_per_client = 8
+        before = threading.active_count()
+        for i in range(3000):
+            viz.set_state(f"tab{i:05d}", {"session_id": "run", "frame": 1}, owner="10.0.0.1")
+        viz.set_state("other0001", {"session_id": "run"}, owner="10.0.0.2")
+        mine = [t for t in viz.tabs() if t.owner == "10.0.0.1"]
+        assert len(mine) == 8 and {t.id for t in mine} == {f"tab{i:05d}" for i in range(2992, 3000)}
+        time.sleep(0.5)  # closed tabs' workers end
+        assert threading.active_count() <= before + 9 + 2
+        viz.tab_idle_s = 0.0
+        viz.set_state("other0002", {"session_id": "run"}, owner="10.0.0.2")  # creating a tab reaps the expired ones
+        assert [t.id for t in viz.tabs()] == ["other0002"]
+        viz.tab_idle_s = 600.0
+        for t in [viz.tab(f"conn{i:04d}", owner="10.0.0.3") for i in range(8)]:
+            t.client = object()  # a connected 3D view is never closed for room
+        with pytest.raises(TooMany):
+            viz.tab("conn9999", owner="10.0.0.3")
+    finally:
+        for t in viz.tabs():
+            t.client = None
+        viz.stop()
+
+
+def test_stroke_work_bounded(tmp_path):
+    """The probe: 20,000 points of radius 1000 took 100 s; now refused at once with a 400-class
+    LabelError, while a stroke of the same points with a small brush is rasterised."""
+    import time
+
+    import numpy as np
+
+    from terrainstudio.labels.holds import rasterise_stroke, stroke_work
+    from terrainstudio.labels.holds_store import MAX_STROKE_WORK, HoldStore, LabelError
+    from terrainstudio.labels.store import LabelStore
+
+    hs = HoldStore(LabelStore(tmp_path / "labels.sqlite"))
+    pts = (np.cumsum(np.random.default_rng(0).normal(size=(20000, 2)), 0) * 0.02 + [320, 240]).tolist()
+    t0 = time.perf_counter()
+    with pytest.raises(LabelError, match="pixel tests"):
+        hs.add_stroke("s", "cam", 0, (480, 640), "brush", 1, 1000, pts)
+    assert time.perf_counter() - t0 < 2.0
+    assert stroke_work(pts, 1000, (480, 640)) > MAX_STROKE_WORK
+    r = hs.add_stroke("s", "cam", 0, (480, 640), "brush", 1, 2, pts)
+    assert r.version == 1
+    # per-segment boxes give the pixels of the whole-box rule (a brute force of d^2 <= r^2)
+    few = np.array([[5.2, 7.9], [30.1, 12.4], [31.0, 40.5], [2.0, 44.0]])
+    bbox, bits = rasterise_stroke(few, 4.5, (48, 64))
+    yy, xx = np.mgrid[0:48, 0:64] + 0.5
+    ref = np.zeros((48, 64), bool)
+    for a, b in zip(few[:-1], few[1:]):
+        d = b - a
+        t = np.clip(((xx - a[0]) * d[0] + (yy - a[1]) * d[1]) / (d @ d), 0, 1)
+        ref |= (xx - a[0] - t * d[0]) ** 2 + (yy - a[1] - t * d[1]) ** 2 <= 4.5 ** 2
+    full = np.zeros((48, 64), bool)
+    x0, y0, w, h = bbox
+    full[y0:y0 + h, x0:x0 + w] = bits
+    assert np.array_equal(full, ref)

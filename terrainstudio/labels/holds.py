@@ -22,7 +22,7 @@ from .patches import CLASS_BOTH, CLASS_FOOT, CLASS_HAND, CLASS_NAMES, CLASS_NONE
 
 __all__ = [
     "CLASS_NONE", "CLASS_FOOT", "CLASS_HAND", "CLASS_BOTH", "CLASS_NAMES", "CLASS_COLORS",
-    "rasterise_stroke", "pack_bits", "unpack_bits", "apply_stroke", "iou_per_class",
+    "rasterise_stroke", "stroke_work", "pack_bits", "unpack_bits", "apply_stroke", "iou_per_class",
     "class_map_to_rgb", "rgb_to_class_map", "write_class_png", "read_class_png", "check_class_map",
 ]
 
@@ -49,13 +49,16 @@ def rasterise_stroke(points, radius: float, shape: tuple[int, int]) -> tuple[tup
     y1 = int(min(H, np.ceil(pts[:, 1].max() + r + 1)))
     if x1 <= x0 or y1 <= y0:
         return (0, 0, 0, 0), np.zeros((0, 0), dtype=bool)
-    px = (np.arange(x0, x1, dtype=np.float64) + 0.5)[None, :]
-    py = (np.arange(y0, y1, dtype=np.float64) + 0.5)[:, None]
     bits = np.zeros((y1 - y0, x1 - x0), dtype=bool)
     a = pts[:-1] if len(pts) > 1 else pts
     b = pts[1:] if len(pts) > 1 else pts
     r2 = r * r
-    for (ax, ay), (bx, by) in zip(a, b):  # loop over segments (a handful per stroke), pixels vectorised
+    for (ax, ay), (bx, by), (sx0, sy0, sx1, sy1) in zip(a, b, _segment_boxes(a, b, r, shape)):
+        # loop over segments, the pixels of each segment's own box vectorised
+        if sx1 <= sx0 or sy1 <= sy0:
+            continue
+        px = (np.arange(sx0, sx1, dtype=np.float64) + 0.5)[None, :]
+        py = (np.arange(sy0, sy1, dtype=np.float64) + 0.5)[:, None]
         dx, dy = bx - ax, by - ay
         ll = dx * dx + dy * dy
         if ll > 0:
@@ -67,8 +70,33 @@ def rasterise_stroke(points, radius: float, shape: tuple[int, int]) -> tuple[tup
         qy = ay + t * dy
         ex = px - qx
         ey = py - qy
-        bits |= (ex * ex + ey * ey) <= r2
+        bits[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] |= (ex * ex + ey * ey) <= r2
     return (x0, y0, x1 - x0, y1 - y0), bits
+
+
+def _segment_boxes(a: np.ndarray, b: np.ndarray, r: float, shape: tuple[int, int]) -> np.ndarray:
+    """``(K, 4)`` int pixel boxes ``x0, y0, x1, y1`` (clipped to the image) of the segments ``a -> b``
+    grown by the radius."""
+    H, W = shape
+    lo = np.floor(np.minimum(a, b) - r - 1)
+    hi = np.ceil(np.maximum(a, b) + r + 1)
+    x0 = np.clip(lo[:, 0], 0, W)
+    y0 = np.clip(lo[:, 1], 0, H)
+    x1 = np.clip(hi[:, 0], 0, W)
+    y1 = np.clip(hi[:, 1], 0, H)
+    return np.stack([x0, y0, x1, y1], axis=1).astype(np.int64)
+
+
+def stroke_work(points, radius: float, shape: tuple[int, int]) -> int:
+    """Pixel tests :func:`rasterise_stroke` makes for this stroke: the sum of the segments' boxes
+    (grown by the radius, clipped to the image). Bounded by the hold store per request."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] < 1 or not np.isfinite(pts).all() or not (float(radius) > 0 and np.isfinite(float(radius))):
+        return 0
+    a = pts[:-1] if len(pts) > 1 else pts
+    b = pts[1:] if len(pts) > 1 else pts
+    bx = _segment_boxes(a, b, float(radius), shape)
+    return int((np.maximum(bx[:, 2] - bx[:, 0], 0) * np.maximum(bx[:, 3] - bx[:, 1], 0)).sum())
 
 
 def pack_bits(bits: np.ndarray) -> bytes:

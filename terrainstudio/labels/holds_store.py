@@ -41,13 +41,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .holds import apply_stroke, check_class_map, pack_bits, rasterise_stroke, unpack_bits
+from .holds import apply_stroke, check_class_map, pack_bits, rasterise_stroke, stroke_work, unpack_bits
 from .store import ConflictError, LabelError, LabelStore, check_index
 
 __all__ = ["HoldStore", "StrokeResult", "HoldState", "StrokeRecord", "holds_scope", "ConflictError", "LabelError"]
 
 HOLDS_FAMILY = "holds"
 MAX_POINTS = 100_000
+#: the most pixel tests (segments x brush box, clipped to the image) a stroke without pixels may
+#: cost the server to rasterise (about a second); a stroke with its pixels costs none
+MAX_STROKE_WORK = 50_000_000
 
 
 def holds_scope(camera: str, image: int) -> str:
@@ -241,6 +244,10 @@ class HoldStore:
         if bits is None:
             if len(pts) == 0:
                 raise LabelError("points: expected at least one (x, y) point when no pixels are given, found none")
+            work = stroke_work(pts, radius, (H, W))
+            if work > MAX_STROKE_WORK:
+                raise LabelError(f"points: expected a stroke of at most {MAX_STROKE_WORK} pixel tests (segments x the brush's "
+                                 f"box, clipped to the image) to rasterise, found {work}; send fewer points, or its pixels")
             bbox, bits = rasterise_stroke(pts, radius, (H, W))
         else:
             if bbox is None:

@@ -12,6 +12,7 @@ from terrainstudio.workspace.errors import (
     InvalidSessionId,
     NotFound,
     SessionLoadFailed,
+    TooMany,
     Unavailable,
 )
 
@@ -27,6 +28,7 @@ STATUS: list[tuple[type[BaseException], int]] = [
     (LabelError, 400),
     (Conflict, 409),
     (Unavailable, 503),
+    (TooMany, 429),
 ]
 
 

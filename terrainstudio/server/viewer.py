@@ -66,6 +66,7 @@ class Tab:
     timings_ms: list = field(default_factory=list)
     last_seen: float = field(default_factory=time.time)
     camera_session: str | None = None
+    owner: str = ""  # the client address that made the tab (tabs per client are bounded)
 
 
 class ViewerManager:
@@ -96,29 +97,63 @@ class ViewerManager:
             jobs.add_listener(self._on_job_done)
 
     # ---------------------------------------------------------------- tabs
-    def tab(self, tab_id: str, create: bool = True) -> Tab:
+    #: at most this many tabs per client address; creating one more closes that client's least
+    #: recently used tab without a connected 3D view (429 when every one of them has a view)
+    max_tabs_per_client: int = 32
+    #: a tab without a connected 3D view that no request touched for this long is closed (its
+    #: worker thread ends); the page's next request makes it again
+    tab_idle_s: float = 600.0
+
+    def tab(self, tab_id: str, create: bool = True, owner: str | None = None) -> Tab:
         check_tab_id(tab_id)
-        with self._lock:
-            t = self._tabs.get(tab_id)
-            if t is None:
-                if not create:
-                    raise KeyError(f"tab: no tab {tab_id!r}")
-                t = Tab(tab_id)
-                self._tabs[tab_id] = t
-            t.last_seen = time.time()
-            return t
+        closed: list[Tab] = []
+        try:
+            with self._lock:
+                t = self._tabs.get(tab_id)
+                if t is None:
+                    if not create:
+                        raise KeyError(f"tab: no tab {tab_id!r}")
+                    closed = self._reap_locked(owner or "")
+                    t = Tab(tab_id, owner=owner or "")
+                    self._tabs[tab_id] = t
+                t.last_seen = time.time()
+                return t
+        finally:
+            for old in closed:
+                with old.cond:
+                    old.closed = True
+                    old.cond.notify_all()
+
+    def _reap_locked(self, owner: str) -> list[Tab]:
+        """Drop expired tabs, and make room for one more tab of ``owner`` (called under the lock)."""
+        from terrainstudio.workspace.errors import TooMany
+
+        now = time.time()
+        out = [t for t in self._tabs.values() if t.client is None and now - t.last_seen > self.tab_idle_s]
+        mine = [t for t in self._tabs.values() if t.owner == owner and t not in out]
+        over = len(mine) - self.max_tabs_per_client + 1
+        if over > 0:
+            idle = sorted((t for t in mine if t.client is None), key=lambda t: t.last_seen)
+            if len(idle) < over:
+                raise TooMany(f"tabs: expected at most {self.max_tabs_per_client} tabs per client, found "
+                              f"{len(mine)} with a connected 3D view; close a page first")
+            out += idle[:over]
+        for t in out:
+            self._tabs.pop(t.id, None)
+        return out
 
     def tabs(self) -> list[Tab]:
         with self._lock:
             return list(self._tabs.values())
 
-    def set_state(self, tab_id: str, patch: dict, wait: float | None = None) -> Tab:
+    def set_state(self, tab_id: str, patch: dict, wait: float | None = None, owner: str | None = None) -> Tab:
         """Update a tab's view state with ``patch`` (validated) and schedule the scene update.
 
         Raises ValueError (bad field / frame out of range) or the session errors of the cache.
         With ``wait`` (seconds), returns after the worker applied this version (or the timeout).
+        ``owner``: the client address (tabs per client are bounded, see :attr:`max_tabs_per_client`).
         """
-        t = self.tab(tab_id)
+        t = self.tab(tab_id, owner=owner)
         with t.cond:
             new = _patched(t.state, patch)
             if new.session_id is None:
@@ -164,6 +199,8 @@ class ViewerManager:
         try:
             conn = self.server._websock_server._live_connections.get(client.client_id)  # noqa: SLF001
             path = conn.request.path if conn is not None and conn.request is not None else ""
+            if conn is not None and conn.request is not None and conn.request.headers.get("Origin") is not None:
+                return None  # a browser that connected to viser's port itself (the app's proxy sends no Origin)
         except AttributeError:  # pragma: no cover - other viser versions
             return None
         m = _PATH.match(path.split("?")[0])

@@ -15,6 +15,7 @@ __all__ = [
     "SessionLoadFailed",
     "Conflict",
     "Unavailable",
+    "TooMany",
 ]
 
 
@@ -58,3 +59,7 @@ class Conflict(WorkspaceError):
 
 class Unavailable(WorkspaceError):
     """A part the request needs is not available in this workspace (HTTP 503)."""
+
+
+class TooMany(WorkspaceError):
+    """A request over a bound on live resources (e.g. tabs per client) (HTTP 429)."""

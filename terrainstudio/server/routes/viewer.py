@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, Query, WebSocket
+from fastapi import APIRouter, HTTPException, Query, Request, WebSocket
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 from starlette.websockets import WebSocketDisconnect
+
+from terrainstudio.workspace.errors import TooMany
 
 from ..deps import State
 from ..state import ServerState
@@ -84,9 +87,13 @@ def _existing_tab(viz, tab_id: str):
         raise HTTPException(404, str(exc)) from None
 
 
-def _set(viz, tab_id: str, patch, wait: float | None):
+def _client(conn) -> str:
+    return conn.client.host if conn.client is not None else ""
+
+
+def _set(viz, tab_id: str, patch, wait: float | None, owner: str):
     try:
-        return viz.set_state(tab_id, patch, wait=wait)
+        return viz.set_state(tab_id, patch, wait=wait, owner=owner)
     except IndexError as exc:
         raise HTTPException(404, str(exc)) from None
     except ValueError as exc:
@@ -98,12 +105,13 @@ def put_tab_state(
     tab_id: str,
     body: TabPatchIn,
     st: State,
+    request: Request,
     wait: float = Query(0.0, ge=0.0, le=30.0, description="seconds to wait until the scene shows this state"),
 ) -> dict:
     """Change what tab ``tab_id`` shows (fields: session_id, frame, layers {name: {visible, opacity}},
     color_mode height|error, robot_map, contact_tol, show_robot, show_solver, show_trajectories,
     show_lidar, show_camera). Unknown fields -> 422, frame out of range -> 404."""
-    t = _set(_viz(st), tab_id, body.patch(), wait or None)
+    t = _set(_viz(st), tab_id, body.patch(), wait or None, _client(request))
     return _tab_json(t)
 
 
@@ -156,8 +164,8 @@ async def tab_events(websocket: WebSocket, tab_id: str, st: State):
         await websocket.close()
         return
     try:
-        t = viz.tab(tab_id)
-    except ValueError as exc:
+        t = viz.tab(tab_id, owner=_client(websocket))
+    except (ValueError, TooMany) as exc:
         await websocket.send_json({"type": "error", "detail": str(exc)})
         await websocket.close(code=1008)
         return
@@ -168,6 +176,7 @@ async def tab_events(websocket: WebSocket, tab_id: str, st: State):
         nonlocal last
         while True:
             def wait_new():
+                t.last_seen = time.time()  # a tab with an open event stream is in use (never expires)
                 with t.cond:
                     if t.seq == last:
                         t.cond.wait(1.0)
@@ -180,13 +189,18 @@ async def tab_events(websocket: WebSocket, tab_id: str, st: State):
     out = asyncio.create_task(pump_out())
     try:
         while True:
-            msg = await websocket.receive_text()
+            msg = await websocket.receive()
+            if msg["type"] == "websocket.disconnect":
+                break
             try:
-                data = json.loads(msg)
+                if msg.get("text") is None:
+                    raise ValueError("message: expected a JSON text frame, found a binary frame")
+                data = json.loads(msg["text"])
                 if not isinstance(data, dict) or data.get("type") != "state":
                     raise ValueError(f"type: expected 'state', found {data.get('type') if isinstance(data, dict) else data!r}")
                 patch = TabPatchIn.model_validate(data.get("patch", {})).patch()
-                await loop.run_in_executor(None, lambda: viz.set_state(tab_id, patch))
+                owner = _client(websocket)
+                await loop.run_in_executor(None, lambda: viz.set_state(tab_id, patch, owner=owner))
             except Exception as exc:  # a bad message answers an error, never closes the stream
                 await websocket.send_json({"type": "error", "detail": str(exc)})
     except WebSocketDisconnect:
