@@ -90,6 +90,22 @@ class PoseSolution:
         iterations: iterations run (the slowest pose).
         multipliers: ``(B, N)`` KKT multipliers as contact forces in newtons (sum = m g), on the
             ``contact`` points only (the inner problem of eq. 4 restricted to them).
+        tipped: ``(B,)`` the robot rests upside down or on its side beyond 90 degrees: its body z
+            axis points down (``cos(roll) cos(pitch) < 0``, i.e. ``|roll| > 90`` or ``|pitch| > 90``
+            degrees). A tipped pose is never ``converged``, however well it balances.
+        polished: whether the poses were polished to local minima of eq. 5 (``polish=True``); then
+            ``stationarity`` and ``multipliers`` are those of the full-gradient KKT test.
+
+    **What "converged" means.** Without ``polish`` the test is that of the solver's own model: the
+    terrain heights under the points frozen, the weight balanced by *vertical* forces
+    (``a_i = dz_i / dq``). On steep rough maps such a pose can be a friction-supported equilibrium
+    of these frozen-height conditions that is not a minimum of eq. 5 on the bilinear terrain,
+    where a point sliding over a slope changes its height: an independent minimiser (SLSQP on the
+    exact objective, started at the returned pose) moved 10-20% of the converged poses of rough
+    maps, by up to ~20 degrees, lowering the centre of mass by up to ~1 cm. ``polish=True`` adds
+    a stage that descends the exact eq. 5 merit with the full constraint gradients (slope of the
+    bilinear surface included, :mod:`terrainstudio.physics.polish`) and tests the KKT conditions
+    with them; tested against SLSQP (``tests/test_physics_polish.py``).
     """
 
     x: np.ndarray
@@ -106,10 +122,40 @@ class PoseSolution:
     iterations: int
     multipliers: np.ndarray
     stationarity: np.ndarray
+    tipped: np.ndarray
+    polished: bool = False
 
     def poses(self) -> np.ndarray:
         """``(B, 6)`` ``[x, y, z, roll, pitch, yaw]``."""
         return np.stack([self.x, self.y, self.z, self.roll, self.pitch, self.yaw], -1)
+
+
+def tipped_over(roll, pitch) -> np.ndarray:
+    """``(B,)`` bool: the body z axis points down (``R[2, 2] = cos(roll) cos(pitch) < 0``)."""
+    return np.cos(np.asarray(roll, float)) * np.cos(np.asarray(pitch, float)) < 0
+
+
+def _solution(xs, ys, yaws, z, roll, pitch, pts, heights, contact, max_violation, lam, stat, iterations, tol, polished=False) -> PoseSolution:
+    """The :class:`PoseSolution` of either backend (and of the polish): converged and tipped."""
+    tipped = tipped_over(roll, pitch)
+    return PoseSolution(
+        x=xs,
+        y=ys,
+        yaw=yaws,
+        roll=np.asarray(roll, np.float64),
+        pitch=np.asarray(pitch, np.float64),
+        z=np.asarray(z, np.float64),
+        points_world=pts,
+        heights=heights,
+        contact=contact,
+        max_violation=max_violation,
+        converged=(max_violation <= tol) & (stat <= KKT_TOL) & ~tipped,
+        iterations=int(iterations),
+        multipliers=lam,
+        stationarity=stat,
+        tipped=tipped,
+        polished=polished,
+    )
 
 
 def _solve_sym3(a, b, c, d, e, f, g0, g1, g2):
@@ -275,6 +321,7 @@ def solve_pose(
     chunk: int = 512,
     backend: str = "auto",
     threads: int | None = None,
+    polish: bool = False,
 ) -> PoseSolution:
     """Rest the robot on the terrain: roll, pitch and z for given x, y, yaw (doc 000 eq. 1, 5).
 
@@ -301,9 +348,15 @@ def solve_pose(
             float64 whatever ``dtype``; ``dtype`` and ``chunk`` apply to the torch path).
         threads: the kernels' threads (the poses split into contiguous parts); ``None`` follows
             ``torch.get_num_threads()``. Results do not depend on it.
+        polish: after the solve, descend the exact eq. 5 merit with the full constraint gradients
+            (the bilinear terrain's slope under each point included) to a true local minimum, and
+            report the KKT test with those gradients (see :class:`PoseSolution`: without it a
+            "converged" pose can be a friction-supported equilibrium of the frozen-height
+            conditions). Float64 torch, ~5-10x the solve's time.
 
     Returns:
-        a :class:`PoseSolution`.
+        a :class:`PoseSolution` (``tipped`` flags poses that came to rest upside down; they are
+        not ``converged``).
 
     Raises:
         ValueError: bad shapes, NaN / inf poses, an empty robot, or no known cell under a pose.
@@ -330,7 +383,25 @@ def solve_pose(
         raise ValueError(f"center: expected (2,) or ({M}, 2), found {tuple(cen.shape)}")
     Pn = body_points(robot, joint_angles, B)
     if use_kernels(backend):
-        return _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho), threads)
+        sol = _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho), threads)
+    else:
+        sol = _solve_pose_torch(t, res, cen, Pn, robot, xs, ys, yaws, float(tol), int(max_iters), float(rho), dtype, int(chunk))
+    return _polish(sol, t, res, cen, Pn, robot, float(tol)) if polish else sol
+
+
+def _polish(sol: PoseSolution, t, res, cen, Pn, robot, tol) -> PoseSolution:
+    """:func:`solve_pose`'s ``polish`` stage (:mod:`.polish`)."""
+    from .polish import polish_poses, true_kkt
+
+    masses = np.asarray(robot.masses, np.float64)
+    z, roll, pitch, iters = polish_poses(t, res, cen, Pn, masses, sol.x, sol.y, sol.yaw, sol.z, sol.roll, sol.pitch, tol)
+    viol, contact, heights, pts, lam, stat = true_kkt(t, res, cen, Pn, masses, sol.x, sol.y, sol.yaw, z, roll, pitch, tol)
+    return _solution(sol.x, sol.y, sol.yaw, z, roll, pitch, pts, heights, contact, viol, lam, stat, sol.iterations + iters, tol, True)
+
+
+def _solve_pose_torch(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rho, dtype, chunk) -> PoseSolution:
+    """:func:`solve_pose` through the batched torch code."""
+    B, M = len(xs), t.shape[0]
     grid = PreparedGrid(t, res, cen, dtype)
     prob = _Problem(grid, Pn, np.asarray(robot.masses, np.float64), xs, ys, yaws, M > 1, dtype)
     prob.rho = float(rho)
@@ -394,24 +465,9 @@ def solve_pose(
     # ---------------------------------------------------------------- final evaluation
     max_violation, contact, heights_out, pts, lam, stat = _final(prob, robot, q_all, xs, ys, yaws, tol, C)
     # the returned pose itself: feasible within tol and a KKT point (eq. 1, 5) over its contacts
-    converged = (max_violation <= tol) & (stat <= KKT_TOL)
     z_abs = (prob.K[:, 4].double() + q_all[:, 0].double()).numpy()
-    return PoseSolution(
-        x=xs,
-        y=ys,
-        yaw=yaws,
-        roll=q_all[:, 1].double().numpy(),
-        pitch=q_all[:, 2].double().numpy(),
-        z=z_abs,
-        points_world=pts,
-        heights=heights_out,
-        contact=contact,
-        max_violation=max_violation,
-        converged=converged,
-        stationarity=stat,
-        iterations=int(n_iter.max()) if B else 0,
-        multipliers=lam,
-    )
+    return _solution(xs, ys, yaws, z_abs, q_all[:, 1].double().numpy(), q_all[:, 2].double().numpy(), pts, heights_out, contact,
+                     max_violation, lam, stat, int(n_iter.max()) if B else 0, tol)
 
 
 def _no_known_cell(bad: list[int], xs: np.ndarray, ys: np.ndarray) -> ValueError:
@@ -509,22 +565,8 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
         )
 
     _kernels.run_parts(final, parts)
-    return PoseSolution(
-        x=xs,
-        y=ys,
-        yaw=yaws,
-        roll=q[:, 1].copy(),
-        pitch=q[:, 2].copy(),
-        z=K[:, 4] + q[:, 0],
-        points_world=pts,
-        heights=heights,
-        contact=contact,
-        max_violation=max_violation,
-        converged=(max_violation <= tol) & (stat <= KKT_TOL),
-        iterations=int(iters.max()) if B else 0,
-        multipliers=lam,
-        stationarity=stat,
-    )
+    return _solution(xs, ys, yaws, K[:, 4] + q[:, 0], q[:, 1].copy(), q[:, 2].copy(), pts, heights, contact, max_violation, lam, stat,
+                     int(iters.max()) if B else 0, tol)
 
 
 class _IterConsts:
