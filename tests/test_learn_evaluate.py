@@ -252,6 +252,12 @@ def test_evaluate_support_pools_sessions_into_tables(plane, plane_flexible):
     assert "I: li" in txt and "II: li" in txt and "roll [deg]" in txt
     md = format_markdown(res)
     assert md.startswith("| block | error | I: li | II: li |")
+    res = evaluate_support([], [plane, plane_flexible], keyframes=1, include_li=False, oracles=True)
+    assert res["columns"] == ["ground_truth", "truth_support"]
+    rigid, flex = res["tables"]["rigid"]["blocks"]["all"], res["tables"]["flexible"]["blocks"]["all"]
+    assert rigid["heightmap"]["ground_truth"] == 0.0 and rigid["z"]["ground_truth"] < 2e-3
+    assert rigid["heightmap"]["truth_support"] is None  # the rigid plane has no support layer: skipped
+    assert flex["heightmap"]["truth_support"] == 0.0 and flex["heightmap"]["ground_truth"] > 0.1
 
 
 # ---------------------------------------------------------------------------------------- CLI

@@ -22,6 +22,7 @@ def support_cmd(
     keyframes: str = typer.Option("all", "--keyframes", help="all | N evenly spaced keyframes per session"),
     terrain: str = typer.Option("auto", "--terrain", help="auto | rigid | flexible (auto: flexible where vegetation lies above the true support)"),
     no_li: bool = typer.Option(False, "--no-li", help="leave out the li baseline column"),
+    oracles: bool = typer.Option(False, "--oracles", help="add reference columns: the pose on the dense ground truth and on the true support"),
     device: str = typer.Option("cpu", "--device", help="where the networks run (cpu, cuda, cuda:1)"),
     tol: float = typer.Option(1e-3, "--tol", help="pose solver tolerance (m)"),
 ) -> None:
@@ -48,7 +49,7 @@ def support_cmd(
         raise typer.Exit(2)
     try:
         res = evaluate_support(models or [], data, keyframes=k, include_li=not no_li, tol=tol, terrain=terrain,
-                               device=device, progress=lambda m: typer.echo(f"  {m}", err=True))
+                               device=device, oracles=oracles, progress=lambda m: typer.echo(f"  {m}", err=True))
     except (ValueError, FileNotFoundError, NotADirectoryError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1)

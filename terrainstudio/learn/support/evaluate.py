@@ -57,6 +57,7 @@ __all__ = [
     "Column",
     "MissingInputs",
     "li_column",
+    "oracle_columns",
     "model_column",
     "expand_models",
     "expand_sessions",
@@ -104,6 +105,24 @@ def li_column(max_hole_cells: int | None = None) -> Column:
                          for k in kfs]).astype(np.float32)
 
     return Column("li", "li", False, predict, {"title": "linear interpolation of the sparse input (doc 000 li)"})
+
+
+def oracle_columns() -> list[Column]:
+    """Reference columns: the pose solved on the dense ground truth and on the true support layer
+    (where recorded; skipped elsewhere). They show how much of a pose error is the solver's and
+    the simulator's own, not the map's."""
+
+    def ground_truth(reader, kfs):
+        return np.stack([reader.ground_truth_heightmap(int(k)).elevation for k in kfs]).astype(np.float32)
+
+    def truth_support(reader, kfs):
+        maps = [reader.truth_support_heightmap(int(k)) for k in kfs]
+        if any(m is None for m in maps):
+            raise MissingInputs(f"session {reader.name!r} has no true support layer")
+        return np.stack([m.elevation for m in maps]).astype(np.float32)
+
+    return [Column("ground_truth", "ground_truth", False, ground_truth, {"title": "the dense ground-truth map (oracle)"}),
+            Column("truth_support", "truth_support", False, truth_support, {"title": "the true support layer (oracle)"})]
 
 
 def _is_soft(card) -> bool:
@@ -348,14 +367,16 @@ def _pool(columns: list[str], runs: list[dict]) -> tuple[dict, dict]:
 
 
 def evaluate_support(model_dirs, sessions, *, keyframes="all", include_li: bool = True, tol: float = 1e-3,
-                     terrain: str = "auto", device: str = "cpu", progress: Callable[[str], None] | None = None) -> dict:
+                     terrain: str = "auto", device: str = "cpu", oracles: bool = False,
+                     progress: Callable[[str], None] | None = None) -> dict:
     """Tables I (rigid runs) and II (flexible runs) of li and every model on the sessions.
 
     Args:
         model_dirs: checkpoint folders (or folders of them, e.g. ``models/``); may be empty.
         sessions: session folders (or folders of them).
         keyframes: ``"all"`` or ``N`` evenly spaced keyframes per session.
-        include_li: add the li baseline column (first).
+        include_li: add the li baseline column (first); oracles: add the columns of
+            :func:`oracle_columns` (last).
         tol: the pose solver's tolerance; terrain: ``"auto"`` (the module doc's rule), ``"rigid"``
             or ``"flexible"`` for every session; device: where the networks run.
 
@@ -382,6 +403,8 @@ def evaluate_support(model_dirs, sessions, *, keyframes="all", include_li: bool 
             i += 1
         names.add(col.name)
         columns.append(col)
+    if oracles:
+        columns += [c for c in oracle_columns() if c.name not in names]
     if not columns:
         raise ValueError("expected at least one method (li or a model)")
     runs = [evaluate_session(p, columns, keyframes, tol, terrain, progress) for p in session_paths]
