@@ -6,6 +6,7 @@ import socket
 import threading
 import time
 from contextlib import contextmanager
+from pathlib import Path
 
 # Debian chromium, headless, as root, on a machine with no outside network.
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
@@ -39,3 +40,43 @@ def serve(app, timeout_s: float = 60.0, **config):
     finally:
         srv.should_exit = True
         th.join(10)
+
+
+# ---------------------------------------------------------------------- a real server process
+SERVER_SCRIPT = (
+    "import sys, uvicorn\n"
+    "from terrainstudio.server import create_app\n"
+    "uvicorn.run(create_app(sys.argv[1], start_viser=False), host='127.0.0.1', port=int(sys.argv[2]), log_level='warning')\n"
+)
+
+
+def start_server(data_dir: Path, port: int, timeout: float = 60.0):
+    """Start ``create_app(data_dir)`` under uvicorn in a child process; wait for /api/health."""
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    proc = subprocess.Popen([sys.executable, "-c", SERVER_SCRIPT, str(data_dir), str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited: {proc.stderr.read().decode()[-2000:]}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1.0).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("server did not start")
+
+
+def kill_hard(proc) -> None:
+    """SIGKILL the server process (no shutdown handlers, no flushing) and reap it."""
+    import signal
+
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)

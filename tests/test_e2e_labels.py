@@ -9,7 +9,7 @@ import time
 import httpx
 import pytest
 
-from test_labels_sim import make_striped_session
+from terrainstudio.testing.striped import make_striped_session
 from _support import CHROMIUM_ARGS, serve
 
 pytestmark = pytest.mark.e2e

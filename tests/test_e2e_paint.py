@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from terrainstudio.labels.holds import rasterise_stroke
-from test_holds_support import free_port, kill_hard, make_wall_session, start_server
-from _support import CHROMIUM_ARGS
+from terrainstudio.testing.wall import make_wall_session
+from _support import CHROMIUM_ARGS, free_port, kill_hard, start_server
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 

@@ -14,7 +14,8 @@ from fastapi.testclient import TestClient
 
 from terrainstudio.labels.holds import class_png_bytes, iou_per_class, pack_bits, rasterise_stroke
 from terrainstudio.server import create_app
-from test_holds_support import HOLDS, free_port, kill_hard, make_wall_session, start_server, wall_truth
+from terrainstudio.testing.wall import HOLDS, make_wall_session, wall_truth
+from _support import free_port, kill_hard, start_server
 
 BASE = "/api/sessions/wall/holds"
 

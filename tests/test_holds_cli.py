@@ -11,7 +11,7 @@ from terrainstudio.cli import app
 from terrainstudio.labels.holds import read_class_png, write_class_png
 from terrainstudio.labels.holds_coco import coco_to_masks
 from terrainstudio.labels.patches import PatchSet
-from test_holds_support import make_wall_session, wall_truth
+from terrainstudio.testing.wall import make_wall_session, wall_truth
 
 
 def test_holds_cli_import_export_dataset(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from terrainstudio.labels.propagate import PropagationConfig, propagate, transitions_at_truth
 from terrainstudio.labels.transitions import frame_classes
 from terrainstudio.sessions import SessionReader
-from test_labels_sim import make_striped_session
+from terrainstudio.testing.striped import make_striped_session
 
 
 @pytest.fixture(scope="module")

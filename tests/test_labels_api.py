@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from test_labels_sim import make_striped_session
+from terrainstudio.testing.striped import make_striped_session
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import httpx
 import pytest
 
 from _support import free_port as _free_port
-from test_labels_sim import make_striped_session
+from terrainstudio.testing.striped import make_striped_session
 
 SERVER = """
 import sys, uvicorn

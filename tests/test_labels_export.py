@@ -19,7 +19,7 @@ from terrainstudio.labels.propagate import PropagationConfig, propagate
 from terrainstudio.labels.store import LabelError, LabelStore, Transition
 from terrainstudio.labels.transitions import frame_classes
 from terrainstudio.sessions import SessionReader
-from test_labels_sim import make_striped_session
+from terrainstudio.testing.striped import make_striped_session
 
 
 @pytest.fixture(scope="module")
