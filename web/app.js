@@ -157,7 +157,7 @@ async function initSession() {
     if (k === cur() && lastSent === k) return;
     slider.value = k; frameInput.value = k;
     $("#time-label").textContent = `t = ${fmt(tS[k], 2)} s`;
-    plot.setCursor(tS[k]); errPlot.setCursor(tS[k]);
+    plot.setCursor(tS[k]); errPlot.setCursor(tS[k]); errStrip.cursor();
     updateCamera();
     if (lastSent !== k) { sendState({ frame: k }); lastSent = k; }
     page.set({ frame: k });  // the panels follow
@@ -288,6 +288,20 @@ async function initSession() {
       refreshJobs();
     } catch (e) { showStatus(e.message, true); }
   }
+  $("#run-model-frame").addEventListener("click", () => runJob($("#model-select").value, "frame"));
+  $("#run-model-all").addEventListener("click", () => runJob($("#model-select").value, "all"));
+  // the learned models (map methods of models/) and every map the pose can be solved on
+  async function loadMethods() {
+    const { methods } = await api("/api/methods");
+    const learned = methods.filter((m) => m.kind === "map" && m.info && m.info.learned);
+    const msel = $("#model-select"); msel.innerHTML = "";
+    for (const m of learned) msel.append(el("option", { value: m.name, title: m.title }, m.name));
+    $("#model-row").hidden = !learned.length; $("#no-models").hidden = !!learned.length;
+    const psel = $("#pose-map"); const keep = psel.value; psel.innerHTML = "";
+    const maps = [["li", "li"], ...learned.map((m) => [m.name, m.name]), ["ground_truth", "ground truth"], ["input", "input"], ["truth_support", "true support"]];
+    for (const [v, t] of maps) psel.append(el("option", { value: v }, t));
+    psel.value = maps.some(([v]) => v === keep) ? keep : "li";
+  }
   $("#run-li-frame").addEventListener("click", () => runJob("li", "frame"));
   $("#run-li-all").addEventListener("click", () => runJob("li", "all"));
   $("#run-pose-frame").addEventListener("click", () => runJob("pose", "frame"));
@@ -326,12 +340,60 @@ async function initSession() {
         ...t.columns.map((c) => el("td", { class: "num", "data-col": c }, fmt(t.blocks[block][r][c]))))));
     }
     table.append(tb); box.append(table);
-    box.append(el("div", { class: "muted" }, `heightmap RMS on cells with ground truth < ${t.gt_height_limit} m; measured = ${t.n_measured_keyframes}/${t.n_keyframes} keyframes with a fully measured input`));
+    box.append(el("div", { class: "muted" }, `heightmap RMS on cells with ground truth < ${t.gt_height_limit} m; measured = ${t.n_measured_frames ?? "?"}/${t.n_frames ?? "?"} frames whose input is known under every robot point (${t.n_measured_keyframes}/${t.n_keyframes} keyframes)`));
+    const palette = ["#e5c07b", "#56b6c2", "#e06c75", "#98c379", "#61afef", "#d19a66"];
     const colors = { li: "#ff9f1a", ground_truth: "#5fd38d", input: "#4fa3ff", truth_support: "#c678dd" };
+    Object.keys(res.pose_errors).filter((s) => !(s in colors)).forEach((s, i) => { colors[s] = palette[i % palette.length]; });
     const srcs = Object.keys(res.pose_errors);
     errPlot.set(tS, ["roll", "pitch", "z"].map((q) => ({ name: `${q} err`, lines: srcs.map((s) => ({ values: res.pose_errors[s][q], color: colors[s] || "#ddd" })) })));
-    $("#error-legend").textContent = srcs.map((s) => `${s}`).join(" · ");
+    const legend = $("#error-legend"); legend.innerHTML = "";
+    srcs.forEach((s, i) => legend.append(i ? " · " : "", el("span", { style: `color:${colors[s] || "#ddd"}` }, "━ "), `pose on ${s}`));
+    errStrip.set(res.pose_errors);
   }
+
+  // ---- pose-error strip under the timeline: one band per map the pose was solved on, coloured by
+  // the tilt error sqrt(d_roll^2 + d_pitch^2) of each frame (green 0 -> yellow 5 -> red >= 10 deg;
+  // grey: not computed); a click goes to that frame
+  const errStrip = (() => {
+    const cv = $("#error-strip"); let rows = [];
+    const BAND = 9, GAP = 2, FULL = 10;  // px, px, deg
+    function colour(e) {
+      if (e === null || !Number.isFinite(e)) return [60, 62, 68];
+      const u = Math.min(1, e / FULL);
+      return u < 0.5 ? [Math.round(95 + 2 * u * (230 - 95)), Math.round(211 + 2 * u * (200 - 211)), Math.round(141 - 2 * u * 141)]
+        : [Math.round(230 + (2 * u - 1) * (255 - 230)), Math.round(200 - (2 * u - 1) * 200), 0];
+    }
+    function draw() {
+      const n = info.n_frames;
+      cv.width = Math.max(1, cv.clientWidth); cv.height = rows.length * (BAND + GAP);
+      const ctx = cv.getContext("2d"); const W = cv.width;
+      ctx.clearRect(0, 0, W, cv.height);
+      rows.forEach(([, err], r) => {
+        const img = ctx.createImageData(W, BAND);
+        for (let x = 0; x < W; x++) {
+          const a = Math.floor(x * n / W), b = Math.max(a + 1, Math.floor((x + 1) * n / W));
+          let worst = null;  // the worst frame under this pixel column
+          for (let k = a; k < b; k++) if (err[k] !== null && (worst === null || err[k] > worst)) worst = err[k];
+          const [R, G, B] = colour(worst);
+          for (let y = 0; y < BAND; y++) { const i = 4 * (y * W + x); img.data[i] = R; img.data[i + 1] = G; img.data[i + 2] = B; img.data[i + 3] = 255; }
+        }
+        ctx.putImageData(img, 0, r * (BAND + GAP));
+      });
+      const x = (cur() + 0.5) * W / n; ctx.fillStyle = "#fff"; ctx.fillRect(Math.round(x), 0, 1, cv.height);
+    }
+    cv.addEventListener("click", (e) => { const r = cv.getBoundingClientRect(); seek(Math.floor((e.clientX - r.left) / r.width * info.n_frames)); });
+    return {
+      set(poseErrors) {
+        const deg = 180 / Math.PI;
+        rows = Object.entries(poseErrors).map(([src, e]) => [src, e.roll.map((r, k) => (r === null || e.pitch[k] === null) ? null : deg * Math.hypot(r, e.pitch[k]))]);
+        $("#error-strip-box").hidden = !rows.length;
+        cv.dataset.sources = rows.map(([s]) => s).join(",");
+        $("#error-strip-legend").textContent = rows.length ? `pose tilt error per frame, top to bottom: ${rows.map(([s]) => s).join(", ")} · green 0, yellow 5, red ≥ ${FULL}° · grey: not solved · click to go there` : "";
+        if (rows.length) draw();
+      },
+      cursor() { if (rows.length) draw(); },
+    };
+  })();
 
   // ---- the session is loaded: the labels / paint / rerun panels mount now, whatever the 3D view does
   // Start at ?frame=K if given, else at the first keyframe (frames before it have no heightmaps to show).
@@ -342,6 +404,7 @@ async function initSession() {
   loadSignals().catch((e) => showStatus("signals: " + e.message, true));
   refreshJobs().catch((e) => showStatus("jobs: " + e.message, true));
   refreshResults().catch((e) => showStatus("results: " + e.message, true));
+  loadMethods().catch((e) => showStatus("methods: " + e.message, true));
   startViewer();
 
   // ---- 3D view (one viser client per tab, proxied through this app)
