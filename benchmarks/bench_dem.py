@@ -2,7 +2,7 @@
 
 Target (issue 2, item 3): 1 M points into a 256 x 256 map of 0.1 m in under 50 ms.
 
-Baselines:
+Baselines (each ratio between timings on the same points, float32 with float32, float64 with float64):
 * ``scipy.stats.binned_statistic_2d`` for the same four statistics (max, mean, std, count);
 * sorting + ``np.maximum.reduceat`` (the classic vectorised group-by) for the max alone.
 
@@ -53,13 +53,15 @@ def main() -> None:
     x0, x1, y0, y1 = hm0.extent
     bins = [np.linspace(x0, x1, shape[0] + 1), np.linspace(y0, y1, shape[1] + 1)]
 
-    def scipy_dem():
-        keep = pts64[:, 2] <= 2.0
-        p = pts64[keep]
+    def scipy_dem(pts):
+        keep = pts[:, 2] <= 2.0
+        p = pts[keep]
         for stat in ("max", "mean", "std", "count"):
             binned_statistic_2d(p[:, 0], p[:, 1], p[:, 2], statistic=stat, bins=bins)
 
-    t_scipy = best_ms(scipy_dem, max(1, args.repeat // 3))
+    # each ratio compares timings on the same points (same dtype)
+    t_scipy32 = best_ms(lambda: scipy_dem(pts32), max(1, args.repeat // 3))
+    t_scipy = best_ms(lambda: scipy_dem(pts64), max(1, args.repeat // 3))
 
     def sort_max():
         i, j, inside = hm0.world_to_cell(pts64[:, :2])
@@ -77,8 +79,10 @@ def main() -> None:
     print(f"build_dem {n:,} points -> {shape[0]}x{shape[1]} (float32 points, 5 layers + ceiling): {t_dem32:.1f} ms"
           f"  (target < 50 ms: {'met' if t_dem32 < 50 else 'MISSED'})")
     print(f"build_dem {n:,} points (float64 points): {t_dem64:.1f} ms")
-    print(f"baseline scipy binned_statistic_2d (max, mean, std, count): {t_scipy:.1f} ms"
-          f"  -> build_dem is {t_scipy / t_dem64:.1f}x faster")
+    print(f"baseline scipy binned_statistic_2d (max, mean, std, count) on the float32 points: {t_scipy32:.1f} ms"
+          f"  -> build_dem (float32) is {t_scipy32 / t_dem32:.1f}x faster")
+    print(f"baseline scipy binned_statistic_2d on the float64 points: {t_scipy:.1f} ms"
+          f"  -> build_dem (float64) is {t_scipy / t_dem64:.1f}x faster")
     print(f"baseline argsort + np.maximum.reduceat (max only): {t_sort:.1f} ms"
           f"  -> build_dem (all layers) is {t_sort / t_dem64:.1f}x faster")
 

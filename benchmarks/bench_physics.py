@@ -6,7 +6,8 @@ Each figure is printed with its ratio to a baseline measured in the same run:
   ``kkt_reference`` (63 points) and ``tracked_flippers``, on 256 x 256 robot-centric maps and on
   64 x 64 crops, through the compiled CPU kernels (the default), with a dense heights gradient and
   with ``sparse_grad=True``; baselines: a per-sample ``scipy.optimize.nnls`` loop on the same
-  stacked systems (inner problem only) and the torch implementation (``backend="torch"``). Doc 000
+  stacked systems (inner problem only) and the torch reference (``backend="torch"``: plain
+  autograd, device-agnostic). Doc 000
   reports 35 ms per pose; target <= 0.02 ms per pose. Also printed: the forward alone and the cost
   of the output buffer alone with the scattered entries written: a fresh lazily zeroed ``(B, H, W)``
   array, and a recycled one (``physics/_buffers.py``, what the backward uses).
@@ -16,8 +17,13 @@ Each figure is printed with its ratio to a baseline measured in the same run:
   the robot on for every frame of a run), poses along its drive path, and (b) a rough random map
   (sigma 5 cm, correlation 3 cells) at random x, y, yaw, through the compiled kernels (the
   default); baselines: the torch implementation of the same algorithm and the paper's steepest
-  descent with a quadratic exterior penalty, batched in torch, 300 iterations; accuracy against a
-  float64 torch solve with a 10x tighter tolerance. Target >= 10,000 poses/s.
+  descent with a quadratic exterior penalty, batched in torch, 300 iterations at a step tuned on
+  the reference poses (factors 1-10,000 of the safe step 1 / (rho N)), with its convergence (and
+  at 3,000 iterations); also
+  ``polish=True``. Accuracy against an independent reference: scipy's SLSQP on the exact eq. 5
+  objective with bilinear heights (``terrainstudio.testing.physics_reference``), started at each
+  method's result on the first 200 poses (how far it moves them, how much lower it finds the
+  centre of mass). Target >= 10,000 poses/s.
 
 The compiled kernels' figures are for one thread unless said (``threads=1``; a second figure
 with 2 threads); ``--threads`` sets torch's.
@@ -125,23 +131,30 @@ def bench_kkt(robot_name: str, B: int, H: int, repeats: int, scipy_samples: int,
     }
 
 
-def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float = 1e4, res: float = 0.1, center=(0.0, 0.0)):
-    """Doc 000's solver: steepest descent on the quadratic exterior penalty, batched (baseline)."""
+def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float = 1e4, res: float = 0.1, center=(0.0, 0.0), step: float = 1.0):
+    """Doc 000's solver: steepest descent on the quadratic exterior penalty, batched (baseline).
+
+    Fixed step ``step / (rho N)`` (``step = 1``: 1 / the largest curvature the penalty can have, the
+    safe step; larger steps are tuned in :func:`bench_pose`). Returns ``q (B, 3)`` and the last
+    step's largest change ``(B,)`` (the convergence test: < 1e-5 rad / m) and violation ``(B,)``.
+    """
     from terrainstudio.physics._grid import PreparedGrid
 
     B = len(x)
     grid = PreparedGrid(torch.as_tensor(heights)[None], res, torch.as_tensor(np.asarray(center, np.float64))[None])
     P = torch.as_tensor(robot.points, dtype=torch.float32)
     w = torch.as_tensor(robot.masses / robot.masses.sum(), dtype=torch.float32)
-    u0 = torch.as_tensor(((x - center[0]) / res + (heights.shape[0] - 1) / 2), dtype=torch.float32)[:, None]
-    v0 = torch.as_tensor(((y - center[1]) / res + (heights.shape[1] - 1) / 2), dtype=torch.float32)[:, None]
+    uv0 = world_to_uv(torch.as_tensor(np.stack([x, y], -1), dtype=torch.float64), res, heights.shape, tuple(center)).float()
+    u0, v0 = uv0[:, 0:1], uv0[:, 1:2]
     cy = torch.as_tensor(np.cos(yaw) / res, dtype=torch.float32)[:, None]
     sy = torch.as_tensor(np.sin(yaw) / res, dtype=torch.float32)[:, None]
     off = torch.zeros((B, 1), dtype=torch.long)
     q = torch.zeros(B, 3)
-    lr = 1.0 / (rho * P.shape[0])  # stable step: 1 / (largest curvature of the penalty)
+    lr = step / (rho * P.shape[0])
     h0 = grid.sample_uv(u0 + cy * P[:, 0] - sy * P[:, 1], v0 + sy * P[:, 0] + cy * P[:, 1], off, True)
     q[:, 0] = (h0 - P[:, 2]).amax(1)
+    dq = torch.zeros(B)
+    viol = torch.zeros(B)
     for _ in range(iters):
         roll, pitch = q[:, 1:2], q[:, 2:3]
         cr, sr, cp, sp = roll.cos(), roll.sin(), pitch.cos(), pitch.sin()
@@ -150,11 +163,13 @@ def _steepest_descent_penalty(heights, x, y, yaw, robot, iters: int, rho: float 
         xp = cp * P[:, 0] + sp * u_
         zp = cp * u_ - sp * P[:, 0]
         h = grid.sample_uv(u0 + cy * xp - sy * v_, v0 + sy * xp + cy * v_, off, True)
-        c = (h - q[:, 0:1] - zp).clamp_min(0.0)
-        r = w - rho * c
+        c = h - q[:, 0:1] - zp
+        viol = c.amax(1)
+        r = w - rho * c.clamp_min(0.0)
         g = torch.stack([r.sum(1), (r * cp * v_).sum(1), (-r * xp).sum(1)], 1)
+        dq = (g * lr).abs().amax(1)
         q = q - g * lr
-    return q
+    return q, dq, viol
 
 
 def _outdoor_window(B: int, seed: int = 0):
@@ -185,7 +200,25 @@ def _outdoor_window(B: int, seed: int = 0):
     return win, res, center, x, y, yaw
 
 
-def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
+def _slsqp_check(heights, res, center, robot, x, y, yaw, q, n: int) -> dict:
+    """SLSQP on the exact eq. 5 objective with bilinear heights (``testing.physics_reference``),
+    started at each of the first ``n`` poses ``q (B, 3) = (z, roll, pitch)``: how far it moves them
+    (degrees, max of roll and pitch) and how much lower it brings the centre of mass (m)."""
+    from terrainstudio.testing.physics_reference import posed_points, slsqp_rest
+
+    w = robot.masses / robot.masses.sum()
+    moved, lowered = [], []
+    for k in range(n):
+        qk = np.asarray(q[k], float)
+        qr, e, _ = slsqp_rest(heights, res, center, robot.points, robot.masses, x[k], y[k], yaw[k], qk)
+        moved.append(np.degrees(max(abs(qr[1] - qk[1]), abs(qr[2] - qk[2]))))
+        lowered.append(float(w @ posed_points(robot.points, x[k], y[k], yaw[k], qk)[:, 2]) - e)
+    moved, lowered = np.array(moved), np.array(lowered)
+    return {"median": float(np.median(moved)), "p95": float(np.percentile(moved, 95)), "max": float(moved.max()),
+            "over_half_deg": float((moved > 0.5).mean()), "com_mm_max": 1e3 * float(lowered.max())}
+
+
+def bench_pose(B: int, repeats: int, spacing: float, terrain: str, n_ref: int) -> dict:
     robot = load_robot("tracked_flippers", spacing=spacing)
     if terrain == "outdoor":
         heights, res, center, x, y, yaw = _outdoor_window(B)
@@ -208,13 +241,30 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
     threads = min(2, os.cpu_count() or 1)
     t_mt = _best(lambda: ours(threads), repeats)
     t_torch = _best(lambda: solve_pose(heights[None], x, y, yaw, robot, backend="torch", **kw), 1)
-    ref = solve_pose(heights[None], x, y, yaw, robot, tol=1e-4, max_iters=300, dtype=torch.float64, backend="torch", **kw)
-    good = ref.converged & sol.converged
-    err_ours = np.degrees(np.maximum(np.abs(sol.roll - ref.roll), np.abs(sol.pitch - ref.pitch)))[good]
+    n = min(n_ref, B)
+    t_pol = _best(lambda: out.__setitem__("pol", solve_pose(heights[None], x[:n], y[:n], yaw[:n], robot, polish=True, threads=1, **kw)), 1)
+    pol = out["pol"]
+    # doc 000's steepest descent: its step tuned on the first n poses (the factor whose result SLSQP
+    # has to move least), then timed on all B at that step
     iters = 300
-    t_sd = _best(lambda: out.__setitem__("sd", _steepest_descent_penalty(heights, x, y, yaw, robot, iters, res=res, center=center)), 1)
-    q = out["sd"].numpy()
-    err_sd = np.degrees(np.maximum(np.abs(q[:, 1] - ref.roll), np.abs(q[:, 2] - ref.pitch)))[good]
+    tune = {}
+    def sd_error(f, it):
+        q, dq, viol = _steepest_descent_penalty(heights, x[:n], y[:n], yaw[:n], robot, it, res=res, center=center, step=f)
+        moved = np.degrees(np.abs(q[:, 1:].numpy() - np.stack([pol.roll, pol.pitch], -1)).max(1))
+        conv = float(((dq < 1e-5) & (viol <= 1e-3)).float().mean())
+        return (float(np.median(moved)) if bool(torch.isfinite(q).all()) else float("inf")), conv
+
+    for f in (1.0, 10.0, 100.0, 1000.0, 3000.0, 10000.0):
+        tune[f] = sd_error(f, iters)[0]
+    f_best = min(tune, key=tune.get)
+    long_err, long_conv = sd_error(f_best, 10 * iters)  # ten times the iterations, reference poses only
+    t_sd = _best(lambda: out.__setitem__("sd", _steepest_descent_penalty(heights, x, y, yaw, robot, iters, res=res, center=center, step=f_best)), 1)
+    q_sd, dq_sd, viol_sd = out["sd"]
+    sd_conv = float(((dq_sd < 1e-5) & (viol_sd <= 1e-3)).float().mean())
+    # accuracy against an independent reference: SLSQP on the exact eq. 5, started at each result
+    ref_ours = _slsqp_check(heights, res, center, robot, x, y, yaw, np.stack([sol.z, sol.roll, sol.pitch], -1), n)
+    ref_pol = _slsqp_check(heights, res, center, robot, x, y, yaw, np.stack([pol.z, pol.roll, pol.pitch], -1), n)
+    ref_sd = _slsqp_check(heights, res, center, robot, x, y, yaw, q_sd.double().numpy(), n)
     return {
         "N": robot.n_points,
         "B": B,
@@ -224,13 +274,21 @@ def bench_pose(B: int, repeats: int, spacing: float, terrain: str) -> dict:
         "threads": threads,
         "mt_poses_per_s": B / t_mt,
         "converged": float(sol.converged.mean()),
+        "tipped": int(sol.tipped.sum()),
         "iterations": sol.iterations,
-        "err_deg_median": float(np.median(err_ours)),
-        "err_deg_p95": float(np.percentile(err_ours, 95)),
+        "n_ref": n,
+        "polish_poses_per_s": n / t_pol,
+        "polish_converged": float(pol.converged.mean()),
         "sd_poses_per_s": B / t_sd,
         "sd_iters": iters,
-        "sd_err_deg_median": float(np.median(err_sd)),
-        "sd_err_deg_p95": float(np.percentile(err_sd, 95)),
+        "sd_step": f_best,
+        "sd_tuning": tune,
+        "sd_converged": sd_conv,
+        "sd_long_err": long_err,
+        "sd_long_converged": long_conv,
+        "ref_ours": ref_ours,
+        "ref_polish": ref_pol,
+        "ref_sd": ref_sd,
     }
 
 
@@ -259,19 +317,31 @@ def main() -> None:
                 f"{r['recycled_buffer_ms_per_pose']:.4f}"
             )
     print("\nPose solver, tracked_flippers, one 256x256 map shared by all poses (compiled kernels, one thread unless said)")
+    print("  accuracy: SLSQP (scipy) on the exact eq. 5 objective with bilinear heights, started at each method's result,")
+    print("  on the first poses: how far it moves them (|d roll|, |d pitch|) and how much lower it finds the centre of mass")
     for terrain, label in (("outdoor", "outdoor_flexible world window (0.05 m), poses along the drive path"), ("rough", "rough random map (0.1 m, sigma 5 cm)")):
-        r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, 0.095, terrain)
+        r = bench_pose(1024 if args.quick else 4096, 1 if args.quick else 3, 0.095, terrain, 64 if args.quick else 200)
+
+        def acc(a):
+            return (f"median {a['median']:.4f} deg, p95 {a['p95']:.3f}, max {a['max']:.2f}, {100 * a['over_half_deg']:.1f}% moved > 0.5 deg, "
+                    f"centre of mass up to {a['com_mm_max']:.2f} mm lower")
+
         print(f"  {label}")
         print(
             f"    N={r['N']} B={r['B']}: {r['poses_per_s']:.0f} poses/s (CPU-time figure {r['cpu_poses_per_s']:.0f}; target >= 10000: "
-            f"{'met' if r['poses_per_s'] >= 10000 else 'missed'}), converged {r['converged']:.3f}, slowest pose {r['iterations']} iterations, "
-            f"|error| vs float64 reference: median {r['err_deg_median']:.4f} deg, p95 {r['err_deg_p95']:.4f} deg; "
-            f"{r['threads']} threads: {r['mt_poses_per_s']:.0f} poses/s"
+            f"{'met' if r['poses_per_s'] >= 10000 else 'missed'}), converged {r['converged']:.3f}, tipped {r['tipped']}, slowest pose "
+            f"{r['iterations']} iterations; {r['threads']} threads: {r['mt_poses_per_s']:.0f} poses/s"
         )
+        print(f"    SLSQP from ours ({r['n_ref']} poses): {acc(r['ref_ours'])}")
+        print(f"    polish=True: {r['polish_poses_per_s']:.0f} poses/s, converged {r['polish_converged']:.3f}; SLSQP from it: {acc(r['ref_polish'])}")
+        tune = ", ".join(f"{f:g}: {m:.2f}" for f, m in r["sd_tuning"].items())
         print(
             f"    baselines: torch backend (same algorithm) {r['torch_poses_per_s']:.0f} poses/s -> {r['poses_per_s'] / r['torch_poses_per_s']:.1f}x; "
-            f"steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations: {r['sd_poses_per_s']:.0f} poses/s "
-            f"(|error| median {r['sd_err_deg_median']:.3f} deg, p95 {r['sd_err_deg_p95']:.3f} deg) -> {r['poses_per_s'] / r['sd_poses_per_s']:.0f}x"
+            f"steepest descent + exterior penalty (doc 000), {r['sd_iters']} iterations at the tuned step {r['sd_step']:g} / (rho N) "
+            f"(median deg from the polished pose per step factor: {tune}): {r['sd_poses_per_s']:.0f} poses/s -> "
+            f"{r['poses_per_s'] / r['sd_poses_per_s']:.0f}x; converged (last change < 1e-5, violation <= 1 mm) {r['sd_converged']:.3f}; "
+            f"SLSQP from it: {acc(r['ref_sd'])}; with {10 * r['sd_iters']} iterations (reference poses): median {r['sd_long_err']:.2f} deg "
+            f"from the polished pose, converged {r['sd_long_converged']:.3f}"
         )
 
 
