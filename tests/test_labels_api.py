@@ -81,12 +81,21 @@ def test_bad_requests(client):
 def test_vocabulary_api(client):
     r = client.post("/api/labels/classes", json={"name": "snow", "color": "#ffffff"})
     assert r.status_code == 200 and r.json()["id"] == 6
-    cl = client.get("/api/labels/classes").json()
+    got = client.get("/api/labels/classes")
+    cl, v = got.json(), int(got.headers["X-Classes-Version"])
+    assert r.headers["X-Classes-Version"] == str(v)
     cl[0]["name"] = "tarmac"
-    r = client.put("/api/labels/classes", json={"classes": cl})
-    assert r.status_code == 200 and r.json()[0]["name"] == "tarmac"
-    r = client.put("/api/labels/classes", json={"classes": [{"id": 1, "name": "a", "color": "red"}]})
+    r = client.put("/api/labels/classes", json={"classes": cl, "base_version": v})
+    assert r.status_code == 200 and r.json()[0]["name"] == "tarmac" and r.headers["X-Classes-Version"] == str(v + 1)
+    r = client.put("/api/labels/classes", json={"classes": [{"id": 1, "name": "a", "color": "red"}], "base_version": v + 1})
     assert r.status_code == 400 and "color" in r.json()["detail"]
+    # a stale tab (made on version v) cannot delete the class another tab added since: 409, nothing lost
+    assert client.put("/api/labels/classes", json={"classes": cl}).status_code == 422  # no base_version
+    added = client.post("/api/labels/classes", json={"name": "ice", "color": "#ccddff"}).json()
+    r = client.put("/api/labels/classes", json={"classes": cl, "base_version": v + 1})
+    assert r.status_code == 409 and r.json()["current_version"] == v + 2
+    assert added["id"] in [c["id"] for c in client.get("/api/labels/classes").json()]
+    assert client.get("/api/sessions/stripes/labels").json()["classes_version"] == v + 2
 
 
 def test_export_import_round_trip_api(client):

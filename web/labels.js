@@ -9,12 +9,12 @@
 // Reads the session page's store (lib.js `page`: session, frame, seek) and publishes the class
 // vocabulary to it; renders into #labels-panel and #timeline-bands.
 
-import { $, api, el, page, sidPath, testHandle, withToken } from "./lib.js";
+import { $, api, apiRaw, el, page, sidPath, testHandle, withToken } from "./lib.js";
 
 const S = {
   ready: false, sid: null, base: null, version: 0, transitions: [], classes: [], nFrames: 0, ts: [],
   canUndo: false, canRedo: false, selected: null, queue: Promise.resolve(), pending: 0, generation: 0,
-  clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, cameras: [],
+  clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, classesVersion: 0, cameras: [],
 };
 testHandle.labels = S; // for the tests (read-only by convention)
 const frameNow = () => page.get().frame || 0;
@@ -26,6 +26,7 @@ function applyServer(lab) {
   S.transitions = lab.transitions.map((t) => ({ frame: t.frame, t_ns: t.t_ns, class_id: t.class_id }));
   S.canUndo = lab.can_undo; S.canRedo = lab.can_redo;
   if (lab.classes) S.classes = lab.classes;
+  if (lab.classes_version !== undefined) S.classesVersion = lab.classes_version;
   if (S.selected !== null && !S.transitions.some((t) => t.frame === S.selected)) S.selected = null;
 }
 
@@ -296,14 +297,24 @@ function renderVocab() {
 async function saveVocab() {
   const classes = [...document.querySelectorAll(".lb-vocab-row")].map((r) => ({
     id: +r.dataset.id, name: r.querySelector('[data-field="name"]').value, color: r.querySelector('[data-field="color"]').value }));
-  try { S.classes = await api("/api/labels/classes", { method: "PUT", body: { classes, client_id: S.clientId } }); setMsg("classes saved"); render(); }
-  catch (e) { setMsg(e.message, true); }
+  try { await takeClasses(apiRaw("/api/labels/classes", { method: "PUT", body: { classes, base_version: S.classesVersion, client_id: S.clientId } })); setMsg("classes saved"); render(); }
+  catch (e) {
+    if (e.status === 409) { await takeClasses(); render(); setMsg("the classes were changed in another tab: reloaded them, edit again", true); }
+    else setMsg(e.message, true);
+  }
+}
+
+/** The vocabulary and its version (header X-Classes-Version) from a classes answer (default: a GET). */
+async function takeClasses(answer) {
+  const r = await (answer || apiRaw("/api/labels/classes"));
+  S.classes = await r.json();
+  S.classesVersion = +r.headers.get("X-Classes-Version");
 }
 
 async function addClass() {
   const name = $("#lb-new-name").value.trim();
   if (!name) return;
-  try { await api("/api/labels/classes", { method: "POST", body: { name, color: $("#lb-new-color").value } }); S.classes = await api("/api/labels/classes"); setMsg(`class ${name} added`); render(); }
+  try { await api("/api/labels/classes", { method: "POST", body: { name, color: $("#lb-new-color").value } }); await takeClasses(); setMsg(`class ${name} added`); render(); }
   catch (e) { setMsg(e.message, true); }
 }
 

@@ -94,18 +94,28 @@ def _class_id(value: str | None, cid: str | None, vocab: Sequence[TerrainClass],
     if value not in (None, ""):
         if value in by_name:
             return by_name[value]
-        if str(value).strip().isdigit() and int(value) in ids:
+        if str(value).strip().isdigit() and len(str(value).strip()) <= 3 and int(value) in ids:
             return int(value)
         raise LabelError(f"{where} class: expected one of the vocabulary's classes {sorted(by_name)}, found {value!r}")
     if cid not in (None, ""):
         try:
-            k = int(cid)
+            k = _int64(cid)
         except ValueError:
             raise LabelError(f"{where} class_id: expected an integer, found {cid!r}") from None
         if k not in ids:
             raise LabelError(f"{where} class_id: expected one of {sorted(ids)}, found {k}")
         return k
     raise LabelError(f"{where}: expected a 'class' or 'class_id' value, found neither")
+
+
+def _int64(v) -> int:
+    """``int(v)`` within int64 (ValueError beyond it, for a float or a bool)."""
+    if isinstance(v, (bool, float)):
+        raise ValueError(f"expected an integer, found {v!r}")
+    i = int(v)
+    if not -(2**63) <= i < 2**63:
+        raise ValueError(f"expected a 64-bit integer, found {i}")
+    return i
 
 
 def parse_transitions_csv(text: str, timestamps: np.ndarray, vocab: Sequence[TerrainClass],
@@ -129,9 +139,9 @@ def parse_transitions_csv(text: str, timestamps: np.ndarray, vocab: Sequence[Ter
         if session is not None and row.get("session") not in (None, "", session):
             raise LabelError(f"{where} session: expected {session!r}, found {row['session']!r}")
         try:
-            t_start.append(int(row["t_start"]))
+            t_start.append(_int64(row["t_start"]))
         except ValueError:
-            raise LabelError(f"{where} t_start: expected an integer time in ns, found {row['t_start']!r}") from None
+            raise LabelError(f"{where} t_start: expected an integer time in ns (64-bit), found {row['t_start'][:40]!r}") from None
         cls.append(_class_id(row.get("class"), row.get("class_id"), vocab, where))
     return _to_transitions(np.array(t_start, np.int64), cls, timestamps)
 
@@ -148,7 +158,7 @@ def parse_transitions_json(doc: dict | str, timestamps: np.ndarray, vocab: Seque
     for i, tr in enumerate(d["transitions"]):
         where = f"JSON transitions[{i}]:"
         try:
-            t.append(int(tr["t_ns"]))
+            t.append(_int64(tr["t_ns"]))
         except (KeyError, TypeError, ValueError):
             raise LabelError(f"{where} t_ns: expected an integer time in ns, found {tr!r}") from None
         cls.append(_class_id(tr.get("class"), tr.get("class_id"), vocab, where))

@@ -17,7 +17,8 @@ Shared tables (schema 1), usable by every label area:
   redo stack) / ``discarded`` (undone, then superseded by a new edit) / ``meta`` (rows that record
   an undo or redo, with ``target`` = the edit they undid / redid; never undone themselves).
 * ``terrain_classes(id, name, color, ord)`` — the terrain-class vocabulary of this data folder
-  (``id`` 1..255 is the value in masks and per-frame arrays, 0 = unlabelled).
+  (``id`` 1..255 is the value in masks and per-frame arrays, 0 = unlabelled); its version is scope
+  ``classes`` of session ``""`` in ``versions`` (schema 3).
 * ``transitions(session, frame, t_ns, class_id)`` — "from this frame on, the class is ...".
 """
 
@@ -100,5 +101,12 @@ MIGRATIONS: list[str] = [
         updated_at REAL NOT NULL,
         PRIMARY KEY (session, camera, image)
     );
+    """,
+    # ---- 3: the terrain-class vocabulary's version (issue 14). Scope "classes" of session "" in
+    # `versions`: every vocabulary change bumps it and PUT /api/labels/classes requires the version it
+    # was made on (a stale tab can no longer delete a class another tab just added). Stores that never
+    # changed their vocabulary get the row at version 0.
+    """
+    INSERT OR IGNORE INTO versions (session, scope, version) VALUES ('', 'classes', 0);
     """,
 ]

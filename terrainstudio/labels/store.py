@@ -59,10 +59,12 @@ __all__ = [
     "LabelState",
     "Edit",
     "TRANSITIONS_SCOPE",
+    "CLASSES_SCOPE",
     "DEFAULT_DB_NAME",
 ]
 
 TRANSITIONS_SCOPE = "transitions"
+CLASSES_SCOPE = "classes"  # the vocabulary's version: session "" in `versions`
 DEFAULT_DB_NAME = "labels.sqlite"
 _COLOR_RE = re.compile(r"^#[0-9a-fA-F]{6}$")
 
@@ -189,6 +191,9 @@ class LabelStore:
         conn.execute("BEGIN IMMEDIATE")
         try:
             yield conn
+        except OverflowError as exc:  # sqlite3: a Python int beyond SQLite's signed 64-bit INTEGER
+            conn.execute("ROLLBACK")
+            raise LabelError(f"an integer argument: expected a value in SQLite's signed 64-bit range, found a larger one ({exc})") from None
         except BaseException:
             conn.execute("ROLLBACK")
             raise
@@ -202,6 +207,8 @@ class LabelStore:
         conn.execute("BEGIN")
         try:
             yield conn
+        except OverflowError as exc:
+            raise LabelError(f"an integer argument: expected a value in SQLite's signed 64-bit range, found a larger one ({exc})") from None
         finally:
             conn.execute("COMMIT")
 
@@ -370,9 +377,22 @@ class LabelStore:
         rows = self._conn().execute("SELECT id, name, color FROM terrain_classes ORDER BY ord, id").fetchall()
         return [TerrainClass(r["id"], r["name"], r["color"]) for r in rows]
 
-    def set_classes(self, classes: Iterable[TerrainClass | dict], client_id: str = "") -> list[TerrainClass]:
+    def classes_version(self) -> int:
+        """The vocabulary's version (scope ``classes`` of session ``""``): bumped by every change."""
+        return self.version("", CLASSES_SCOPE)
+
+    def set_classes(self, classes: Iterable[TerrainClass | dict], client_id: str = "",
+                    base_version: int | None = None) -> list[TerrainClass]:
         """Replace the vocabulary (order = display order). Classes keep their ids; a class still
-        used by a transition cannot be removed."""
+        used by a transition cannot be removed. ``base_version``: the :meth:`classes_version` the
+        edit was made on (:class:`ConflictError` when it changed since; ``None`` only for tools
+        that own the store)."""
+        with self.transaction() as conn:
+            self.check_version(conn, "", CLASSES_SCOPE, base_version)
+            self._set_classes(conn, classes, client_id)
+        return self.classes()
+
+    def _set_classes(self, conn: sqlite3.Connection, classes, client_id: str) -> None:
         new = [c if isinstance(c, TerrainClass) else TerrainClass(int(c["id"]), str(c["name"]), str(c["color"])) for c in classes]
         ids, names = [c.id for c in new], [c.name.strip() for c in new]
         for c in new:
@@ -386,37 +406,40 @@ class LabelStore:
             raise LabelError(f"classes[].id: expected unique ids, found {ids}")
         if len(set(names)) != len(names):
             raise LabelError(f"classes[].name: expected unique names, found {names}")
-        with self.transaction() as conn:
-            used = {r[0] for r in conn.execute("SELECT DISTINCT class_id FROM transitions").fetchall()}
-            missing = sorted(used - set(ids))
-            if missing:
-                raise LabelError(f"classes: ids {missing} are used by transitions and cannot be removed")
-            conn.execute("DELETE FROM terrain_classes WHERE id NOT IN (%s)" % ",".join("?" * len(ids)), ids)
-            # two-step rename so that swapping names does not trip the UNIQUE constraint
-            for c in new:
-                conn.execute("UPDATE terrain_classes SET name=? WHERE id=?", (f"\x00tmp{c.id}", c.id))
-            for k, c in enumerate(new):
-                conn.execute(
-                    "INSERT INTO terrain_classes(id, name, color, ord) VALUES (?, ?, ?, ?) "
-                    "ON CONFLICT(id) DO UPDATE SET name=excluded.name, color=excluded.color, ord=excluded.ord",
-                    (c.id, c.name.strip(), c.color.lower(), k + 1),
-                )
-            version = self._bump(conn, "", "classes")
+        used = {r[0] for r in conn.execute("SELECT DISTINCT class_id FROM transitions").fetchall()}
+        missing = sorted(used - set(ids))
+        if missing:
+            raise LabelError(f"classes: ids {missing} are used by transitions and cannot be removed")
+        conn.execute("DELETE FROM terrain_classes WHERE id NOT IN (%s)" % ",".join("?" * len(ids)), ids)
+        # two-step rename so that swapping names does not trip the UNIQUE constraint
+        for c in new:
+            conn.execute("UPDATE terrain_classes SET name=? WHERE id=?", (f"\x00tmp{c.id}", c.id))
+        for k, c in enumerate(new):
             conn.execute(
-                "INSERT INTO edits(session, scope, version, created_at, client_id, op, payload, state) "
-                "VALUES ('', 'classes', ?, ?, ?, 'set_classes', ?, 'meta')",
-                (version, time.time(), str(client_id or ""), json.dumps([asdict(c) for c in new])),
+                "INSERT INTO terrain_classes(id, name, color, ord) VALUES (?, ?, ?, ?) "
+                "ON CONFLICT(id) DO UPDATE SET name=excluded.name, color=excluded.color, ord=excluded.ord",
+                (c.id, c.name.strip(), c.color.lower(), k + 1),
             )
-        return self.classes()
+        version = self._bump(conn, "", CLASSES_SCOPE)
+        conn.execute(
+            "INSERT INTO edits(session, scope, version, created_at, client_id, op, payload, state) "
+            "VALUES ('', 'classes', ?, ?, ?, 'set_classes', ?, 'meta')",
+            (version, time.time(), str(client_id or ""), json.dumps([asdict(c) for c in new])),
+        )
 
-    def add_class(self, name: str, color: str, client_id: str = "") -> TerrainClass:
-        """Append a class with the next free id."""
-        cur = self.classes()
-        used = {c.id for c in cur}
-        free = next((i for i in range(1, 256) if i not in used), None)
-        if free is None:
-            raise LabelError("classes: the vocabulary is full (255 classes)")
-        self.set_classes([*cur, TerrainClass(free, name, color)], client_id=client_id)
+    def add_class(self, name: str, color: str, client_id: str = "", base_version: int | None = None) -> TerrainClass:
+        """Append a class with the next free id (atomic: two tabs adding at once get two ids).
+        ``base_version`` as for :meth:`set_classes` (an addition never removes anything, so the
+        app sends none)."""
+        with self.transaction() as conn:
+            self.check_version(conn, "", CLASSES_SCOPE, base_version)
+            rows = conn.execute("SELECT id, name, color FROM terrain_classes ORDER BY ord, id").fetchall()
+            cur = [TerrainClass(r["id"], r["name"], r["color"]) for r in rows]
+            used = {c.id for c in cur}
+            free = next((i for i in range(1, 256) if i not in used), None)
+            if free is None:
+                raise LabelError("classes: the vocabulary is full (255 classes)")
+            self._set_classes(conn, [*cur, TerrainClass(free, name, color)], client_id)
         return next(c for c in self.classes() if c.id == free)
 
     def class_by_name(self) -> dict[str, int]:
@@ -425,9 +448,9 @@ class LabelStore:
     def _check_class(self, conn: sqlite3.Connection, class_id: int) -> int:
         try:
             cid = int(class_id)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise LabelError(f"class_id: expected an integer class id, found {class_id!r}") from None
-        if conn.execute("SELECT 1 FROM terrain_classes WHERE id=?", (cid,)).fetchone() is None:
+        if not 1 <= cid <= 255 or conn.execute("SELECT 1 FROM terrain_classes WHERE id=?", (cid,)).fetchone() is None:
             known = [r[0] for r in conn.execute("SELECT id FROM terrain_classes ORDER BY id").fetchall()]
             raise LabelError(f"class_id: expected one of the vocabulary's ids {known}, found {cid}")
         return cid
@@ -607,6 +630,8 @@ def check_index(value, name: str = "frame", what: str = "a frame index") -> int:
         raise LabelError(f"{name}: expected {what} (integer >= 0), found {value!r}") from None
     if i != value or i < 0:
         raise LabelError(f"{name}: expected {what} (integer >= 0), found {value!r}")
+    if i >= 2**63:
+        raise LabelError(f"{name}: expected {what} below 2^63, found {value!r}")
     return i
 
 

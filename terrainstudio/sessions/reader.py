@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import format as F
-from .errors import SessionError
+from .errors import Problem, SessionError
 
 __all__ = ["SessionReader", "Frame", "CameraInfo"]
 
@@ -156,8 +156,14 @@ class SessionReader:
         """The session's :class:`~terrainstudio.robots.RobotModel` (``load_robot`` with the manifest's params)."""
         from terrainstudio.robots import load_robot
 
+        from .validate import robot_file
+
         p = self.robot_params
-        return load_robot(self.robot_name, spacing=p.get("spacing"), mode=p.get("mode"))
+        src = robot_file(self.path, self.robot_name)  # a shipped name or a file inside the session only
+        if src is None:
+            raise SessionError(self.path, [Problem(F.MANIFEST, "robot.name", "a shipped robot or a .yaml file inside the session",
+                                                   repr(self.robot_name)[:120], "unknown robot")])
+        return load_robot(str(src), spacing=p.get("spacing"), mode=p.get("mode"))
 
     @property
     def n_frames(self) -> int:

@@ -18,7 +18,13 @@ Checked:
   finite lidar x, y, z, truth classes in range;
 * (``check_images``) every image file: presence, PNG / JPEG header, size against the camera's
   width x height (the intrinsics' image size), RGB 8-bit, depth 16-bit single channel, truth masks
-  8-bit single channel.
+  8-bit single channel; with ``check_contents`` too, a sample of them **decoded** in full
+  (:data:`DECODE_SAMPLE` per camera and kind: the first, the last and evenly spaced ones between),
+  so a file with a valid header and a broken body is caught before the session is served (the
+  server's catalogue and ``terrainstudio validate`` run this full check);
+* no symbolic link anywhere in the session folder (manifest, arrays, images, ``derived/``) leads
+  outside it; the manifest nests at most :data:`MAX_MANIFEST_DEPTH` levels; the robot name is a
+  shipped robot (:func:`~terrainstudio.robots.list_robots`) or a ``.yaml`` file inside the session.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 from pathlib import Path
 
@@ -34,9 +41,39 @@ import numpy as np
 from . import format as F
 from .errors import Problem
 
-__all__ = ["validate_session", "find_sessions", "is_session_dir"]
+__all__ = ["validate_session", "validate_cached", "session_stamp", "find_sessions", "is_session_dir", "sample_indices", "robot_file",
+           "DECODE_SAMPLE", "MAX_MANIFEST_DEPTH"]
 
 _INT = (int,)
+
+#: images of each camera and kind (rgb, depth, truth masks) that ``check_images`` decodes in full:
+#: the first, the last and evenly spaced ones between
+DECODE_SAMPLE = 8
+#: the deepest nesting of arrays / objects a manifest may have (v1 manifests nest 5 levels)
+MAX_MANIFEST_DEPTH = 32
+#: the largest manifest read (bytes)
+MAX_MANIFEST_BYTES = 64 * 1024 * 1024
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def _json_depth(text: str) -> int:
+    """The deepest nesting of ``[`` / ``{`` in JSON text (strings skipped), without recursion."""
+    depth = deepest = 0
+    for mt in _JSON_BRACKET.finditer(_JSON_STRING.sub("", text)):
+        if mt.group() in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
+def sample_indices(n: int, k: int = DECODE_SAMPLE) -> list[int]:
+    """The ``min(n, k)`` image indices the validator decodes: 0, n - 1 and evenly spaced between."""
+    if n <= 0:
+        return []
+    return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))})
 
 
 def _is_int(v) -> bool:
@@ -96,6 +133,8 @@ class _Checker:
         if not root.is_dir():
             self.add(".", "folder", "a session folder", "a file", f"{root}: is a file, not a session folder")
             return self.problems
+        if not self.links():
+            return self.problems
         if not self.manifest():
             return self.problems
         self.registry()
@@ -105,20 +144,52 @@ class _Checker:
             self.images()
         return self.problems
 
+    # ------------------------------------------------------------------ links
+    def links(self) -> bool:
+        """No symbolic link in the folder leads outside it (False: the folder itself is one such)."""
+        root = Path(os.path.realpath(self.root))
+        bad: list[tuple[str, str]] = []
+        for d, dirs, files in os.walk(self.root, followlinks=False):
+            for name in dirs + files:
+                p = os.path.join(d, name)
+                if os.path.islink(p):
+                    target = Path(os.path.realpath(p))
+                    if not target.is_relative_to(root):
+                        bad.append((os.path.relpath(p, self.root), os.readlink(p)))
+            if len(bad) > 1000:
+                break
+        for rel, target in bad[:20]:
+            self.add(rel, "symlink", "a file or link inside the session folder", f"a link to {target}", f"{rel} is a symbolic link that leads outside the session")
+        if len(bad) > 20:
+            self.add(".", "symlink", "no links leading outside the session", f"{len(bad)} such links", "")
+        return True
+
     # ------------------------------------------------------------------ manifest
     def manifest(self) -> bool:
         p = self.root / F.MANIFEST
         if not p.is_file():
             self.add(F.MANIFEST, "file", "manifest.json in the session folder", "no such file", f"{self.root}: manifest.json is missing (not a session, or an unfinished write)")
             return False
+        if not Path(os.path.realpath(p)).is_relative_to(Path(os.path.realpath(self.root))):
+            return False  # reported by links()
+        if p.stat().st_size > MAX_MANIFEST_BYTES:
+            self.add(F.MANIFEST, "file", f"at most {MAX_MANIFEST_BYTES} bytes", f"{p.stat().st_size} bytes", "manifest.json is too large")
+            return False
         try:
             text = p.read_text()
         except (OSError, UnicodeDecodeError) as exc:
             self.add(F.MANIFEST, "file", "a readable UTF-8 text file", str(exc))
             return False
+        depth = _json_depth(text)
+        if depth > MAX_MANIFEST_DEPTH:
+            self.add(F.MANIFEST, "json", f"arrays / objects nested at most {MAX_MANIFEST_DEPTH} levels", f"{depth} levels", "manifest.json is nested too deeply")
+            return False
         try:
             m = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except (RecursionError, ValueError) as exc:
+            if not isinstance(exc, json.JSONDecodeError):
+                self.add(F.MANIFEST, "json", "valid JSON", f"{type(exc).__name__}: {exc}"[:200], "manifest.json is not valid JSON")
+                return False
             self.add(F.MANIFEST, "json", "valid JSON", f"syntax error at line {exc.lineno} column {exc.colno}: {exc.msg}", "manifest.json is not valid JSON")
             return False
         if not isinstance(m, dict):
@@ -140,7 +211,15 @@ class _Checker:
         self.need(m, "description", lambda v: isinstance(v, str), "", "a string")
         rob = self.need(m, "robot", lambda v: isinstance(v, dict), "", "an object {name, params}")
         if rob is not None:
-            self.need(rob, "name", lambda v: isinstance(v, str) and bool(v), "robot", "a non-empty robot model name")
+            name = self.need(rob, "name", lambda v: isinstance(v, str) and bool(v), "robot", "a non-empty robot model name")
+            if name is not None and robot_file(self.root, name) is None:
+                from terrainstudio.robots import list_robots
+
+                pathlike = any(c in name for c in "/\\") or name.startswith(".") or Path(name).suffix in (".yaml", ".yml")
+                self.add(F.MANIFEST, "robot.name", f"a robot from {list_robots()} or a .yaml file inside the session", json.dumps(name)[:120],
+                         "the manifest's robot is neither a shipped robot nor a description file in the session"
+                         + ("" if pathlike else ": replay works, the robot's model (collisions, the pose solver) does not"),
+                         "error" if pathlike else "warning")
             self.need(rob, "params", lambda v: isinstance(v, dict), "robot", "an object")
         self.need(m, "units", lambda v: isinstance(v, dict), "", "an object")
         self.need(m, "frames", lambda v: isinstance(v, dict), "", "an object")
@@ -578,6 +657,13 @@ class _Checker:
                             continue
                     if (iw, ih) != (w, h):
                         bad_size.append((m, iw, ih))
+                bad_m = {m for m, _ in bad_type}
+                for m in (sample_indices(M) if self.check_contents else []):
+                    if m in bad_m or os.path.basename(relf(m)) not in have:
+                        continue
+                    why = _decode_problem(self.root / relf(m))
+                    if why is not None:
+                        bad_type.append((m, why))
                 if bad_size:
                     m0, iw, ih = bad_size[0]
                     self.add(relf(m0), "size", f"{w} x {h} (sensors.cameras.{name} width x height, as the intrinsics K)", f"{iw} x {ih} ({len(bad_size)} such images)", f"camera {name}: {kind} image size does not match the camera intrinsics")
@@ -586,11 +672,49 @@ class _Checker:
                     self.add(relf(m0), "pixel format", f"{depth}-bit {colour} PNG" if relf(m0).endswith(".png") else "RGB JPEG", f"{what} ({len(bad_type)} such images)", f"camera {name}: {kind} images have the wrong pixel format")
 
 
+def _decode_problem(path: Path) -> str | None:
+    """Why image ``path`` does not decode in full (None: it does), by PIL (strict) and OpenCV (what
+    the reader uses)."""
+    import cv2
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+    except Exception as exc:  # noqa: BLE001 - any decoder failure is the finding
+        return f"an undecodable image body ({type(exc).__name__}: {str(exc)[:80]})"
+    if cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is None:
+        return "an image body OpenCV cannot decode"
+    return None
+
+
 def _is_rigid(T: np.ndarray) -> bool:
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return False
     R = T[:3, :3]
     return bool(np.allclose(R @ R.T, np.eye(3), atol=1e-5) and abs(np.linalg.det(R) - 1) < 1e-5 and np.allclose(T[3], [0, 0, 0, 1]))
+
+
+def robot_file(root, name: str) -> Path | None:
+    """The description file ``load_robot`` gets for a manifest's robot ``name``: the shipped robot's, else
+    the ``.yaml`` / ``.yml`` file of that relative path inside the session folder ``root`` (never a
+    path resolved against the working directory, never one leaving the session); None: neither."""
+    from terrainstudio.robots import list_robots
+
+    if not isinstance(name, str) or not name:
+        return None
+    if name in list_robots():  # the package's file (a bare name could hit the working directory)
+        from importlib import resources
+
+        return Path(str(resources.files("terrainstudio.robots").joinpath("data", f"{name}.yaml")))
+    if os.path.isabs(name) or "\\" in name or ".." in Path(name).parts or Path(name).suffix not in (".yaml", ".yml"):
+        return None
+    p = Path(root) / name
+    try:
+        inside = Path(os.path.realpath(p)).is_relative_to(Path(os.path.realpath(root)))
+    except (OSError, ValueError):
+        return None
+    return p if inside and p.is_file() else None
 
 
 def validate_session(path, check_images: bool = True, check_contents: bool = True) -> list[Problem]:
@@ -614,10 +738,51 @@ def is_session_dir(path: Path) -> bool:
     return path.is_dir() and ((path / F.MANIFEST).is_file() or (path / "frames").is_dir())
 
 
-def find_sessions(data_dir, max_depth: int = 3, **validate_kw) -> tuple[list[Path], list[tuple[Path, list[Problem]]]]:
+def session_stamp(path) -> str:
+    """A content stamp of session folder ``path``: a hash of every file's relative path, size and
+    modification time (``derived/`` left out: the app writes there). Equal stamps: nothing the
+    validator checks changed (rewriting a file in place within the same nanosecond aside)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    root = str(path)
+    for d, dirs, files in os.walk(root, followlinks=False):
+        if d == root:
+            dirs[:] = [x for x in dirs if x != F.DERIVED_DIR]
+        dirs.sort()
+        for name in sorted(files) + [x for x in dirs if os.path.islink(os.path.join(d, x))]:
+            p = os.path.join(d, name)
+            try:
+                st = os.lstat(p)
+            except OSError:
+                continue
+            h.update(f"{os.path.relpath(p, root)}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_mode}\n".encode("utf-8", "surrogateescape"))
+    return h.hexdigest()
+
+
+def validate_cached(path, cache: dict | None = None, **validate_kw) -> list[Problem]:
+    """:func:`validate_session`, reusing the problems in ``cache`` (``{(path, options): (stamp,
+    problems)}``, updated) while the folder's :func:`session_stamp` is unchanged."""
+    if cache is None:
+        return validate_session(path, **validate_kw)
+    key = (str(path), tuple(sorted(validate_kw.items())))
+    stamp = session_stamp(path)
+    hit = cache.get(key)
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    probs = validate_session(path, **validate_kw)
+    cache[key] = (stamp, probs)
+    return probs
+
+
+def find_sessions(data_dir, max_depth: int = 3, cache: dict | None = None,
+                  **validate_kw) -> tuple[list[Path], list[tuple[Path, list[Problem]]]]:
     """Sessions below ``data_dir`` (or ``data_dir`` itself if it is one), validated.
 
-    Hidden folders (temporary writer folders ``.<name>.tmp-*``) and ``derived/`` are skipped.
+    Hidden folders (temporary writer folders ``.<name>.tmp-*``) and ``derived/`` are skipped. A
+    symbolic link that leads outside ``data_dir`` is listed as invalid (never followed), so one bad
+    entry never hides the good sessions. ``cache`` (a dict kept by the caller): see
+    :func:`validate_cached`.
 
     Returns:
         ``(valid, invalid)``: sorted valid session paths, and ``(path, problems)`` for the others.
@@ -627,10 +792,11 @@ def find_sessions(data_dir, max_depth: int = 3, **validate_kw) -> tuple[list[Pat
     invalid: list[tuple[Path, list[Problem]]] = []
     if not root.is_dir():
         return valid, [(root, [Problem(".", "folder", "a data folder of sessions", "nothing at this path" if not root.exists() else "a file")])]
+    real_root = Path(os.path.realpath(root))
 
     def visit(d: Path, depth: int) -> None:
         if is_session_dir(d):
-            probs = validate_session(d, **validate_kw)
+            probs = validate_cached(d, cache, **validate_kw)
             if any(p.severity == "error" for p in probs):
                 invalid.append((d, probs))
             else:
@@ -643,7 +809,25 @@ def find_sessions(data_dir, max_depth: int = 3, **validate_kw) -> tuple[list[Pat
         except OSError:
             return
         for e in entries:
-            if e.is_dir() and not e.name.startswith(".") and e.name != F.DERIVED_DIR:
+            if e.name.startswith(".") or e.name == F.DERIVED_DIR:
+                continue
+            if e.is_symlink():
+                try:
+                    target = Path(os.path.realpath(e.path))
+                    inside = target.is_relative_to(real_root)
+                except (OSError, ValueError):
+                    inside = False
+                if not inside:
+                    if os.path.isdir(e.path):
+                        invalid.append((Path(e.path), [Problem(".", "symlink", "a folder inside the data folder",
+                                                               f"a link to {os.readlink(e.path)}",
+                                                               f"{e.name} is a symbolic link that leads outside the data folder")]))
+                    continue
+            try:
+                is_dir = e.is_dir()
+            except OSError:
+                continue
+            if is_dir:
                 visit(Path(e.path), depth + 1)
 
     visit(root, 0)

@@ -26,8 +26,14 @@ _COMPONENT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._\-]*$")
 
 
 def session_id_for(data_dir: Path, path: Path) -> str:
-    """The id of session folder ``path`` inside ``data_dir`` (relative posix path)."""
-    return Path(path).resolve().relative_to(Path(data_dir).resolve()).as_posix()
+    """The id of session folder ``path`` inside ``data_dir`` (relative posix path; symlinks resolved,
+    except for a link that leads outside ``data_dir``: then the link's own relative path)."""
+    root = Path(data_dir).resolve()
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        p = Path(path)
+        return (p.relative_to(root) if p.is_absolute() and p.is_relative_to(root) else p).as_posix()
 
 
 def resolve_session_id(data_dir: Path, session_id: str) -> Path:
@@ -76,7 +82,10 @@ class SessionCatalogue:
     """Opened :class:`~terrainstudio.sessions.SessionReader` objects by session id (thread-safe).
 
     A session that fails to load raises :class:`SessionLoadFailed` (with the validation problems)
-    and is not cached, so a fixed session loads on the next request.
+    and is not cached, so a fixed session loads on the next request. The listing and the readers
+    share one validation (the full one of ``terrainstudio validate``), cached by each folder's
+    content stamp (:func:`~terrainstudio.sessions.validate.session_stamp`): a session the listing
+    shows as invalid is never served, and an unchanged folder is not validated twice.
     """
 
     def __init__(self, data_dir: Path, max_open: int = 16):
@@ -84,6 +93,7 @@ class SessionCatalogue:
         self.max_open = max_open
         self._readers: dict[str, Any] = {}
         self._lock = threading.Lock()
+        self._checked: dict = {}  # validation problems by (folder, options) with the folder's stamp
 
     def path(self, session_id: str) -> Path:
         """The folder of ``session_id`` (InvalidSessionId / SessionNotFound)."""
@@ -102,9 +112,16 @@ class SessionCatalogue:
             if r is not None:
                 return r
         from terrainstudio.sessions import SessionReader
+        from terrainstudio.sessions.validate import validate_cached
 
         try:
-            reader = SessionReader(path)
+            problems = [p for p in validate_cached(path, self._checked) if p.severity == "error"]
+            if problems:
+                raise SessionLoadFailed(sid, f"{len(problems)} validation error(s), first: {problems[0]}",
+                                        [problem_dict(p) for p in problems])
+            reader = SessionReader(path, validate=False)  # validated just above (or unchanged since)
+        except SessionLoadFailed:
+            raise
         except Exception as exc:  # SessionError or any other failure: never take the server down
             problems = [problem_dict(p) for p in getattr(exc, "problems", [])]
             raise SessionLoadFailed(sid, str(exc), problems) from exc
@@ -123,7 +140,7 @@ class SessionCatalogue:
         """All sessions of the data folder: ``(valid [(id, path)], invalid [(id, path, problems)])``."""
         from terrainstudio.sessions import find_sessions
 
-        valid, invalid = find_sessions(self.data_dir)
+        valid, invalid = find_sessions(self.data_dir, cache=self._checked)
         v = [(session_id_for(self.data_dir, p), Path(p)) for p in valid]
         inv = [(session_id_for(self.data_dir, p), Path(p), [problem_dict(x) for x in probs]) for p, probs in invalid]
         return sorted(v), sorted(inv, key=lambda t: t[0])

@@ -27,19 +27,25 @@ router = APIRouter(tags=["labels"])
 # ---------------------------------------------------------------- models
 class TerrainClassModel(BaseModel):
     id: int = Field(..., ge=1, le=255, description="value in masks and per-frame arrays")
-    name: str
+    name: str = Field(..., max_length=64)
     color: str = Field(..., description="#rrggbb")
 
 
+INT64 = 2**63 - 1  # SQLite's INTEGER range: larger ints are refused as request errors (422), never stored
+
+
 class ClassesIn(BaseModel):
-    classes: list[TerrainClassModel]
-    client_id: str = ""
+    classes: list[TerrainClassModel] = Field(..., max_length=255)
+    base_version: int = Field(..., ge=0, le=INT64, description="the vocabulary version the edit was made on "
+                              "(`classes_version` of the labels, header X-Classes-Version); 409 when stale")
+    client_id: str = Field("", max_length=128)
 
 
 class NewClassIn(BaseModel):
-    name: str
-    color: str
-    client_id: str = ""
+    name: str = Field(..., max_length=64)
+    color: str = Field(..., max_length=7)
+    base_version: int | None = Field(None, ge=0, le=INT64, description="optional: refuse (409) when the vocabulary changed since")
+    client_id: str = Field("", max_length=128)
 
 
 class TransitionModel(BaseModel):
@@ -56,21 +62,22 @@ class LabelsOut(BaseModel):
     can_redo: bool
     n_frames: int
     classes: list[TerrainClassModel]
+    classes_version: int
 
 
 class EditIn(BaseModel):
     op: Literal["insert", "move", "delete", "set_class"] = Field(
         ..., description="insert: 'from frame on, class_id'; move: frame -> to_frame; delete; set_class")
-    base_version: int = Field(..., ge=0, description="the transitions version this edit was made against")
-    frame: int = Field(..., ge=0)
-    to_frame: int | None = Field(None, ge=0, description="move: the new frame")
-    class_id: int | None = Field(None, description="insert / set_class: the class")
-    client_id: str = ""
+    base_version: int = Field(..., ge=0, le=INT64, description="the transitions version this edit was made against")
+    frame: int = Field(..., ge=0, le=INT64)
+    to_frame: int | None = Field(None, ge=0, le=INT64, description="move: the new frame")
+    class_id: int | None = Field(None, ge=0, le=255, description="insert / set_class: the class")
+    client_id: str = Field("", max_length=128)
 
 
 class UndoIn(BaseModel):
-    base_version: int = Field(..., ge=0)
-    client_id: str = ""
+    base_version: int = Field(..., ge=0, le=INT64)
+    client_id: str = Field("", max_length=128)
 
 
 class ExportIn(BaseModel):
@@ -102,6 +109,7 @@ def _labels(store, sid: str, reader) -> dict:
         "can_redo": st.can_redo,
         "n_frames": int(reader.n_frames),
         "classes": [{"id": c.id, "name": c.name, "color": c.color} for c in store.classes()],
+        "classes_version": store.classes_version(),
     }
 
 
@@ -130,35 +138,56 @@ def _frame(reader, frame: int, name: str) -> int:
 
 
 # ---------------------------------------------------------------- vocabulary
-@router.get("/api/labels/classes", response_model=list[TerrainClassModel])
-def get_classes(st: State):
-    """The terrain-class vocabulary of the data folder (display order; keys 1-9 pick the first nine)."""
-    return [{"id": c.id, "name": c.name, "color": c.color} for c in _store(st).classes()]
+def _classes_answer(store, status: int = 200, detail: str | None = None) -> JSONResponse:
+    """The vocabulary as a list, its version in header ``X-Classes-Version`` (409: with ``detail``)."""
+    v = store.classes_version()
+    cl = [{"id": c.id, "name": c.name, "color": c.color} for c in store.classes()]
+    body = cl if detail is None else {"detail": detail, "conflict": True, "current_version": v, "classes": cl}
+    return JSONResponse(body, status_code=status, headers={"X-Classes-Version": str(v), "Cache-Control": "no-store"})
 
 
-@router.put("/api/labels/classes", response_model=list[TerrainClassModel])
-def put_classes(body: ClassesIn, st: State):
-    """Replace the vocabulary (rename, recolour, reorder, remove unused classes)."""
-    from terrainstudio.labels.store import LabelError, TerrainClass
+def _vocab_edit(store, fn):
+    from terrainstudio.labels.store import ConflictError, LabelError
 
-    store = _store(st)
     try:
-        cl = store.set_classes([TerrainClass(c.id, c.name, c.color) for c in body.classes], client_id=body.client_id)
+        return fn()
+    except ConflictError as exc:
+        return _classes_answer(store, 409, str(exc))
     except LabelError as exc:
         raise HTTPException(400, str(exc)) from None
-    return [{"id": c.id, "name": c.name, "color": c.color} for c in cl]
+
+
+@router.get("/api/labels/classes", response_model=list[TerrainClassModel])
+def get_classes(st: State):
+    """The terrain-class vocabulary of the data folder (display order; keys 1-9 pick the first nine);
+    its version in header ``X-Classes-Version``."""
+    return _classes_answer(_store(st))
+
+
+@router.put("/api/labels/classes", response_model=list[TerrainClassModel],
+            responses={409: {"description": "stale base_version: the vocabulary changed (body has the current classes)"}})
+def put_classes(body: ClassesIn, st: State):
+    """Replace the vocabulary (rename, recolour, reorder, remove unused classes), made on vocabulary
+    version ``base_version`` (409 with the current classes when it changed since)."""
+    from terrainstudio.labels.store import TerrainClass
+
+    store = _store(st)
+    new = [TerrainClass(c.id, c.name, c.color) for c in body.classes]
+    return _vocab_edit(store, lambda: (store.set_classes(new, client_id=body.client_id, base_version=body.base_version),
+                                       _classes_answer(store))[1])
 
 
 @router.post("/api/labels/classes", response_model=TerrainClassModel)
 def add_class(body: NewClassIn, st: State):
-    """Add a class with the next free id."""
-    from terrainstudio.labels.store import LabelError
+    """Add a class with the next free id (header ``X-Classes-Version``: the new vocabulary version)."""
+    store = _store(st)
 
-    try:
-        c = _store(st).add_class(body.name, body.color, client_id=body.client_id)
-    except LabelError as exc:
-        raise HTTPException(400, str(exc)) from None
-    return {"id": c.id, "name": c.name, "color": c.color}
+    def run():
+        c = store.add_class(body.name, body.color, client_id=body.client_id, base_version=body.base_version)
+        return JSONResponse({"id": c.id, "name": c.name, "color": c.color},
+                            headers={"X-Classes-Version": str(store.classes_version())})
+
+    return _vocab_edit(store, run)
 
 
 # ---------------------------------------------------------------- transitions
@@ -280,7 +309,7 @@ def export_files(session_id: str, st: State, body: ExportIn = Body(default_facto
 @router.post("/api/sessions/{session_id}/labels/import", response_model=LabelsOut,
              responses={409: {"description": "stale base_version"}, 400: {"description": "bad CSV"}})
 def import_csv(session_id: str, st: State, text: str = Body(..., media_type="text/csv"),
-               base_version: int = Query(..., ge=0), client_id: str = Query("import"),
+               base_version: int = Query(..., ge=0, le=INT64), client_id: str = Query("import", max_length=128),
                check_session: bool = Query(True)):
     """Replace the transitions by those of a transitions CSV (one undoable edit)."""
     from terrainstudio.labels.export import parse_transitions_csv
