@@ -8,7 +8,8 @@ the test checks that no checkpoint's training data has the same content hash):
 * Table I (``indoor_obstacles``, rigid): heightmap RMS ``li > r >= r+kkt`` and r+kkt's roll, pitch,
   z RMS no worse than r's;
 * Table II (``outdoor_flexible``, flexible, against the true support): the soft r+kkt model lowers
-  roll, pitch and z RMS each by at least 50 % against r, and the heightmap RMS by at least 20 %.
+  roll, pitch and z RMS each by at least 50 % against r, and the heightmap RMS by at least 20 %
+  (r: an r checkpoint trained on ``outdoor_flexible`` runs when there is one, else the rigid r).
 
 Margins: a strict ordering must hold by :data:`STRICT_MARGIN` (li at least 5 % above r); a "no
 worse" one within :data:`NO_WORSE_TOL` (a tie in expectation, so the tolerance absorbs the noise of
@@ -83,16 +84,20 @@ def result(checkpoints, held_out) -> dict:
     return res
 
 
-def _roles(res: dict) -> dict:
-    """``{"r": column, "r+p": ..., "r+kkt": ..., "soft r+kkt": ...}`` of the rigid and soft models."""
-    roles = {}
-    for col, m in res["methods"].items():
-        if col == "li":
-            continue
-        method = m["method"].replace("soft", "").strip(" _-")
-        key = f"soft {method}" if m["soft"] else method
-        roles.setdefault(key, col)
-    return roles
+def _role(m: dict) -> str:
+    """``"r"``, ``"r+p"``, ``"r+kkt"`` or ``"soft r+kkt"`` of a column's method entry."""
+    method = " ".join(w for w in m["method"].split() if w != "soft")
+    return f"soft {method}" if m["soft"] else method
+
+
+def _pick(res: dict, role: str, table: str) -> str:
+    """The column playing ``role`` in ``table``: among several, the one trained on runs of the
+    table's world (doc 000 trains every Table II method on the flexible data), else the first."""
+    world = res["tables"][table]["sessions"][0].rsplit("_s", 1)[0]
+    cands = [c for c, m in res["methods"].items() if c != "li" and _role(m) == role]
+    assert cands, f"models/ has no {role!r} checkpoint (methods: {[(c, _role(m)) for c, m in res['methods'].items()]})"
+    same = [c for c in cands if any(str(n).startswith(world) for n in res["methods"][c].get("data", []))]
+    return (same or cands)[0]
 
 
 def test_held_out_runs_were_not_trained_on(checkpoints, held_out):
@@ -110,11 +115,8 @@ def test_held_out_runs_were_not_trained_on(checkpoints, held_out):
 def test_table_i_rigid_ordering(result):
     t = result["tables"]["rigid"]
     assert t is not None and t["sessions"] == [f"indoor_obstacles_s{HELD_OUT_SEED}"], result["sessions"]
-    roles = _roles(result)
-    for need in ("r", "r+kkt"):
-        assert need in roles, f"models/ has no rigid {need!r} checkpoint (found {roles})"
     a = t["blocks"]["all"]
-    r, kkt = roles["r"], roles["r+kkt"]
+    r, kkt = _pick(result, "r", "rigid"), _pick(result, "r+kkt", "rigid")
     assert a["heightmap"]["li"] > (1 + STRICT_MARGIN) * a["heightmap"][r], a["heightmap"]
     assert a["heightmap"][kkt] <= (1 + NO_WORSE_TOL["heightmap"]) * a["heightmap"][r], a["heightmap"]
     for row in ("roll", "pitch", "z"):
@@ -125,11 +127,8 @@ def test_table_ii_flexible_soft_model_halves_the_pose_errors(result):
     t = result["tables"]["flexible"]
     assert t is not None and t["sessions"] == [f"outdoor_flexible_s{HELD_OUT_SEED}"], result["sessions"]
     assert t["reference"] == "truth_support"
-    roles = _roles(result)
-    for need in ("r", "soft r+kkt"):
-        assert need in roles, f"models/ has no {need!r} checkpoint (found {roles})"
     a = t["blocks"]["all"]
-    r, soft = roles["r"], roles["soft r+kkt"]
+    r, soft = _pick(result, "r", "flexible"), _pick(result, "soft r+kkt", "flexible")
     for row in ("roll", "pitch", "z"):
         assert a[row][soft] <= (1 - FLEX_POSE_CUT) * a[row][r], (row, a[row])
     assert a["heightmap"][soft] <= (1 - FLEX_HM_CUT) * a["heightmap"][r], a["heightmap"]
