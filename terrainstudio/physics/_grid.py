@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as Fnn
 
 from terrainstudio.core import Heightmap
-from terrainstudio.core.sampling import sample_bilinear
+from terrainstudio.core.sampling import sample_bilinear, world_to_uv
 
 __all__ = ["PreparedGrid", "heights_to_tensor"]
 
@@ -106,9 +106,8 @@ class PreparedGrid:
         c = self.center if map_index is None else self.center[map_index]
         if c.shape[0] == 1:
             c = c.expand(B, 2)
-        u0 = (-c[:, 0] / self.res + (self.H - 1) / 2.0)[:, None]
-        v0 = (-c[:, 1] / self.res + (self.W - 1) / 2.0)[:, None]
-        return u0, v0
+        uv = world_to_uv(torch.zeros((B, 2), dtype=torch.float64), self.res, (self.H, self.W), c)
+        return uv[:, 0:1], uv[:, 1:2]
 
     def sample_uv(self, u: torch.Tensor, v: torch.Tensor, offset: torch.Tensor, interior: bool = False) -> torch.Tensor:
         """Heights ``(B, N)`` at continuous indices ``u, v: (B, N)`` (NaN where unknown / outside).

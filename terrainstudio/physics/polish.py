@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from terrainstudio.core.sampling import sample_bilinear
+from terrainstudio.core.sampling import sample_bilinear, world_to_uv
 
 from ._nnls import GRAVITY, nnls_dual
 
@@ -52,8 +52,8 @@ class _Terrain:
         self.index = torch.arange(B) if M > 1 else None
         c = cen.to(torch.float64)
         c = c.expand(B, 2) if c.shape[0] == 1 else c
-        self.u0 = ((torch.as_tensor(xs) - c[:, 0]) / res + (H - 1) / 2.0)[:, None]  # base_link's continuous index
-        self.v0 = ((torch.as_tensor(ys) - c[:, 1]) / res + (W - 1) / 2.0)[:, None]
+        uv0 = world_to_uv(torch.as_tensor(np.stack([xs, ys], -1), dtype=torch.float64), res, (H, W), c)  # base_link's continuous index
+        self.u0, self.v0 = uv0[:, 0:1], uv0[:, 1:2]
         yw = torch.as_tensor(yaws)
         self.cy, self.sy = yw.cos()[:, None], yw.sin()[:, None]
         self.P = torch.as_tensor(np.asarray(Pn, np.float64))  # (1 or B, N, 3)

@@ -62,7 +62,7 @@ from ._checks import batch_vector, body_points, check_robot
 from ._kernels import use_kernels
 from ._grid import PreparedGrid, heights_to_tensor
 from ._nnls import GRAVITY, nnls_dual
-from terrainstudio.core import rpy_to_matrix_torch
+from terrainstudio.core import rpy_to_matrix_torch, world_to_uv_np
 
 __all__ = ["PoseSolution", "solve_pose", "GRAVITY"]
 
@@ -490,8 +490,7 @@ def _solve_pose_kernels(t, res, cen, Pn, robot, xs, ys, yaws, tol, max_iters, rh
         c = np.repeat(c, M, 0)
     cx, cy = (c[:, 0], c[:, 1]) if M > 1 else (c[0, 0], c[0, 1])
     K = np.empty((B, 5))
-    K[:, 0] = (xs - cx) / res + (H - 1) / 2.0  # continuous cell indices of base_link
-    K[:, 1] = (ys - cy) / res + (W - 1) / 2.0
+    K[:, 0:2] = world_to_uv_np(np.stack([xs, ys], -1), (H, W), res, (cx, cy))  # continuous cell indices of base_link
     K[:, 2] = np.cos(yaws) / res
     K[:, 3] = np.sin(yaws) / res
     K[:, 4] = 0.0
