@@ -220,9 +220,10 @@ def test_bad_input_raises_value_errors(robots):
         kkt_loss(h, good, robot, C=0)
 
 
-# ---------------------------------------------------------------- fast path (poses without gradient)
+# ---------------------------------------------------------------- poses without gradient vs with
 def _grad_both_paths(h, poses, robot, **kw):
-    """Heights gradient from the fast path (custom backward) and from plain autograd."""
+    """Heights gradient for poses without gradient (the backend under test: compiled kernels with their
+    scatter backward, or the torch reference) and for poses that require grad (always the torch reference)."""
     hf = h.clone().requires_grad_(True)
     rf = kkt_loss(hf, poses, robot, **kw)
     rf.loss.sum().backward()
@@ -233,7 +234,7 @@ def _grad_both_paths(h, poses, robot, **kw):
 
 
 @pytest.mark.parametrize("case", ["interior", "border_and_nan", "shared_map"])
-def test_fast_heights_gradient_equals_autograd(robots, case):
+def test_heights_gradient_equals_the_pose_gradient_path(robots, case):
     robot = robots["tracked_flippers"]
     rng = np.random.default_rng(21)
     B, H = 6, 20
@@ -256,7 +257,7 @@ def test_fast_heights_gradient_equals_autograd(robots, case):
         assert torch.isnan(rf.d).any() and torch.all(gf[:, 12:15, 8:11].isfinite())
 
 
-def test_gradcheck_fast_path_heights_only():
+def test_gradcheck_heights_only():
     robot = load_robot("kkt_reference")
     rng = np.random.default_rng(17)
     heights = torch.as_tensor(rng.normal(0, 0.04, (2, 14, 12)), dtype=torch.float64).requires_grad_(True)
