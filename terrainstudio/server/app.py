@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import traceback
 from pathlib import Path
 
@@ -103,10 +104,7 @@ def create_app(
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError):
-        errs = [
-            {k: (v if isinstance(v, (str, int, float, bool, list, type(None))) else str(v)) for k, v in e.items() if k != "ctx"}
-            for e in exc.errors()
-        ]
+        errs = [{k: _jsonable(v) for k, v in e.items() if k != "ctx"} for e in list(exc.errors())[:50]]
         return JSONResponse({"detail": "request validation failed", "errors": errs}, status_code=422)
 
     @app.exception_handler(Exception)
@@ -138,6 +136,27 @@ def create_app(
 
     app.add_middleware(SecurityMiddleware, config=security or SecurityConfig(), fastapi_app=app)  # outermost
     return app
+
+
+def _jsonable(v, depth: int = 0):
+    """``v`` as strict JSON for an error answer: NaN / Infinity (valid in the request's JSON
+    literals, not in strict JSON) and odd objects as strings, containers cut at 4 levels / 20 items,
+    long strings at 200 characters."""
+    if v is None or isinstance(v, bool):
+        return v
+    if isinstance(v, int):
+        return v if -(2**63) <= v < 2**64 else str(v)[:40]
+    if isinstance(v, float):
+        return v if math.isfinite(v) else str(v)
+    if isinstance(v, str):
+        return v[:200]
+    if depth >= 4:
+        return "..."
+    if isinstance(v, dict):
+        return {str(k)[:100]: _jsonable(x, depth + 1) for k, x in list(v.items())[:20]}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x, depth + 1) for x in list(v)[:20]]
+    return str(v)[:200]
 
 
 def _typed_handler(status: int):

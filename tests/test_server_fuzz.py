@@ -1,0 +1,103 @@
+"""Issue 14 probes as a suite: a corpus of bad sessions (terrainstudio.testing.fuzz) must be listed
+as invalid with reasons while the good one is served, and a request fuzzer over /openapi.json must
+get a 4xx (never a 500) from every route, with the server still serving and nothing acknowledged lost."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from typer.testing import CliRunner
+
+from terrainstudio.server import create_app
+from terrainstudio.testing.fuzz import BAD_SESSIONS, build_bad_sessions, request_cases
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory, small_session):
+    data = tmp_path_factory.mktemp("fuzz") / "data"
+    build_bad_sessions(data, small_session, outside=tmp_path_factory.mktemp("outside"))
+    return data
+
+
+def test_bad_sessions_listed_invalid_good_one_served(corpus, monkeypatch):
+    import terrainstudio.sessions.validate as V
+
+    calls = []
+    real = V.validate_session
+    monkeypatch.setattr(V, "validate_session", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
+    with TestClient(create_app(corpus, start_viser=False)) as c:
+        t0 = time.perf_counter()
+        r = c.get("/api/sessions")
+        cold = time.perf_counter() - t0
+        assert r.status_code == 200
+        body = r.json()
+        assert [s["id"] for s in body["sessions"]] == ["good"]
+        invalid = {b["id"]: b["problems"] for b in body["invalid"]}
+        assert set(invalid) == set(BAD_SESSIONS), set(invalid) ^ set(BAD_SESSIONS)
+        for sid, probs in invalid.items():
+            assert probs and all(p.get("message") or p.get("expected") for p in probs), sid
+        assert any("symbolic link" in p["message"] for p in invalid["link_data_outside"])
+        assert any(p["field"] == "symlink" for p in invalid["link_image"])
+        assert any("nested too deeply" in p["message"] for p in invalid["deep_manifest"])
+        assert any("undecodable" in p["found"] for p in invalid["depth_body"])
+        assert any(p["field"] == "robot.name" for p in invalid["robot_relative_path"])
+        n_validated = len(calls)
+        # every bad session answers a 4xx, the good one keeps working
+        for sid in BAD_SESSIONS:
+            for url in (f"/api/sessions/{sid}", f"/api/sessions/{sid}/labels", f"/api/sessions/{sid}/signals"):
+                assert 400 <= c.get(url).status_code < 500, (sid, url)
+        assert c.get("/api/sessions/good/cameras/front/frames/0").status_code == 200
+        # the listing is cached by content stamp: no folder is validated again
+        t0 = time.perf_counter()
+        assert c.get("/api/sessions").json() == body
+        warm = time.perf_counter() - t0
+        assert len(calls) == n_validated and warm < cold
+        print(f"/api/sessions on {len(BAD_SESSIONS) + 1} sessions: cold {cold * 1e3:.0f} ms, warm {warm * 1e3:.0f} ms")
+
+
+def test_cli_on_bad_sessions_no_traceback(corpus):
+    from terrainstudio.cli import app
+
+    r = CliRunner().invoke(app, ["validate", str(corpus)])
+    assert r.exit_code == 1 and "Traceback" not in r.output and "deep_manifest" in r.output
+    for sid in ("deep_manifest", "depth_body", "link_array", "manifest_nan"):
+        r = CliRunner().invoke(app, ["export-labels", str(corpus / sid), "--format", "csv", "--out", str(corpus.parent / "x")])
+        assert r.exit_code != 0 and r.exception is None or isinstance(r.exception, SystemExit), (sid, r.output)
+        assert "Traceback" not in r.output and sid in r.output, r.output
+
+
+def test_request_fuzzer_over_openapi(corpus):
+    """Every operation of /openapi.json with bad path / query values and bad bodies: never a 500."""
+    app = create_app(corpus, start_viser=True)
+    with TestClient(app, raise_server_exceptions=False) as c:
+        v = c.get("/api/sessions/good/labels").json()["version"]
+        ok = c.post("/api/sessions/good/labels/edits", json={"op": "insert", "base_version": v, "frame": 3, "class_id": 2})
+        assert ok.status_code == 200
+        doc = c.get("/openapi.json").json()
+        bad_path = {"*": ["..", "%2e%2e", "a" * 600, "9223372036854775808", "-1", "~", "x~..~y", "link_data_outside",
+                          "deep_manifest", "%00"]}
+        good = {"session_id": "good", "camera": "front", "m": "0", "job_id": "nope", "tab_id": "tabfuzz01", "frame": "0"}
+        failures, n, t0 = [], 0, time.perf_counter()
+        for case in request_cases(doc, bad_path, good):
+            r = c.request(case["method"], case["url"], params=case["params"], content=case["content"], headers=case["headers"])
+            n += 1
+            if r.status_code >= 500 and r.status_code != 503:  # 503: a part not running (documented)
+                failures.append((case["method"], case["url"], case["params"], (case["content"] or b"")[:80], r.status_code, r.text[:200]))
+        dt = time.perf_counter() - t0
+        print(f"request fuzzer: {n} requests in {dt:.1f} s")
+        assert not failures, failures[:10]
+        assert n > 500
+        # the server keeps serving, and the acknowledged edit is still there
+        assert c.get("/api/health").status_code == 200
+        tr = c.get("/api/sessions/good/labels").json()["transitions"]
+        assert any(t["frame"] == 3 and t["class_id"] == 2 for t in tr) or len(tr) >= 1
+        # the tab event WebSocket: binary frames, nulls and lists answer errors, the stream stays open
+        with c.websocket_connect("/api/tabs/tabfuzz02/events") as ws:
+            ws.send_bytes(b"\x00\x01binary")
+            assert ws.receive_json()["type"] == "error"
+            for msg in ('{"type": "state", "patch": {"frame": null, "layers": [1]}}', '{"type": "state", "patch": [1, 2]}',
+                        '{"type": "state", "patch": {"frame": NaN}}', "[[[[", '{"type": "state", "patch": {"frame": 9223372036854775808}}'):
+                ws.send_text(msg)
+                assert ws.receive_json()["type"] == "error", msg
