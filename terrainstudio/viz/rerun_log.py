@@ -46,6 +46,7 @@ from typing import Callable
 
 import numpy as np
 
+from terrainstudio.core.grid import axis_centers
 from terrainstudio.core.rotations import rpy_to_quat_xyzw, wrap_angle
 
 from .rerun_colormap import colorize, colormap_lut, encode_jpeg, encode_png, map_picture_view, robust_range
@@ -222,11 +223,7 @@ def heightmap_mesh(heights: np.ndarray, resolution: float, center=(0.0, 0.0), st
     h = np.asarray(heights, np.float32)[::stride, ::stride]
     Hs, Ws = h.shape
     H, W = np.asarray(heights).shape
-    ii = np.arange(0, H, stride)
-    jj = np.arange(0, W, stride)
-    x = center[0] + (ii - (H - 1) / 2.0) * resolution
-    y = center[1] + (jj - (W - 1) / 2.0) * resolution
-    X, Y = np.meshgrid(x, y, indexing="ij")
+    X, Y = np.meshgrid(axis_centers(H, resolution, center[0])[::stride], axis_centers(W, resolution, center[1])[::stride], indexing="ij")
     known = np.isfinite(h)
     fill = np.nanmin(h) if known.any() else 0.0
     Z = np.where(known, h, fill)

@@ -698,7 +698,7 @@ def solve_on_map(pm: PlacedMap, reader, robot, k: int):
         from terrainstudio.physics import solve_pose
     except ImportError:
         return None
-    from .scene_data import relative_pose
+    from terrainstudio.core import relative_pose
 
     pose = np.asarray(reader.poses[k], float)
     if pm.hm.frame == "map":

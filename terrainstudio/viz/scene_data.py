@@ -24,8 +24,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from terrainstudio.core import HEIGHT_LAYERS, Heightmap, relative_pose, rpy_to_matrix
-from terrainstudio.core import sample_bilinear_np as sample_bilinear_points  # re-exported for the viewer's callers
+from terrainstudio.core import HEIGHT_LAYERS, Heightmap, rpy_to_matrix
+from terrainstudio.core import relative_pose  # noqa: F401  re-exported: tests/test_server_viewer.py imports it from here
+from terrainstudio.core import sample_bilinear_np as sample_bilinear_points  # the one numpy rule (also re-exported)
 
 __all__ = [
     "PlacedMap",
