@@ -192,3 +192,21 @@ def test_stroke_work_bounded(tmp_path):
     x0, y0, w, h = bbox
     full[y0:y0 + h, x0:x0 + w] = bits
     assert np.array_equal(full, ref)
+
+
+def test_pending_jobs_bounded():
+    import threading
+
+    from terrainstudio.workspace.errors import TooMany
+    from terrainstudio.workspace.jobs import JobKind, JobService
+
+    gate = threading.Event()
+    js = JobService(max_pending=5)
+    js.register_kind(JobKind("wait", lambda ctx, p: gate.wait(10)))
+    jobs = [js.submit("wait") for _ in range(5)]
+    with pytest.raises(TooMany, match="at most 5 queued or running"):
+        js.submit("wait")
+    gate.set()
+    for j in jobs:
+        assert j.finished_event.wait(10)
+    assert js.submit("wait").id  # room again once they finished

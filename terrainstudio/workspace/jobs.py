@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 from terrainstudio.infer.registry import Cancelled
 
-from .errors import Conflict, InvalidRequest, JobNotFound
+from .errors import Conflict, InvalidRequest, JobNotFound, TooMany
 
 __all__ = ["JOB_STATUSES", "Job", "JobKind", "JobContext", "JobService", "Cancelled"]
 
@@ -145,8 +145,11 @@ class JobKind:
 class JobService:
     """Runs jobs of registered kinds in the background; thread-safe."""
 
-    def __init__(self, keep: int = 500):
+    def __init__(self, keep: int = 500, max_pending: int = 256):
+        """``keep``: finished jobs remembered; ``max_pending``: queued + running jobs at most (one more
+        is refused with :class:`TooMany`, HTTP 429)."""
         self.keep = int(keep)
+        self.max_pending = int(max_pending)
         self._kinds: dict[str, JobKind] = {}
         self._lanes: dict[str, ThreadPoolExecutor] = {}
         self._jobs: dict[str, Job] = {}
@@ -187,6 +190,10 @@ class JobService:
                     if k.one_per_session == "returns":
                         return cur
                     raise Conflict(f"session {session_id!r}: a {kind} job is already {cur.status} ({cur.id}: {cur.message or cur.title})")
+            pending = sum(1 for j in self._jobs.values() if not j.finished)
+            if pending >= self.max_pending:
+                raise TooMany(f"jobs: expected at most {self.max_pending} queued or running jobs, found {pending}; "
+                              "wait for some to finish or cancel them")
             job = Job(id=f"j{next(self._ids)}", kind=kind, session_id=session_id, params=params,
                       title=title or (k.title(params) if k.title else kind), info=dict(info or {}), payload=payload)
             self._jobs[job.id] = job
