@@ -70,5 +70,6 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"  learned models: {', '.join(learned) if learned else 'none'}" + (f" ({len(offered)} from --models)" if offered else ""))
         for folder, why in ws.model_errors().items():
             typer.echo(f"  warning: model {folder} not offered: {why}", err=True)
+        typer.echo(f"  answers to hosts: {', '.join(sorted(security.allowed_hosts))} (add one with --allow-host)")
         typer.echo(f"  open {url}")
         uvicorn.run(app, host=host, port=port, log_level="warning", ws="websockets-sansio")
