@@ -97,3 +97,21 @@ def test_tipped_over_is_flagged_and_not_converged():
     sol = _solution(x, y, yaw, z, roll, pitch, pts, heights, contact, viol, lam, stat, 1, 1e-3, True)
     assert np.all(stat < 1e-4) and np.all(viol <= 1e-3)  # both balance
     assert sol.tipped.tolist() == [True, False] and sol.converged.tolist() == [False, True]
+
+
+def test_projected_descent_keeps_touching_points_out_and_descends():
+    """At a vertex (more touching points than unknowns) the fallback direction is the negative NNLS
+    residual: tangent to the points that carry force, away from the others, downhill for the weight."""
+    from terrainstudio.physics.polish import _projected_descent
+
+    rng = np.random.default_rng(3)
+    B, N = 32, 6
+    G = torch.as_tensor(rng.normal(0, 0.3, (B, N, 3)))
+    G[..., 0] = -1.0  # d c_i / d z = -1: raising the robot lifts every point
+    b = torch.as_tensor(np.column_stack([np.ones(B), rng.normal(0, 0.2, (B, 2))]))
+    act = torch.ones(B, N, dtype=torch.float64)
+    d, slope = _projected_descent(b, b, G, act)
+    moving = d.abs().amax(1) > 0
+    assert moving.any() and (~moving).any()  # some random vertices are already balanced
+    assert torch.all((G @ d[..., None])[..., 0] <= 1e-9)  # no touching point is pushed into the terrain
+    assert torch.all(slope[moving] < 0) and torch.all(slope[~moving] == 0)

@@ -13,7 +13,10 @@ moves with it: ``c_i(q) = h(x_i(q), y_i(q)) - z_i(q)`` has the gradient
 The polish minimises the exterior-penalty merit ``Phi(q) = sum_i w_i z_i + rho / 2 sum_i
 max(0, c_i)^2`` with these full gradients: Gauss-Newton steps (``rho sum_{c_i > -delta}
 grad c_i grad c_i^T + eps I``), capped, with Armijo backtracking on ``Phi`` evaluated with fresh
-look-ups (nothing frozen), and a continuation ``rho = 1e4, 1e5, 1e6`` so that the remaining
+look-ups (nothing frozen); where that step fails (typically at a vertex, three or more touching
+points holding the pose, which the Gauss-Newton model treats as fixed) the projected gradient
+direction of the full-gradient KKT multipliers is taken instead (:func:`_projected_descent`),
+and a continuation ``rho = 1e4, 1e5, 1e6`` so that the remaining
 penetration is ~``1 / (rho n)``; the pose is then lifted by its largest remaining penetration
 (feasible). Everything in float64 torch on the CPU, batched over the poses, the look-up through
 :func:`terrainstudio.core.sampling.sample_bilinear` (its ``uv`` gradient gives ``dh/du, dh/dv``).
@@ -116,6 +119,41 @@ def _zp(ter, q, ids):
     return pitch.cos() * (roll.sin() * P[..., 1] + roll.cos() * P[..., 2]) - pitch.sin() * P[..., 0]
 
 
+def _armijo(ter, q, ids, step, slope, phi0, w, rho, trials: int = 24):
+    """Armijo step lengths ``(b,)`` (1, 1/2, ...; 0 where none passes) with fresh look-ups (nothing frozen)."""
+    t_acc = torch.zeros(len(ids), dtype=torch.float64)
+    tt = torch.ones(len(ids), dtype=torch.float64)
+    pending = torch.ones(len(ids), dtype=torch.bool)
+    for _ in range(trials):
+        pid = torch.nonzero(pending)[:, 0]
+        qt = q[pid] + tt[pid, None] * step[pid]
+        ok = _merit(ter, qt, ids[pid], w, rho) <= phi0[pid] + 1e-4 * tt[pid] * slope[pid] + 1e-13 * (1 + phi0[pid].abs())
+        t_acc[pid[ok]] = tt[pid[ok]]
+        pending[pid[ok]] = False
+        tt[pid[~ok]] *= 0.5
+        if not bool(pending.any()):
+            break
+    return t_acc
+
+
+def _projected_descent(g, g_weight, G, act):
+    """The steepest descent direction that keeps every touching point out of the terrain to first order.
+
+    With the touching points' constraint normals ``-grad c_i`` and the weight's gradient ``b``,
+    ``lambda* = argmin_{lambda >= 0} |b - A lambda|`` (the full-gradient KKT multipliers) and
+    ``d = -(b - A lambda*)``: for ``lambda_i > 0``, ``grad c_i . d = 0``; for the others
+    ``grad c_i . d <= 0``; and ``b . d = -|b - A lambda*|^2 < 0`` (the NNLS optimality conditions).
+    ``d = 0`` exactly at a KKT point. Returns ``(d capped to the step limits, slope g . d)``; rows whose
+    residual is below ``1e-6 |b|`` (already stationary) get a zero direction.
+    """
+    D = torch.where(act > 0, torch.full_like(act, 1e-12), torch.full_like(act, float("inf")))
+    _, y, _ = nnls_dual((-G).transpose(1, 2).contiguous(), g_weight, D)
+    d = -y
+    big = y.norm(dim=1) > 1e-6 * g_weight.norm(dim=1)
+    d = d / (d.abs() / _STEP_MAX).amax(1, keepdim=True).clamp_min(1e-300) * big[:, None].to(d.dtype)  # full step = the cap
+    return d, (g * d).sum(1)
+
+
 def polish_poses(t, res, cen, Pn, masses, xs, ys, yaws, z, roll, pitch, tol: float, max_iters: int = 60):
     """Polish ``(z, roll, pitch)`` (each ``(B,)``) to local minima of eq. 5 with the full gradients.
 
@@ -150,18 +188,18 @@ def polish_poses(t, res, cen, Pn, masses, xs, ys, yaws, z, roll, pitch, tol: flo
                 step = torch.where(bad[:, None], sd, step)
                 slope = (g * step).sum(1)
             phi0 = (w * (qw[:, 0:1] + _zp(ter, qw, ids))).sum(1) + 0.5 * rho * (cpos * cpos).sum(1)
-            t_acc = torch.zeros(len(ids), dtype=torch.float64)
-            tt = torch.ones(len(ids), dtype=torch.float64)
-            pending = torch.ones(len(ids), dtype=torch.bool)
-            for _ in range(20):  # Armijo with fresh look-ups (nothing frozen)
-                pid = torch.nonzero(pending)[:, 0]
-                qt = qw[pid] + tt[pid, None] * step[pid]
-                ok = _merit(ter, qt, ids[pid], w, rho) <= phi0[pid] + 1e-4 * tt[pid] * slope[pid] + 1e-13 * (1 + phi0[pid].abs())
-                t_acc[pid[ok]] = tt[pid[ok]]
-                pending[pid[ok]] = False
-                tt[pid[~ok]] *= 0.5
-                if not bool(pending.any()):
-                    break
+            t_acc = _armijo(ter, qw, ids, step, slope, phi0, w, rho)
+            # where the step fails or is tiny (typically a vertex: >= 3 touching points hold the pose in the
+            # Gauss-Newton model), the projected gradient of the full-gradient KKT multipliers
+            rj = torch.nonzero((t_acc[:, None] * step).abs().amax(1) < 1e-7)[:, 0]
+            if len(rj):
+                d, dslope = _projected_descent(g[rj], (w[..., None] * A[rj]).sum(1), G[rj], act[rj])
+                t_d = _armijo(ter, qw[rj], ids[rj], d, dslope, phi0[rj], w, rho)
+                use = t_d > 0
+                if bool(use.any()):
+                    step, t_acc = step.clone(), t_acc.clone()
+                    step[rj[use]] = d[use]
+                    t_acc[rj[use]] = t_d[use]
             q[ids] = qw + t_acc[:, None] * step
             moved = (t_acc[:, None] * step).abs().amax(1)
             keep = moved > 1e-10
