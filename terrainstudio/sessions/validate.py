@@ -744,20 +744,28 @@ def session_stamp(path) -> str:
     validator checks changed (rewriting a file in place within the same nanosecond aside)."""
     import hashlib
 
-    h = hashlib.sha1()
-    root = str(path)
-    for d, dirs, files in os.walk(root, followlinks=False):
-        if d == root:
-            dirs[:] = [x for x in dirs if x != F.DERIVED_DIR]
-        dirs.sort()
-        for name in sorted(files) + [x for x in dirs if os.path.islink(os.path.join(d, x))]:
-            p = os.path.join(d, name)
+    parts: list[str] = []
+
+    def walk(d: str, rel: str) -> None:
+        try:
+            entries = sorted(os.scandir(d), key=lambda e: e.name)
+        except OSError as exc:
+            parts.append(f"{rel}!{type(exc).__name__}")
+            return
+        for e in entries:
+            r = rel + e.name
+            if not rel and e.name == F.DERIVED_DIR:
+                continue
             try:
-                st = os.lstat(p)
+                st = e.stat(follow_symlinks=False)
             except OSError:
                 continue
-            h.update(f"{os.path.relpath(p, root)}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_mode}\n".encode("utf-8", "surrogateescape"))
-    return h.hexdigest()
+            parts.append(f"{r}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_mode}")
+            if e.is_dir(follow_symlinks=False):
+                walk(e.path, r + "/")
+
+    walk(str(path), "")
+    return hashlib.sha1("\n".join(parts).encode("utf-8", "surrogateescape")).hexdigest()
 
 
 def validate_cached(path, cache: dict | None = None, **validate_kw) -> list[Problem]:

@@ -94,6 +94,7 @@ class SessionCatalogue:
         self._readers: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._checked: dict = {}  # validation problems by (folder, options) with the folder's stamp
+        self._memo: dict = {}  # (folder, what) -> (stamp, value): see memo()
 
     def path(self, session_id: str) -> Path:
         """The folder of ``session_id`` (InvalidSessionId / SessionNotFound)."""
@@ -130,6 +131,21 @@ class SessionCatalogue:
                 self._readers.pop(next(iter(self._readers)))
             self._readers[sid] = reader
         return reader
+
+    def memo(self, session_id: str, what: str, compute):
+        """``compute()`` for ``session_id``, reused while the session folder's content stamp is
+        unchanged (e.g. the browser row of ``GET /api/sessions``)."""
+        from terrainstudio.sessions.validate import session_stamp
+
+        path = self.path(session_id)
+        stamp = session_stamp(path)
+        key = (str(path), what)
+        hit = self._memo.get(key)
+        if hit is not None and hit[0] == stamp:
+            return hit[1]
+        value = compute()
+        self._memo[key] = (stamp, value)
+        return value
 
     def forget(self, session_id: str) -> None:
         """Drop the cached reader (the next :meth:`get` reopens the folder)."""

@@ -86,7 +86,9 @@ def list_sessions(st: State) -> dict:
     rows, bad = [], []
     for sid, _path in valid:
         try:
-            rows.append(session_summary(st, sid, st.sessions.get(sid)))
+            row = dict(st.sessions.memo(sid, "summary", lambda sid=sid: session_summary(st, sid, st.sessions.get(sid))))
+            row["label_progress"] = _label_progress(st.db_path, sid, int(row["n_frames"]))  # changes without the folder
+            rows.append(row)
         except Exception as exc:  # validated but failed to open: report, never crash
             bad.append({"id": sid, "problems": getattr(exc, "problems", []) or [{"message": str(exc)}]})
     for sid, _path, problems in invalid:
