@@ -210,3 +210,35 @@ def test_pending_jobs_bounded():
     for j in jobs:
         assert j.finished_event.wait(10)
     assert js.submit("wait").id  # room again once they finished
+
+
+def test_direct_viser_connection_with_origin_is_never_linked(tmp_path):
+    """viser's own port checks no Origin: a page that speaks viser's protocol to it directly (its
+    WebSocket carries the page's Origin) is never linked to a tab; the app's proxy (no Origin) is."""
+    import asyncio
+
+    import msgspec
+    import viser
+    import websockets
+    from viser._messages import ViewerCameraMessage
+
+    from terrainstudio.server.viewer import ViewerManager
+    from terrainstudio.workspace import SessionCatalogue
+
+    viz = ViewerManager(SessionCatalogue(tmp_path), viser_port=0)
+    cam = msgspec.msgpack.encode(ViewerCameraMessage((1, 0, 0, 0), (0, 0, 5), 1.0, 0.01, 100.0, 480, 640, (0, 0, 0),
+                                                     (0, 0, 1)).as_serializable_dict())
+
+    async def connect(origin, tab):
+        async with websockets.connect(f"ws://127.0.0.1:{viz.port}/tab/{tab}", subprotocols=[f"viser-v{viser.__version__}"],
+                                      origin=origin, max_size=None) as ws:
+            await ws.send(cam)  # viser counts a client as connected after its first camera message
+            await asyncio.sleep(1.0)
+
+    try:
+        asyncio.run(connect(None, "tabproxy01"))
+        asyncio.run(connect("http://evil.example", "tabevil001"))
+        asyncio.run(connect("http://127.0.0.1:1", "tabevil002"))
+        assert [t.id for t in viz.tabs()] == ["tabproxy01"]
+    finally:
+        viz.stop()
