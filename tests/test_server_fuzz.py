@@ -66,6 +66,11 @@ def test_cli_on_bad_sessions_no_traceback(corpus):
         r = CliRunner().invoke(app, ["export-labels", str(corpus / sid), "--format", "csv", "--out", str(corpus.parent / "x")])
         assert r.exit_code != 0 and r.exception is None or isinstance(r.exception, SystemExit), (sid, r.output)
         assert "Traceback" not in r.output and sid in r.output, r.output
+    bad_csv = corpus.parent / "bad.csv"
+    for row in ("99999999999999999999999,1", "9223372036854775808,1", "1," + "9" * 5000, "-9223372036854775809,grass"):
+        bad_csv.write_text("t_start,class_id\n" + row + "\n")
+        r = CliRunner().invoke(app, ["import-labels", str(corpus / "good"), str(bad_csv)])
+        assert r.exit_code == 2 and "Traceback" not in r.output and "CSV line 2" in r.output, r.output
 
 
 def test_request_fuzzer_over_openapi(corpus):
