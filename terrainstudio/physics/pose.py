@@ -352,7 +352,8 @@ def solve_pose(
             (the bilinear terrain's slope under each point included) to a true local minimum, and
             report the KKT test with those gradients (see :class:`PoseSolution`: without it a
             "converged" pose can be a friction-supported equilibrium of the frozen-height
-            conditions). Float64 torch, ~5-10x the solve's time.
+            conditions). Float64 torch on the CPU: about 100-200x the kernels' solve (94-159 poses/s
+            for a 210-point robot in bench_physics).
 
     Returns:
         a :class:`PoseSolution` (``tipped`` flags poses that came to rest upside down; they are
