@@ -169,7 +169,7 @@ def test_method_losses_and_kkt_gradient(indoor):
     loss_r, m_r = method_loss("r", False, net, b, r.robot(), w)
     loss_k, m_k = method_loss("r+kkt", False, net, b, r.robot(), w)
     assert m_r["rec"] == pytest.approx(m_k["rec"]) and m_k["kkt_poses"] == int(b["pose_mask"].sum())
-    assert float(loss_k) == pytest.approx(m_k["rec"] + 2.0 * m_k["kkt"], rel=1e-5)
+    assert float(loss_k.detach()) == pytest.approx(m_k["rec"] + 2.0 * m_k["kkt"], rel=1e-5)
     loss_k.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in net.parameters())
     with pytest.raises(ValueError, match="method"):
@@ -210,3 +210,43 @@ def test_train_support_cli_smoke(tmp_path, indoor, flexible):
     assert res.exit_code == 2 and "input channels" in res.output
     res = run(app, ["train", "support", "--method", "r", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")])
     assert res.exit_code == 2 and "no such folder" in res.output
+
+
+def test_pose_regressor_patches_and_r_p_smoke(tmp_path, indoor):
+    """Patches are the map under the robot in its yaw-aligned frame (exact on a plane); r+p trains."""
+    from terrainstudio.cli import app
+    from terrainstudio.learn.checkpoint import load_checkpoint
+    from terrainstudio.learn.support.pose_regressor import load_regressor, sample_patches
+
+    H, W, res, cx, cy = 40, 50, 0.1, 0.3, -0.2
+    i, j = torch.meshgrid(torch.arange(H).double(), torch.arange(W).double(), indexing="ij")
+    X, Y = cx + (i - (H - 1) / 2) * res, cy + (j - (W - 1) / 2) * res
+    h = (0.2 * X - 0.3 * Y)[None]
+    pose = torch.tensor([[0.5, 0.4, 0.0, 0.0, 0.0, 0.7]], dtype=torch.float64)
+    p = sample_patches(h, torch.tensor([0]), pose, res, torch.tensor([[cx, cy]], dtype=torch.float64), size=4, spacing=0.1)
+    a = (np.arange(4) - 1.5) * 0.1
+    A, B = np.meshgrid(a, a, indexing="ij")
+    px = 0.5 + math.cos(0.7) * A - math.sin(0.7) * B
+    py = 0.4 + math.sin(0.7) * A + math.cos(0.7) * B
+    np.testing.assert_allclose(p[0].numpy(), 0.2 * px - 0.3 * py, atol=1e-9)
+
+    run = CliRunner().invoke
+    common = ["--threads", "1", "--no-progress"]
+    base = tmp_path / "r"
+    res1 = run(app, ["train", "support", "--method", "r", "--data", str(indoor), "--out", str(base), "--crop", "32",
+                     "--val-crop", "32", "--width", "4", "--max-steps", "1", "--epochs", "1", *common])
+    assert res1.exit_code == 0, res1.output
+    reg = tmp_path / "g"
+    res2 = run(app, ["train", "pose-regressor", "--data", str(indoor), "--maps", str(base), "--out", str(reg),
+                     "--epochs", "1", "--random-per-map", "4", "--passes", "1", *common])
+    assert res2.exit_code == 0, res2.output
+    g = load_regressor(reg, robot="tracked_flippers")
+    assert not any(q.requires_grad for q in g.parameters())
+    rp = tmp_path / "rp"
+    res3 = run(app, ["train", "support", "--method", "r+p", "--regressor", str(reg), "--init", str(base), "--data", str(indoor),
+                     "--out", str(rp), "--crop", "32", "--val-crop", "32", "--width", "4", "--max-steps", "2", "--epochs", "1", *common])
+    assert res3.exit_code == 0, res3.output
+    _, card = load_checkpoint(rp, task="support")
+    assert card.method == "r+p" and card.extra["options"]["regressor"] == str(reg)
+    res4 = run(app, ["train", "support", "--method", "r+p", "--data", str(indoor), "--out", str(tmp_path / "x"), *common])
+    assert res4.exit_code == 2 and "regressor" in res4.output

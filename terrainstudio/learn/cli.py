@@ -1,4 +1,5 @@
-"""``terrainstudio train support --method r|r+p|r+kkt [--soft] --data DIR... --out models/NAME``.
+"""``terrainstudio train support --method r|r+p|r+kkt [--soft] --data DIR... --out models/NAME`` and
+``terrainstudio train pose-regressor --data DIR... --maps MODEL --out DIR`` (g_omega of ``r+p``).
 
 Bad input (a session folder that does not exist, a session without keyframes, an init checkpoint
 of another robot or with other input channels) prints one ``error:`` line and exits with code 2.
@@ -94,6 +95,37 @@ def support_cmd(
     m = res.card.metrics
     shown = ", ".join(f"{k} {v:.4g}" for k, v in m.items() if isinstance(v, (int, float)))
     typer.echo(f"wrote {res.best_dir} ({res.card.method}, {res.card.n_parameters} parameters, {res.card.train_time_s:.0f} s): {shown}")
+
+
+@train_app.command("pose-regressor")
+def pose_regressor_cmd(
+    data: List[Path] = typer.Option(..., "--data", help="session folder or folder of sessions (repeatable)"),
+    out: Path = typer.Option(..., "--out", help="checkpoint folder to write"),
+    maps: Optional[Path] = typer.Option(None, "--maps", help="support checkpoint whose predictions are the terrains (doc 000: a pretrained h_theta); default: filled ground truth"),
+    epochs: int = typer.Option(20, "--epochs"),
+    batch: int = typer.Option(64, "--batch"),
+    lr: float = typer.Option(1e-3, "--lr"),
+    random_per_map: int = typer.Option(16, "--random-per-map", help="synthetic poses solved per map (eq. 5)"),
+    passes: int = typer.Option(2, "--passes", help="random crops per training keyframe"),
+    threads: Optional[int] = typer.Option(None, "--threads"),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps"),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit"),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("auto", "--device"),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Train the pose regressor g_omega (doc 000 eq. 6) on real poses and poses solved on the maps (eq. 5)."""
+    from terrainstudio.learn.support.pose_regressor import RegressorOptions, train_regressor
+
+    try:
+        sessions = _sessions(data)
+        opts = RegressorOptions(maps=str(maps) if maps else None, random_per_map=random_per_map, passes=passes)
+        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, False, progress)
+        res = train_regressor(sessions, opts, cfg)
+    except (ValueError, FileNotFoundError) as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2)
+    typer.echo(f"wrote {res.best_dir} (pose regressor, {res.card.n_parameters} parameters, {res.card.train_time_s:.0f} s)")
 
 
 def register(app: typer.Typer) -> None:

@@ -8,7 +8,7 @@
   heights in metres.
 * :class:`SoftTerrainNet` (III-A2): a rigid sub-network ``h_r`` (the terrain "as if it were
   rigid", the one the reconstruction loss trains) and a soft-terrain adjustment that can only
-  lower it: ``support = h_r - relu(s(x, h_r))``. ``forward`` returns the support;
+  lower it: ``support = h_r - relu(h_r - s(x, h_r))`` (``s``: the predicted support level). ``forward`` returns the support;
   :meth:`SoftTerrainNet.forward_parts` returns ``(support, h_r)``.
 
 Both are registered (on import) with :func:`terrainstudio.learn.checkpoint.register_architecture`
@@ -83,7 +83,7 @@ class _EncoderDecoder(nn.Module):
         self.up1 = nn.ConvTranspose2d(w, w, 4, stride=2, padding=1)
         self.d1 = _conv(2 * w, w)
         self.head = nn.Conv2d(w, 1, 5, padding=2)
-        if zero_head:  # the rigid net starts as its base (the fill); the soft one must not (relu'(0) = 0)
+        if zero_head:  # the network starts as its base (the fill / the lower envelope)
             nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
@@ -122,24 +122,41 @@ class RigidTerrainNet(nn.Module):
         return base + self.net(torch.cat([x, base[:, None]], 1))
 
 
+def smooth_lower_envelope(h: torch.Tensor, k: int = 5) -> torch.Tensor:
+    """``(B, H, W)``: the ``k x k`` local minimum of ``h``, then a ``k x k`` mean (edge-replicated).
+
+    Over vegetation the lowest nearby return lies deepest in the canopy, so this is a smooth
+    surface below a rough top; on flat rigid ground it equals ``h``.
+    """
+    F = nn.functional
+    p = k // 2
+    lo = -F.max_pool2d(F.pad(-h[:, None], (p, p, p, p), mode="replicate"), k, stride=1)
+    return F.avg_pool2d(F.pad(lo, (p, p, p, p), mode="replicate"), k, stride=1)[:, 0]
+
+
 class SoftTerrainNet(nn.Module):
     """Soft-terrain network (doc 000 sec. III-A2): ``support = h_r - relu(diff) <= h_r``.
 
-    ``h_r`` is a :class:`RigidTerrainNet` on all input channels; the adjustment is a second
-    encoder-decoder on the input channels and ``h_r``. ``forward`` gives the support,
-    ``forward(x, parts=True)`` / ``forward_parts`` ``(support, h_r)``.
+    ``h_r`` is a :class:`RigidTerrainNet` on all input channels (the terrain as if it were rigid,
+    trained by the reconstruction loss). The soft-terrain adjustment predicts the level ``s`` of
+    the rigid support beneath, ``s = e(h_r) + g(x, h_r, e(h_r))`` with ``e`` the smooth lower
+    envelope of ``h_r`` (:func:`smooth_lower_envelope`) and ``g`` an encoder-decoder that starts at
+    zero, and ``diff = h_r - s``, so ``support = min(h_r, s)``: it can only lower ``h_r``, and a
+    smooth ``s`` shaves a rough canopy without having to reproduce its roughness. ``forward``
+    gives the support, ``forward(x, parts=True)`` / ``forward_parts`` ``(support, h_r)``.
     """
 
     def __init__(self, in_channels: int = 6, width: int = 16, soft_width: int = 12):
         super().__init__()
         self.in_channels = int(in_channels)
         self.rigid = RigidTerrainNet(self.in_channels, width)
-        self.soft = _EncoderDecoder(self.in_channels + 1, soft_width, zero_head=False)
+        self.soft = _EncoderDecoder(self.in_channels + 2, soft_width)
 
     def forward_parts(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h_r = self.rigid(x)
-        diff = self.soft(torch.cat([x, h_r[:, None]], 1))
-        return h_r - torch.relu(diff), h_r
+        env = smooth_lower_envelope(h_r)
+        level = env + self.soft(torch.cat([x, h_r[:, None], env[:, None]], 1))
+        return h_r - torch.relu(h_r - level), h_r
 
     def forward(self, x: torch.Tensor, parts: bool = False):
         """``(B, H, W)`` support; with ``parts=True`` ``(support, h_r)`` (callable through DDP)."""

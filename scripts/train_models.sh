@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# Train the shipped doc 000 support-terrain checkpoints of models/ from scratch on this CPU.
+#
+#   bash scripts/train_models.sh [WORK_DIR]      # default WORK_DIR: tmp/train_models (gitignored)
+#
+# 1. simulates training runs with `terrainstudio simulate` (tracked robot, 120 s each, no camera:
+#    the keyframe maps and their visual features come from the lidar) at seeds 100-105 of
+#    indoor_obstacles (rigid) and outdoor_flexible (flexible); the evaluation and sample seeds
+#    (0-9) are refused;
+# 2. trains two chains side by side, one CPU thread each (the machine has two cores), every step
+#    under a wall-time cap (the trainer keeps the checkpoint that was best on validation), so the
+#    script ends within 45 minutes whatever the load:
+#      rigid:    WORK/rigid_r_stage1 (r, lr 1e-3) -> models/rigid_r (r, lr 1e-4)
+#                -> models/rigid_r_kkt (r+kkt from rigid_r, doc 000: the same pre-training)
+#                -> WORK/pose_regressor (g_omega on rigid_r's maps, eq. 5-6)
+#                -> models/rigid_r_p (r+p from rigid_r with the frozen g_omega)
+#      flexible: WORK/flexible_r (r with the visual features) -> WORK/soft_r_kkt_stage1 (soft r+kkt,
+#                lr 1e-3: its rigid sub-network h_r starts from flexible_r) -> models/soft_r_kkt
+#                (the same at lr 1e-4)
+#    validation: the last simulated run of each world (whole-session split, learn.splits).
+# Environment: BUDGET_SCALE (multiplies every cap, default 1.25: 31 min of caps per chain), DURATION, SEEDS_RIGID, SEEDS_FLEX,
+# MODELS (output folder, default models), TS (the terrainstudio command).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=${1:-tmp/train_models}
+SCALE=${BUDGET_SCALE:-1.25}
+DURATION=${DURATION:-120}
+SEEDS_RIGID=${SEEDS_RIGID:-"100 101 102 103 104 105"}
+SEEDS_FLEX=${SEEDS_FLEX:-"100 101 102 103 104 105"}
+TS=${TS:-.venv/bin/terrainstudio}
+FINAL=${MODELS:-models}
+MODELS="$WORK/models"   # written here, moved to $FINAL at the end (tests never see half a set)
+DATA="$WORK/data"
+rm -rf "$MODELS"
+mkdir -p "$DATA/rigid" "$DATA/flexible" "$MODELS" "$WORK/logs" "$FINAL"
+cap() { python3 -c "print(max(1, int($1 * $SCALE)))"; }
+start=$(date +%s)
+log() { echo "[$(( $(date +%s) - start )) s] $*"; }
+
+simulate() {  # world folder seeds...
+  local world=$1 dir=$2; shift 2
+  for s in "$@"; do
+    case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
+    [ -f "$dir/${world}_s$s/manifest.json" ] || \
+      OMP_NUM_THREADS=1 $TS simulate --world "$world" --seed "$s" --duration "$DURATION" --no-camera --out "$dir" >/dev/null
+  done
+}
+
+common=(--threads 1 --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
+
+rigid_chain() {
+  simulate indoor_obstacles "$DATA/rigid" $SEEDS_RIGID
+  log "rigid: simulated"
+  $TS train support --method r --data "$DATA/rigid" --out "$WORK/rigid_r_stage1" --lr 1e-3 --time-limit "$(cap 480)" "${common[@]}"
+  $TS train support --method r --init "$WORK/rigid_r_stage1" --data "$DATA/rigid" --out "$MODELS/rigid_r" --lr 1e-4 \
+    --time-limit "$(cap 240)" "${common[@]}"
+  log "rigid: rigid_r"
+  $TS train support --method r+kkt --init "$MODELS/rigid_r" --data "$DATA/rigid" --out "$MODELS/rigid_r_kkt" --lr 1e-4 \
+    --w-kkt 3 --time-limit "$(cap 360)" "${common[@]}"
+  log "rigid: rigid_r_kkt"
+  $TS train pose-regressor --data "$DATA/rigid" --maps "$MODELS/rigid_r" --out "$WORK/pose_regressor" --threads 1 \
+    --no-progress --epochs 100000 --time-limit "$(cap 120)"
+  $TS train support --method r+p --regressor "$WORK/pose_regressor" --init "$MODELS/rigid_r" --data "$DATA/rigid" \
+    --out "$MODELS/rigid_r_p" --lr 1e-4 --w-p 0.1 --time-limit "$(cap 300)" "${common[@]}"
+  log "rigid: rigid_r_p"
+}
+
+flexible_chain() {
+  simulate outdoor_flexible "$DATA/flexible" $SEEDS_FLEX
+  log "flexible: simulated"
+  $TS train support --method r --features --data "$DATA/flexible" --out "$WORK/flexible_r" --lr 1e-3 \
+    --time-limit "$(cap 480)" "${common[@]}"
+  log "flexible: flexible_r"
+  $TS train support --method r+kkt --soft --init "$WORK/flexible_r" --data "$DATA/flexible" --out "$WORK/soft_r_kkt_stage1" \
+    --lr 1e-3 --w-kkt 10 --w-l2 0.1 --time-limit "$(cap 780)" "${common[@]}"
+  $TS train support --method r+kkt --soft --init "$WORK/soft_r_kkt_stage1" --data "$DATA/flexible" --out "$MODELS/soft_r_kkt" \
+    --lr 1e-4 --w-kkt 10 --w-l2 0.1 --time-limit "$(cap 240)" "${common[@]}"
+  log "flexible: soft_r_kkt"
+}
+
+rigid_chain > "$WORK/logs/rigid.log" 2>&1 &
+pid_rigid=$!
+flexible_chain > "$WORK/logs/flexible.log" 2>&1 &
+pid_flex=$!
+status=0
+wait $pid_rigid || status=$?
+wait $pid_flex || status=$?
+cat "$WORK/logs/rigid.log" "$WORK/logs/flexible.log" | grep -E '^\[|^wrote|error' || true
+rm -rf "$MODELS"/*/last
+if [ "$status" = 0 ]; then
+  for m in "$MODELS"/*/; do
+    n=$(basename "$m")
+    rm -rf "${FINAL:?}/$n"
+    mv "$m" "$FINAL/$n"
+  done
+  du -sh "$FINAL"/*
+fi
+log "done (status $status)"
+exit $status
