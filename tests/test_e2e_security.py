@@ -147,3 +147,33 @@ def test_foreign_page_changes_nothing(servers, chromium_path):
     after["classes"] = [c for c in after["classes"] if c["name"] != "own page"]
     assert after == before
     print(f"{len(unsafe)} cross-site requests refused (403), {len(foreign) - len(unsafe)} pre-flights / WebSockets refused")
+
+
+def test_stale_tab_cannot_delete_a_new_class(servers, chromium_path):
+    """Two session pages: A adds a class; B, still on the older vocabulary, saves its class list
+    (which lacks the new class): B gets the conflict message and the current classes, the class stays."""
+    from playwright.sync_api import sync_playwright
+
+    base = servers[0]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium_path, headless=True, args=CHROMIUM_ARGS)
+        a, b = browser.new_page(), browser.new_page()
+        for pg in (b, a):
+            pg.goto(f"{base}/session/run")
+            pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.classes.length > 0", timeout=30_000)
+        n0 = len(httpx.get(f"{base}/api/labels/classes").json())
+        a.evaluate("""() => { document.querySelector('#lb-new-name').value = 'fresh snow';
+                              document.querySelector('#lb-add-class').click(); }""")
+        a.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=10_000)
+        assert len(httpx.get(f"{base}/api/labels/classes").json()) == n0 + 1
+        b.evaluate("() => document.querySelector('#lb-save-vocab').click()")
+        b.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=10_000)
+        msg = b.evaluate("() => document.querySelector('#labels-msg')?.textContent || ''")
+        names = [c["name"] for c in httpx.get(f"{base}/api/labels/classes").json()]
+        assert "fresh snow" in names
+        # B now holds the current version: its save goes through
+        b.evaluate("() => document.querySelector('#lb-save-vocab').click()")
+        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=10_000)
+        assert "fresh snow" in [c["name"] for c in httpx.get(f"{base}/api/labels/classes").json()]
+        browser.close()
+    assert "another tab" in msg, msg
