@@ -38,6 +38,21 @@ def chromium_path() -> str:
     return CHROMIUM
 
 
+@pytest.fixture(scope="module")
+def browser(request, chromium_path):
+    """A headless Debian Chromium (Playwright), one per test module; a module sets ``BROWSER_ARGS``
+    for its launch arguments (default: ``_support.CHROMIUM_ARGS`` with software WebGL)."""
+    from playwright.sync_api import sync_playwright
+
+    from _support import CHROMIUM_ARGS
+
+    args = getattr(request.module, "BROWSER_ARGS", CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader"])
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=args)
+        yield b
+        b.close()
+
+
 # ---------------------------------------------------------------------- sessions
 @pytest.fixture(scope="session")
 def copy_session(tmp_path_factory):

@@ -14,11 +14,10 @@ import pytest
 import torch
 
 from terrainstudio.testing.synthetic import make_synthetic_session
-from _support import CHROMIUM_ARGS, serve
+from _support import serve
 
 pytestmark = pytest.mark.e2e
 
-ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 MODEL = "tiny_rkkt"
 
 
@@ -49,16 +48,6 @@ def server(tmp_path_factory):
         yield base, app, d / "data"
     ws.close()
     unregister_method(MODEL)
-
-
-@pytest.fixture(scope="module")
-def browser(chromium_path):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=ARGS)
-        yield b
-        b.close()
 
 
 def _scene(base, tab, pred, timeout=120.0):
@@ -93,7 +82,7 @@ def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser
     # the inference panel offers the model (and the pose on its map)
     page.wait_for_function(f"[...document.querySelectorAll('#model-select option')].some(o => o.value === '{MODEL}')", polling=100)
     assert page.is_visible("#run-model-all") and not page.is_visible("#no-models")
-    assert page.evaluate(f"[...document.querySelectorAll('#pose-map option')].map(o => o.value)").count(MODEL) == 1
+    assert page.evaluate("[...document.querySelectorAll('#pose-map option')].map(o => o.value)").count(MODEL) == 1
 
     page.select_option("#model-select", MODEL)
     page.click("#run-model-all")

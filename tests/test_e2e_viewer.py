@@ -21,11 +21,10 @@ import pytest
 
 from terrainstudio.sessions import SessionReader, SessionWriter
 from terrainstudio.testing.synthetic import make_synthetic_session
-from _support import CHROMIUM_ARGS, serve
+from _support import serve
 
 pytestmark = pytest.mark.e2e
 
-ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
 SHOTS = os.environ.get("TS_SCREENSHOT_DIR")
 VIEWPORT = {"width": 1600, "height": 1000} if SHOTS else {"width": 1100, "height": 720}
 # the labels, paint and rerun panels: each mounts once, when the page's store has the session
@@ -62,16 +61,6 @@ def server(data_dir):
     app = create_app(data_dir)
     with _serve(app) as base:
         yield base, app
-
-
-@pytest.fixture(scope="module")
-def browser(chromium_path):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=ARGS)
-        yield b
-        b.close()
 
 
 def _shot(page, name: str) -> None:

@@ -62,33 +62,36 @@ def test_checkpoints_register_with_their_hash_as_version(models):
     assert any(x.name == "tiny_r" for x in list_methods())
 
 
-def test_prediction_job_equals_the_forward_pass_and_the_pose_solves_on_it(models, small_session, copy_session):
-    from terrainstudio.infer.methods.learned import register_model_dirs
+@pytest.fixture()
+def ws(models, small_session, copy_session):
+    """A Workspace on a private copy of the small session, with the module's models offered."""
+    w = Workspace(copy_session(small_session).parent)
+    w.add_models([models[0]])
+    yield w
+    w.close()
+
+
+def test_prediction_job_equals_the_forward_pass_and_the_pose_solves_on_it(models, ws):
     from terrainstudio.sessions import SessionReader
 
-    d, net = models
-    register_model_dirs([d])
-    s = copy_session(small_session)
-    ws = Workspace(s.parent)
-    try:
-        job = ws.submit_inference("run", "tiny_r", "all")
-        assert ws.jobs.wait(job.id, 120).status == "done", job.error
-        r = SessionReader(s)
-        for kf in range(len(r.keyframe_indices)):
-            hm = r.input_heightmap(kf).elevation
-            known = np.isfinite(hm)
-            x = torch.from_numpy(np.stack([np.where(known, hm, 0.0), known.astype(np.float32)])[None].astype(np.float32))
-            with torch.no_grad():
-                want = net(x)[0].numpy()
-            got = ws.cached_maps("run", kf)["tiny_r"].elevation
-            np.testing.assert_allclose(got, want, atol=1e-5)
-        pose = ws.submit_inference("run", "pose", "keyframes", {"map": "tiny_r"})
-        assert ws.jobs.wait(pose.id, 120).status == "done", pose.error
-        assert "tiny_r" in ws.cached_poses("run")
-        res = ws.results("run")
-        assert res["table"]["blocks"]["all"]["heightmap"]["tiny_r"] is not None and "tiny_r" in res["pose_errors"]
-    finally:
-        ws.close()
+    net = models[1]
+    s = ws.data_dir / "run"
+    job = ws.submit_inference("run", "tiny_r", "all")
+    assert ws.jobs.wait(job.id, 120).status == "done", job.error
+    r = SessionReader(s)
+    for kf in range(len(r.keyframe_indices)):
+        hm = r.input_heightmap(kf).elevation
+        known = np.isfinite(hm)
+        x = torch.from_numpy(np.stack([np.where(known, hm, 0.0), known.astype(np.float32)])[None].astype(np.float32))
+        with torch.no_grad():
+            want = net(x)[0].numpy()
+        got = ws.cached_maps("run", kf)["tiny_r"].elevation
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    pose = ws.submit_inference("run", "pose", "keyframes", {"map": "tiny_r"})
+    assert ws.jobs.wait(pose.id, 120).status == "done", pose.error
+    assert "tiny_r" in ws.cached_poses("run")
+    res = ws.results("run")
+    assert res["table"]["blocks"]["all"]["heightmap"]["tiny_r"] is not None and "tiny_r" in res["pose_errors"]
 
 
 def test_a_retrained_model_does_not_reuse_old_results(models, small_session, copy_session, tmp_path):
@@ -115,24 +118,15 @@ def test_a_retrained_model_does_not_reuse_old_results(models, small_session, cop
     register_model_dirs([d])  # back to the module's model for the other tests
 
 
-def test_bad_checkpoints_fail_their_job_with_a_clear_error(models, small_session, copy_session):
-    from terrainstudio.infer.methods.learned import register_model_dirs
-
-    d, _ = models
-    register_model_dirs([d])
-    s = copy_session(small_session)
-    ws = Workspace(s.parent)
-    try:
-        other = ws.submit_inference("run", "other_robot", "all")
-        assert ws.jobs.wait(other.id, 60).status == "failed"
-        assert "no_such_robot" in other.error and "robot" in other.error
-        bad = ws.submit_inference("run", "corrupt", "all")
-        assert ws.jobs.wait(bad.id, 60).status == "failed"
-        assert "safetensors" in bad.error.lower() or "corrupt" in bad.error.lower(), bad.error
-        ok = ws.submit_inference("run", "li", "all")  # nothing else broke
-        assert ws.jobs.wait(ok.id, 60).status == "done"
-    finally:
-        ws.close()
+def test_bad_checkpoints_fail_their_job_with_a_clear_error(ws):
+    other = ws.submit_inference("run", "other_robot", "all")
+    assert ws.jobs.wait(other.id, 60).status == "failed"
+    assert "no_such_robot" in other.error and "robot" in other.error
+    bad = ws.submit_inference("run", "corrupt", "all")
+    assert ws.jobs.wait(bad.id, 60).status == "failed"
+    assert "safetensors" in bad.error.lower() or "corrupt" in bad.error.lower(), bad.error
+    ok = ws.submit_inference("run", "li", "all")  # nothing else broke
+    assert ws.jobs.wait(ok.id, 60).status == "done"
 
 
 def test_a_broken_card_is_listed_with_its_reason(tmp_path):

@@ -50,7 +50,7 @@ def register(app: typer.Typer) -> None:
         except Exception as exc:  # listing must never stop the server from starting
             valid, invalid = [], []
             typer.echo(f"warning: could not list sessions of {data_dir}: {exc}", err=True)
-        typer.echo(f"TerrainStudio serving {st.data_dir}")
+        typer.echo(f"TerrainStudio serving {st.workspace.data_dir}")
         typer.echo(f"  {len(valid)} valid session(s):")
         for sid, _ in valid:
             typer.echo(f"    {sid}")

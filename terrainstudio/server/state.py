@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from terrainstudio.workspace import Workspace
@@ -36,14 +35,6 @@ class ServerState:
     started_at: float = field(default_factory=time.time)
 
     @property
-    def data_dir(self) -> Path:
-        return self.workspace.data_dir
-
-    @property
-    def db_path(self) -> Path:
-        return self.workspace.db_path
-
-    @property
     def sessions(self):
         """The workspace's :class:`~terrainstudio.workspace.SessionCatalogue`."""
         return self.workspace.sessions
@@ -52,14 +43,6 @@ class ServerState:
     def jobs(self):
         """The workspace's one :class:`~terrainstudio.workspace.JobService`."""
         return self.workspace.jobs
-
-    @property
-    def label_store(self):
-        return self.workspace.label_store
-
-    @property
-    def hold_store(self):
-        return self.workspace.hold_store
 
     def reader(self, session_id: str):
         return self.workspace.reader(session_id)

@@ -21,9 +21,10 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError
 
 from terrainstudio.infer.jobs import cached_poses
 from terrainstudio.viz.scene import LayerStyle, MeshCache, TabScene, ViewState
@@ -415,62 +416,66 @@ class ViewerManager:
             pass
 
 
-_FIELDS = {"session_id", "frame", "layers", "color_mode", "robot_map", "contact_tol", "show_robot", "show_solver",
-           "show_trajectories", "show_lidar", "show_camera"}
-
 
 def _copy_state(s: ViewState) -> ViewState:
     return ViewState(**{**s.__dict__, "layers": {k: LayerStyle(v.visible, v.opacity) for k, v in s.layers.items()}})
 
 
-def _patched(state: ViewState, patch: dict) -> ViewState:
-    if not isinstance(patch, dict):
-        raise ValueError(f"state: expected a JSON object, found {type(patch).__name__}")
-    unknown = sorted(set(patch) - _FIELDS)
-    if unknown:
-        raise ValueError(f"state: expected fields among {sorted(_FIELDS)}, found unknown {unknown}")
+class LayerStyleIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    visible: StrictBool | None = None
+    opacity: float | None = Field(None, ge=0.0, le=1.0)
+
+
+class TabPatchIn(BaseModel):
+    """A change of a tab's view state (only the fields given change); the one validation of the
+    state, for ``PUT /api/tabs/{tab}``, the tab's WebSocket and :meth:`ViewerManager.set_state`."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"session_id": "run_01", "frame": 10, "layers": {"input": {"visible": True, "opacity": 0.5}}}]})
+
+    session_id: str | None = Field(None, max_length=512)
+    frame: StrictInt | None = Field(None, ge=0)
+    layers: dict[str, LayerStyleIn] | None = Field(None, max_length=64, description="map name -> style")
+    color_mode: Literal["height", "error"] | None = None
+    robot_map: str | None = Field(None, max_length=200, description="the map the robot's collisions and solver pose use")
+    contact_tol: float | None = Field(None, gt=0.0, lt=1.0, description="m")
+    show_robot: StrictBool | None = None
+    show_solver: StrictBool | None = None
+    show_trajectories: StrictBool | None = None
+    show_lidar: StrictBool | None = None
+    show_camera: StrictBool | None = None
+
+    def patch(self) -> dict:
+        return self.model_dump(exclude_none=True)
+
+
+def _patched(state: ViewState, patch) -> ViewState:
+    if not isinstance(patch, TabPatchIn):
+        if not isinstance(patch, dict):
+            raise ValueError(f"state: expected a JSON object, found {type(patch).__name__}")
+        try:
+            patch = TabPatchIn.model_validate(patch)
+        except ValidationError as exc:
+            e = exc.errors()[0]
+            where = ".".join(str(x) for x in e.get("loc", ())) or "state"
+            if e.get("type") == "extra_forbidden":
+                raise ValueError(f"state: expected fields among {sorted(TabPatchIn.model_fields)}, found unknown {where!r}") from None
+            raise ValueError(f"{where}: {e.get('msg')}, found {e.get('input')!r}") from None
+    p = patch.patch()
     s = _copy_state(state)
-    if "session_id" in patch and patch["session_id"] != s.session_id:
-        s.session_id = patch["session_id"]
-        if "frame" not in patch:
+    if "session_id" in p and p["session_id"] != s.session_id:
+        s.session_id = p["session_id"]
+        if "frame" not in p:
             s.frame = 0
-    if "frame" in patch:
-        f = patch["frame"]
-        if isinstance(f, bool) or not isinstance(f, (int, np.integer)):
-            raise ValueError(f"frame: expected an integer frame index, found {f!r}")
-        s.frame = int(f)
-    if "color_mode" in patch:
-        if patch["color_mode"] not in ("height", "error"):
-            raise ValueError(f"color_mode: expected 'height' or 'error', found {patch['color_mode']!r}")
-        s.color_mode = patch["color_mode"]
-    if "robot_map" in patch:
-        if not isinstance(patch["robot_map"], str):
-            raise ValueError(f"robot_map: expected a map name, found {patch['robot_map']!r}")
-        s.robot_map = patch["robot_map"]
-    if "contact_tol" in patch:
-        v = float(patch["contact_tol"])
-        if not (0 < v < 1):
-            raise ValueError(f"contact_tol: expected metres in (0, 1), found {v}")
-        s.contact_tol = v
-    for k in ("show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera"):
-        if k in patch:
-            if not isinstance(patch[k], bool):
-                raise ValueError(f"{k}: expected true or false, found {patch[k]!r}")
-            setattr(s, k, patch[k])
-    if "layers" in patch:
-        if not isinstance(patch["layers"], dict):
-            raise ValueError("layers: expected an object {map name: {visible, opacity}}")
-        for name, st in patch["layers"].items():
-            if not isinstance(st, dict) or set(st) - {"visible", "opacity"}:
-                raise ValueError(f"layers[{name!r}]: expected {{visible: bool, opacity: 0..1}}, found {st!r}")
-            cur = s.style(name)
-            if "visible" in st:
-                if not isinstance(st["visible"], bool):
-                    raise ValueError(f"layers[{name!r}].visible: expected true or false, found {st['visible']!r}")
-                cur.visible = st["visible"]
-            if "opacity" in st:
-                o = float(st["opacity"])
-                if not (0.0 <= o <= 1.0):
-                    raise ValueError(f"layers[{name!r}].opacity: expected a number in [0, 1], found {o}")
-                cur.opacity = o
+    for k in set(TabPatchIn.model_fields) - {"session_id", "layers"}:
+        if k in p:
+            setattr(s, k, p[k])
+    for name, style in (p.get("layers") or {}).items():
+        cur = s.style(name)
+        if "visible" in style:
+            cur.visible = style["visible"]
+        if "opacity" in style:
+            cur.opacity = float(style["opacity"])
     return s

@@ -33,7 +33,7 @@ PREFIX = "/api/sessions/{session_id}/holds"
 
 # ----------------------------------------------------------------------------- helpers
 def _hold_store(st: State):
-    return st.hold_store  # Unavailable (503) when the label database cannot be opened
+    return st.workspace.hold_store  # Unavailable (503) when the label database cannot be opened
 
 
 def _sid(st: State, session_id: str) -> str:
@@ -169,12 +169,12 @@ def hold_state(session_id: str, camera: str, m: int, st: State) -> dict:
     """Version, undo / redo availability, stroke counts, image size, frame and camera tilt."""
     reader = st.reader(session_id)
     H, W = _image(reader, camera, m)
-    st = _hold_store(st).state(_sid(st, session_id), camera, m).to_dict()
+    out = _hold_store(st).state(_sid(st, session_id), camera, m).to_dict()
     tilt = _tilt(reader, camera, m)
-    st.update({"width": W, "height": H, "frame": int(np.asarray(reader.camera_frames(camera))[m]),
-               "tilt": tilt, "tilt_deg": None if tilt is None else float(np.degrees(tilt)),
-               "has_truth": _truth(reader, camera, m) is not None})
-    return st
+    out.update({"width": W, "height": H, "frame": int(np.asarray(reader.camera_frames(camera))[m]),
+                "tilt": tilt, "tilt_deg": None if tilt is None else float(np.degrees(tilt)),
+                "has_truth": _truth(reader, camera, m) is not None})
+    return out
 
 
 @router.get(PREFIX + "/{camera}/{m}/mask")

@@ -92,7 +92,7 @@ class PropagateIn(BaseModel):
 
 # ---------------------------------------------------------------- helpers
 def _store(st: State):
-    return st.label_store  # Unavailable (503) when the label database cannot be opened
+    return st.workspace.label_store  # Unavailable (503) when the label database cannot be opened
 
 
 def _sid(st: State, session_id: str) -> str:
@@ -272,8 +272,8 @@ def export_json(session_id: str, st: State):
 
     reader = st.reader(session_id)
     store, sid = _store(st), _sid(st, session_id)
-    st = store.state(sid)
-    return transitions_json(sid, st.transitions, np.asarray(reader.timestamps), store.classes(), st.version)
+    state = store.state(sid)
+    return transitions_json(sid, state.transitions, np.asarray(reader.timestamps), store.classes(), state.version)
 
 
 @router.get("/api/sessions/{session_id}/labels/frame_class.npy")

@@ -59,7 +59,7 @@ def session_summary(state, session_id: str, reader) -> dict:
         "n_frames": int(reader.n_frames),
         "n_keyframes": int(len(reader.keyframe_indices)),
         "sensors": sensors,
-        "label_progress": _label_progress(state.db_path, session_id, int(reader.n_frames)),
+        "label_progress": _label_progress(state.workspace.db_path, session_id, int(reader.n_frames)),
     }
 
 
@@ -72,7 +72,7 @@ def health(st: State) -> dict:
 
     return {
         "version": __version__,
-        "data_dir": str(st.data_dir),
+        "data_dir": str(st.workspace.data_dir),
         "routers": list(ROUTER_NAMES),
         "viser_port": st.viz.port if st.viz is not None else None,
         "token_required": bool(st.token),
@@ -87,7 +87,7 @@ def list_sessions(st: State) -> dict:
     for sid, _path in valid:
         try:
             row = dict(st.sessions.memo(sid, "summary", lambda sid=sid: session_summary(st, sid, st.sessions.get(sid))))
-            row["label_progress"] = _label_progress(st.db_path, sid, int(row["n_frames"]))  # changes without the folder
+            row["label_progress"] = _label_progress(st.workspace.db_path, sid, int(row["n_frames"]))  # changes without the folder
             rows.append(row)
         except Exception as exc:  # validated but failed to open: report, never crash
             bad.append({"id": sid, "problems": getattr(exc, "problems", []) or [{"message": str(exc)}]})

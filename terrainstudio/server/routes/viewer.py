@@ -6,49 +6,19 @@ import asyncio
 import json
 import time
 
-from typing import Literal
-
 from fastapi import APIRouter, HTTPException, Query, Request, WebSocket
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
+from pydantic import BaseModel, ConfigDict
 from starlette.websockets import WebSocketDisconnect
 
 from terrainstudio.workspace.errors import TooMany
 
 from ..deps import State
 from ..state import ServerState
+from ..viewer import TabPatchIn
 from ..viser_proxy import router as proxy_router
 
 router = APIRouter(tags=["viewer"])
 router.include_router(proxy_router)
-
-
-class LayerStyleIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    visible: StrictBool | None = None
-    opacity: float | None = Field(None, ge=0.0, le=1.0)
-
-
-class TabPatchIn(BaseModel):
-    """A change of a tab's view state (only the fields given change)."""
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"session_id": "run_01", "frame": 10, "layers": {"input": {"visible": True, "opacity": 0.5}}}]})
-
-    session_id: str | None = Field(None, max_length=512)
-    frame: StrictInt | None = Field(None, ge=0)
-    layers: dict[str, LayerStyleIn] | None = Field(None, max_length=64, description="map name -> style")
-    color_mode: Literal["height", "error"] | None = None
-    robot_map: str | None = Field(None, max_length=200, description="the map the robot's collisions and solver pose use")
-    contact_tol: float | None = Field(None, gt=0.0, lt=1.0, description="m")
-    show_robot: StrictBool | None = None
-    show_solver: StrictBool | None = None
-    show_trajectories: StrictBool | None = None
-    show_lidar: StrictBool | None = None
-    show_camera: StrictBool | None = None
-
-    def patch(self) -> dict:
-        return self.model_dump(exclude_none=True)
 
 
 class PickIn(BaseModel):
@@ -198,7 +168,7 @@ async def tab_events(websocket: WebSocket, tab_id: str, st: State):
                 data = json.loads(msg["text"])
                 if not isinstance(data, dict) or data.get("type") != "state":
                     raise ValueError(f"type: expected 'state', found {data.get('type') if isinstance(data, dict) else data!r}")
-                patch = TabPatchIn.model_validate(data.get("patch", {})).patch()
+                patch = data.get("patch", {})
                 owner = _client(websocket)
                 await loop.run_in_executor(None, lambda: viz.set_state(tab_id, patch, owner=owner))
             except Exception as exc:  # a bad message answers an error, never closes the stream
