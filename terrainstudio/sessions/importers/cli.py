@@ -43,18 +43,27 @@ def _fail(exc: Exception) -> None:
     raise typer.Exit(2)
 
 
-def _run(fn, *args, **kw) -> Path:
+def _run(fn, *args, bar: bool | None = None, says: bool = True, **kw):
+    """Run importer ``fn`` (``bar``: True / False a progress bar or not, None: ``fn`` takes no
+    ``progress``) and, with ``says``, print where the session went; importer errors exit 2, Ctrl-C 130."""
     from terrainstudio.sessions import SessionError
 
     from .errors import ImporterError
 
     try:
-        return fn(*args, **kw)
+        if bar is None:
+            path_out = fn(*args, **kw)
+        else:
+            with _progress(bar) as prog:
+                path_out = fn(*args, progress=prog, **kw)
     except (ImporterError, SessionError, FileExistsError, ValueError) as exc:
         _fail(exc)
     except KeyboardInterrupt:
         typer.echo("interrupted: no session was written", err=True)
         raise typer.Exit(130)
+    if says:
+        typer.echo(f"session written: {path_out}")
+    return path_out
 
 
 def _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill):
@@ -116,9 +125,7 @@ def bag_cmd(
         _fail(exc)
     from .bag import import_bag
 
-    with _progress(not no_progress) as prog:
-        path_out = _run(import_bag, path, out, cfg, progress=prog, overwrite=overwrite)
-    typer.echo(f"session written: {path_out}")
+    _run(import_bag, path, out, cfg, overwrite=overwrite, bar=not no_progress)
 
 
 @import_app.command("clouds")
@@ -154,9 +161,8 @@ def clouds_cmd(
         mc = _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill).check()
     except ImporterError as exc:
         _fail(exc)
-    with _progress(not no_progress) as prog:
-        path_out = _run(import_clouds, folder, out, poses=poses, name=name, robot=robot, extrinsics=ext, world_frame=world_frame, classes=list(classes) if classes else None, map_config=mc, progress=prog, overwrite=overwrite)
-    typer.echo(f"session written: {path_out}")
+    _run(import_clouds, folder, out, poses=poses, name=name, robot=robot, extrinsics=ext, world_frame=world_frame,
+         classes=list(classes) if classes else None, map_config=mc, overwrite=overwrite, bar=not no_progress)
 
 
 @import_app.command("dem")
@@ -175,8 +181,8 @@ def dem_cmd(
     """Import one elevation raster as a one-frame session (to view and label its map)."""
     from .raster import import_dem
 
-    path_out = _run(import_dem, file, out, resolution=resolution, height_range=height_range, min_height=min_height, unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite)
-    typer.echo(f"session written: {path_out}")
+    _run(import_dem, file, out, resolution=resolution, height_range=height_range, min_height=min_height,
+         unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite)
 
 
 @import_app.command("inspect")
@@ -187,7 +193,7 @@ def inspect_cmd(
     """List topics, message types, counts, rates and frame ids (to write a topics.yaml)."""
     from .bag import inspect_bag
 
-    info = _run(inspect_bag, path)
+    info = _run(inspect_bag, path, says=False)
     if as_json:
         typer.echo(json.dumps(info, indent=1))
         return
