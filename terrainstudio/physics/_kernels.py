@@ -120,6 +120,28 @@ def _jit(fn):
 # --------------------------------------------------------------------------- small helpers
 
 
+_EYE6 = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)  # the six entries [J00, J01, J02, J11, J12, J22] of a symmetric 3 x 3
+_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _jit_inline(fn):
+    if not _HAVE_NUMBA:
+        return fn
+    return _nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy", inline="always")(fn)
+
+
+@_jit_inline
+def _sym_add(J, wi, p, q):
+    """``J + wi [1, p, q] [1, p, q]^T`` on the six entries of a symmetric 3 x 3 (a tuple: registers)."""
+    return (J[0] + wi, J[1] + wi * p, J[2] + wi * q, J[3] + wi * p * p, J[4] + wi * p * q, J[5] + wi * q * q)
+
+
+@_jit_inline
+def _vec_add(r, wi, p, q):
+    """``r + wi [1, p, q]`` (a 3-tuple)."""
+    return (r[0] + wi, r[1] + wi * p, r[2] + wi * q)
+
+
 @_jit
 def _solve_sym3(a, b, c, d, e, f, g0, g1, g2, out):
     """``[[a, b, c], [b, d, e], [c, e, f]] x = g`` for a symmetric positive definite matrix; x -> out.
@@ -145,10 +167,33 @@ def _solve_sym3(a, b, c, d, e, f, g0, g1, g2, out):
     out[2] = x2
 
 
-def _jit_inline(fn):
-    if not _HAVE_NUMBA:
-        return fn
-    return _nb.njit(cache=True, nogil=True, fastmath=_FASTMATH, error_model="numpy", inline="always")(fn)
+@_jit_inline
+def _nnls_scratch(N):
+    """Per-call work arrays of :func:`_contact_forces`: ``a1, a2, invD, s, work (N,)`` and ``y (3,)``."""
+    return np.empty(N), np.empty(N), np.empty(N), np.empty(N), np.empty(N), np.empty(3)
+
+
+@_jit_inline
+def _pose_scratch(N):
+    """Per-call work arrays of :func:`_pose_points`: ``xp, yp, zi, hh (N,)``."""
+    return np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+
+
+@_jit_inline
+def _rotate_point(P, pp, i, cr, sr, cp, sp):
+    """Body point ``i`` of ``P[pp]`` rotated by ``R_y(pitch) R_x(roll)``: ``(px, a, x', y')`` with
+    ``a = sin(roll) py + cos(roll) pz`` (its z is ``cos(pitch) a - sin(pitch) px``)."""
+    px = P[pp, i, 0]
+    py = P[pp, i, 1]
+    pz = P[pp, i, 2]
+    a = sr * py + cr * pz
+    return px, a, cp * px + sp * a, cr * py - sr * pz
+
+
+@_jit_inline
+def _solve_model(J, rho, eps, r, out):
+    """The pose solver's Gauss-Newton system ``(rho J + eps I) x = r`` (``J``: six entries); x -> out."""
+    _solve_sym3(rho * J[0] + eps, rho * J[1], rho * J[2], rho * J[3] + eps, rho * J[4], rho * J[5] + eps, r[0], r[1], r[2], out)
 
 
 @_jit_inline
@@ -276,41 +321,25 @@ def _nnls_one(a1, a2, invD, b0, b1, b2, n, y, s, work, newton_iters, max_iters):
     y[1] = b1
     y[2] = b2
     # Newton matrix J = I + sum_active a_i a_i^T / D_i of the active set at y = b
-    j0 = 1.0
-    j1 = 0.0
-    j2 = 0.0
-    j3 = 1.0
-    j4 = 0.0
-    j5 = 1.0
+    J = _EYE6
     for i in range(n):
         p = a1[i]
         q = a2[i]
         act = 1.0 if (b0 + p * b1 + q * b2) > 0.0 else 0.0
         work[i] = act
-        wi = invD[i] * act
-        j0 += wi
-        j1 += wi * p
-        j2 += wi * q
-        j3 += wi * p * p
-        j4 += wi * p * q
-        j5 += wi * q * q
+        J = _sym_add(J, invD[i] * act, p, q)
     it = 0
     done = False
     while it < newton_iters:
         it += 1
         # on the current piece F(y) = J y - b: the Newton point is J^-1 b
-        _solve_sym3(j0, j1, j2, j3, j4, j5, b0, b1, b2, sol)
+        _solve_sym3(J[0], J[1], J[2], J[3], J[4], J[5], b0, b1, b2, sol)
         y[0] = sol[0]
         y[1] = sol[1]
         y[2] = sol[2]
         # one pass: the new active set, whether it changed, and the next Newton matrix
         same = True
-        j0 = 1.0
-        j1 = 0.0
-        j2 = 0.0
-        j3 = 1.0
-        j4 = 0.0
-        j5 = 1.0
+        J = _EYE6
         for i in range(n):
             p = a1[i]
             q = a2[i]
@@ -319,13 +348,7 @@ def _nnls_one(a1, a2, invD, b0, b1, b2, n, y, s, work, newton_iters, max_iters):
             if act != work[i] and wi > 0.0:  # removed points (invD = 0) never matter
                 same = False
             work[i] = act
-            wi *= act
-            j0 += wi
-            j1 += wi * p
-            j2 += wi * q
-            j3 += wi * p * p
-            j4 += wi * p * q
-            j5 += wi * q * q
+            J = _sym_add(J, wi * act, p, q)
         if same:
             done = True
             break
@@ -345,15 +368,8 @@ def _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, act, max_iters):
     it = 0
     while it < max_iters:
         it += 1
-        j0 = 1.0
-        j1 = 0.0
-        j2 = 0.0
-        j3 = 1.0
-        j4 = 0.0
-        j5 = 1.0
-        au0 = 0.0
-        au1 = 0.0
-        au2 = 0.0
+        J = _EYE6
+        au = (0.0, 0.0, 0.0)
         us = 0.0
         for i in range(n):
             if s[i] > 0.0:
@@ -361,26 +377,19 @@ def _nnls_armijo(a1, a2, invD, b0, b1, b2, n, y, s, act, max_iters):
                 wi = invD[i]
                 p = a1[i]
                 q = a2[i]
-                j0 += wi
-                j1 += wi * p
-                j2 += wi * q
-                j3 += wi * p * p
-                j4 += wi * p * q
-                j5 += wi * q * q
+                J = _sym_add(J, wi, p, q)
                 u = s[i] * wi
-                au0 += u
-                au1 += u * p
-                au2 += u * q
+                au = _vec_add(au, u, p, q)
                 us += u * s[i]
             else:
                 act[i] = 0.0
-        _solve_sym3(j0, j1, j2, j3, j4, j5, b0, b1, b2, sol)
+        _solve_sym3(J[0], J[1], J[2], J[3], J[4], J[5], b0, b1, b2, sol)
         st0 = sol[0] - y[0]
         st1 = sol[1] - y[1]
         st2 = sol[2] - y[2]
-        F0 = y[0] + au0 - b0
-        F1 = y[1] + au1 - b1
-        F2 = y[2] + au2 - b2
+        F0 = y[0] + au[0] - b0
+        F1 = y[1] + au[1] - b1
+        F2 = y[2] + au[2] - b2
         slope = F0 * st0 + F1 * st1 + F2 * st2
         psi0 = 0.5 * (y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) + 0.5 * us - (b0 * y[0] + b1 * y[1] + b2 * y[2])
         tol = 1e-14 * (1.0 + abs(psi0))
@@ -457,12 +466,7 @@ def _pose_points(P, pp, N, coef, val, allknown, m, H, W, K, k, z, roll, pitch, x
     sy = K[k, 3]
     zref = K[k, 4]
     for i in range(N):
-        px = P[pp, i, 0]
-        py = P[pp, i, 1]
-        pz = P[pp, i, 2]
-        a = sr * py + cr * pz
-        x_ = cp * px + sp * a
-        y_ = cr * py - sr * pz
+        px, a, x_, y_ = _rotate_point(P, pp, i, cr, sr, cp, sp)
         xp[i] = x_
         yp[i] = y_
         zi[i] = z + cp * a - sp * px
@@ -545,14 +549,8 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, t
     Returns:
         the number of poses without a known cell under them.
     """
-    B = K.shape[0]
-    N = P.shape[1]
-    M = val.shape[0]
-    Mp = P.shape[0]
-    xp = np.empty(N)
-    yp = np.empty(N)
-    zi = np.empty(N)
-    hh = np.empty(N)
+    B, N, M, Mp = K.shape[0], P.shape[1], val.shape[0], P.shape[0]
+    xp, yp, zi, hh = _pose_scratch(N)
     c = np.empty(N)
     ar = np.empty(N)
     ap = np.empty(N)
@@ -590,32 +588,16 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, t
                 gap = max(gap, hh[i] - zi[i])
         zref = gap if math.isfinite(gap) else hmax0 - zmin
         K[k, 4] = zref
-        u0 = K[k, 0]
-        v0 = K[k, 1]
-        cyw = K[k, 2]
-        syw = K[k, 3]
         z = 0.0
         # ---- iterations
         it = 0
         while it < max_iters:
             it += 1
             # 1. re-establish the point-cell correspondences; gradient, touching model, its rhs
-            cr = math.cos(roll)
-            sr = math.sin(roll)
             cp = math.cos(pitch)
-            sp = math.sin(pitch)
-            g0 = 0.0
-            g1 = 0.0
-            g2 = 0.0
-            J0 = 0.0
-            J1 = 0.0
-            J2 = 0.0
-            J3 = 0.0
-            J4 = 0.0
-            J5 = 0.0
-            r0 = 0.0
-            r1 = 0.0
-            r2 = 0.0
+            g = (0.0, 0.0, 0.0)  # merit gradient
+            J = _ZERO6  # touching model: normal matrix / rho and right-hand side
+            r = (0.0, 0.0, 0.0)
             pen = 0.0
             lin = 0.0
             nm = 0.0
@@ -634,25 +616,14 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, t
                 pen += cpos * cpos
                 wi = w[i]
                 lin += wi * zz
-                wg = wi - rho * cpos
-                g0 += wg
-                g1 += wg * a1
-                g2 += wg * a2
+                g = _vec_add(g, wi - rho * cpos, a1, a2)
                 tm = 1.0 if ci + delta > 0.0 else 0.0
                 mk[i] = tm
                 nm += tm
-                J0 += tm
-                J1 += tm * a1
-                J2 += tm * a2
-                J3 += tm * a1 * a1
-                J4 += tm * a1 * a2
-                J5 += tm * a2 * a2
-                wr = wi - rho * ci * tm
-                r0 += wr
-                r1 += wr * a1
-                r2 += wr * a2
+                J = _sym_add(J, tm, a1, a2)
+                r = _vec_add(r, wi - rho * ci * tm, a1, a2)
             # 2. Gauss-Newton step of the touching model
-            _solve_sym3(rho * J0 + eps, rho * J1, rho * J2, rho * J3 + eps, rho * J4, rho * J5 + eps, r0, r1, r2, st)
+            _solve_model(J, rho, eps, r, st)
             s0 = -st[0]
             s1 = -st[1]
             s2 = -st[2]
@@ -664,32 +635,18 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, t
                 if mk[i] > 0.0 and dzi - c[i] > 0.0:
                     npull += 1
             if npull > 0:
-                J0 = 0.0
-                J1 = 0.0
-                J2 = 0.0
-                J3 = 0.0
-                J4 = 0.0
-                J5 = 0.0
-                r0 = 0.0
-                r1 = 0.0
-                r2 = 0.0
+                J = _ZERO6
+                r = (0.0, 0.0, 0.0)
                 for i in range(N):
                     a1 = ar[i]
                     a2 = ap[i]
                     if mk[i] > 0.0 and not (dz[i] - c[i] > 0.0):
-                        J0 += 1.0
-                        J1 += a1
-                        J2 += a2
-                        J3 += a1 * a1
-                        J4 += a1 * a2
-                        J5 += a2 * a2
+                        J = _sym_add(J, 1.0, a1, a2)
                         wr = w[i] - rho * c[i]
                     else:
                         wr = w[i]
-                    r0 += wr
-                    r1 += wr * a1
-                    r2 += wr * a2
-                _solve_sym3(rho * J0 + eps, rho * J1, rho * J2, rho * J3 + eps, rho * J4, rho * J5 + eps, r0, r1, r2, st)
+                    r = _vec_add(r, wr, a1, a2)
+                _solve_model(J, rho, eps, r, st)
                 s0 = -st[0]
                 s1 = -st[1]
                 s2 = -st[2]
@@ -714,18 +671,18 @@ def pose_kernel(coef, val, allknown, H, W, P, w, K, q_out, iters_out, bad_out, t
             s2 *= t_hit
             # 4. Armijo on the merit (heights frozen)
             phi0 = lin + 0.5 * rho * pen
-            slope = g0 * s0 + g1 * s1 + g2 * s2
+            slope = g[0] * s0 + g[1] * s1 + g[2] * s2
             if slope > 0.0:  # the touching-model step is no descent direction: steepest descent
                 f = 1.0 / (rho * (nm + 1.0))
-                s0 = -g0 * f
-                s1 = -g1 * f
-                s2 = -g2 * f
+                s0 = -g[0] * f
+                s1 = -g[1] * f
+                s2 = -g[2] * f
                 ratio = max(abs(s0) / step_max[0], max(abs(s1) / step_max[1], abs(s2) / step_max[2]))
                 sc = 1.0 / max(ratio, 1.0)
                 s0 *= sc
                 s1 *= sc
                 s2 *= sc
-                slope = g0 * s0 + g1 * s1 + g2 * s2
+                slope = g[0] * s0 + g[1] * s1 + g[2] * s2
             slack = 1e-7 * (1.0 + abs(phi0))
             if viol <= tol and newton <= step_tol:  # a fixed point
                 break
@@ -760,20 +717,9 @@ def pose_final_kernel(coef, val, allknown, H, W, P, masses_g, K, q, tol, xs, ys,
     Contact forces: the exact eq. 4 multipliers over the contact points (within ``tol``), as the
     torch path's ``_final``; ``stat`` gets the relative stationarity residual ``|b - A lambda| / |b|``.
     """
-    B = K.shape[0]
-    N = P.shape[1]
-    M = val.shape[0]
-    Mp = P.shape[0]
-    xp = np.empty(N)
-    yp = np.empty(N)
-    zi = np.empty(N)
-    hh = np.empty(N)
-    a1 = np.empty(N)
-    a2 = np.empty(N)
-    invD = np.empty(N)
-    s = np.empty(N)
-    work = np.empty(N)
-    y = np.empty(3)
+    B, N, M, Mp = K.shape[0], P.shape[1], val.shape[0], P.shape[0]
+    xp, yp, zi, hh = _pose_scratch(N)
+    a1, a2, invD, s, work, y = _nnls_scratch(N)
     for k in range(B):
         m = k if M > 1 else 0
         pp = k if Mp > 1 else 0
@@ -830,12 +776,7 @@ def _kkt_frame(poses, k, cen, mc, inv, H, W):
 @_jit_inline
 def _kkt_point(P, pp, i, cr, sr, cp, sp, cy, sy, u0, v0, inv):
     """Body point ``i`` posed: ``(u, v, z, x', y')`` (continuous cell indices, world z, yaw-free x, y)."""
-    px = P[pp, i, 0]
-    py = P[pp, i, 1]
-    pz = P[pp, i, 2]
-    a = sr * py + cr * pz
-    x_ = cp * px + sp * a
-    y_ = cr * py - sr * pz
+    px, a, x_, y_ = _rotate_point(P, pp, i, cr, sr, cp, sp)
     z = cp * a - sp * px
     return u0 + (cy * x_ - sy * y_) * inv, v0 + (sy * x_ + cy * y_) * inv, z, x_, y_
 
@@ -853,19 +794,9 @@ def kkt_forward_kernel(heights, P, mg, poses, res, cen, C, d_floor2, newton_iter
         wts: ``(B, N, 4)`` out: its corner weights (:func:`_corners`), what the backward needs;
         out: ``(B, 6)`` out ``[stationarity, complementarity, feasibility, |b|^2, dual steps, known]``.
     """
-    B = poses.shape[0]
-    M = heights.shape[0]
-    H = heights.shape[1]
-    W = heights.shape[2]
-    Mp = P.shape[0]
-    Mc = cen.shape[0]
-    N = P.shape[1]
-    a1 = np.empty(N)
-    a2 = np.empty(N)
-    invD = np.empty(N)
-    s = np.empty(N)
-    work = np.empty(N)
-    y = np.empty(3)
+    B, N, Mp, Mc = poses.shape[0], P.shape[1], P.shape[0], cen.shape[0]
+    M, H, W = heights.shape
+    a1, a2, invD, s, work, y = _nnls_scratch(N)
     inv = 1.0 / res
     for k in range(B):
         m = k if M > 1 else 0
