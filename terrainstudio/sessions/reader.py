@@ -81,6 +81,28 @@ def _latest_at_or_before(index: np.ndarray, k: int) -> int:
     return int(np.searchsorted(index, k, side="right")) - 1
 
 
+def _frame_array(key: str, doc: str | None = None) -> property:
+    """A lazy per-frame array of the session (``frames/<key>.npy``, memory-mapped) as a read-only
+    property: ``(N, ...)`` indexed by frame, or None when the session does not record it."""
+
+    def get(self) -> np.ndarray | None:
+        return self._arr(F.FRAME_ARRAYS[key].path)
+
+    spec = F.FRAME_ARRAYS[key]
+    get.__doc__ = doc or f"``{tuple(spec.shape)}`` {spec.dtype}: {spec.description} (``{spec.path}``); None when not recorded."
+    return property(get)
+
+
+def _channel_names(key: str) -> property:
+    """The manifest's ``channels.<key>`` names (empty when absent) as a property."""
+
+    def get(self) -> list[str]:
+        return list(self.manifest.get("channels", {}).get(key, []))
+
+    get.__doc__ = f"names of ``channels.{key}`` in the manifest ([] when absent)."
+    return property(get)
+
+
 class SessionReader:
     """A recorded run, opened lazily.
 
@@ -169,70 +191,26 @@ class SessionReader:
     def n_frames(self) -> int:
         return int(self.counts["frames"])
 
-    @property
-    def timestamps(self) -> np.ndarray:
-        """``(N,)`` int64 ns."""
-        return self._arr(F.FRAME_ARRAYS["t_ns"].path)
+    timestamps = _frame_array("t_ns", '``(N,)`` int64 ns.')
 
     @property
     def duration_s(self) -> float:
         t = self.timestamps
         return float((int(t[-1]) - int(t[0])) * 1e-9)
 
-    @property
-    def poses(self) -> np.ndarray:
-        """``(N, 6)`` x, y, z, roll, pitch, yaw of base_link in map."""
-        return self._arr(F.FRAME_ARRAYS["pose"].path)
-
-    @property
-    def odometry(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["odom"].path)
-
-    @property
-    def imu(self) -> np.ndarray | None:
-        """``(N, 6)`` ax, ay, az [m/s^2], wx, wy, wz [rad/s] in base_link."""
-        return self._arr(F.FRAME_ARRAYS["imu"].path)
-
-    @property
-    def joints(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["joints"].path)
-
-    @property
-    def joint_names(self) -> list[str]:
-        return list(self.manifest.get("channels", {}).get("joint_names", []))
-
-    @property
-    def flipper_mode(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["flipper_mode"].path)
-
-    @property
-    def flipper_mode_names(self) -> list[str]:
-        return list(self.manifest.get("channels", {}).get("flipper_mode_names", []))
-
-    @property
-    def velocity(self) -> np.ndarray | None:
-        """``(N, 3)`` vx, vy [m/s], wz [rad/s] in base_link."""
-        return self._arr(F.FRAME_ARRAYS["velocity"].path)
-
-    @property
-    def power(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["power"].path)
-
-    @property
-    def foot_force(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["foot_force"].path)
-
-    @property
-    def foot_contact(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["foot_contact"].path)
-
-    @property
-    def foot_positions(self) -> np.ndarray | None:
-        return self._arr(F.FRAME_ARRAYS["foot_positions"].path)
-
-    @property
-    def foot_names(self) -> list[str]:
-        return list(self.manifest.get("channels", {}).get("foot_names", []))
+    poses = _frame_array("pose", '``(N, 6)`` x, y, z, roll, pitch, yaw of base_link in map.')
+    odometry = _frame_array("odom")
+    imu = _frame_array("imu", '``(N, 6)`` ax, ay, az [m/s^2], wx, wy, wz [rad/s] in base_link.')
+    joints = _frame_array("joints")
+    joint_names = _channel_names("joint_names")
+    flipper_mode = _frame_array("flipper_mode")
+    flipper_mode_names = _channel_names("flipper_mode_names")
+    velocity = _frame_array("velocity", '``(N, 3)`` vx, vy [m/s], wz [rad/s] in base_link.')
+    power = _frame_array("power")
+    foot_force = _frame_array("foot_force")
+    foot_contact = _frame_array("foot_contact")
+    foot_positions = _frame_array("foot_positions")
+    foot_names = _channel_names("foot_names")
 
     def frame_at_time(self, t_ns: int) -> int:
         """The latest frame at or before ``t_ns`` (0 if before the first)."""
