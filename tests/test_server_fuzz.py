@@ -106,3 +106,31 @@ def test_request_fuzzer_over_openapi(corpus):
                         '{"type": "state", "patch": {"frame": NaN}}', "[[[[", '{"type": "state", "patch": {"frame": 9223372036854775808}}'):
                 ws.send_text(msg)
                 assert ws.receive_json()["type"] == "error", msg
+
+
+def test_random_manifest_mutations(tmp_path, small_session):
+    """200 manifests with one to three random fields broken (type swaps, NaN, 2^63, deep lists,
+    removed keys): the validator never stops on an internal fault nor runs long (a manifest may claim
+    2^63 images), the listing answers, and every session it calls valid is served without a 500."""
+    from terrainstudio.sessions.validate import validate_session
+    from terrainstudio.testing.fuzz import mutate_manifests
+
+    names = mutate_manifests(tmp_path / "data", small_session, n=200, seed=7)
+    t0 = time.perf_counter()
+    faults = {n: [str(p) for p in validate_session(tmp_path / "data" / n) if p.field == "validator"] for n in names}
+    assert not {n: f for n, f in faults.items() if f}
+    assert time.perf_counter() - t0 < 60
+    with TestClient(create_app(tmp_path / "data", start_viser=False), raise_server_exceptions=False) as c:
+        body = c.get("/api/sessions").json()
+        assert len(body["sessions"]) + len(body["invalid"]) == len(names)
+        bad = []
+        for s in body["sessions"]:
+            sid = s["id"]
+            for u in ("", "/signals", "/frames/0", "/frames/29", "/cameras/front/frames/5", "/cameras/front/frames/5?kind=depth",
+                      "/cell?frame=10&x=0&y=0", "/labels", "/holds", "/results", "/holds/front/0/image?view=depth"):
+                r = c.get(f"/api/sessions/{sid}{u}")
+                if r.status_code >= 500:
+                    bad.append((sid, u, r.text[:200]))
+        assert not bad, bad[:5]
+        for b in body["invalid"]:
+            assert 400 <= c.get(f"/api/sessions/{b['id']}/signals").status_code < 500

@@ -80,6 +80,16 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _d(v) -> dict:
+    """``v`` if it is a dict, else ``{}`` (a manifest value of the wrong type is reported where it
+    is checked; the rest of the checks go on without it)."""
+    return v if isinstance(v, dict) else {}
+
+
+def _l(v) -> list:
+    return v if isinstance(v, list) else []
+
+
 def _is_num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -274,7 +284,10 @@ class _Checker:
             self.need(tr, "class_names", str_list, "truth", "a list of strings")
             if tr.get("world") is not None and not self.grid(tr["world"], "truth.world", "map"):
                 ok = False
-            self.need(tr, "cameras", lambda v: isinstance(v, dict), "truth", "an object")
+            tcams = self.need(tr, "cameras", lambda v: isinstance(v, dict), "truth", "an object")
+            for name, tc in (tcams or {}).items():
+                if not isinstance(tc, dict) or not all(isinstance(tc.get(k, False), bool) for k in ("holds", "class")):
+                    self.add(F.MANIFEST, f"truth.cameras.{name}"[:200], "an object {holds: bool, class: bool}", json.dumps(tc)[:80])
         files = self.need(m, "files", lambda v: isinstance(v, dict), "", "an object relative path -> {dtype, shape, truth}")
         if files is None:
             ok = False
@@ -320,13 +333,13 @@ class _Checker:
         n = self.need(cam, "n_images", lambda v: _is_int(v) and v >= 0, where, "an integer >= 0")
         for key in ("depth", "tilt", "per_image_extrinsics"):
             self.need(cam, key, lambda v: isinstance(v, bool), where, "true or false")
-        ci = (self.m.get("counts") or {}).get("images")
+        ci = _d(self.m.get("counts")).get("images")
         if isinstance(ci, dict) and n is not None and ci.get(name) != n:
             self.add(F.MANIFEST, f"counts.images.{name}", f"{n} (sensors.cameras.{name}.n_images)", json.dumps(ci.get(name)))
         return K is not None and w is not None and h is not None and n is not None
 
     def cams(self) -> dict:
-        cams = (self.m.get("sensors") or {}).get("cameras") or {}
+        cams = _d(_d(self.m.get("sensors")).get("cameras"))
         return {n: c for n, c in cams.items() if n not in self.bad_cams}
 
     # ------------------------------------------------------------------ registry
@@ -373,7 +386,7 @@ class _Checker:
                     rel = f"{sub}/{e.name}"
                     if e.name.endswith(".npy") and rel not in self.files:
                         self.add(F.MANIFEST, "files", f"an entry for {rel}", "none", f"{rel} exists but is not listed in the manifest", "warning")
-        cams = ((self.m.get("sensors") or {}).get("cameras") or {})
+        cams = _d(_d(self.m.get("sensors")).get("cameras"))
         d = self.root / "cameras"
         if d.is_dir():
             for e in os.scandir(d):
@@ -391,7 +404,7 @@ class _Checker:
         if isinstance(kg, dict) and isinstance(kg.get("shape"), list) and len(kg["shape"]) == 2:
             sym["H"], sym["W"] = kg["shape"]
             sym["C"] = len(kg.get("feature_names", []))
-        wg = (m.get("truth") or {}).get("world")
+        wg = _d(m.get("truth")).get("world")
         if isinstance(wg, dict) and isinstance(wg.get("shape"), list) and len(wg["shape"]) == 2:
             sym["HW"], sym["WW"] = wg["shape"]
         return sym
@@ -450,7 +463,7 @@ class _Checker:
             if S == 0 and spec.path in self.files:
                 self.add(F.MANIFEST, "counts.lidar_scans", f"> 0 since {spec.path} exists", "0")
             self.ok[spec.path] = self.spec(spec, sym, S > 0, f"for counts.lidar_scans={S}")
-        tr = self.m.get("truth") or {}
+        tr = _d(self.m.get("truth"))
         for key, spec in F.TRUTH_ARRAYS.items():
             if key.startswith("keyframes") and spec.path in self.files and K == 0:
                 self.add(F.MANIFEST, "counts.keyframes", f"> 0 since {spec.path} exists", "0")
@@ -495,7 +508,7 @@ class _Checker:
             if np.any(d <= 0):
                 i = int(np.argmax(d <= 0))
                 self.add(F.FRAME_ARRAYS["t_ns"].path, "values", "strictly increasing timestamps", f"t_ns[{i + 1}]={int(t[i + 1])} <= t_ns[{i}]={int(t[i])} ({int((d <= 0).sum())} such steps)", "timestamps are not monotonic")
-            tm = m.get("time") or {}
+            tm = _d(m.get("time"))
             if _is_int(tm.get("start_ns")) and _is_int(tm.get("end_ns")) and (tm["start_ns"] != int(t[0]) or tm["end_ns"] != int(t[-1])):
                 self.add(F.MANIFEST, "time", f"start_ns={int(t[0])}, end_ns={int(t[-1])} (from frames/t_ns.npy)", f"start_ns={tm['start_ns']}, end_ns={tm['end_ns']}")
         for key, what in (("pose", "poses"), ("odom", "odometry poses"), ("imu", "IMU samples"), ("velocity", "velocities"), ("joints", "joint angles"), ("power", "power values"), ("foot_force", "foot forces"), ("foot_positions", "foot positions")):
@@ -541,8 +554,8 @@ class _Checker:
                 bad = [i for i in range(len(Tm)) if not _is_rigid(Tm[i])]
                 if bad:
                     self.add(specs["T_base_camera"].path, "values", "rigid transforms", f"{len(bad)} non-rigid, first at image {bad[0]}")
-        tr = m.get("truth") or {}
-        ncls = len(tr.get("class_names", []))
+        tr = _d(m.get("truth"))
+        ncls = len(_l(tr.get("class_names")))
         fc = self.load(F.TRUTH_ARRAYS["frame_class"].path)
         if fc is not None:
             self.classes(F.TRUTH_ARRAYS["frame_class"].path, fc, ncls)
@@ -606,7 +619,7 @@ class _Checker:
 
     # ------------------------------------------------------------------ images
     def images(self) -> None:
-        tcams = (self.m.get("truth") or {}).get("cameras") or {}
+        tcams = _d(_d(self.m.get("truth")).get("cameras"))
         for name, cam in self.cams().items():
             if not isinstance(cam, dict) or not _is_int(cam.get("n_images")) or not _is_int(cam.get("width")) or not _is_int(cam.get("height")):
                 continue
@@ -615,7 +628,7 @@ class _Checker:
             kinds = [("rgb", lambda m: F.image_path(name, m, fmt), "RGB", 8)]
             if cam.get("depth"):
                 kinds.append(("depth", lambda m: F.depth_path(name, m), "grey", 16))
-            tc = tcams.get(name) or {}
+            tc = _d(tcams.get(name))
             if tc.get("holds"):
                 kinds.append(("truth holds", lambda m: F.truth_holds_path(name, m), "grey", 8))
             if tc.get("class"):
@@ -623,18 +636,21 @@ class _Checker:
             for kind, relf, colour, depth in kinds:
                 folder = (self.root / relf(0)).parent
                 have = set(os.listdir(folder)) if folder.is_dir() else set()
-                missing = [m for m in range(M) if os.path.basename(relf(m)) not in have]
-                if missing:
-                    self.add(relf(missing[0]), "file", f"{M} {kind} images {relf(0)} .. {relf(M - 1)}" if M > 1 else f"the {kind} image", f"{len(missing)} missing (first: image {missing[0]})", f"camera {name}: {kind} images are missing")
-                extra = len(have) - (M - len(missing))
+                # work in the files present (never in M: a manifest may claim 2^63 images)
+                present = sorted({m for m in (_image_index(f) for f in have)
+                                  if m is not None and m < M and os.path.basename(relf(m)) in have})
+                n_missing = M - len(present)
+                if n_missing > 0:
+                    first = next((m for m, q in enumerate(present) if m != q), len(present))
+                    self.add(relf(first), "file", f"{M} {kind} images {relf(0)} .. {relf(M - 1)}" if M > 1 else f"the {kind} image", f"{n_missing} missing (first: image {first})", f"camera {name}: {kind} images are missing")
+                extra = len(have) - len(present)
                 if extra > 0:
                     self.add(str(folder.relative_to(self.root)), "files", f"{M} {kind} images", f"{extra} extra files", "", "warning")
+                have = {os.path.basename(relf(m)) for m in present}
                 bad_size = []
                 bad_type = []
-                for m in range(M):
+                for m in present:
                     rel = relf(m)
-                    if os.path.basename(rel) not in have:
-                        continue
                     p = self.root / rel
                     if rel.endswith(".png"):
                         hd = _png_header(p)
@@ -686,6 +702,12 @@ def _decode_problem(path: Path) -> str | None:
     if cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is None:
         return "an image body OpenCV cannot decode"
     return None
+
+
+def _image_index(file_name: str) -> int | None:
+    """The image index of an image file name (``000012.png`` -> 12), None for other names."""
+    stem = file_name.split(".", 1)[0]
+    return int(stem) if stem.isdigit() and len(stem) <= 12 else None
 
 
 def _is_rigid(T: np.ndarray) -> bool:

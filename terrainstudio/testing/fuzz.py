@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["build_bad_sessions", "request_cases", "BAD_SESSIONS", "bad_values"]
+__all__ = ["build_bad_sessions", "mutate_manifests", "request_cases", "BAD_SESSIONS", "bad_values"]
 
 #: name of each broken copy -> what is wrong with it
 BAD_SESSIONS = dict(line.split(": ", 1) for line in """
@@ -246,3 +246,54 @@ if __name__ == "__main__":  # pragma: no cover - manual probing
                                      grid_shape=(64, 64), n_images=2, image_size=(32, 24), lidar_points=64)
     for name, why in build_bad_sessions(out, src).items():
         print(f"{name}: {why}")
+
+
+# ------------------------------------------------------------------------------ random manifests
+def _leaf_paths(obj, prefix=()) -> list[tuple]:
+    out = [prefix] if prefix else []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out += _leaf_paths(v, prefix + (k,))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj[:4]):
+            out += _leaf_paths(v, prefix + (i,))
+    return out
+
+
+def mutate_manifests(data_dir, good: Path, n: int = 200, seed: int = 0) -> list[str]:
+    """``n`` copies of ``good`` (array and image files hard-linked, so they cost no space) whose
+    manifests have one to three random fields replaced by a bad value or removed. Returns the
+    names (``mut_000`` ...)."""
+    import random
+
+    rng = random.Random(seed)
+    data_dir = Path(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    base = json.loads((Path(good) / "manifest.json").read_text())
+    paths = _leaf_paths(base)
+    deep: list = [0]
+    for _ in range(20):
+        deep = [deep]
+    values = [None, [], {}, "", "x", -1, 0, 1, 2**63, -(2**63) - 1, 1e308, float("nan"), float("inf"), True, 0.5,
+              deep, "../../etc", [1, 2, 3], {"a": None}, "a" * 10_000]
+    names = []
+    for i in range(n):
+        m = json.loads(json.dumps(base))
+        for _ in range(rng.randint(1, 3)):
+            path = rng.choice(paths)
+            parent = m
+            try:
+                for k in path[:-1]:
+                    parent = parent[k]
+                if isinstance(parent, dict) and rng.random() < 0.2:
+                    parent.pop(path[-1], None)
+                else:
+                    parent[path[-1]] = rng.choice(values)
+            except (KeyError, IndexError, TypeError):
+                continue
+        name = f"mut_{i:03d}"
+        shutil.copytree(good, data_dir / name, copy_function=os.link)
+        (data_dir / name / "manifest.json").unlink()
+        (data_dir / name / "manifest.json").write_text(json.dumps(m))
+        names.append(name)
+    return names
