@@ -96,8 +96,9 @@ def test_request_fuzzer_over_openapi(corpus):
         assert n > 500
         # the server keeps serving, and the acknowledged edit is still there
         assert c.get("/api/health").status_code == 200
-        tr = c.get("/api/sessions/good/labels").json()["transitions"]
-        assert any(t["frame"] == 3 and t["class_id"] == 2 for t in tr) or len(tr) >= 1
+        # (a fuzzed body may legitimately undo it, e.g. base_version true == 1: then it is on the redo stack)
+        hist = c.get("/api/sessions/good/labels/history").json()
+        assert [e for e in hist if e["op"] == "insert"] and hist[-1]["op"] == "insert" and hist[-1]["state"] in ("done", "undone")
         # the tab event WebSocket: binary frames, nulls and lists answer errors, the stream stays open
         with c.websocket_connect("/api/tabs/tabfuzz02/events") as ws:
             ws.send_bytes(b"\x00\x01binary")
