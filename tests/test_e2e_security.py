@@ -121,7 +121,7 @@ def test_foreign_page_changes_nothing(servers, chromium_path):
     port = base.rsplit(":", 1)[1]
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium_path, headless=True,
-                                    args=CHROMIUM_ARGS + [f"--host-resolver-rules=MAP rebind.test 127.0.0.1"])
+                                    args=CHROMIUM_ARGS + ["--host-resolver-rules=MAP rebind.test 127.0.0.1"])
         page = browser.new_page()
         page.goto(evil_base + "/")
         rec.seen.clear()
