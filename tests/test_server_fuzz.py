@@ -135,3 +135,31 @@ def test_random_manifest_mutations(tmp_path, small_session):
         assert not bad, bad[:5]
         for b in body["invalid"]:
             assert 400 <= c.get(f"/api/sessions/{b['id']}/signals").status_code < 500
+
+
+def test_robot_name_rule(tmp_path, small_session, monkeypatch):
+    """robot.name: a shipped robot, or a .yaml inside the session; never a path against the working
+    directory (a folder named like a shipped robot in the cwd changes nothing)."""
+    import json
+    import shutil
+
+    from terrainstudio.robots.loader import robot_description_path
+    from terrainstudio.sessions import SessionReader
+    from terrainstudio.sessions.validate import validate_session
+
+    s = tmp_path / "run"
+    shutil.copytree(small_session, s)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tracked_flippers").mkdir()  # would have confused a cwd-relative lookup
+    assert SessionReader(s).robot().points.shape[0] > 0
+    shutil.copy(robot_description_path("quadruped"), s / "my_robot.yaml")
+    m = json.loads((s / "manifest.json").read_text())
+    for name, ok in (("my_robot.yaml", True), ("../run/my_robot.yaml", False), (str(s / "my_robot.yaml"), False),
+                     ("missing.yaml", False), ("no_such_robot", True)):
+        m["robot"]["name"] = name
+        (s / "manifest.json").write_text(json.dumps(m))
+        errors = [p for p in validate_session(s) if p.severity == "error"]
+        assert (not errors) == ok, (name, errors)
+    m["robot"]["name"] = "my_robot.yaml"
+    (s / "manifest.json").write_text(json.dumps(m))
+    assert SessionReader(s).robot().points.shape[0] > 0
