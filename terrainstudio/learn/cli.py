@@ -35,12 +35,13 @@ def _sessions(data: List[Path]) -> list[Path]:
     return out
 
 
-def _config(out: Path, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress):
+def _config(out: Path, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress,
+            select: str = "val_loss"):
     from terrainstudio.learn.trainer import TrainConfig
 
     return TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=max_steps,
                        time_limit_s=time_limit, seed=seed, device=device, resume=resume, progress=progress,
-                       keep_last=False)
+                       keep_last=False, select_metric=select)
 
 
 @train_app.command("support")
@@ -72,6 +73,7 @@ def support_cmd(
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda[:i]"),
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/last/"),
+    select: str = typer.Option("val_loss", "--select", help="validation metric that picks the checkpoint (min): val_loss, val_pose, val_kkt, ..."),
     progress: bool = typer.Option(True, "--progress/--no-progress"),
 ) -> None:
     """Train a doc 000 support-terrain network and write its checkpoint (safetensors + model card)."""
@@ -87,7 +89,7 @@ def support_cmd(
             regressor=str(regressor) if regressor else None,
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
         )
-        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress)
+        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress, select)
         res = train_support(sessions, opts, cfg)
     except (ValueError, FileNotFoundError) as e:
         typer.echo(f"error: {e}", err=True)

@@ -14,7 +14,8 @@ model and writes its checkpoint (model.safetensors + card). Methods (Table I / I
 Validation (checkpoint selection on ``val_loss``, the method's own loss) also reports, on the
 validation keyframes: ``hm_rms`` (cells with ground truth below 0.3 m), ``support_rms`` (against the
 true support layer, simulated runs) and the RMS roll / pitch / z errors of the pose solved on the
-predicted map (:func:`terrainstudio.physics.solve_pose`) against the poses of the samples.
+predicted map (:func:`terrainstudio.physics.solve_pose`) against the poses of the samples, and
+their sum ``val_pose`` (rad + rad + m; ``--select val_pose`` picks the checkpoint on it).
 """
 
 from __future__ import annotations
@@ -226,6 +227,7 @@ class SupportTask:
             e = np.concatenate(pose_err)
             for c, k in enumerate(("roll", "pitch", "z")):
                 out[f"val_{k}_rms"] = float(np.sqrt(np.mean(e[:, c] ** 2)))
+            out["val_pose"] = out["val_roll_rms"] + out["val_pitch_rms"] + out["val_z_rms"]  # rad + rad + m
         return out
 
     def card_info(self) -> dict:
