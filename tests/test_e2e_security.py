@@ -160,20 +160,33 @@ def test_stale_tab_cannot_delete_a_new_class(servers, chromium_path):
         a, b = browser.new_page(), browser.new_page()
         for pg in (b, a):
             pg.goto(f"{base}/session/run")
-            pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.classes.length > 0", timeout=30_000)
+            pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.classes.length > 0"
+                                 " && document.querySelectorAll('.lb-vocab-row').length === window.TS.labels.classes.length"
+                                 " && document.querySelector('#lb-new-name') && document.querySelector('#lb-save-vocab')", timeout=30_000, polling=200)
         n0 = len(httpx.get(f"{base}/api/labels/classes").json())
+        a.bring_to_front()
         a.evaluate("""() => { document.querySelector('#lb-new-name').value = 'fresh snow';
                               document.querySelector('#lb-add-class').click(); }""")
-        a.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=10_000)
+        a.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=20_000, polling=200)
         assert len(httpx.get(f"{base}/api/labels/classes").json()) == n0 + 1
-        b.evaluate("() => document.querySelector('#lb-save-vocab').click()")
-        b.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=10_000)
+        b.bring_to_front()
+        b.evaluate("() => document.querySelector('#lb-save-vocab').closest('details').open = true")
+        b.click("#lb-save-vocab")  # a real click: the button takes the focus
+        try:
+            b.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=20_000, polling=200)
+        except Exception:
+            raise AssertionError(b.evaluate("() => [document.querySelector('#labels-msg')?.textContent, window.TS.labels.classesVersion,"
+                                            " document.querySelectorAll('.lb-vocab-row').length]"))
         msg = b.evaluate("() => document.querySelector('#labels-msg')?.textContent || ''")
         names = [c["name"] for c in httpx.get(f"{base}/api/labels/classes").json()]
         assert "fresh snow" in names
         # B now holds the current version: its save goes through
-        b.evaluate("() => document.querySelector('#lb-save-vocab').click()")
-        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=10_000)
+        b.click("#lb-save-vocab")
+        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=20_000, polling=200)
         assert "fresh snow" in [c["name"] for c in httpx.get(f"{base}/api/labels/classes").json()]
+        # and again (the rows were redrawn with the version they show: no spurious conflict)
+        b.evaluate("() => { document.querySelector('#labels-msg').textContent = ''; }")
+        b.click("#lb-save-vocab")
+        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=20_000, polling=200)
         browser.close()
     assert "another tab" in msg, msg

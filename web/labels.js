@@ -292,12 +292,14 @@ function renderVocab() {
     el("input", { type: "text", id: "lb-new-name", placeholder: "new class", size: 10 }), " ",
     el("button", { id: "lb-add-class", onclick: addClass }, "add"));
   box.replaceChildren(...rows, el("button", { id: "lb-save-vocab", onclick: saveVocab }, "save classes"), add);
+  box.dataset.version = String(S.classesVersion);  // the version these rows show: the one a save was made on
 }
 
 async function saveVocab() {
   const classes = [...document.querySelectorAll(".lb-vocab-row")].map((r) => ({
     id: +r.dataset.id, name: r.querySelector('[data-field="name"]').value, color: r.querySelector('[data-field="color"]').value }));
-  try { await takeClasses(apiRaw("/api/labels/classes", { method: "PUT", body: { classes, base_version: S.classesVersion, client_id: S.clientId } })); setMsg("classes saved"); render(); }
+  if (document.activeElement && $("#lb-vocab").contains(document.activeElement)) document.activeElement.blur();  // let render() redraw the rows
+  try { await takeClasses(apiRaw("/api/labels/classes", { method: "PUT", body: { classes, base_version: +($("#lb-vocab").dataset.version ?? S.classesVersion), client_id: S.clientId } })); setMsg("classes saved"); render(); }
   catch (e) {
     if (e.status === 409) { await takeClasses(); render(); setMsg("the classes were changed in another tab: reloaded them, edit again", true); }
     else setMsg(e.message, true);
