@@ -75,7 +75,7 @@ class SecurityConfig:
     def for_bind(cls, host: str = "127.0.0.1", allow_hosts=(), max_body_bytes: int = DEFAULT_MAX_BODY_BYTES) -> "SecurityConfig":
         """The allow-list of a server bound to ``host``: that host, the loopback names and
         ``allow_hosts``; a wildcard bind (``0.0.0.0``, ``::``) adds this machine's host name and
-        its addresses."""
+        the addresses of its network interfaces."""
         hosts = set(LOOPBACK_HOSTS)
         h = _norm_host(host)
         if h in _WILDCARD_BINDS:
@@ -90,7 +90,17 @@ class SecurityConfig:
 
 
 def _machine_names() -> set[str]:
+    """This machine's host name and the addresses of its network interfaces."""
     out: set[str] = set()
+    try:
+        import psutil
+
+        for addrs in psutil.net_if_addrs().values():
+            for a in addrs:
+                if a.family in (socket.AF_INET, socket.AF_INET6):
+                    out.add(_norm_host(a.address.split("%", 1)[0]))
+    except Exception:  # noqa: BLE001 - best effort; --allow-host adds what is missing
+        pass
     try:
         name = socket.gethostname()
         out.add(name.lower())
