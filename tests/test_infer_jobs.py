@@ -79,7 +79,17 @@ def test_table_i_by_hand(session):
     a = t["blocks"]["all"]
     assert a["roll"]["li"] == pytest.approx(np.sqrt(np.mean(e[done, 0] ** 2)))
     assert a["z"]["li"] == pytest.approx(np.sqrt(np.mean(e[done, 2] ** 2)))
-    assert a["heightmap"]["li"] == pytest.approx(0.1, rel=1e-5)  # only keyframe 0, cells gt < 0.3
+    # only keyframe 0; against the ground truth (rigid) or the true support (flexible: vegetation
+    # more than 0.1 m above the support on >= 20 % of the cells), on reference cells below 0.3 m
+    sup = r.truth_support_heightmap(0)
+    if t["heightmap_reference"] == "truth_support":
+        ref = sup.elevation
+        veg = (gt[0] - ref > 0.1)[np.isfinite(gt[0]) & np.isfinite(ref) & (ref < 0.3)].mean()
+        assert veg >= 0.2
+        m = np.isfinite(ref) & np.isfinite(maps[0]) & (ref < 0.3)
+        assert a["heightmap"]["li"] == pytest.approx(float(np.sqrt(np.mean((maps[0] - ref)[m] ** 2))), rel=1e-5)
+    else:
+        assert a["heightmap"]["li"] == pytest.approx(0.1, rel=1e-5)
     assert t["counts"]["all"]["li"] == {"frames": N - 1, "keyframes": 1}
 
 

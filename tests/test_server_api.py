@@ -178,12 +178,14 @@ def test_li_job_and_results_table(client, data_dir):
     assert job.status == "done", job.error
     assert client.get(f"/api/jobs/{jid}").json()["progress"] == 1.0
     res = client.get("/api/sessions/run_a/results").json()
-    # independent reference: fill_linear + RMS over cells with ground truth < 0.3 m
+    # independent reference: fill_linear + RMS over cells of the reference below 0.3 m (the synthetic
+    # run has vegetation above its support on most cells: a flexible run, scored against the support)
     rd = SessionReader(data_dir / "run_a")
+    assert res["table"]["heightmap_reference"] == "truth_support"
     errs = []
     for kf in range(len(rd.keyframe_indices)):
         pred = fill_linear(rd.input_heightmap(kf).elevation)
-        gt = rd.ground_truth_heightmap(kf).elevation
+        gt = rd.truth_support_heightmap(kf).elevation
         m = np.isfinite(pred) & np.isfinite(gt) & (gt < 0.3)
         errs.append((pred - gt)[m])
     want = float(np.sqrt(np.mean(np.concatenate(errs) ** 2)))

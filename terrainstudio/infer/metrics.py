@@ -62,6 +62,7 @@ def table_i(reader, map_results: dict, pose_results: dict, limit: float = GT_HEI
     Returns:
         ``{"columns": [...], "blocks": {"measured" | "all": {"roll" | "pitch" | "z" |
         "heightmap": {column: value | None}}}, "counts": {...}, "gt_height_limit": limit,
+        "heightmap_reference": "ground_truth" | "truth_support" (flexible runs: Table II),
         "n_measured_keyframes", "n_keyframes", "n_measured_frames", "n_frames"}``.
     """
     columns = sorted(set(map_results) | set(pose_results), key=lambda c: (c != "li", c))
@@ -80,19 +81,29 @@ def table_i(reader, map_results: dict, pose_results: dict, limit: float = GT_HEI
         pose_errors[col] = {"err": err, "measured": frame_meas[sel]}
     map_errors = {}
     gt_maps = None
+    # rigid runs: heightmaps against the dense ground truth (Table I); flexible runs (vegetation
+    # above the support, the rule of learn.support.evaluate.terrain_kind): against the true support
+    # layer (Table II), as `terrainstudio evaluate support` does
+    reference = "ground_truth"
+    if K and map_results:
+        from terrainstudio.learn.support.evaluate import terrain_kind
+
+        if terrain_kind(reader, np.arange(K))[0] == "flexible":
+            reference = "truth_support"
     for col, (maps, done) in map_results.items():
         done = np.asarray(done, bool)
         if done.shape != (K,):
             raise ValueError(f"map_results[{col!r}] done: expected {(K,)} (one per keyframe), found {done.shape}")
         sel = np.nonzero(done)[0]
         if len(sel) and gt_maps is None:
-            gt_maps = np.stack([reader.ground_truth_heightmap(k).elevation for k in range(K)]).astype(np.float32)
+            ref = reader.truth_support_heightmap if reference == "truth_support" else reader.ground_truth_heightmap
+            gt_maps = np.stack([ref(k).elevation for k in range(K)]).astype(np.float32)
         errs = [heightmap_errors(maps[k : k + 1], gt_maps[k : k + 1], limit)[0] for k in sel]
         map_errors[col] = {"err": errs, "measured": kf_meas[sel]}
     blocks, counts = error_table(columns, pose_errors, map_errors)
-    if "ground_truth" in columns and "ground_truth" not in map_errors:
+    if "ground_truth" in columns and "ground_truth" not in map_errors and reference == "ground_truth":
         for block in blocks.values():
             block["heightmap"]["ground_truth"] = 0.0
-    return {"columns": columns, "blocks": blocks, "counts": counts, "gt_height_limit": limit,
+    return {"columns": columns, "blocks": blocks, "counts": counts, "gt_height_limit": limit, "heightmap_reference": reference,
             "n_measured_keyframes": int(kf_meas.sum()), "n_keyframes": K,
             "n_measured_frames": int(frame_meas.sum()), "n_frames": int(N)}

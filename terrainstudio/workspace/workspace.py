@@ -202,11 +202,12 @@ class Workspace:
         table = table_i(r, maps, poses)
         series = {src: {k: _nan_list(v) for k, v in pose_error_series(r, pr).items()} for src, pr in poses.items()}
         hm_series = {}
+        ref = r.truth_support_heightmap if table.get("heightmap_reference") == "truth_support" else r.ground_truth_heightmap
         for name, (mp, done) in maps.items():
             per = np.full(len(done), np.nan)
             if done.any():
                 idx = np.nonzero(done)[0]
-                gt = np.stack([r.ground_truth_heightmap(int(k)).elevation for k in idx])
+                gt = np.stack([ref(int(k)).elevation for k in idx])
                 per[idx] = heightmap_errors(mp[idx], gt)[1]
             hm_series[name] = _nan_list(per)
         return {
