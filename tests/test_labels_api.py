@@ -149,3 +149,10 @@ def test_propagation_job_and_masks(client):
     assert np.asarray(lm["label"]).max() == 3
     r = client.post("/api/sessions/stripes/labels/export", json={"formats": ["csv", "npy"]})
     assert r.status_code == 200 and "csv" in r.json()["written"]
+    # png (the propagation: work that grows with the run) is a job, not a long request
+    r = client.post("/api/sessions/stripes/labels/export", json={"formats": ["png"]})
+    assert r.status_code == 202 and r.json()["kind"] == "export", r.text
+    job = client.app.state.ts.jobs.wait(r.json()["id"], 120)
+    assert job.status == "done", job.error
+    got = client.get(f"/api/jobs/{job.id}").json()["result"]["written"]
+    assert got["png"] and all(p.startswith("derived/labels/") and (client.app.state.ts.workspace.data_dir / "stripes" / p).exists() for p in got["png"])

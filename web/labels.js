@@ -349,8 +349,15 @@ async function exportAll() {
   const job = $("#lb-job");
   job.textContent = "exporting…";
   try {
-    const r = await api(`${S.base}/labels/export`, { method: "POST", body: { formats: ["all"] } });
-    job.textContent = "exported: " + Object.values(r.written).flat().join(", ");
+    let r = await api(`${S.base}/labels/export`, { method: "POST", body: { formats: ["all"] } });
+    while (r.status === "queued" || r.status === "running") {  // png / all: a job (docs/HTTP_API.md "Jobs")
+      job.textContent = `exporting… ${(100 * r.progress).toFixed(0)} % ${r.stage || ""}`;
+      await new Promise((res) => setTimeout(res, 300));
+      r = await api(`/api/jobs/${r.id}`);
+    }
+    if (r.status && r.status !== "done") throw new Error(r.error || r.status);
+    const written = r.written || r.result.written;
+    job.textContent = "exported: " + Object.values(written).flat().join(", ");
     S.maskVersion = Date.now();
     updateOverlay();
   } catch (e) { job.textContent = "export failed: " + e.message; }

@@ -252,8 +252,10 @@ class Workspace:
         (out / "propagation.json").write_text(json.dumps(result))
         return result
 
-    def export_labels(self, session_id: str, formats=("all",), out=None, radius: float = 0.1) -> dict:
-        """Write the session's labels (csv / json / npy / png); ``{format: [paths]}``.
+    def export_labels(self, session_id: str, formats=("all",), out=None, radius: float = 0.1, progress=True) -> dict:
+        """Write the session's labels (csv / json / npy / png); ``{format: [paths]}``. ``png`` (and
+        ``all``) runs the propagation: long for long runs (the server makes it a job,
+        :meth:`submit_export`).
 
         Raises :class:`NotFound` when the label store does not exist (nothing to export)."""
         from terrainstudio.labels.export import export_labels
@@ -263,8 +265,28 @@ class Workspace:
         if store is None:
             raise NotFound(f"label store: expected {self.db_path}, found no such file (label the session first, or pass --db)")
         sid = self.canonical_id(session_id)
-        return export_labels(self.reader(sid), sid, store, out, formats=list(formats),
+        return export_labels(self.reader(sid), sid, store, out, formats=list(formats), progress=progress,
                              propagation_config=PropagationConfig(radius=radius))
+
+    def submit_export(self, session_id: str, formats=("all",), radius: float = 0.1) -> Job:
+        """Queue exporting the session's labels into ``<session>/derived/labels`` as a job (kind
+        ``export``; its result is ``{"written": {format: [paths relative to the session]}}``)."""
+        sid = self.canonical_id(session_id)
+        self.reader(sid)
+        if self.existing_label_store() is None:
+            raise NotFound(f"label store: expected {self.db_path}, found no such file (label the session first)")
+        return self.jobs.submit("export", sid, {"formats": list(formats), "radius": float(radius)},
+                                title=f"export labels of {sid} ({', '.join(formats)})")
+
+    def _run_export(self, ctx: JobContext, params: dict) -> dict:
+        def progress(frac, msg):
+            ctx.check_cancelled()
+            ctx.progress(str(msg), int(round(1000 * float(frac))), 1000)
+
+        sid = ctx.job.session_id
+        written = self.export_labels(sid, params["formats"], radius=params["radius"], progress=progress)
+        root = Path(self.reader(sid).path)
+        return {"written": {k: [str(Path(p).relative_to(root)) for p in v] for k, v in written.items()}}
 
     def import_labels(self, session_id: str, file, check_session: bool = True):
         """Replace the session's transitions by those of a CSV (one undoable edit)."""
@@ -372,6 +394,8 @@ class Workspace:
             JobKind("infer", self._run_infer, lane="compute",
                     on_done=lambda j: self.notify_changed(j.session_id, "predictions")),
             JobKind("propagate", self._run_propagate, one_per_session="returns",
+                    on_done=lambda j: self.notify_changed(j.session_id, "labels")),
+            JobKind("export", self._run_export, lane="propagate", one_per_session="returns",
                     on_done=lambda j: self.notify_changed(j.session_id, "labels")),
             JobKind("rerun", self._run_rerun, one_per_session="conflict"),
             JobKind("import", self._run_import),

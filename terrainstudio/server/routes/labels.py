@@ -290,15 +290,19 @@ def export_npy(session_id: str, st: State):
 
 @router.post("/api/sessions/{session_id}/labels/export")
 def export_files(session_id: str, st: State, body: ExportIn = Body(default_factory=ExportIn)):
-    """Write the chosen formats into ``<session>/derived/labels`` (the page's Export button).
-    ``png`` / ``all`` runs the propagation (seconds for long runs)."""
-    from terrainstudio.labels.export import export_labels
+    """Write the chosen formats into ``<session>/derived/labels`` (the page's Export button):
+    ``csv`` / ``json`` / ``npy`` at once (200, ``{written}``); ``png`` / ``all`` run the propagation,
+    whose work grows with the run, so they become a job (kind ``export``: 202 with the job, its
+    ``result.written`` once done)."""
     from terrainstudio.labels.store import LabelError
 
     reader = st.reader(session_id)
-    store, sid = _store(st), _sid(st, session_id)
+    _store(st)
+    sid = _sid(st, session_id)
+    if {"png", "all"} & set(body.formats):
+        return JSONResponse(st.workspace.submit_export(sid, body.formats).to_json(), status_code=202)
     try:
-        written = export_labels(reader, sid, store, formats=body.formats, progress=False)
+        written = st.workspace.export_labels(sid, body.formats, progress=False)
     except LabelError as exc:
         raise HTTPException(400, str(exc)) from None
     st.workspace.notify_changed(sid, "labels")
