@@ -16,10 +16,12 @@
 #                -> models/rigid_r_p (r+p from rigid_r with the frozen g_omega)
 #      flexible: WORK/flexible_r (r with the visual features) -> WORK/soft_r_kkt_stage1 (soft r+kkt,
 #                lr 1e-3: its rigid sub-network h_r starts from flexible_r) -> models/soft_r_kkt
-#                (the same at lr 1e-4)
+#                (the same at lr 1e-4); checkpoints picked on the validation loss
 #    validation: the last simulated run of each world (whole-session split, learn.splits).
 # Environment: BUDGET_SCALE (multiplies every cap, default 1.25: 31 min of caps per chain), DURATION, SEEDS_RIGID, SEEDS_FLEX,
-# MODELS (output folder, default models), TS (the terrainstudio command).
+# MODELS (output folder, default models), TS (the terrainstudio command), CHAINS ("rigid flexible"
+# or one of them: only its checkpoints are replaced), THREADS (per chain, default 1), REUSE=1 (keep
+# the intermediate checkpoints of WORK that exist, e.g. flexible_r, to rerun a later stage).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-tmp/train_models}
@@ -46,7 +48,11 @@ simulate() {  # world folder seeds...
   done
 }
 
-common=(--threads 1 --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
+THREADS=${THREADS:-1}
+CHAINS=${CHAINS:-"rigid flexible"}
+REUSE=${REUSE:-0}   # 1: keep intermediate checkpoints of WORK that exist (a rerun of one stage)
+common=(--threads "$THREADS" --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
+have() { [ "$REUSE" = 1 ] && [ -f "$1/card.json" ]; }
 
 rigid_chain() {
   simulate indoor_obstacles "$DATA/rigid" $SEEDS_RIGID
@@ -68,24 +74,25 @@ rigid_chain() {
 flexible_chain() {
   simulate outdoor_flexible "$DATA/flexible" $SEEDS_FLEX
   log "flexible: simulated"
-  $TS train support --method r --features --data "$DATA/flexible" --out "$WORK/flexible_r" --lr 1e-3 \
-    --time-limit "$(cap 480)" "${common[@]}"
+  have "$WORK/flexible_r" || $TS train support --method r --features --data "$DATA/flexible" --out "$WORK/flexible_r" \
+    --lr 1e-3 --time-limit "$(cap 480)" "${common[@]}"
   log "flexible: flexible_r"
-  $TS train support --method r+kkt --soft --init "$WORK/flexible_r" --data "$DATA/flexible" --out "$WORK/soft_r_kkt_stage1" \
-    --lr 1e-3 --w-kkt 10 --w-l2 0.1 --time-limit "$(cap 780)" "${common[@]}"
-  $TS train support --method r+kkt --soft --init "$WORK/soft_r_kkt_stage1" --data "$DATA/flexible" --out "$MODELS/soft_r_kkt" \
-    --lr 1e-4 --w-kkt 10 --w-l2 0.1 --time-limit "$(cap 240)" "${common[@]}"
+  soft=(--method r+kkt --soft --data "$DATA/flexible" --w-kkt 10 --w-l2 0.1)
+  $TS train support "${soft[@]}" --init "$WORK/flexible_r" --out "$WORK/soft_r_kkt_stage1" --lr 1e-3 \
+    --time-limit "$(cap 780)" "${common[@]}"
+  $TS train support "${soft[@]}" --init "$WORK/soft_r_kkt_stage1" --out "$MODELS/soft_r_kkt" --lr 1e-4 \
+    --time-limit "$(cap 240)" "${common[@]}"
   log "flexible: soft_r_kkt"
 }
 
-rigid_chain > "$WORK/logs/rigid.log" 2>&1 &
-pid_rigid=$!
-flexible_chain > "$WORK/logs/flexible.log" 2>&1 &
-pid_flex=$!
+pids=()
+for c in $CHAINS; do
+  "${c}_chain" > "$WORK/logs/$c.log" 2>&1 &
+  pids+=($!)
+done
 status=0
-wait $pid_rigid || status=$?
-wait $pid_flex || status=$?
-cat "$WORK/logs/rigid.log" "$WORK/logs/flexible.log" | grep -E '^\[|^wrote|error' || true
+for p in "${pids[@]}"; do wait "$p" || status=$?; done
+for c in $CHAINS; do grep -E '^\[|^wrote|error' "$WORK/logs/$c.log" || true; done
 rm -rf "$MODELS"/*/last
 if [ "$status" = 0 ]; then
   for m in "$MODELS"/*/; do

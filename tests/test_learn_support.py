@@ -128,6 +128,11 @@ def test_soft_network_only_lowers_the_rigid_output():
     assert bool((support <= h_r).all()) and bool((support < h_r).any())
     torch.testing.assert_close(h_r, net.rigid(x))
     torch.testing.assert_close(net(x), support)
+    wide = SoftTerrainNet(in_channels=6, width=4, soft_width=4, envelopes=[5, 9])
+    s2, h2 = wide(x, parts=True)
+    assert bool((s2 <= h2).all())
+    with pytest.raises(ValueError, match="envelopes"):
+        SoftTerrainNet(in_channels=6, envelopes=[4])
 
 
 def test_rigid_network_starts_as_the_fill_and_keeps_measurements():

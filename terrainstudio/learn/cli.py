@@ -61,6 +61,7 @@ def support_cmd(
     lr: float = typer.Option(1e-4, "--lr", help="Adam learning rate (doc 000: 1e-4)"),
     width: int = typer.Option(12, "--width", help="channels of the networks' first stage"),
     soft_width: int = typer.Option(8, "--soft-width", help="channels of the soft adjustment's first stage"),
+    envelopes: Optional[str] = typer.Option(None, "--envelopes", help="soft: lower-envelope windows in cells, e.g. 5,9,15 (default 5)"),
     max_poses: int = typer.Option(32, "--max-poses", help="ground-truth poses per sample"),
     w_kkt: float = typer.Option(1.0, "--w-kkt", help="weight of the KKT-loss"),
     w_l2: float = typer.Option(0.01, "--w-l2", help="soft: weight of mean((support - h_r)^2)"),
@@ -85,6 +86,7 @@ def support_cmd(
         opts = SupportOptions(
             method=method, soft=soft, features=features, crop=crop or None, val_crop=val_crop or None,
             max_poses=max_poses, width=width, soft_width=soft_width, pose_source=pose_source,
+            envelopes=[int(k) for k in envelopes.split(",")] if envelopes else None,
             weights=LossWeights(a=asym, kkt=w_kkt, l2=w_l2, p=w_p), init=str(init) if init else None,
             regressor=str(regressor) if regressor else None,
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,

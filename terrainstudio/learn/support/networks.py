@@ -139,23 +139,27 @@ class SoftTerrainNet(nn.Module):
 
     ``h_r`` is a :class:`RigidTerrainNet` on all input channels (the terrain as if it were rigid,
     trained by the reconstruction loss). The soft-terrain adjustment predicts the level ``s`` of
-    the rigid support beneath, ``s = e(h_r) + g(x, h_r, e(h_r))`` with ``e`` the smooth lower
-    envelope of ``h_r`` (:func:`smooth_lower_envelope`) and ``g`` an encoder-decoder that starts at
-    zero, and ``diff = h_r - s``, so ``support = min(h_r, s)``: it can only lower ``h_r``, and a
+    the rigid support beneath, ``s = e_1(h_r) + g(x, h_r, e_1, ..., e_n)`` with ``e_k`` the smooth
+    lower envelopes of ``h_r`` over the windows ``envelopes`` (:func:`smooth_lower_envelope`; the
+    wider ones see past a patch of tall vegetation to lower ground) and ``g`` an encoder-decoder
+    that starts at zero, and ``diff = h_r - s``, so ``support = min(h_r, s)``: it can only lower ``h_r``, and a
     smooth ``s`` shaves a rough canopy without having to reproduce its roughness. ``forward``
     gives the support, ``forward(x, parts=True)`` / ``forward_parts`` ``(support, h_r)``.
     """
 
-    def __init__(self, in_channels: int = 6, width: int = 16, soft_width: int = 12):
+    def __init__(self, in_channels: int = 6, width: int = 16, soft_width: int = 12, envelopes=(5,)):
         super().__init__()
         self.in_channels = int(in_channels)
+        self.envelopes = tuple(int(k) for k in envelopes)
+        if not self.envelopes or any(k < 1 or k % 2 == 0 for k in self.envelopes):
+            raise ValueError(f"envelopes: expected odd window sizes, found {envelopes!r}")
         self.rigid = RigidTerrainNet(self.in_channels, width)
-        self.soft = _EncoderDecoder(self.in_channels + 2, soft_width)
+        self.soft = _EncoderDecoder(self.in_channels + 1 + len(self.envelopes), soft_width)
 
     def forward_parts(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h_r = self.rigid(x)
-        env = smooth_lower_envelope(h_r)
-        level = env + self.soft(torch.cat([x, h_r[:, None], env[:, None]], 1))
+        envs = [smooth_lower_envelope(h_r, k) for k in self.envelopes]
+        level = envs[0] + self.soft(torch.cat([x, h_r[:, None]] + [e[:, None] for e in envs], 1))
         return h_r - torch.relu(h_r - level), h_r
 
     def forward(self, x: torch.Tensor, parts: bool = False):

@@ -48,6 +48,7 @@ class SupportOptions:
     max_poses: int = 32
     width: int = 12
     soft_width: int = 8
+    envelopes: list[int] | None = None  # soft: lower-envelope windows (None: the network's default, 5)
     pose_source: str = "auto"
     weights: LossWeights = field(default_factory=LossWeights)
     init: str | None = None           # checkpoint to start from (r -> r+kkt, rigid -> soft)
@@ -139,7 +140,10 @@ class SupportTask:
         o = self.opts
         C = len(self.input_channels)
         if o.soft:
-            return {"name": networks.SOFT_ARCH, "kwargs": {"in_channels": C, "width": o.width, "soft_width": o.soft_width}}
+            kw = {"in_channels": C, "width": o.width, "soft_width": o.soft_width}
+            if o.envelopes:
+                kw["envelopes"] = [int(k) for k in o.envelopes]
+            return {"name": networks.SOFT_ARCH, "kwargs": kw}
         return {"name": networks.RIGID_ARCH, "kwargs": {"in_channels": C, "width": o.width}}
 
     def build_model(self) -> torch.nn.Module:
