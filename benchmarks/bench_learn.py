@@ -110,12 +110,17 @@ def main() -> None:
     # ---- inference per keyframe vs li on the same maps
     net.eval()
     xs = [torch.from_numpy(ds[i]["input"][None]) for i in range(K)]
-    with torch.no_grad():
+    with torch.inference_mode():  # as predict_support_maps (the app's path) runs it
         net(xs[0])
-        t_inf = statistics.median(_timeit(lambda: [net(x) for x in xs], 3)) / K
+        t_plain = statistics.median(_timeit(lambda: [net(x) for x in xs], 3)) / K
+        net = net.to(memory_format=torch.channels_last)
+        xcl = [x.contiguous(memory_format=torch.channels_last) for x in xs]
+        net(xcl[0])
+        t_inf = statistics.median(_timeit(lambda: [net(x) for x in xcl], 3)) / K
     maps = [reader.input_heightmap(i).elevation for i in range(K)]
     t_li = statistics.median(_timeit(lambda: [fill_linear(m) for m in maps], 3)) / K
-    print(f"inference: {t_inf * 1e3:.1f} ms / keyframe (target <= 30 ms: {'met' if t_inf <= 0.030 else 'missed'}); "
+    print(f"inference: {t_inf * 1e3:.1f} ms / keyframe, channels-last (target <= 30 ms: {'met' if t_inf <= 0.030 else 'missed'}); "
+          f"{t_plain * 1e3:.1f} ms in the default memory layout ({t_plain / t_inf:.2f}x); "
           f"li {t_li * 1e3:.1f} ms / keyframe in the same run ({t_li / t_inf:.2f}x the network's time)")
 
     # ---- a 2-minute run through the inference job path (session reading, input channels, cache writes)
