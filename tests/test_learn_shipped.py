@@ -7,16 +7,16 @@ the test checks that no checkpoint's training data has the same content hash):
 
 * Table I (``indoor_obstacles``, rigid): heightmap RMS ``li > r >= r+kkt`` and r+kkt's roll, pitch,
   z RMS no worse than r's;
-* Table II (``outdoor_flexible``, flexible, against the true support): the issue's target, the soft
-  r+kkt model lowering roll, pitch and z RMS each by at least 50 % against r and the heightmap RMS
-  by at least 20 %, is a strict xfail (not reached: roll gets worse); what the shipped model
-  reaches is asserted with slack (z halved, pitch -25 %, support error -5 %)
+* Table II (``outdoor_flexible``, flexible, against the true support): what the shipped soft r+kkt
+  model reaches against r, with slack (z halved, pitch -25 %, support error -5 %). Issue 13's target
+  (roll, pitch and z each -50 %, support -20 %) is not reached (roll gets worse on this run): that
+  shortfall is recorded in the README and docs/LEARN.md, not here
   (r: an r checkpoint trained on ``outdoor_flexible`` runs when there is one, else the rigid r).
 
 Margins: a strict ordering must hold by :data:`STRICT_MARGIN` (li at least 5 % above r); a "no
 worse" one within :data:`NO_WORSE_TOL` (a tie in expectation, so the tolerance absorbs the noise of
 one short run: r+kkt at most 5 % above r on the heightmap, 10 % on each pose row). Reductions are
-the issue's (``FLEX_POSE_CUT``, ``FLEX_HM_CUT``). The test is skipped only while ``models/`` holds
+the ones named above (``FLEX_POSE_CUT``, ``FLEX_PITCH_REACHED``, ``FLEX_HM_REACHED``). The test is skipped only while ``models/`` holds
 no support checkpoint (``TERRAINSTUDIO_TEST_MODELS=DIR`` evaluates the checkpoints of DIR instead).
 """
 
@@ -36,7 +36,6 @@ KEYFRAMES = 10  # evenly spaced keyframes per run (of 20)
 STRICT_MARGIN = 0.05
 NO_WORSE_TOL = {"heightmap": 0.05, "roll": 0.10, "pitch": 0.10, "z": 0.10}
 FLEX_POSE_CUT = 0.50
-FLEX_HM_CUT = 0.20
 FLEX_PITCH_REACHED = 0.25  # what the shipped model reaches (with slack), below the issue's target
 FLEX_HM_REACHED = 0.05
 
@@ -143,13 +142,3 @@ def test_table_ii_soft_model_lowers_z_pitch_and_support_error(result):
     assert a["z"][soft] <= (1 - FLEX_POSE_CUT) * a["z"][r], a["z"]
     assert a["pitch"][soft] <= (1 - FLEX_PITCH_REACHED) * a["pitch"][r], a["pitch"]
     assert a["heightmap"][soft] <= (1 - FLEX_HM_REACHED) * a["heightmap"][r], a["heightmap"]
-
-
-@pytest.mark.xfail(strict=True, reason="issue 13's Table II target is not reached yet: on the held-out seed-7 run the soft "
-                   "r+kkt model's roll error is 87 % above r's and its support error only 10 % lower (docs/LEARN.md, "
-                   "'Support terrain': it lowers grass by a flat amount); strict: passing means the target is met")
-def test_table_ii_issue_target_soft_model_halves_every_pose_error(result):
-    a, r, soft = _table_ii(result)
-    for row in ("roll", "pitch", "z"):
-        assert a[row][soft] <= (1 - FLEX_POSE_CUT) * a[row][r], (row, a[row])
-    assert a["heightmap"][soft] <= (1 - FLEX_HM_CUT) * a["heightmap"][r], a["heightmap"]
