@@ -17,10 +17,9 @@ import numpy as np
 
 from ..registry import InferenceMethod, RunContext, register_method
 
-__all__ = ["LI", "POSE", "POSE_MAPS", "SESSION_MAPS", "pose_map_sources", "map_stack_for_keyframes"]
+__all__ = ["LI", "POSE", "SESSION_MAPS", "pose_map_sources", "map_stack_for_keyframes"]
 
 SESSION_MAPS = ("ground_truth", "input", "truth_support")  # maps the session itself holds
-POSE_MAPS = ("li",) + SESSION_MAPS  # the built-in ones; learned map methods add theirs
 
 
 def pose_map_sources() -> tuple[str, ...]:
