@@ -20,7 +20,7 @@ COMMAND_MODULES = [
     "terrainstudio.commands.holds",  # holds-dataset, export-holds, import-holds
     "terrainstudio.commands.rerun",  # log-rerun
     "terrainstudio.commands.infer",  # infer
-    "terrainstudio.learn.cli",  # train support
+    "terrainstudio.commands.train",  # train support, train pose-regressor
     "terrainstudio.learn.cli_eval",  # evaluate support
 ]
 

@@ -255,3 +255,39 @@ def test_pose_regressor_patches_and_r_p_smoke(tmp_path, indoor):
     assert card.method == "r+p" and card.extra["options"]["regressor"] == str(reg)
     res4 = run(app, ["train", "support", "--method", "r+p", "--data", str(indoor), "--out", str(tmp_path / "x"), *common])
     assert res4.exit_code == 2 and "regressor" in res4.output
+
+
+def test_training_is_a_job_with_progress_and_cancel(tmp_path, indoor):
+    """`train support` runs as a job of kind train of the workspace's job service: progress per batch,
+    and a cancel stops after the current step keeping the checkpoint selected so far."""
+    import threading
+    import time
+
+    from terrainstudio.learn.checkpoint import load_checkpoint
+    from terrainstudio.learn.support.train import SupportOptions
+    from terrainstudio.learn.trainer import TrainConfig
+    from terrainstudio.workspace import Workspace
+
+    opts = SupportOptions(method="r", crop=16, val_crop=16, width=4)
+    ws = Workspace(tmp_path)
+    try:
+        done = ws.submit_training([indoor], opts, TrainConfig(out_dir=tmp_path / "done", epochs=1, batch_size=2,
+                                                             max_steps=3, threads=1, progress=False))
+        assert ws.jobs.wait(done.id, 300).status == "done", done.error
+        assert done.kind == "train" and done.result["stopped"] == "max_steps" and done.done == done.total > 0
+        assert done.stage.startswith("support epoch 1/1")
+        load_checkpoint(done.result["out"], task="support")
+        # cancel: the job stops at the next step, its checkpoint (selected so far) stays loadable
+        seen = threading.Event()
+        job = ws.submit_training([indoor], opts, TrainConfig(out_dir=tmp_path / "cancelled", epochs=1000, batch_size=2,
+                                                            threads=1, progress=False))
+        ws.jobs.add_listener(lambda j: seen.set() if j.id == job.id else None)
+        t0 = time.time()
+        while job.done < 2 and time.time() - t0 < 120:
+            time.sleep(0.05)
+        ws.jobs.cancel(job.id)
+        assert ws.jobs.wait(job.id, 300).status == "cancelled" and seen.wait(10)
+        assert job.result["stopped"] == "cancelled"
+        load_checkpoint(job.result["out"], task="support")
+    finally:
+        ws.close()

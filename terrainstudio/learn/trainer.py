@@ -29,7 +29,7 @@ import shutil
 import time
 import warnings
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -166,7 +166,7 @@ class TrainResult:
     best_dir: Path  # cfg.out_dir: the selected checkpoint
     card: ModelCard
     history: list[dict]  # as in out_dir/history.jsonl
-    stopped: str | None = None  # "max_steps" / "time_limit" when a cap ended the run early
+    stopped: str | None = None  # "max_steps" / "time_limit" / "cancelled" when a cap or a cancel ended the run early
     last_dir: Path | None = None  # the resume state (None when removed)
 
 
@@ -368,14 +368,21 @@ def _load_last(last: Path) -> tuple[dict, dict[str, torch.Tensor]]:
 # the trainer
 
 
-def train(task: TrainTask, cfg: TrainConfig) -> TrainResult:
-    """Train ``task``'s network as ``cfg`` says; returns the selected checkpoint and the history."""
+def train(task: TrainTask, cfg: TrainConfig, on_progress: Callable[[str, int, int], None] | None = None,
+          should_stop: Callable[[], bool] | None = None) -> TrainResult:
+    """Train ``task``'s network as ``cfg`` says; returns the selected checkpoint and the history.
+
+    ``on_progress(stage, done, total)`` is called after every optimiser step (rank 0; ``stage`` names
+    the epoch, done / total count its batches): the job service's progress callback. When
+    ``should_stop()`` turns true the run stops after that step as at a cap (validated, the selected
+    checkpoint and ``last/`` written) with ``TrainResult.stopped == "cancelled"``.
+    """
     threads = torch.get_num_threads()
     deterministic = (torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled())
     benchmark = torch.backends.cudnn.benchmark
     ctx, device = _setup_distributed(cfg)
     try:
-        result = _train(task, cfg, ctx, device)
+        result = _train(task, cfg, ctx, device, on_progress, should_stop)
         if ctx.world > 1:
             dist.barrier()
         return result
@@ -392,7 +399,7 @@ def _metric_name(k: str) -> str:
     return k if k.startswith("train_") else f"train_{k}"
 
 
-def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) -> TrainResult:
+def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device, on_progress=None, should_stop=None) -> TrainResult:
     out = Path(cfg.out_dir)
     last = out / LAST_DIR
     if cfg.threads and device.type == "cpu":
@@ -524,8 +531,12 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device) 
             bar.set_postfix(loss=f"{values['train_loss']:.4g}", refresh=False)
             if cfg.log_every_steps and st.step % cfg.log_every_steps == 0:
                 log({"kind": "step", "epoch": epoch + 1, "step": st.step, **values})
+            if on_progress is not None and ctx.main:
+                on_progress(f"{task.name} epoch {epoch + 1}/{cfg.epochs}", st.batch_in_epoch, len(batches))
             if cfg.max_steps is not None and st.step >= cfg.max_steps:
                 stopped = "max_steps"
+            elif should_stop is not None and should_stop():
+                stopped = "cancelled"
             elif cfg.time_limit_s is not None:
                 over = float(time.monotonic() - started >= cfg.time_limit_s)
                 if _all_reduce([over], ctx, device, op="max")[0] > 0:

@@ -388,6 +388,33 @@ class Workspace:
         path = fn(params["source"], params["out"], **kwargs)
         return {"session_id": session_id_for(self.data_dir, Path(path)), "path": str(path)}
 
+    # ---------------------------------------------------------------- training
+    def submit_training(self, sessions, options, config) -> Job:
+        """Queue training a doc 000 support-terrain model (kind ``train``, the ``compute`` lane, so it
+        never runs beside an inference job): ``sessions`` (folders), ``options`` a
+        :class:`~terrainstudio.learn.support.train.SupportOptions`, ``config`` a
+        :class:`~terrainstudio.learn.trainer.TrainConfig`. Progress is the trainer's (epoch, batch);
+        a cancel stops after the current step, keeping the checkpoint selected so far. The result:
+        ``{out, stopped, metrics, n_parameters, train_time_s}``."""
+        out = Path(config.out_dir)
+        params = {"task": "support", "method": options.method, "soft": bool(options.soft), "out": str(out),
+                  "sessions": [str(p) for p in sessions]}
+        return self.jobs.submit("train", None, params, payload=(list(sessions), options, config),
+                                title=f"train support {options.method}{' soft' if options.soft else ''} -> {out.name}")
+
+    def _run_train(self, ctx: JobContext, params: dict) -> dict:
+        from terrainstudio.infer.registry import Cancelled
+        from terrainstudio.learn.support.train import train_support
+
+        sessions, options, config = ctx.job.payload
+        res = train_support(sessions, options, config, on_progress=ctx.progress, should_stop=ctx.cancel_event.is_set)
+        result = {"out": str(res.best_dir), "stopped": res.stopped, "metrics": res.card.metrics,
+                  "n_parameters": res.card.n_parameters, "train_time_s": res.card.train_time_s, "method": res.card.method}
+        if res.stopped == "cancelled":
+            ctx.job.result = result
+            raise Cancelled()
+        return result
+
     # ---------------------------------------------------------------- kinds
     def _job_kinds(self) -> list[JobKind]:
         return [
@@ -399,6 +426,7 @@ class Workspace:
                     on_done=lambda j: self.notify_changed(j.session_id, "labels")),
             JobKind("rerun", self._run_rerun, one_per_session="conflict"),
             JobKind("import", self._run_import),
+            JobKind("train", self._run_train, lane="compute"),
         ]
 
     def close(self) -> None:

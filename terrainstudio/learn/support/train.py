@@ -257,10 +257,11 @@ class SupportTask:
         }
 
 
-def train_support(sessions, options: SupportOptions, config):
-    """Train one support-terrain model; returns the trainer's ``TrainResult``."""
+def train_support(sessions, options: SupportOptions, config, on_progress=None, should_stop=None):
+    """Train one support-terrain model; returns the trainer's ``TrainResult`` (``on_progress`` /
+    ``should_stop``: see :func:`terrainstudio.learn.trainer.train`)."""
     from terrainstudio.learn.trainer import train
 
     task = SupportTask(sessions, options, seed=config.seed)
-    return train(task, config)
+    return train(task, config, on_progress=on_progress, should_stop=should_stop)
 

@@ -1,6 +1,10 @@
 """``terrainstudio train support --method r|r+p|r+kkt [--soft] --data DIR... --out models/NAME`` and
 ``terrainstudio train pose-regressor --data DIR... --maps MODEL --out DIR`` (g_omega of ``r+p``).
 
+``train support`` runs as a job of kind ``train`` of the workspace's job service (the same kind a
+server offers): its progress is the job's tqdm bar (epoch, batch), Ctrl-C cancels it after the
+current step and keeps the checkpoint selected so far (exit 130).
+
 Bad input (a session folder that does not exist, a session without keyframes, an init checkpoint
 of another robot or with other input channels) prints one ``error:`` line and exits with code 2.
 """
@@ -79,7 +83,7 @@ def support_cmd(
 ) -> None:
     """Train a doc 000 support-terrain network and write its checkpoint (safetensors + model card)."""
     from terrainstudio.learn.support.losses import LossWeights
-    from terrainstudio.learn.support.train import SupportOptions, train_support
+    from terrainstudio.learn.support.train import SupportOptions, SupportTask
 
     try:
         sessions = _sessions(data)
@@ -91,14 +95,26 @@ def support_cmd(
             regressor=str(regressor) if regressor else None,
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
         )
-        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress, select)
-        res = train_support(sessions, opts, cfg)
+        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, False, select)
+        SupportTask(sessions, opts, seed=cfg.seed)  # bad input fails here, before a job starts
     except (ValueError, FileNotFoundError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
-    m = res.card.metrics
-    shown = ", ".join(f"{k} {v:.4g}" for k, v in m.items() if isinstance(v, (int, float)))
-    typer.echo(f"wrote {res.best_dir} ({res.card.method}, {res.card.n_parameters} parameters, {res.card.train_time_s:.0f} s): {shown}")
+    from terrainstudio.workspace import Workspace
+
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    ws = Workspace(Path(out).parent)  # the job needs no session of this folder: the data come from --data
+    job = ws.jobs.follow(ws.submit_training(sessions, opts, cfg), bar=progress)
+    ws.close()
+    if job.status == "failed":
+        typer.echo(f"error: {job.error}", err=True)
+        raise typer.Exit(2)
+    r = job.result
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in r["metrics"].items() if isinstance(v, (int, float)))
+    typer.echo(f"{'cancelled: kept' if job.status == 'cancelled' else 'wrote'} {r['out']} ({r['method']}, "
+               f"{r['n_parameters']} parameters, {r['train_time_s']:.0f} s): {shown}")
+    if job.status == "cancelled":
+        raise typer.Exit(130)
 
 
 @train_app.command("pose-regressor")
