@@ -225,13 +225,14 @@ async function initSession() {
   // ---- layers
   const layerState = {};
   let layersLoaded = false, shownLayers = [];  // the layer names of the table (map names + "labels")
-  let layersBusy = false;
+  let layersBusy = false, layersAgain = false;
   async function refreshLayers() {
-    if (viewerOff || !tabReady || layersBusy) return;  // a later "applied" event asks again if still stale
+    if (viewerOff || !tabReady) return;
+    if (layersBusy) { layersAgain = true; return; }  // asked while a read is under way: read once more after it
     let tab;
     layersBusy = true;
     try { tab = await api(`/api/tabs/${tabId}/scene`); } catch (e) { showStatus("3D layers: " + e.message, true); return; }
-    finally { layersBusy = false; }
+    finally { layersBusy = false; if (layersAgain) { layersAgain = false; setTimeout(refreshLayers, 0); } }
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
     const labels = tab.scene && tab.scene.labels;
