@@ -342,7 +342,7 @@ async function initSession() {
     }
     table.append(tb); box.append(table);
     box.append(el("div", { class: "muted" }, `heightmap RMS against the ${t.heightmap_reference === "truth_support" ? "true support (a flexible run: doc 000 Table II)" : "ground truth"} on cells below ${t.gt_height_limit} m; measured = ${t.n_measured_frames ?? "?"}/${t.n_frames ?? "?"} frames whose input is known under every robot point (${t.n_measured_keyframes}/${t.n_keyframes} keyframes)`));
-    const palette = ["#e5c07b", "#56b6c2", "#e06c75", "#98c379", "#61afef", "#d19a66"];
+    const palette = ["#56b6c2", "#e06c75", "#98c379", "#e5c07b", "#61afef", "#d19a66"];  // models: apart from li's orange
     const colors = { li: "#ff9f1a", ground_truth: "#5fd38d", input: "#4fa3ff", truth_support: "#c678dd" };
     Object.keys(res.pose_errors).filter((s) => !(s in colors)).forEach((s, i) => { colors[s] = palette[i % palette.length]; });
     const srcs = Object.keys(res.pose_errors);
