@@ -96,7 +96,7 @@ def support_cmd(
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
         )
         cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, False, select)
-        SupportTask(sessions, opts, seed=cfg.seed)  # bad input fails here, before a job starts
+        task = SupportTask(sessions, opts, seed=cfg.seed)  # bad input fails here, before a job starts
     except (ValueError, FileNotFoundError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2)
@@ -104,7 +104,7 @@ def support_cmd(
 
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     ws = Workspace(Path(out).parent)  # the job needs no session of this folder: the data come from --data
-    job = ws.jobs.follow(ws.submit_training(sessions, opts, cfg), bar=progress)
+    job = ws.jobs.follow(ws.submit_training(sessions, opts, cfg, task=task), bar=progress)
     ws.close()
     if job.status == "failed":
         typer.echo(f"error: {job.error}", err=True)

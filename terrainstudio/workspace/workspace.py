@@ -389,25 +389,29 @@ class Workspace:
         return {"session_id": session_id_for(self.data_dir, Path(path)), "path": str(path)}
 
     # ---------------------------------------------------------------- training
-    def submit_training(self, sessions, options, config) -> Job:
+    def submit_training(self, sessions, options, config, task=None) -> Job:
         """Queue training a doc 000 support-terrain model (kind ``train``, the ``compute`` lane, so it
         never runs beside an inference job): ``sessions`` (folders), ``options`` a
         :class:`~terrainstudio.learn.support.train.SupportOptions`, ``config`` a
         :class:`~terrainstudio.learn.trainer.TrainConfig`. Progress is the trainer's (epoch, batch);
         a cancel stops after the current step, keeping the checkpoint selected so far. The result:
-        ``{out, stopped, metrics, n_parameters, train_time_s}``."""
+        ``{out, stopped, metrics, n_parameters, train_time_s}``. ``task``: the
+        :class:`~terrainstudio.learn.support.train.SupportTask` of these arguments when the caller
+        already built it (to check the input), so its datasets are not built twice."""
         out = Path(config.out_dir)
         params = {"task": "support", "method": options.method, "soft": bool(options.soft), "out": str(out),
                   "sessions": [str(p) for p in sessions]}
-        return self.jobs.submit("train", None, params, payload=(list(sessions), options, config),
+        return self.jobs.submit("train", None, params, payload=(list(sessions), options, config, task),
                                 title=f"train support {options.method}{' soft' if options.soft else ''} -> {out.name}")
 
     def _run_train(self, ctx: JobContext, params: dict) -> dict:
         from terrainstudio.infer.registry import Cancelled
-        from terrainstudio.learn.support.train import train_support
+        from terrainstudio.learn.support.train import SupportTask
+        from terrainstudio.learn.trainer import train
 
-        sessions, options, config = ctx.job.payload
-        res = train_support(sessions, options, config, on_progress=ctx.progress, should_stop=ctx.cancel_event.is_set)
+        sessions, options, config, task = ctx.job.payload
+        task = task or SupportTask(sessions, options, seed=config.seed)
+        res = train(task, config, on_progress=ctx.progress, should_stop=ctx.cancel_event.is_set)
         result = {"out": str(res.best_dir), "stopped": res.stopped, "metrics": res.card.metrics,
                   "n_parameters": res.card.n_parameters, "train_time_s": res.card.train_time_s, "method": res.card.method}
         if res.stopped == "cancelled":
