@@ -166,8 +166,8 @@ def test_labels_match_brute_force_reference():
         x0, y0 = prop.origin[i]
         cx = np.arange(W) + 0.5
         cy = np.arange(H) + 0.5
-        inx = (cx >= x0 + 0.1 * s) & (cx < x0 + 0.9 * s)
-        iny = (cy >= y0 + 0.1 * s) & (cy < y0 + 0.9 * s)
+        inx = (cx >= x0 + 0.1 * s - 1e-9) & (cx <= x0 + 0.9 * s + 1e-9)  # closed: symmetric
+        iny = (cy >= y0 + 0.1 * s - 1e-9) & (cy <= y0 + 0.9 * s + 1e-9)
         region = iny[:, None] & inx[None, :]
         for k, cls in enumerate(((1, 3), (2, 3))):
             sel = region & np.isin(mask, cls)
@@ -329,3 +329,33 @@ def test_npz_round_trip(tmp_path):
     item = ds[5]
     assert len(ds) == len(both) and tuple(item["image"].shape) == (2, 60, 60)
     assert tuple(item["side"].shape) == (3,) and tuple(item["target"].shape) == (4,)
+
+
+def test_central_bounds_symmetric_for_every_size():
+    """The central region is the same under the mirror c -> s - 1 - c, for every patch size; and it
+    equals a brute-force loop of the closed rule m <= c + 0.5 <= s - m (exact rational margin)."""
+    from fractions import Fraction
+
+    sizes = np.arange(1, 301)
+    lo, hi = central_bounds(np.zeros_like(sizes), sizes)
+    for s, a, b in zip(sizes.tolist(), lo.tolist(), hi.tolist()):
+        inside = set(range(a, b))
+        assert inside == {s - 1 - c for c in inside}, s
+        m = Fraction(1, 10) * s
+        brute = {c for c in range(s) if m <= Fraction(2 * c + 1, 2) <= s - m}
+        assert inside == brute, s
+
+
+def test_mirrored_variant_counts_equal_for_odd_sizes():
+    """A hold painted on one side of a 35 px patch (0.1 s = 3.5 on a pixel centre) and its mirror
+    image give the same counts."""
+    depth = _flat(8.0 * 10 / 35)  # s = 35 everywhere
+    p = propose_regions(depth)
+    assert (p.size == 35).all()
+    x0, y0 = p.origin[K]
+    mask = np.zeros(depth.shape, np.uint8)
+    mask[y0 + 3:y0 + 32, x0 + 3] = 1  # the leftmost central column
+    mirror = np.zeros_like(mask)
+    mirror[y0 + 3:y0 + 32, x0 + 35 - 1 - 3] = 1
+    a, b = label_patches(mask, p), label_patches(mirror, p)
+    assert a.counts[K, 0] == b.counts[K, 0] == 29

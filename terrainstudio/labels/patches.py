@@ -26,8 +26,9 @@ centre is ``(c + 0.5, r + 0.5)``. Points are written ``(x, y) = (column, row)``.
   continuous ``[x0, x0 + s)``. It is resampled to 60 x 60 with sample ``k`` at continuous
   ``x0 + (k + 0.5) * s / 60`` (bilinear; patches larger than 120 px are sampled from an
   area-averaged pyramid level so they are not aliased). Parts outside the image are unknown.
-* **Central 80 %**: the continuous square ``[x0 + 0.1 s, x0 + 0.9 s)`` in x and y (80 % of the
-  side, linear); a pixel belongs to it when its centre lies inside.
+* **Central 80 %**: the continuous square ``[x0 + 0.1 s, x0 + 0.9 s]`` in x and y (80 % of the
+  side, linear); a pixel belongs to it when its centre lies inside (both ends closed, so the region
+  is symmetric and a mirrored patch keeps its labels).
 
 Labels (doc 004 sec. III-C)
 ---------------------------
@@ -313,11 +314,16 @@ def central_bounds(origin: np.ndarray, size: np.ndarray, fraction: float = 0.8) 
     """Pixel index bounds [lo, hi) of the central ``fraction`` of patches along one axis.
 
     origin, size: (N,) patch start pixel and side. A pixel c is inside when its centre c + 0.5 lies in
-    [origin + m, origin + s - m) with m = (1 - fraction) / 2 * s.
+    the closed interval [origin + m, origin + s - m] with m = (1 - fraction) / 2 * s. The region is
+    symmetric: pixel ``origin + k`` is inside exactly when its mirror ``origin + s - 1 - k`` is (both
+    ends are closed, and the margin ``ceil(m - 0.5)`` is computed once and used on both sides, so a
+    patch and its horizontal mirror get the same labels and counts).
     """
+    size = np.asarray(size)
     m = (1.0 - fraction) / 2.0 * size
-    lo = np.ceil(origin + m - 0.5).astype(np.int64)
-    hi = np.ceil(origin + size - m - 0.5).astype(np.int64)
+    k = np.maximum(np.ceil(m - 0.5 - 1e-9), 0).astype(np.int64)  # pixels left out on each side
+    lo = (np.asarray(origin) + k).astype(np.int64)
+    hi = (np.asarray(origin) + size - k).astype(np.int64)
     return lo, hi
 
 
