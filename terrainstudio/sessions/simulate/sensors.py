@@ -46,13 +46,13 @@ _DEPTH_DROP = np.array([0.7 if m.lidar == "absorbing" else 0.0 for m in MATERIAL
 class LidarConfig:
     """Rotating 2D lidar (defaults: SICK LMS-151, 0.5 deg beams, 270 deg field of view)."""
 
-    beams: int = 541
-    fov_deg: float = 270.0
-    line_rate_hz: float = 40.0
-    rotation_hz: float = 0.5
-    min_range: float = 0.3
-    max_range: float = 30.0
-    xyz: tuple[float, float, float] = (0.0, 0.0, 0.45)
+    beams: int = 541  # beams per scan line
+    fov_deg: float = 270.0  # field of view of one line [deg]
+    line_rate_hz: float = 40.0  # scan lines per second
+    rotation_hz: float = 0.5  # turns of the rotating mount per second
+    min_range: float = 0.3  # closer returns are dropped [m]
+    max_range: float = 30.0  # no return beyond [m]
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.45)  # sensor origin in base_link [m]
 
     def __post_init__(self) -> None:
         if self.beams < 2 or self.line_rate_hz <= 0 or not (0 < self.min_range < self.max_range):
@@ -63,16 +63,16 @@ class LidarConfig:
 class CameraConfig:
     """Pinhole RGB-D camera on the robot (Orbbec Astra-like depth range 0.4-8 m, doc 004)."""
 
-    width: int = 320
-    height: int = 240
-    fov_deg: float = 70.0
-    rate_hz: float = 1.0
-    xyz: tuple[float, float, float] = (0.25, 0.0, 0.4)
-    pitch_deg: float = 15.0
-    min_range: float = 0.4
-    max_range: float = 8.0
-    tilt_range_deg: tuple[float, float] | None = None
-    tilt_period_s: float = 8.0
+    width: int = 320  # image width [px]
+    height: int = 240  # image height [px]
+    fov_deg: float = 70.0  # horizontal field of view [deg]
+    rate_hz: float = 1.0  # images per second
+    xyz: tuple[float, float, float] = (0.25, 0.0, 0.4)  # optical centre in base_link [m]
+    pitch_deg: float = 15.0  # downward pitch at tilt 0 [deg]
+    min_range: float = 0.4  # depth below this is unknown (0) [m]
+    max_range: float = 8.0  # depth beyond this is unknown (0) [m]
+    tilt_range_deg: tuple[float, float] | None = None  # (min, max) extra tilt swept over time (doc 004); None: fixed
+    tilt_period_s: float = 8.0  # period of the tilt sweep [s]
 
     def T_base_camera(self) -> np.ndarray:
         """``(4, 4)`` optical-frame-to-base_link transform at tilt 0 (camera pitched down by ``pitch_deg``)."""
@@ -85,10 +85,10 @@ class CameraConfig:
 class ImuConfig:
     """IMU noise (Xsens MTi-G-like): white noise and constant biases."""
 
-    accel_noise: float = 0.05
-    gyro_noise: float = 0.005
-    accel_bias: float = 0.02
-    gyro_bias: float = 0.002
+    accel_noise: float = 0.05  # white noise std per sample [m/s^2]
+    gyro_noise: float = 0.005  # white noise std per sample [rad/s]
+    accel_bias: float = 0.02  # std of the constant per-axis bias drawn per run [m/s^2]
+    gyro_bias: float = 0.002  # std of the constant per-axis bias drawn per run [rad/s]
 
 
 def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:

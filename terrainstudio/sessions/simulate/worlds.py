@@ -99,6 +99,15 @@ def _grid(x0: float, x1: float, y0: float, y1: float, res: float = WORLD_RESOLUT
     return Heightmap.zeros((H, W), res, ((x0 + x1) / 2, (y0 + y1) / 2), "map")
 
 
+def _start(seed: int, world_id: int, x0: float, x1: float, y0: float, y1: float):
+    """``(rng, grid, X, Y)``: a world's random generator (seeded by the run's seed and the world's own
+    id, so worlds of one seed differ), its empty grid over ``[x0, x1] x [y0, y1]`` and the grid's cell
+    centres."""
+    g = _grid(x0, x1, y0, y1)
+    X, Y = g.cell_centers()
+    return np.random.default_rng([seed, world_id]), g, X, Y
+
+
 def _box(X, Y, x0, x1, y0, y1):
     return (X >= x0) & (X < x1) & (Y >= y0) & (Y < y1)
 
@@ -159,9 +168,7 @@ def _plane_mesh(x0, x1, y0, y1, z, mat: str, name: str) -> MeshPart:
 # ---------------------------------------------------------------------------------------- worlds
 def indoor_obstacles(seed: int) -> World:
     """A rigid hall (36 x 20 m): pallets, a ramp, stairs, a low step and boxes; ceiling at 3 m."""
-    rng = np.random.default_rng([seed, 1])
-    g = _grid(-18, 18, -10, 10)
-    X, Y = g.cell_centers()
+    rng, g, X, Y = _start(seed, 1, -18, 18, -10, 10)
     conc, wood, metal, wallm = (material_id(n) for n in ("concrete", "wood", "metal", "wall"))
     h = rng.normal(0.0, 0.002, X.shape)  # a flat but not perfect floor
     mat = np.full(X.shape, conc, np.int16)
@@ -194,7 +201,7 @@ def indoor_obstacles(seed: int) -> World:
     ceiling = _plane_mesh(-18, 18, -10, 10, 3.0, "ceiling", "ceiling")
     return World(
         "indoor_obstacles", grid, path, "tracked_flippers", 0.4, [ceiling], 10.0,
-        camera=dict(width=320, height=240, fov_deg=70.0, rate_hz=1.0, xyz=(0.25, 0.0, 0.35), pitch_deg=15.0),
+        camera=dict(xyz=(0.25, 0.0, 0.35)),  # CameraConfig defaults otherwise
         description="rigid hall with pallets, ramp, stairs, boxes and a ceiling (docs 000/002)",
         ceiling_m=1.5,
     )
@@ -202,9 +209,7 @@ def indoor_obstacles(seed: int) -> World:
 
 def outdoor_flexible(seed: int) -> World:
     """Rolling terrain (50 x 50 m) with grass, bushes, a shallow pond, black rubber, rocks, cobblestones."""
-    rng = np.random.default_rng([seed, 2])
-    g = _grid(-25, 25, -25, 25)
-    X, Y = g.cell_centers()
+    rng, g, X, Y = _start(seed, 2, -25, 25, -25, 25)
     base = _smooth_noise(X, Y, rng, 0.25, 18.0) + _smooth_noise(X, Y, rng, 0.02, 1.5)
     ids = {n: material_id(n) for n in ("grass", "bushes", "dirt", "cobblestone", "shallow_water", "black_surface", "rock", "gravel")}
     mat = np.full(X.shape, ids["grass"], np.int16)
@@ -263,7 +268,7 @@ def outdoor_flexible(seed: int) -> World:
     path = np.stack([a * np.cos(t), b * np.sin(t)], -1)
     return World(
         "outdoor_flexible", grid, path, "tracked_flippers", 0.5, [], 10.0,
-        camera=dict(width=320, height=240, fov_deg=80.0, rate_hz=1.0, xyz=(0.25, 0.0, 0.45), pitch_deg=15.0),
+        camera=dict(fov_deg=80.0, xyz=(0.25, 0.0, 0.45)),
         description="grass and bushes (lidar 0.1-0.5 m above support), shallow water and black rubber (no return / noise), rocks, cobblestones (doc 000 Table II)",
         ceiling_m=2.0,
     )
@@ -271,9 +276,7 @@ def outdoor_flexible(seed: int) -> World:
 
 def terrain_patches(seed: int) -> World:
     """A 30 x 30 m field of asphalt, gravel, grass, dirt and sand patches and an asphalt slope (docs 001/003)."""
-    rng = np.random.default_rng([seed, 3])
-    g = _grid(-15, 15, -15, 15)
-    X, Y = g.cell_centers()
+    rng, g, X, Y = _start(seed, 3, -15, 15, -15, 15)
     names = ["asphalt", "gravel", "grass", "dirt", "sand", "asphalt"]
     ids = [material_id(n) for n in names]
     # 3 x 2 patches of 9 x 12 m; patch k covers x in [-13.5 + 9 (k % 3), ...), y halves
@@ -296,7 +299,7 @@ def terrain_patches(seed: int) -> World:
                      [0, 9], [-6, 4], [-12, 8], [-12.5, 1]], float)
     return World(
         "terrain_patches", grid, path, "quadruped", 0.3, [], 20.0,
-        camera=dict(width=320, height=240, fov_deg=70.0, rate_hz=1.0, xyz=(0.35, 0.0, 0.2), pitch_deg=22.3),
+        camera=dict(xyz=(0.35, 0.0, 0.2), pitch_deg=22.3),
         description="asphalt, gravel, grass, dirt, sand patches and a slope (docs 001/003)",
         ceiling_m=2.0,
     )
@@ -353,9 +356,7 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
 
 def climbing_wall(seed: int) -> World:
     """A climbing wall (6 x 3 m) with holds facing the robot, and a stair block (doc 004)."""
-    rng = np.random.default_rng([seed, 4])
-    g = _grid(-7, 7, -5, 5)
-    X, Y = g.cell_centers()
+    rng, g, X, Y = _start(seed, 4, -7, 7, -5, 5)
     conc, wallm, wood = material_id("concrete"), material_id("wall"), material_id("wood")
     h = rng.normal(0.0, 0.002, X.shape)
     mat = np.full(X.shape, conc, np.int16)
