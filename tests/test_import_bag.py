@@ -44,7 +44,11 @@ def test_roundtrip_poses_and_channels(recording):
     _, _, truth, out = recording
     r = SessionReader(out)
     np.testing.assert_array_equal(r.timestamps, truth.t_ns)
-    np.testing.assert_allclose(r.poses, truth.poses, atol=1e-9)
+    # odometry + IMU: the default pose source fuses them (heading from the IMU). The generated
+    # gyro is the rate about body z, which on the 0.1 slope is 0.5 % off the yaw rate; the filter's
+    # pull to the IMU orientation keeps the heading within 2 mrad over the run
+    assert r.manifest["source"]["pose_source"]["used"] == "fused"
+    np.testing.assert_allclose(r.poses, truth.poses, atol=2e-3)
     np.testing.assert_allclose(r.odometry, truth.poses, atol=1e-9)
     np.testing.assert_allclose(r.velocity, truth.twist, atol=1e-9)
     # IMU in base_link: rotated back through the /tf_static mounting, nearest sample in time
@@ -120,6 +124,13 @@ def test_inspect_lists_topics(recording):
     assert by["/lidar/points"]["role"] == "cloud" and by["/lidar/points"]["frame_id"] == "lidar"
     assert by["/imu/data"]["rate_hz"] == pytest.approx(50.0, rel=1e-3)
     assert info["format"] == {"ros1": "ros1", "ros2": "ros2", "mcap": "ros2", "bare_mcap": "mcap"}[kind]
+
+
+def test_odometry_pose_source_is_exact(tmp_path):
+    truth = write_synthetic_bag(tmp_path / "o.bag", "ros1", duration_s=2.0, cloud_points=100)
+    r = SessionReader(import_bag(tmp_path / "o.bag", tmp_path / "s", BagImportConfig(pose_source="odom")))
+    np.testing.assert_allclose(r.poses, truth.poses, atol=1e-9)
+    assert r.manifest["source"]["pose_source"] == {"asked": "odom", "used": "odom", "choice": "odom (asked)", "fusion": None}
 
 
 def test_poses_from_tf(tmp_path):

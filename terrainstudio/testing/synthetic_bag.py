@@ -52,6 +52,7 @@ class SyntheticBagTruth:
     depth_front: list = field(default_factory=list)  # (h, w) float32 true z-depth [m] of camera "front", NaN: no ground
     depth_written: list = field(default_factory=list)  # (h', w') float32 depth as published (the depth camera's)
     K_depth: np.ndarray = None
+    odom_poses: np.ndarray = None  # (N, 6) what the odometry published (= poses unless odom_yaw_scale)
 
 
 def _stamp(store, t_ns: int):
@@ -171,6 +172,8 @@ def write_synthetic_bag(
     imu_in_tf: bool = True,
     static_s: float = 0.0,
     slope: float = 0.1,
+    odom_yaw_scale: float = 1.0,
+    imu_frame: str = "imu_link",
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -189,6 +192,10 @@ def write_synthetic_bag(
         static_s: the robot stands still this long, then speeds up to 1 m/s over 2 s (0: it
             drives at 1 m/s from the start); it turns at 0.1 rad/s per m/s.
         slope: of the ground plane ``z = slope * x``.
+        odom_yaw_scale: wheel odometry that slips: its yaw rate is this times the true one, its
+            heading and planar path (roll = pitch = 0) integrated from it (the truth, the IMU and
+            the lidar stay consistent); ``truth.odom_poses`` holds what it published.
+        imu_frame: the IMU messages' frame_id (``"base_link"``: an IMU that claims the body frame).
         bumps: amplitude [m] of bumps ``bumps * sin(2 x) * cos(1.5 y)`` added to the plane the lidar
             sees (the robot still drives on the plane), for map-building tests on rough ground.
     """
@@ -211,19 +218,29 @@ def write_synthetic_bag(
     accel_of = lambda s_: np.where((s_ > static_s) & (s_ < static_s + 2.0), 0.5, 0.0) if static_s > 0 else np.zeros_like(s_)  # noqa: E731
     speed = speed_of(s)
     yaw = np.cumsum(np.r_[0.0, np.diff(s)] * 0.1 * speed) if static_s > 0 else 0.1 * s  # turning while moving
-    x = np.cumsum(np.r_[0.0, np.diff(s)] * speed * np.cos(yaw))
-    y = np.cumsum(np.r_[0.0, np.diff(s)] * speed * np.sin(yaw))
+
+    def _path(heading):  # midpoint steps: exact on arcs of constant speed and turn rate
+        mid = lambda a: np.r_[a[0], 0.5 * (a[1:] + a[:-1])]  # noqa: E731
+        step = np.r_[0.0, np.diff(s)] * mid(speed)
+        return np.cumsum(step * np.cos(mid(heading))), np.cumsum(step * np.sin(mid(heading)))
+
+    x, y = _path(yaw)
     # robot on the plane z = slope x: pitch from the slope along the heading, roll across it
     pitch = -np.arctan(slope * np.cos(yaw))
     roll = np.arctan(slope * np.sin(yaw) * np.cos(pitch))
     poses = np.column_stack([x, y, slope * x + 0.3, roll, pitch, yaw])
     twist = np.column_stack([speed, np.zeros(n), 0.1 * speed])
+    odom_poses = poses
+    if odom_yaw_scale != 1.0:
+        yaw_o = odom_yaw_scale * yaw
+        odom_poses = np.column_stack([*_path(yaw_o), poses[:, 2], np.zeros(n), np.zeros(n), yaw_o])
+        twist = twist * [1.0, 1.0, odom_yaw_scale]
     T_wb = transform_from_pose(poses)
     T_bl = transform_from_pose(np.asarray(T_BASE_LIDAR))
     mount = tuple(IMU_MOUNT_RPY if imu_mount_rpy is None else imu_mount_rpy)
     R_bi = rpy_to_matrix(*mount)
 
-    truth = SyntheticBagTruth(path=p, t_ns=t, poses=poses, twist=twist, imu_t=np.zeros(0), imu_base=np.zeros((0, 6)), cloud_t=np.zeros(0), slope=slope)
+    truth = SyntheticBagTruth(path=p, t_ns=t, poses=poses, twist=twist, imu_t=np.zeros(0), imu_base=np.zeros((0, 6)), cloud_t=np.zeros(0), slope=slope, odom_poses=odom_poses)
     msgs: list[tuple[int, str, object]] = []
     # static tf
     tf_static = T["tf2_msgs/msg/TFMessage"](transforms=[
@@ -237,10 +254,11 @@ def write_synthetic_bag(
         if pose_via_tf:
             msgs.append((int(t[k]), "/tf", T["tf2_msgs/msg/TFMessage"](transforms=[_tf_stamped(store, int(t[k]), "odom", "base_link", poses[k], ros1)])))
         else:
-            q = rpy_to_quat_xyzw(*poses[k, 3:])
+            op = odom_poses[k]
+            q = rpy_to_quat_xyzw(*op[3:])
             od = T["nav_msgs/msg/Odometry"](
                 header=_header(store, int(t[k]), "odom", ros1), child_frame_id="base_link",
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=poses[k, 0], y=poses[k, 1], z=poses[k, 2]), orientation=_quat(store, q)), covariance=cov),
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=op[0], y=op[1], z=op[2]), orientation=_quat(store, q)), covariance=cov),
                 twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=_vec(store, [twist[k, 0], twist[k, 1], 0.0]), angular=_vec(store, [0.0, 0.0, twist[k, 2]])), covariance=cov),
             )
             msgs.append((int(t[k]), "/odom", od))
@@ -264,7 +282,7 @@ def write_synthetic_bag(
 
         qw = _matrix_to_wxyz(Rwi)
         im = T["sensor_msgs/msg/Imu"](
-            header=_header(store, int(ti[j]), "imu_link", ros1),
+            header=_header(store, int(ti[j]), imu_frame, ros1),
             orientation=_quat(store, [qw[1], qw[2], qw[3], qw[0]]), orientation_covariance=np.zeros(9),
             angular_velocity=_vec(store, R_bi.T @ gyr_b), angular_velocity_covariance=np.zeros(9),
             linear_acceleration=_vec(store, R_bi.T @ acc_b), linear_acceleration_covariance=np.zeros(9),

@@ -78,7 +78,11 @@ class BagImportConfig:
         cloud_topics, odom_topic, imu_topic, image_topics, camera_info_topics, joint_topic: topics;
             empty / None = found by message type when ``auto_topics`` (one odometry, one IMU, one
             joint-state topic at most; all clouds and images).
-        pose_source: ``"odom"``, ``"tf"`` or ``"auto"`` (odometry if there is a topic, else tf).
+        pose_source: ``"odom"``, ``"tf"``, ``"fused"`` (odometry translation + IMU heading,
+            ``fusion.py``) or ``"auto"`` (fused when odometry and an IMU are present, else
+            odometry, else tf).
+        fusion_tau_s: time constant [s] pulling the integrated gyro heading to the IMU
+            orientation's yaw (None: the gyro alone).
         map_frame, base_frame: the tf frames of the world and of the robot body.
         roll_pitch_from: ``"pose"``, ``"imu"`` or ``"auto"`` (IMU when the poses are planar).
         imu_mount_rpy: rotation of the IMU in base_link ``[roll, pitch, yaw]`` rad (``R_base_imu``);
@@ -109,6 +113,7 @@ class BagImportConfig:
     joint_topic: str | None = None
     auto_topics: bool = True
     pose_source: str = "auto"
+    fusion_tau_s: float | None = 2.0
     map_frame: str = "odom"
     base_frame: str = "base_link"
     roll_pitch_from: str = "auto"
@@ -169,7 +174,7 @@ class BagImportConfig:
         return cls.from_dict(d, str(p))
 
     def check(self) -> "BagImportConfig":
-        for key, allowed in (("pose_source", ("auto", "odom", "tf")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag")), ("imu_mount", ("tf", "auto"))):
+        for key, allowed in (("pose_source", ("auto", "odom", "tf", "fused")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag")), ("imu_mount", ("tf", "auto"))):
             if getattr(self, key) not in allowed:
                 raise ImporterError(f"{key}: expected one of {allowed}, found {getattr(self, key)!r}")
         for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s", "depth_tolerance_s"):
@@ -409,6 +414,9 @@ class _Pass1:
     joint_rows: list = field(default_factory=list)
     camera_info: dict = field(default_factory=dict)
     tf: TfBuffer = field(default_factory=TfBuffer)
+    mount: tuple | None = None  # (R_base_imu, how), decided once
+    gps_t: list = field(default_factory=list)
+    gps_fix: list = field(default_factory=list)  # (lat, lon, alt, status, cov_e, cov_n, cov_u)
 
 
 def _msg_time(msg, bag_t: int, cfg: BagImportConfig) -> int:
@@ -517,12 +525,22 @@ def _imu_mount_estimate(st: _Pass1):
 
 
 def _imu_mount(st: _Pass1, cfg: BagImportConfig, notes: dict | None = None) -> tuple[np.ndarray, str]:
+    if st.mount is None:
+        st.mount = _find_imu_mount(st, cfg, notes)
+    if notes is not None:
+        notes["imu_mount"] = st.mount[1]
+    return st.mount
+
+
+def _find_imu_mount(st: _Pass1, cfg: BagImportConfig, notes: dict | None) -> tuple[np.ndarray, str]:
     if cfg.imu_mount_rpy is not None:
         return rpy_to_matrix(*cfg.imu_mount_rpy), "config imu_mount_rpy"
     if st.imu_frame and st.imu_frame != cfg.base_frame:
         T = st.tf.lookup(cfg.base_frame, st.imu_frame, [st.imu_t[0]] if st.imu_t else [0])
         if T is not None:
             return T[0, :3, :3], f"tf {cfg.base_frame} -> {st.imu_frame}"
+    if st.imu_frame and st.imu_frame == cfg.base_frame:
+        return np.eye(3), f"identity: the IMU's frame_id is the body frame {cfg.base_frame!r}" + (" (--imu-mount auto does not override it)" if cfg.imu_mount == "auto" else "")
     if cfg.imu_mount == "auto":
         est = _imu_mount_estimate(st)
         if est is not None:
@@ -533,12 +551,76 @@ def _imu_mount(st: _Pass1, cfg: BagImportConfig, notes: dict | None = None) -> t
     return np.eye(3), "identity (IMU frame = base_link)"
 
 
+def _imu_arrays(st: _Pass1):
+    """Sorted IMU samples ``(t, q_xyzw, acc, gyro)`` of pass 1."""
+    return _sort_unique(np.asarray(st.imu_t, np.int64), np.asarray(st.imu_q, float), np.asarray(st.imu_acc, float), np.asarray(st.imu_gyro, float))
+
+
+def _fuse_with_imu(st: _Pass1, cfg: BagImportConfig, path: Path, t: np.ndarray, T: np.ndarray, notes: dict) -> tuple[np.ndarray, str]:
+    """Odometry poses ``T: (N, 4, 4)`` at ``t`` re-rotated with the IMU heading (``fusion.py``).
+
+    Falls back to the odometry (a warning) when the IMU's mounting is evidently wrong (gravity
+    more than 30 deg off base_link's z) and the fused source was not asked for explicitly.
+    """
+    from .fusion import RATE_RMS_WARN_DEG_S, heading_rate_check, imu_heading
+
+    it, iq, ia, ig = _imu_arrays(st)
+    R_bi, _ = _imu_mount(st, cfg, notes)
+    g_mean = np.mean(ia, 0) @ R_bi.T
+    off = float(np.degrees(np.arccos(np.clip(g_mean[2] / max(np.linalg.norm(g_mean), 1e-9), -1, 1))))
+    if off > 30.0:
+        msg = (f"IMU: gravity is {off:.0f} deg off base_link's z axis in the IMU rotated by its mounting ({notes.get('imu_mount', 'identity')}): "
+               "the mounting is wrong; give --imu-mount-rpy or --imu-mount auto")
+        if cfg.pose_source == "fused":
+            raise ImporterError(f"{path}: --pose-source fused: {msg}")
+        notes["warnings"].append(msg + "; poses from the odometry alone (not fused)")
+        notes["fusion"] = {"method": "none", "why": msg}
+        return T, "odom"
+    gyro = ig @ R_bi.T
+    qn = np.linalg.norm(iq, axis=1)
+    has_q = st.imu_has_orientation and bool(np.all(np.abs(qn - 1) < 1e-2))
+    roll = pitch = yaw_imu = None
+    if has_q:
+        R_wb = quat_xyzw_to_matrix(iq / qn[:, None]) @ R_bi.T
+        roll, pitch, yaw_imu = matrix_to_rpy(R_wb)
+    tau = cfg.fusion_tau_s
+    psi = imu_heading(it, gyro, yaw_imu, roll, pitch, tau_s=tau)
+    odom_yaw = np.unwrap(np.arctan2(T[:, 1, 0], T[:, 0, 0]))
+    lo, hi = max(int(it[0]), int(t[0])), min(int(it[-1]), int(t[-1]))
+    inside = (t >= lo) & (t <= hi)
+    if inside.sum() < 2:
+        raise ImporterError(f"{path}: pose fusion: expected IMU samples during the odometry ({(t[0]) * 1e-9:.1f}-{t[-1] * 1e-9:.1f} s), found them at {it[0] * 1e-9:.1f}-{it[-1] * 1e-9:.1f} s")
+    psi_t = np.interp(t, it, psi)  # clamped to the IMU's ends
+    k0 = int(np.argmax(inside))
+    fused_yaw = psi_t - psi_t[k0] + odom_yaw[k0]
+    check = heading_rate_check(t[inside], odom_yaw[inside], fused_yaw[inside])
+    from .fusion import fuse_odometry_heading
+
+    T_f = fuse_odometry_heading(T, odom_yaw, fused_yaw)
+    how = ("gyro integral pulled to the IMU orientation's yaw, tau " + f"{tau} s") if has_q and tau is not None else "gyro integral (no IMU orientation)" if not has_q else "gyro integral (fusion_tau_s null)"
+    notes["pose_source"] = notes.get("pose_source", "") + f" fused with the IMU heading ({how})"
+    notes["fusion"] = {
+        "method": "complementary filter: heading from the IMU, translation increments from the odometry (fusion.py)",
+        "heading": how,
+        "heading_check": check.as_dict(),
+        "warn_rate_rms_deg_s": RATE_RMS_WARN_DEG_S,
+    }
+    if check.disagree:
+        notes["warnings"].append(check.message() + ": the odometry's heading is replaced by the IMU's (pose source fused)")
+    return T_f, "fused"
+
+
 def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) -> _Frames:
-    notes: dict[str, Any] = {}
+    notes: dict[str, Any] = {"warnings": []}
     source = cfg.pose_source
     if source == "auto":
-        source = "odom" if st.odom_t else "tf"
-    if source == "odom":
+        source = "fused" if st.odom_t and st.imu_t else "odom" if st.odom_t else "tf"
+        notes["pose_source_choice"] = f"auto: {source} (" + ("odometry and IMU present" if source == "fused" else "odometry, no IMU" if source == "odom" else "no odometry topic") + ")"
+    else:
+        notes["pose_source_choice"] = f"{source} (asked)"
+    if source == "fused" and not st.imu_t:
+        raise ImporterError(f"{path}: --pose-source fused: expected sensor_msgs/msg/Imu messages, found {'no IMU topic' if topics.imu is None else 'no messages on ' + topics.imu}")
+    if source in ("odom", "fused"):
         if not st.odom_t:
             raise ImporterError(f"{path}: --odom-topic: expected nav_msgs/msg/Odometry messages for the poses, found {'no odometry topic' if topics.odom is None else 'no messages on ' + topics.odom}")
         t, T, tw = _sort_unique(np.asarray(st.odom_t, np.int64), np.stack(st.odom_T), np.asarray(st.odom_twist))
@@ -550,8 +632,14 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
                 notes["odom_child_to_base"] = f"tf {child} -> {cfg.base_frame}"
         notes["pose_source"] = f"odometry {topics.odom} ({st.odom_frame} -> {child})"
         velocity = tw
+        T_odom = T
+        if source == "fused":
+            T, source = _fuse_with_imu(st, cfg, path, t, T, notes)
     else:
         if not topics.tf:
+            if cfg.pose_source == "tf":
+                has = f"; it has odometry on {topics.odom}: use --pose-source odom (or fused / auto)" if topics.odom else ""
+                raise ImporterError(f"{path}: --pose-source tf: expected /tf messages (a chain {cfg.map_frame} -> {cfg.base_frame}), found no /tf topic in the recording{has}")
             raise ImporterError(f"{path}: poses: expected an odometry topic (nav_msgs/msg/Odometry) or /tf messages, found neither")
         if st.tf.path(cfg.map_frame, cfg.base_frame) is None:
             raise ImporterError(f"{path}: poses from tf: expected a tf chain {cfg.map_frame} -> {cfg.base_frame}, found frames {sorted(st.tf.frames)} (set map_frame / base_frame)")
@@ -560,20 +648,23 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
             raise ImporterError(f"{path}: poses from tf: expected time-stamped /tf between {cfg.map_frame} and {cfg.base_frame}, found only static transforms")
         T = st.tf.lookup(cfg.map_frame, cfg.base_frame, t)
         notes["pose_source"] = f"tf {cfg.map_frame} -> {cfg.base_frame}"
-        velocity = None
+        velocity = T_odom = None
     keep = _thin(t, cfg.frame_rate_hz)
     t, T = t[keep], T[keep]
     if velocity is not None:
         velocity = velocity[keep]
     pose = pose_from_transform(T)
     pose[:, 5] = wrap_angle(np.unwrap(pose[:, 5]))
-    odom = pose.copy() if source == "odom" else None
+    odom = None
+    if T_odom is not None:  # the odometry channel: the odometry's own poses (before any fusion)
+        odom = pose_from_transform(T_odom[keep])
+        odom[:, 5] = wrap_angle(np.unwrap(odom[:, 5]))
+    notes["pose_source_used"] = source
 
     imu = None
     if st.imu_t:
-        it, iq, ia, ig = _sort_unique(np.asarray(st.imu_t, np.int64), np.asarray(st.imu_q), np.asarray(st.imu_acc), np.asarray(st.imu_gyro))
-        R_bi, mount_how = _imu_mount(st, cfg, notes)
-        notes["imu_mount"] = mount_how
+        it, iq, ia, ig = _imu_arrays(st)
+        R_bi, _ = _imu_mount(st, cfg, notes)
         idx = nearest_index(it, t, int(cfg.tolerance_s * 1e9))
         ok = idx >= 0
         imu = np.full((len(t), 6), np.nan)
@@ -861,7 +952,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
         st = _pass1(reader, topics, cfg, p, progress)
         fr = _make_frames(st, topics, cfg, p)
         name = cfg.name or (p.name if p.is_dir() else p.stem)
-        warnings: list[str] = []
+        warnings: list[str] = fr.notes.pop("warnings")
         with SessionWriter(out_dir, name, robot=cfg.robot, description=f"imported from {p.name}", overwrite=overwrite) as w:
             w.set_frames(fr.t, fr.pose, odom=fr.odom, imu=fr.imu, joints=fr.joints, joint_names=fr.joint_names, velocity=fr.velocity)
             acc, counts = _pass2(reader, topics, cfg, p, st, fr, w, warnings, progress)
@@ -877,6 +968,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
                 "path": str(p),
                 "format": bag_format(p),
                 "topics": dataclasses.asdict(topics),
+                "pose_source": {"asked": cfg.pose_source, "used": fr.notes["pose_source_used"], "choice": fr.notes["pose_source_choice"], "fusion": fr.notes.get("fusion")},
                 "alignment": {
                     "frames": "one per pose sample" + (f", thinned to {cfg.frame_rate_hz} Hz" if cfg.frame_rate_hz else ""),
                     "imu_joints": f"nearest sample within {cfg.tolerance_s} s (NaN beyond)",

@@ -63,7 +63,18 @@ def _run(fn, *args, bar: bool | None = None, says: bool = True, **kw):
         raise typer.Exit(130)
     if says:
         typer.echo(f"session written: {path_out}")
+        _echo_warnings(path_out)
     return path_out
+
+
+def _echo_warnings(session) -> None:
+    """Print the import's warnings (the manifest's ``source.warnings``) on stderr."""
+    try:
+        manifest = json.loads((Path(session) / "manifest.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return
+    for w in (manifest.get("source") or {}).get("warnings") or []:
+        typer.echo(f"warning: {w}", err=True)
 
 
 def _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill):
@@ -86,7 +97,7 @@ def bag_cmd(
     camera_info_topic: Optional[List[str]] = typer.Option(None, "--camera-info-topic", help="CameraInfo topic (repeatable)"),
     joint_topic: Optional[str] = typer.Option(None, "--joint-topic", help="sensor_msgs/JointState topic"),
     depth_pair: Optional[List[str]] = typer.Option(None, "--depth-pair", help="DEPTH_TOPIC=COLOUR_TOPIC: attach a depth stream to a colour camera ('DEPTH_TOPIC=' for a depth-only camera; repeatable)"),
-    pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | auto"),
+    pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | fused (odometry translation + IMU heading) | auto (fused when odometry and an IMU are present)"),
     map_frame: Optional[str] = typer.Option(None, "--map-frame", help="tf world frame (pose source tf)"),
     base_frame: Optional[str] = typer.Option(None, "--base-frame", help="tf robot body frame"),
     imu_mount_rpy: Optional[str] = typer.Option(None, "--imu-mount-rpy", help="IMU rotation in base_link 'roll,pitch,yaw' rad (else tf)"),

@@ -110,6 +110,27 @@ def _kabsch(a: np.ndarray, f: np.ndarray) -> np.ndarray:
     return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
 
 
+def _yaw_rate_for_fit(t, a, g, ot, wz, R0, window_s: float, max_rms_deg_s: float) -> tuple[np.ndarray, str]:
+    """The yaw rate ``(N,)`` at the odometry stamps for the specific-force prediction: the
+    odometry's ``wz`` unless it disagrees with the gyro's rate about the up axis (the still
+    start's gravity, else the whole run's mean accelerometer direction)."""
+    up = R0.T @ np.array([0.0, 0.0, 1.0]) if R0 is not None else a.mean(0) / max(np.linalg.norm(a.mean(0)), 1e-9)
+    gz = np.interp(ot, t, g @ up)
+    dur = (ot[-1] - ot[0]) * 1e-9
+    if dur < 2.0:
+        return wz, ""
+    edges = ot[0] + np.arange(0.0, dur, 1.0) * 1e9
+    if len(edges) < 3:
+        return wz, ""
+    ts = (ot - ot[0]) * 1e-9
+    cum_o = np.interp(edges, ot, np.r_[0.0, np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(ts))])
+    cum_g = np.interp(edges, ot, np.r_[0.0, np.cumsum(0.5 * (gz[1:] + gz[:-1]) * np.diff(ts))])
+    rms = float(np.degrees(np.sqrt(np.mean((np.diff(cum_o) - np.diff(cum_g)) ** 2))))
+    if rms <= max_rms_deg_s:
+        return wz, ""
+    return gz, f"; the odometry's yaw rate disagrees with the gyro ({rms:.1f} deg/s RMS of 1 s means): the gyro's rate about the up axis used"
+
+
 def estimate_imu_mount(
     imu_t,
     acc,
@@ -123,6 +144,7 @@ def estimate_imu_mount(
     window_s: float = 0.5,
     min_excitation: float = 0.05,
     max_yaw_std_deg: float = 5.0,
+    max_rate_rms_deg_s: float = 5.0,
 ) -> ImuMountEstimate | None:
     """Estimate ``R_base_imu`` (see the module docstring).
 
@@ -139,6 +161,10 @@ def estimate_imu_mount(
         imu_t: ``(M,)`` int64 ns, sorted; acc, gyro: ``(M, 3)`` in the IMU frame [m/s^2, rad/s].
         odom_t: ``(N,)`` int64 ns, sorted; odom_twist: ``(N, 3)`` ``vx, vy, wz`` in base_link.
         min_static_s: shortest still period at the start that counts as one.
+        max_rate_rms_deg_s: when the odometry's yaw rate ``wz`` differs from the gyro's rate about
+            the up axis by more than this (RMS of 1 s means; a slipping skid-steer), the
+            centripetal term uses the gyro's rate instead (the rate about the up axis does not
+            depend on the unknown yaw of the mounting).
         gyro_max, acc_tol, speed_max: what "still" means (rad/s; m/s^2 off g; m/s).
 
     Returns:
@@ -165,7 +191,8 @@ def estimate_imu_mount(
         tw = np.asarray(odom_twist, float).reshape(-1, 3)
         ts = (ot - ot[0]) * 1e-9
         dvx, dvy = np.gradient(tw[:, 0], ts), np.gradient(tw[:, 1], ts)
-        f = np.column_stack([dvx - tw[:, 1] * tw[:, 2], dvy + tw[:, 0] * tw[:, 2], np.full(len(ot), GRAVITY)])
+        wz, wz_note = _yaw_rate_for_fit(t, a, g, ot, tw[:, 2], R0, window_s, max_rate_rms_deg_s)
+        f = np.column_stack([dvx - tw[:, 1] * wz, dvy + tw[:, 0] * wz, np.full(len(ot), GRAVITY)])
         step = int(window_s * 1e9)
         lo, hi = max(t[0], ot[0]), min(t[-1], ot[-1])
         edges = np.arange(lo, hi + step, step) if hi > lo else np.zeros(0, np.int64)
@@ -188,7 +215,7 @@ def estimate_imu_mount(
             s2 = float(np.mean(np.abs(hc - fc) ** 2)) / 2
             yaw_std = float(np.degrees(np.sqrt(s2 / max(np.sum(np.abs(fc) ** 2), 1e-12))))
             observable = excitation >= min_excitation and yaw_std <= max_yaw_std_deg
-            why = f"horizontal accelerations RMS {excitation:.2f} m/s^2, yaw standard error {yaw_std:.1f} deg"
+            why = f"horizontal accelerations RMS {excitation:.2f} m/s^2, yaw standard error {yaw_std:.1f} deg" + wz_note
     if R0 is None:
         return None
     if not observable:
