@@ -103,7 +103,7 @@ def test_projection_matches_brute_force(scene):
 
 
 def test_visibility_rules_individually():
-    cfg = PropagationConfig(max_depth=5.0, occlusion_tol=0.1, occlusion_rel=0.0)
+    cfg = PropagationConfig(max_depth=5.0, occlusion_tol=0.1, occlusion_rel=0.0, unknown_depth_visible=True)
     # one image, identity camera at the origin looking along world +z
     T_cw = np.eye(4)[None]
     pts = np.array([
@@ -118,6 +118,9 @@ def test_visibility_rules_individually():
     u4, v4 = np.floor(uv[0, 4, 0] + 0.5).astype(int)
     depth[0, v4, u4] = 2.0
     assert visible(uv, z, W, H, cfg, depth)[0].tolist() == [True, False, False, False, False]
+    # by default a foothold whose pixel has no depth is not counted as visible
+    strict = PropagationConfig(max_depth=5.0, occlusion_tol=0.1, occlusion_rel=0.0)
+    assert visible(uv, z, W, H, strict, depth)[0].tolist() == [False, False, False, False, False]
     assert visible(uv, z, W, H, PropagationConfig(max_depth=5.0, use_depth=False), depth)[0].tolist() == [
         True, False, False, False, True]
 

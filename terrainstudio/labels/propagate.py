@@ -63,10 +63,22 @@ __all__ = [
     "label_map_grid",
     "propagate",
     "transitions_at_truth",
+    "contact_plane_axes",
+    "ellipse_from_circle",
+    "short_interval_warnings",
+    "foothold_selection",
     "MASK_DIR",
+    "DEFAULT_CANOPY_M",
+    "DROP_REASONS",
 ]
 
 MASK_DIR = "masks"
+
+#: Vegetation height (m) a camera sees above the ground, per class name (see PropagationConfig).
+DEFAULT_CANOPY_M = {"grass": 0.35, "bushes": 0.5, "vegetation": 0.35, "moss": 0.1}
+
+#: Why a foothold got no label in any image (keys of PropagationResult.report's per-class rows).
+DROP_REASONS = ("unlabelled", "border_margin", "out_of_view", "unknown_depth", "occluded")
 
 
 @dataclass
@@ -78,8 +90,27 @@ class PropagationConfig:
         min_depth: points closer than this (camera z, m) are behind / too near the camera.
         max_depth: footholds farther than this (camera z, m) are not drawn (doc 001 clips depth at 7 m).
         occlusion_tol, occlusion_rel: a foothold at camera depth ``z`` is occluded where the depth
-            image holds ``d`` with ``z > d + occlusion_tol + occlusion_rel * d``.
-        unknown_depth_visible: treat pixels without depth (0 / NaN) as not occluding.
+            image holds ``d`` with ``z > d + occlusion_tol + occlusion_rel * d`` **and** the surface
+            seen at its pixel lies higher than ``height_tol + canopy`` above the foothold's ground
+            plane (the point at depth ``d`` on the ray to the foothold is ``(1 - d / z) H`` above
+            the plane, ``H`` the camera's height above it). ``canopy_m`` maps class *names* to the
+            height of the vegetation a camera sees on top of the ground (grass: the depth camera
+            sees the grass tops, the foothold lies on the ground below them), so soft terrain
+            is not mistaken for an occluder; pose noise moves the seen point by centimetres in
+            height where it moves it by decimetres in depth at grazing angles.
+        unknown_depth_visible: treat a foothold whose centre pixel has no depth (0 / NaN) as
+            visible (default False: unknown depth, e.g. beyond the sensor's range, is not seen).
+        clear_unknown_depth: leave mask pixels without depth unlabelled (ellipses spilling into
+            the sky / out of range) in images that have depth.
+        ground_plane: ``"contacts"`` puts the circle in the plane of the recent contact points
+            (doc 001: "an estimate of the ground plane based on the recent contact points"; a
+            least-squares plane through the foothold and the ``plane_window - 1`` footholds before
+            it in time), ``"body"`` in the robot's body x-y plane.
+        exact_ellipse: draw the exact perspective image of the circle (the conic ``H^-T C H^-1``
+            of the plane-to-image homography) instead of the first-order ellipse of the conjugate
+            semi-diameters ``x_1 - x_c``, ``x_2 - x_c`` (too small up close).
+        short_interval_m: labelled intervals with less travel than this get a warning (with the
+            default border margin of 0.5 m they give no foothold at all).
         use_depth: False skips the occlusion test (doc 001 neglects occlusions).
         track_tol: tracked robots: contact-part points within this height (m, base_link) of the
             lowest one touch the ground.
@@ -104,7 +135,14 @@ class PropagationConfig:
     max_depth: float = 10.0
     occlusion_tol: float = 0.1
     occlusion_rel: float = 0.03
-    unknown_depth_visible: bool = True
+    height_tol: float = 0.06
+    canopy_m: dict = field(default_factory=lambda: dict(DEFAULT_CANOPY_M))
+    unknown_depth_visible: bool = False
+    clear_unknown_depth: bool = True
+    ground_plane: str = "contacts"
+    plane_window: int = 8
+    exact_ellipse: bool = True
+    short_interval_m: float = 1.0
     use_depth: bool = True
     track_tol: float = 0.03
     spacing: float | None = None
@@ -166,6 +204,7 @@ class ImageLabelStats:
     n_footholds: int
     n_labelled: int
     n_agree: int | None
+    class_pixels: dict | None = None
 
 
 @dataclass
@@ -179,6 +218,14 @@ class PropagationResult:
         label_map: world :class:`Heightmap` with layer ``label`` (uint8, 0 = unlabelled).
         out_dir: where files were written (None: nothing written).
         seconds: wall time.
+        report: per class id (str) ``{"name", "footholds", "kept", "unlabelled", "border_margin",
+            "out_of_view", "unknown_depth", "occluded", "pairs_in_view", "pairs_drawn",
+            "pairs_occluded", "pairs_unknown_depth", "pixels"}``: every foothold of the run is
+            either kept (drawn in at least one image) or counted under the first reason that
+            dropped it (``unlabelled``: no labelled frame / base pass near it; ``border_margin``;
+            ``out_of_view``: in no image's view; ``unknown_depth`` / ``occluded``: in view, but
+            never with known depth / never unoccluded). ``pairs_*`` count (foothold, image) pairs.
+        warnings: human-readable warnings (short intervals, classes without any label).
     """
 
     frame_class: np.ndarray
@@ -187,6 +234,8 @@ class PropagationResult:
     label_map: Heightmap | None = None
     out_dir: Path | None = None
     seconds: float = 0.0
+    report: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     def pixel_accuracy(self, camera: str | None = None) -> float | None:
         """Fraction of labelled pixels that agree with the truth class (None without truth)."""
@@ -331,6 +380,111 @@ def ellipse_from_points(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     U, s, _ = np.linalg.svd(M)
     angle = np.degrees(np.arctan2(U[..., 1, 0], U[..., 0, 0]))
     return c, s, angle
+
+
+def ellipse_from_circle(
+    center_cam: np.ndarray, axis_x_cam: np.ndarray, axis_y_cam: np.ndarray, radius: float | np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Exact perspective image of a circle in 3D: the ellipse ``H^-T diag(1, 1, -1) H^-1``.
+
+    The circle ``X(t) = c + r (cos t e_x + sin t e_y)`` (camera frame) is the image of the unit
+    circle of its plane under the homography ``H = K [r e_x, r e_y, c]``; its image is the conic
+    ``C = H^-T diag(1, 1, -1) H^-1``. With ``C = [[M, b], [b^T, f]]`` the ellipse centre is
+    ``x_0 = -M^-1 b`` (not the projected circle centre), and ``(x - x_0)^T M (x - x_0) = k`` with
+    ``k = x_0^T M x_0 - f``: semi-axes ``sqrt(k / lambda_i)`` along the eigenvectors of ``M``.
+    Valid (an ellipse) when the whole circle lies in front of the camera.
+
+    Args:
+        center_cam, axis_x_cam, axis_y_cam: ``(E, 3)`` circle centre and orthonormal in-plane axes
+            in the camera's optical frame; radius: scalar or ``(E,)`` metres; K: ``(3, 3)``.
+
+    Returns:
+        ``center (E, 2)``, ``axes (E, 2)`` semi-axes (major first, pixels), ``angle (E,)`` degrees
+        of the major axis (cv2 convention), ``ok (E,)`` the circle lies in front of the camera
+        (``min_t z(t) > 0``) and the conic is a real ellipse.
+    """
+    c = np.asarray(center_cam, np.float64)
+    ex = np.asarray(axis_x_cam, np.float64)
+    ey = np.asarray(axis_y_cam, np.float64)
+    r = np.broadcast_to(np.asarray(radius, np.float64), c.shape[:1])
+    E = c.shape[0]
+    zmin = c[:, 2] - r * np.hypot(ex[:, 2], ey[:, 2])
+    Hm = np.einsum("ij,ejk->eik", np.asarray(K, np.float64), np.stack([r[:, None] * ex, r[:, None] * ey, c], -1))
+    det = np.linalg.det(Hm)
+    good = (zmin > 1e-9) & (np.abs(det) > 1e-12)
+    Hs = np.where(good[:, None, None], Hm, np.eye(3)[None])
+    Hi = np.linalg.inv(Hs)
+    C = np.einsum("eji,jk,ekl->eil", Hi, np.diag([1.0, 1.0, -1.0]), Hi)
+    M = C[:, :2, :2]
+    b = C[:, :2, 2]
+    f = C[:, 2, 2]
+    x0 = -np.linalg.solve(M, b[..., None])[..., 0]
+    k = np.einsum("ei,eij,ej->e", x0, M, x0) - f
+    lam, vec = np.linalg.eigh(M)  # ascending: the smaller eigenvalue is the major axis
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = k[:, None] / lam
+    good &= np.all(q > 0, axis=1)
+    axes = np.sqrt(np.where(good[:, None], q, 0.0))  # column 0 = smaller lambda = major axis
+    angle = np.degrees(np.arctan2(vec[:, 1, 0], vec[:, 0, 0]))
+    center = np.where(good[:, None], x0, np.nan)
+    return center, axes, angle, good.reshape(E)
+
+
+def contact_plane_axes(
+    center: np.ndarray, frame: np.ndarray, heading: np.ndarray, window: int = 8, max_tilt_deg: float = 35.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ground-plane axes at each foothold from the recent contacts (doc 001 sec. II-A).
+
+    A least-squares plane (the eigenvector of the smallest eigenvalue of the scatter) through each
+    foothold and the ``window - 1`` footholds before it in time (all feet / contact points; the
+    first ones use the first ``window``). ``axis_x`` is the heading projected onto the plane,
+    ``axis_y = normal x axis_x``. Where the contacts are (nearly) collinear or the plane tilts
+    more than ``max_tilt_deg`` the plane of the heading and the world's horizontal is used instead
+    (``normal`` then is the heading's normal).
+
+    Args:
+        center: ``(P, 3)`` world positions; frame: ``(P,)`` their frames (time order);
+        heading: ``(P, 3)`` the robot's body x axis at each foothold.
+
+    Returns:
+        ``axis_x, axis_y, normal`` each ``(P, 3)`` unit vectors (normal pointing up).
+    """
+    c = np.asarray(center, np.float64)
+    P = c.shape[0]
+    hx = np.asarray(heading, np.float64)
+    if P == 0:
+        e = np.zeros((0, 3))
+        return e, e, e
+    order = np.argsort(np.asarray(frame), kind="stable")
+    cs = c[order]
+    w = int(max(3, min(window, P)))
+    S1 = np.concatenate([np.zeros((1, 3)), np.cumsum(cs, 0)])
+    S2 = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(cs[:, :, None] * cs[:, None, :], 0)])
+    hi = np.maximum(np.arange(1, P + 1), w)  # window [hi - w, hi) ends at (or after) the foothold
+    hi = np.minimum(hi, P)
+    lo = hi - min(w, P)
+    n = (hi - lo).astype(np.float64)
+    mean = (S1[hi] - S1[lo]) / n[:, None]
+    cov = (S2[hi] - S2[lo]) / n[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    lam, vec = np.linalg.eigh(cov)
+    normal_s = vec[:, :, 0]
+    normal_s *= np.where(normal_s[:, 2:3] < 0, -1.0, 1.0)
+    # planarity: the middle eigenvalue must show spread in two directions (>= 5 cm std)
+    ok = (lam[:, 1] > 0.05**2) & (normal_s[:, 2] > np.cos(np.radians(max_tilt_deg)))
+    normal = np.empty_like(c)
+    normal[order] = normal_s
+    okp = np.empty(P, bool)
+    okp[order] = ok
+    # fallback: the horizontal plane tilted along the heading
+    hxn = hx / np.maximum(np.linalg.norm(hx, axis=1, keepdims=True), 1e-12)
+    side = np.cross(np.array([0.0, 0.0, 1.0]), hxn)
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-12)
+    fb = np.cross(hxn, side)
+    normal = np.where(okp[:, None], normal, fb)
+    ax = hxn - np.sum(hxn * normal, 1, keepdims=True) * normal
+    ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-12)
+    ay = np.cross(normal, ax)
+    return ax, ay, normal
 
 
 def draw_ellipses(
@@ -505,29 +659,76 @@ def footholds_for_session(reader, frame_class: np.ndarray, cfg: PropagationConfi
     doc 001), or of the frame at which the robot's base passed nearest to it
     (``"nearest_pass"``, default): a transition is marked when the *robot* crosses the terrain
     border, so the feet ahead of / behind the base would otherwise carry the previous / next class
-    for half a body length around every border.
+    for half a body length around every border. The circle axes lie in the plane of the recent
+    contacts (``cfg.ground_plane``). Only the labelled footholds outside the border margin are
+    returned (:func:`foothold_selection` gives all of them with the reason of each drop).
+    """
+    feet, reason = foothold_selection(reader, frame_class, cfg)
+    return feet.select(reason == 0)
+
+
+def foothold_selection(reader, frame_class: np.ndarray, cfg: PropagationConfig) -> tuple[Footholds, np.ndarray]:
+    """Every foothold of a session with its class and why it is not labelled.
+
+    Returns:
+        ``(footholds, reason)``: ``reason (P,)`` int8, 0 = labelled, 1 = unlabelled (no labelled
+        frame, or no labelled base pass within ``pass_max_dist``: class 0), 2 = within the border
+        margin (class kept, for the report).
     """
     poses = np.asarray(reader.poses, float)
     fc, fp = reader.foot_contact, reader.foot_positions
     ones = np.ones_like(np.asarray(frame_class, np.uint8))
     if cfg.class_from not in ("contact", "nearest_pass"):
         raise ValueError(f"PropagationConfig.class_from: expected 'contact' or 'nearest_pass', found {cfg.class_from!r}")
-    source_class = np.asarray(frame_class) if cfg.class_from == "contact" else ones
+    if cfg.ground_plane not in ("contacts", "body"):
+        raise ValueError(f"PropagationConfig.ground_plane: expected 'contacts' or 'body', found {cfg.ground_plane!r}")
     if fc is not None and fp is not None:
-        feet = stance_footholds(np.asarray(fc), np.asarray(fp), poses, source_class)
+        feet = stance_footholds(np.asarray(fc), np.asarray(fp), poses, ones)
     else:
         robot = reader.robot()
-        feet = track_contact_footholds(robot, poses, robot_joint_angles(reader, robot), source_class, cfg)
+        feet = track_contact_footholds(robot, poses, robot_joint_angles(reader, robot), ones, cfg)
+    if cfg.ground_plane == "contacts":
+        feet.axis_x, feet.axis_y, _ = contact_plane_axes(feet.center, feet.frame, feet.axis_x, cfg.plane_window)
     if cfg.class_from == "contact":
-        fr = feet.frame
+        fr = feet.frame.copy()
     else:
         labelled = np.flatnonzero(np.asarray(frame_class) > 0)
         fr = nearest_pass_frames(feet.center[:, :2], poses[:, :2], labelled, cfg.pass_max_dist)
-        feet.class_id = np.where(fr >= 0, np.asarray(frame_class)[np.maximum(fr, 0)], 0).astype(np.uint8)
-    keep = feet.class_id > 0
+    feet.class_id = np.where(fr >= 0, np.asarray(frame_class)[np.maximum(fr, 0)], 0).astype(np.uint8)
+    reason = np.where(feet.class_id > 0, 0, 1).astype(np.int8)
     if cfg.border_margin > 0:
-        keep &= border_distance(fr, poses[:, :3], frame_class) >= cfg.border_margin
-    return feet.select(keep)
+        near = border_distance(fr, poses[:, :3], frame_class) < cfg.border_margin
+        reason[(reason == 0) & near] = 2
+    return feet, reason
+
+
+def short_interval_warnings(frame_class: np.ndarray, positions: np.ndarray, min_travel_m: float,
+                            border_margin: float, class_names: dict | None = None) -> list[str]:
+    """Warnings for labelled intervals with less base travel than ``min_travel_m``.
+
+    Args:
+        frame_class: ``(N,)`` per-frame class; positions: ``(N, 3)`` base positions.
+    """
+    fc = np.asarray(frame_class)
+    if fc.size == 0:
+        return []
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(np.asarray(positions, float), axis=0), axis=1))])
+    change = np.flatnonzero(fc[1:] != fc[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [fc.size]])  # exclusive
+    out = []
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        k = int(fc[a])
+        if k == 0:
+            continue
+        travel = float(s[b - 1] - s[a])
+        if travel < min_travel_m:
+            name = (class_names or {}).get(k, f"class {k}")
+            what = ("no foothold of it can be labelled" if travel < 2 * border_margin
+                    else "few footholds of it can be labelled")
+            out.append(f"interval frames {a}-{b - 1} ({name}) covers {travel:.2f} m of travel, less than "
+                       f"{min_travel_m:g} m: with a border margin of {border_margin:g} m {what}")
+    return out
 
 
 def border_distance(frames: np.ndarray, positions: np.ndarray, frame_class: np.ndarray) -> np.ndarray:
@@ -647,6 +848,10 @@ def _camera_T(reader, camera: str, cam) -> np.ndarray:
     return np.asarray(cam.T_base_camera, float)
 
 
+#: The default vocabulary's names (labels/migrations.py), used when propagate() gets no class names.
+DEFAULT_CLASS_NAMES = {1: "asphalt", 2: "path", 3: "grass", 4: "dirt", 5: "sand"}
+
+
 def propagate(
     reader,
     transitions: Sequence[Transition],
@@ -656,24 +861,43 @@ def propagate(
     compare_truth: bool = False,
     class_lut: np.ndarray | None = None,
     footholds: Footholds | None = None,
+    class_names: dict | Sequence[str] | None = None,
 ) -> PropagationResult:
     """Propagate transitions over a session: per-frame classes, image masks, world label map.
 
     Args:
         reader: a :class:`~terrainstudio.sessions.SessionReader`.
         transitions: the session's transitions (class ids of the vocabulary, or of the truth).
-        out_dir: write ``frame_class.npy``, ``footholds.npz``, ``label_map.npz`` and
-            ``masks/<camera>/<m:06d>.png`` there (None: nothing written).
+        out_dir: write ``frame_class.npy``, ``footholds.npz``, ``label_map.npz``,
+            ``masks/<camera>/<m:06d>.png`` and ``report.json`` there (None: nothing written).
         progress: True = tqdm bar on stderr; a callable gets ``(fraction, message)``.
         compare_truth: count per image how many labelled pixels agree with ``truth_image_class``.
         class_lut: ``(256,)`` map from label ids to truth ids for the comparison (identity if None).
         footholds: use these instead of :func:`footholds_for_session` (tests, custom contacts).
+        class_names: id -> name of the transitions' classes (a dict, or a list indexed by id such
+            as ``reader.truth_class_names`` for truth transitions); names select the vegetation
+            heights of ``cfg.canopy_m``. Default: the default vocabulary (1 asphalt .. 5 sand).
     """
     t0 = time.perf_counter()
     cfg = cfg or PropagationConfig()
     N = int(reader.n_frames)
     fc = frame_classes(transitions, N)
-    feet = footholds if footholds is not None else footholds_for_session(reader, fc, cfg)
+    if class_names is None:
+        names = dict(DEFAULT_CLASS_NAMES)
+    elif isinstance(class_names, dict):
+        names = {int(k): str(v) for k, v in class_names.items()}
+    else:
+        names = {i: str(v) for i, v in enumerate(class_names)}
+    canopy = np.zeros(256)
+    for k, v in names.items():
+        if 0 <= k < 256:
+            canopy[k] = float(cfg.canopy_m.get(v, 0.0))
+    poses = np.asarray(reader.poses, float)
+    if footholds is not None:
+        feet, feet_all, reason = footholds, footholds, np.zeros(len(footholds), np.int8)
+    else:
+        feet_all, reason = foothold_selection(reader, fc, cfg)
+        feet = feet_all.select(reason == 0)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -690,14 +914,13 @@ def propagate(
     bar = _progress_bar(total, progress is True)
     cb = progress if callable(progress) else None
     lut = np.arange(256, dtype=np.uint8) if class_lut is None else np.asarray(class_lut, np.uint8)
-    poses = np.asarray(reader.poses, float)
-    pts = circle_points(feet.center, feet.axis_x, feet.axis_y, cfg.radius)  # (P, 3, 3)
     stats: list[ImageLabelStats] = []
+    counts = {k: np.zeros(len(feet), np.int64) for k in ("in_view", "drawn", "occluded", "unknown_depth")}
     pool = ThreadPoolExecutor(max_workers=max(1, cfg.io_threads), thread_name_prefix="labels-io")
     writes: list = []
     try:
-        _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes, stats, bar, cb, total,
-                           compare_truth, lut)
+        _propagate_cameras(reader, cfg, per_cam, feet, poses, out, pool, writes, stats, bar, cb, total,
+                           compare_truth, lut, canopy, counts)
         for f in writes:
             if not f.result():
                 raise OSError("mask PNG could not be written (cv2.imwrite returned False)")
@@ -707,17 +930,64 @@ def propagate(
         bar.close()
     hm = label_map_grid(feet.center[:, :2], cfg.map_resolution, cfg.map_margin)
     rasterise_footprints(hm, feet.center[:, :2], feet.class_id, cfg.radius)
+    report = _report(feet_all, reason, feet, counts, stats, names, bool(per_cam))
+    warnings = short_interval_warnings(fc, poses[:, :3], cfg.short_interval_m, cfg.border_margin, names)
+    for k, row in report.items():
+        if row["footholds"] and not row["kept"] and per_cam:
+            why = max(DROP_REASONS, key=lambda r: row[r])
+            warnings.append(f"class {row['name']}: none of its {row['footholds']} footholds was labelled in an image "
+                            f"(most dropped: {why}, {row[why]})")
     if out is not None:
+        import json
+
         np.savez(out / "label_map.npz", label=hm.layers["label"], resolution=hm.resolution, center=np.array(hm.center))
-    return PropagationResult(fc, feet, stats, hm, out, time.perf_counter() - t0)
+        (out / "report.json").write_text(json.dumps({"classes": report, "warnings": warnings}, indent=1))
+    return PropagationResult(fc, feet, stats, hm, out, time.perf_counter() - t0, report, warnings)
 
 
-def _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes, stats, bar, cb, total,
-                       compare_truth, lut) -> None:
+def _report(feet_all, reason, feet, counts, stats, names, has_images) -> dict:
+    """Per-class foothold report (see :class:`PropagationResult`)."""
+    rows: dict[str, dict] = {}
+    cls_all = np.asarray(feet_all.class_id, np.int64)
+    kept_cls = np.asarray(feet.class_id, np.int64)
+    for k in sorted(set(cls_all.tolist()) | set(kept_cls.tolist())):
+        sel_all = cls_all == k
+        sel = kept_cls == k
+        drawn = counts["drawn"][sel] > 0
+        in_view = counts["in_view"][sel] > 0
+        only_unknown = in_view & ~drawn & (counts["unknown_depth"][sel] >= counts["in_view"][sel])
+        rows[str(k)] = {
+            "name": names.get(k, "unlabelled" if k == 0 else f"class {k}"),
+            "footholds": int(sel_all.sum()) if k != 0 else int(sel_all.sum()),
+            "kept": int(drawn.sum()) if has_images else int(sel.sum()),
+            "unlabelled": int((sel_all & (reason == 1)).sum()),
+            "border_margin": int((sel_all & (reason == 2)).sum()),
+            "out_of_view": int((~in_view).sum()) if has_images else 0,
+            "unknown_depth": int(only_unknown.sum()),
+            "occluded": int((in_view & ~drawn & ~only_unknown).sum()),
+            "pairs_in_view": int(counts["in_view"][sel].sum()),
+            "pairs_drawn": int(counts["drawn"][sel].sum()),
+            "pairs_occluded": int(counts["occluded"][sel].sum()),
+            "pairs_unknown_depth": int(counts["unknown_depth"][sel].sum()),
+        }
+    pix: dict[int, int] = {}
+    for st in stats:
+        for k, v in (st.class_pixels or {}).items():
+            pix[k] = pix.get(k, 0) + v
+    for k, row in rows.items():
+        row["pixels"] = int(pix.get(int(k), 0))
+    return rows
+
+
+def _propagate_cameras(reader, cfg, per_cam, feet, poses, out, pool, writes, stats, bar, cb, total,
+                       compare_truth, lut, canopy, counts) -> None:
     """The per-camera, per-batch loop of :func:`propagate` (projection vectorised per batch)."""
     import cv2
 
     done = 0
+    pts = circle_points(feet.center, feet.axis_x, feet.axis_y, cfg.radius)  # (P, 3, 3)
+    normal = np.cross(feet.axis_x, feet.axis_y)
+    foot_canopy = canopy[np.asarray(feet.class_id, np.int64)]
     for cam_name, frames in per_cam:
         cam = reader.camera(cam_name)
         K, w, h = np.asarray(cam.K, float), int(cam.width), int(cam.height)
@@ -738,19 +1008,40 @@ def _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes
             # prefetch the next batch's depth images (PNG decoding releases the GIL)
             nxt = np.arange(s + cfg.batch_images, min(s + 2 * cfg.batch_images, frames.size))
             depth_next = _submit_depth(pool, reader, cam_name, nxt) if (want_depth and nxt.size) else None
-            if not cand.any():
-                depth = None
             b_idx, p_idx = np.nonzero(cand)
             uv3, z3 = _project_pairs(pts, T_cw, K, b_idx, p_idx)  # (E, 3, 2), (E, 3)
-            vis = visible(uv3[None], z3[None], w, h, cfg)[0]
-            if depth is not None and cfg.use_depth:
-                vis &= _not_occluded(uv3[:, 0], z3[:, 0], depth, b_idx, w, h, cfg)
-            b_idx, p_idx, uv3, z3 = b_idx[vis], p_idx[vis], uv3[vis], z3[vis]
-            center, axes, angle = ellipse_from_points(uv3)
+            if cfg.exact_ellipse:
+                R = T_cw[b_idx, :3, :3]
+                cc = _cam_points(T_cw, feet.center, b_idx, p_idx)
+                ex = np.einsum("eij,ej->ei", R, feet.axis_x[p_idx])
+                ey = np.einsum("eij,ej->ei", R, feet.axis_y[p_idx])
+                center, axes, angle, front = ellipse_from_circle(cc, ex, ey, cfg.radius, K)
+                front &= cc[:, 2] - cfg.radius * np.hypot(ex[:, 2], ey[:, 2]) > cfg.min_depth  # whole circle in front
+                vis = front & visible(uv3[None], z3[None], w, h, cfg)[0]
+            else:
+                vis = visible(uv3[None], z3[None], w, h, cfg)[0]
+                center, axes, angle = ellipse_from_points(uv3)
+            np.add.at(counts["in_view"], p_idx[vis], 1)
+            if depth is not None and cfg.use_depth and vis.any():
+                e = np.flatnonzero(vis)
+                n_cam = np.einsum("eij,ej->ei", T_cw[b_idx[e], :3, :3], normal[p_idx[e]])
+                free, known = _occlusion_test(uv3[e, 0], z3[e, 0], depth, b_idx[e], w, h, cfg,
+                                              cam_points=_cam_points(T_cw, feet.center, b_idx[e], p_idx[e]),
+                                              normal_cam=n_cam, canopy=foot_canopy[p_idx[e]])
+                np.add.at(counts["unknown_depth"], p_idx[e[~known]], 1)
+                np.add.at(counts["occluded"], p_idx[e[known & ~free]], 1)
+                ok = np.where(known, free, cfg.unknown_depth_visible)
+                vis[e[~ok]] = False
+            np.add.at(counts["drawn"], p_idx[vis], 1)
+            b_idx, p_idx, z3 = b_idx[vis], p_idx[vis], z3[vis]
+            center, axes, angle = center[vis], axes[vis], angle[vis]
             for bi, m in enumerate(ms.tolist()):
                 sel = b_idx == bi
                 mask = np.zeros((h, w), np.uint8)
                 draw_ellipses(mask, center[sel], axes[sel], angle[sel], feet.class_id[p_idx[sel]], z3[sel, 0])
+                if depth is not None and cfg.clear_unknown_depth:
+                    dm = depth[bi]
+                    mask[~(np.isfinite(dm) & (dm > 0))] = 0
                 n_lab = int(np.count_nonzero(mask))
                 n_agree = None
                 if compare_truth:
@@ -764,12 +1055,18 @@ def _propagate_cameras(reader, cfg, per_cam, pts, feet, poses, out, pool, writes
                             raise OSError("mask PNG could not be written (cv2.imwrite returned False)")
                     writes.append(pool.submit(cv2.imwrite, str(out / MASK_DIR / cam_name / f"{m:06d}.png"), mask,
                                               [cv2.IMWRITE_PNG_COMPRESSION, 1]))
-                stats.append(ImageLabelStats(cam_name, m, int(frames[m]), int(sel.sum()), n_lab, n_agree))
+                hist = np.bincount(mask.ravel(), minlength=256) if n_lab else None
+                cp = {int(k): int(hist[k]) for k in np.flatnonzero(hist[1:]) + 1} if hist is not None else {}
+                stats.append(ImageLabelStats(cam_name, m, int(frames[m]), int(sel.sum()), n_lab, n_agree, cp))
             done += ms.size
             if bar is not None:
                 bar.update(ms.size)
             if cb is not None:
                 cb(done / max(total, 1), f"{cam_name}: {done}/{total} images")
+
+
+def _cam_points(T_cw: np.ndarray, center: np.ndarray, b_idx: np.ndarray, p_idx: np.ndarray) -> np.ndarray:
+    return np.einsum("eij,ej->ei", T_cw[b_idx, :3, :3], center[p_idx]) + T_cw[b_idx, :3, 3]
 
 
 def _project_pairs(pts: np.ndarray, T_cw: np.ndarray, K: np.ndarray, b_idx: np.ndarray, p_idx: np.ndarray):
@@ -783,13 +1080,34 @@ def _project_pairs(pts: np.ndarray, T_cw: np.ndarray, K: np.ndarray, b_idx: np.n
     return uv, z
 
 
-def _not_occluded(uv_c: np.ndarray, z_c: np.ndarray, depth: np.ndarray, b_idx: np.ndarray, w: int, h: int,
-                  cfg: PropagationConfig) -> np.ndarray:
+def _occlusion_test(uv_c: np.ndarray, z_c: np.ndarray, depth: np.ndarray, b_idx: np.ndarray, w: int, h: int,
+                    cfg: PropagationConfig, cam_points: np.ndarray | None = None, normal_cam: np.ndarray | None = None,
+                    canopy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(free, known)`` per pair: the depth at the foothold's pixel is known, and does not occlude it.
+
+    Not occluded when ``z <= d + occlusion_tol + occlusion_rel d`` (depth rule) or, given the
+    foothold's camera-frame position ``cam_points`` and ground normal ``normal_cam``, when the
+    surface seen at depth ``d`` lies at most ``height_tol + canopy`` above the ground plane
+    (height rule: ``(1 - d / z) H`` with ``H = -n . p`` the camera's height above the plane).
+    """
     ui = np.clip(np.floor(uv_c[:, 0] + 0.5).astype(np.int64), 0, w - 1)  # pixel i is centred on i
     vi = np.clip(np.floor(uv_c[:, 1] + 0.5).astype(np.int64), 0, h - 1)
     d = depth[b_idx, vi, ui].astype(np.float64)
     known = np.isfinite(d) & (d > 0)
-    free = z_c <= d + cfg.occlusion_tol + cfg.occlusion_rel * d
+    dd = np.where(known, d, 0.0)
+    free = z_c <= dd + cfg.occlusion_tol + cfg.occlusion_rel * dd
+    if cam_points is not None and normal_cam is not None:
+        H = np.maximum(-np.sum(normal_cam * cam_points, axis=1), 0.0)  # camera height above the plane
+        seen_height = (1.0 - dd / np.maximum(z_c, 1e-9)) * H
+        allow = cfg.height_tol + (np.zeros_like(z_c) if canopy is None else np.asarray(canopy, float))
+        free |= seen_height <= allow
+    return free, known
+
+
+def _not_occluded(uv_c: np.ndarray, z_c: np.ndarray, depth: np.ndarray, b_idx: np.ndarray, w: int, h: int,
+                  cfg: PropagationConfig) -> np.ndarray:
+    """Depth rule only (no ground plane known): see :func:`_occlusion_test`."""
+    free, known = _occlusion_test(uv_c, z_c, depth, b_idx, w, h, cfg)
     return np.where(known, free, cfg.unknown_depth_visible)
 
 

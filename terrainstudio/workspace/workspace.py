@@ -244,11 +244,12 @@ class Workspace:
             ctx.check_cancelled()
             ctx.progress(str(msg), int(round(1000 * float(frac))), 1000)
 
-        res = propagate(reader, st.transitions, cfg, out_dir=out, progress=progress)
+        names = {c.id: c.name for c in self.label_store.classes()}
+        res = propagate(reader, st.transitions, cfg, out_dir=out, progress=progress, class_names=names)
         result = {"n_footholds": len(res.footholds), "n_images": len(res.images), "seconds": res.seconds,
                   "labelled_pixels": int(sum(s.n_labelled for s in res.images)),
                   "images": {f"{s.camera}/{s.index}": s.n_labelled for s in res.images if s.n_labelled},
-                  "version": st.version}
+                  "version": st.version, "report": res.report, "warnings": res.warnings}
         (out / "propagation.json").write_text(json.dumps(result))
         return result
 

@@ -305,6 +305,23 @@ def terrain_patches(seed: int) -> World:
     )
 
 
+def terrain_classes(seed: int) -> World:
+    """The ``terrain_patches`` field with a compact loop that meets all five classes of doc 001 in
+    under two minutes (the serpentine loop of ``terrain_patches`` reaches dirt only after ~4 min).
+
+    An ellipse (semi-axes 6 x 2 m) around the line where the six patches meet, counter-clockwise
+    from the asphalt patch: asphalt, gravel, grass, the hill's asphalt edge, sand, dirt (~25 m of
+    travel at 0.2-0.3 m/s, about 100 s), then asphalt again.
+    """
+    import dataclasses
+
+    base = terrain_patches(seed)
+    a = np.radians(np.arange(190.0, 190.0 + 360.0, 15.0))
+    path = np.stack([6.0 * np.cos(a), 2.0 * np.sin(a)], 1)
+    return dataclasses.replace(base, name="terrain_classes", path=path,
+                               description="terrain_patches with a compact loop through every class (doc 001)")
+
+
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
                n_holds: int = 60) -> tuple[MeshPart, np.ndarray]:
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
@@ -396,6 +413,7 @@ _BUILDERS = {
     "indoor_obstacles": indoor_obstacles,
     "outdoor_flexible": outdoor_flexible,
     "terrain_patches": terrain_patches,
+    "terrain_classes": terrain_classes,
     "climbing_wall": climbing_wall,
 }
 WORLD_NAMES: list[str] = list(_BUILDERS)
