@@ -227,8 +227,26 @@ def open_bag(path):
     except ImporterError:
         raise
     except Exception as exc:  # rosbags raises several reader errors (and struct / OS errors on bad files)
-        raise ImporterError(f"{p}: expected a readable {fmt} recording, found an error: {type(exc).__name__}: {exc}") from None
+        raise ImporterError(f"{p}: expected a readable {fmt} recording, found {_damage(p, fmt, exc)}") from None
     return reader
+
+
+def _damage(p: Path, fmt: str, exc: Exception) -> str:
+    """What is wrong with a recording rosbags cannot read, and how to repair it."""
+    text = f"{type(exc).__name__}: {exc}"
+    low = str(exc).lower()
+    mcap = fmt == "mcap" or (p.is_dir() and any(p.glob("*.mcap")))
+    if fmt == "ros1" and any(k in low for k in ("index", "header could not be read", "not indexed", "chunk", "unexpected end")):
+        return (f"a damaged ROS1 bag: its index (written when a recording stops) is missing or damaged, as when recording was cut short ({text}); "
+                f"reindex it with `rosbag reindex {p.name}` (it keeps the original as {p.stem}.orig.bag) and import the reindexed bag")
+    if mcap and any(k in low for k in ("magic", "summary", "footer", "truncat", "unexpected end", "eof")):
+        where = f"`ros2 bag reindex {p}`" if p.is_dir() else f"`mcap recover {p.name} -o recovered.mcap`"
+        return f"a truncated MCAP file: its summary / end magic is missing, as when recording was cut short ({text}); recover it with {where} and import the result"
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        return f"a ROS2 bag folder without metadata.yaml ({text}); rebuild it with `ros2 bag reindex {p}`"
+    if fmt in ("ros2", "db3") and any(k in low for k in ("database", "sqlite", "malformed", "disk image")):
+        return f"a damaged sqlite3 storage file ({text}); if recording was cut short try `ros2 bag reindex {p}`"
+    return f"an error: {text}" + ("; if the recording was cut short, reindex it (`rosbag reindex` for ROS1 bags, `ros2 bag reindex` for ROS2 folders)" if fmt in ("ros1", "ros2") else "")
 
 
 def _iter_messages(reader, conns, path: Path):
@@ -240,7 +258,7 @@ def _iter_messages(reader, conns, path: Path):
     except ImporterError:
         raise
     except Exception as exc:
-        raise ImporterError(f"{path}: expected complete messages, found a read error (truncated or corrupt recording?): {type(exc).__name__}: {exc}") from None
+        raise ImporterError(f"{path}: expected complete messages, found a read error (a truncated or corrupt recording; reindexing may recover what was written: `rosbag reindex` for ROS1, `ros2 bag reindex` / `mcap recover` for ROS2 and MCAP): {type(exc).__name__}: {exc}") from None
 
 
 def _deserialize(reader, raw, conn, path: Path):

@@ -188,12 +188,13 @@ def dem_cmd(
     name: Optional[str] = typer.Option(None, "--name"),
     robot: str = typer.Option("tracked_flippers", "--robot"),
     overwrite: bool = typer.Option(False, "--overwrite"),
+    no_progress: bool = typer.Option(False, "--no-progress", help="no progress bar"),
 ) -> None:
     """Import one elevation raster as a one-frame session (to view and label its map)."""
     from .raster import import_dem
 
     _run(import_dem, file, out, resolution=resolution, height_range=height_range, min_height=min_height,
-         unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite)
+         unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite, bar=not no_progress)
 
 
 @import_app.command("inspect")

@@ -144,15 +144,21 @@ def import_dem(
     name: str | None = None,
     robot: str = "tracked_flippers",
     overwrite: bool = False,
+    progress=None,
 ) -> Path:
-    """Import one raster as a one-frame session (see :func:`read_raster` for the arguments).
+    """Import one raster as a one-frame session (see :func:`read_raster` for the arguments;
+    ``progress``: ``callable(stage, done, total)`` like the other importers).
 
     Returns:
         the session folder; its keyframe 0 holds the raster as both sparse input and ground truth.
     """
     from terrainstudio.sessions import SessionWriter
 
+    if progress is not None:
+        progress("raster", 0, 2)
     hm = read_raster(path, resolution, height_range, min_height, unknown_value, z_scale)
+    if progress is not None:
+        progress("raster", 1, 2)
     if not np.isfinite(hm.elevation).any():
         raise ImporterError(f"{path}: expected some known cells, found every cell unknown")
     p = Path(path)
@@ -170,4 +176,6 @@ def import_dem(
             "orientation": "image up = +y, image right = +x",
             "known_fraction": hm.known_fraction(),
         }
+    if progress is not None:
+        progress("raster", 2, 2)
     return w.path
