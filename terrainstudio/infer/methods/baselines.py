@@ -87,6 +87,19 @@ def map_stack_for_keyframes(reader, source: str, kfs: np.ndarray, cache=None) ->
     raise ValueError(f"map: expected one of {list(pose_map_sources())}, found {source!r}")
 
 
+def _robot_joints(r, robot) -> np.ndarray | None:
+    """The recorded joint angles ``(N, J)`` of the robot's joints, by name (a wheeled robot without
+    joints takes none of a recording's wheel / flipper joint states); an error names the joints the
+    robot needs and the recording lacks."""
+    if r.joints is None or not robot.joint_names:
+        return None
+    names = list(r.joint_names or [])
+    missing = [n for n in robot.joint_names if n not in names]
+    if missing:
+        raise ValueError(f"joints: expected recorded angles of the robot {r.robot_name!r}'s joints {robot.joint_names}, found joints {names} (missing {missing}); import the session with the right --robot")
+    return np.asarray(r.joints, float)[:, [names.index(n) for n in robot.joint_names]]
+
+
 def _run_pose(ctx: RunContext) -> dict:
     from terrainstudio.physics import solve_pose
     from terrainstudio.core import relative_pose
@@ -100,7 +113,7 @@ def _run_pose(ctx: RunContext) -> dict:
     poses = np.asarray(r.poses, float)
     kf_idx = np.asarray(r.keyframe_indices, int)
     kf_of = np.array([int(r.keyframe_for_frame(int(k))) for k in frames], int)
-    joints = np.asarray(r.joints, float) if r.joints is not None else None
+    joints = _robot_joints(r, robot)
     M = len(frames)
     out = {k: np.full(M, np.nan) for k in ("roll", "pitch", "z", "z_world", "max_violation")}
     out["converged"] = np.zeros(M, bool)

@@ -74,7 +74,9 @@ class BagImportConfig:
 
     Attributes:
         name: session name (default: the bag's file / folder name).
-        robot: robot model name stored in the session.
+        robot: robot model name stored in the session (a shipped robot, ``list_robots()``);
+            None = chosen from the topic names (``husky`` / ``jackal`` in a topic name: that
+            robot, else ``tracked_flippers``), the choice recorded in ``source.robot``.
         cloud_topics, odom_topic, imu_topic, image_topics, camera_info_topics, joint_topic: topics;
             empty / None = found by message type when ``auto_topics`` (one odometry, one IMU, one
             joint-state topic at most; all clouds and images).
@@ -104,7 +106,7 @@ class BagImportConfig:
     """
 
     name: str | None = None
-    robot: str = "tracked_flippers"
+    robot: str | None = None
     cloud_topics: list[str] = field(default_factory=list)
     odom_topic: str | None = None
     imu_topic: str | None = None
@@ -187,6 +189,11 @@ class BagImportConfig:
                 raise ImporterError(f"sensor_extrinsics.{k}: expected [x, y, z, roll, pitch, yaw], found {v}")
         if not isinstance(self.depth_pairs, dict) or not all(isinstance(k, str) and (v is None or isinstance(v, str)) for k, v in self.depth_pairs.items()):
             raise ImporterError(f"depth_pairs: expected a mapping depth topic -> colour topic (or null), found {self.depth_pairs!r}")
+        if self.robot is not None:
+            from terrainstudio.robots import list_robots
+
+            if self.robot not in list_robots():
+                raise ImporterError(f"robot: expected a shipped robot {list_robots()}, found {self.robot!r}")
         if int(self.image_every) < 1:
             raise ImporterError(f"image_every: expected an integer >= 1, found {self.image_every}")
         self.map.check()
@@ -971,7 +978,8 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
         fr = _make_frames(st, topics, cfg, p)
         name = cfg.name or (p.name if p.is_dir() else p.stem)
         warnings: list[str] = fr.notes.pop("warnings")
-        with SessionWriter(out_dir, name, robot=cfg.robot, description=f"imported from {p.name}", overwrite=overwrite) as w:
+        robot, robot_how = _choose_robot(reader, cfg, fr, warnings)
+        with SessionWriter(out_dir, name, robot=robot, description=f"imported from {p.name}", overwrite=overwrite) as w:
             w.set_frames(fr.t, fr.pose, odom=fr.odom, imu=fr.imu, joints=fr.joints, joint_names=fr.joint_names, velocity=fr.velocity)
             acc, counts = _pass2(reader, topics, cfg, p, st, fr, w, warnings, progress)
             if acc.n_scans:
@@ -986,6 +994,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
                 "path": str(p),
                 "format": bag_format(p),
                 "topics": dataclasses.asdict(topics),
+                "robot": {"name": robot, "choice": robot_how},
                 "pose_source": {"asked": cfg.pose_source, "used": fr.notes["pose_source_used"], "choice": fr.notes["pose_source_choice"], "fusion": fr.notes.get("fusion")},
                 "alignment": {
                     "frames": "one per pose sample" + (f", thinned to {cfg.frame_rate_hz} Hz" if cfg.frame_rate_hz else ""),
@@ -1003,6 +1012,25 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
     finally:
         reader.close()
     return w.path
+
+
+def _choose_robot(reader, cfg: BagImportConfig, fr: _Frames, warnings: list) -> tuple[str, str]:
+    """The session's robot: ``cfg.robot``, else the first of husky / jackal named in a topic, else
+    tracked_flippers; a warning when the recorded joint states are not the robot's joints."""
+    from terrainstudio.robots import load_robot
+
+    if cfg.robot is not None:
+        name, how = cfg.robot, "--robot"
+    else:
+        topics = " ".join(reader.topics).lower()
+        name = next((n for n in ("husky", "jackal") if n in topics), "tracked_flippers")
+        how = f"from the topic names ({name!r} in a topic)" if name != "tracked_flippers" else "default (no robot named in the topics; give --robot)"
+    if fr.joint_names:
+        own = set(load_robot(name).joint_names)
+        other = [n for n in fr.joint_names if n not in own]
+        if other:
+            warnings.append(f"joint states {other} are not joints of robot {name!r} ({sorted(own) or 'none'}): stored, not used to place its mass points")
+    return name, how
 
 
 def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1, fr: _Frames, w, warnings: list, progress: Progress | None):

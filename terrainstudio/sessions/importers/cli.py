@@ -89,7 +89,7 @@ def bag_cmd(
     out: Path = typer.Option(..., "--out", help="folder the session is written into"),
     config: Optional[Path] = typer.Option(None, "--config", help="topics.yaml (see docs/IMPORT.md); options below override it"),
     name: Optional[str] = typer.Option(None, "--name", help="session name (default: the bag's name)"),
-    robot: Optional[str] = typer.Option(None, "--robot", help="robot model name"),
+    robot: Optional[str] = typer.Option(None, "--robot", help="robot model: tracked_flippers | jackal | husky | ... (default: husky / jackal when a topic names one, else tracked_flippers)"),
     cloud_topic: Optional[List[str]] = typer.Option(None, "--cloud-topic", help="sensor_msgs/PointCloud2 topic (repeatable)"),
     odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic"),
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="sensor_msgs/Imu topic"),
