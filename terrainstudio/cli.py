@@ -22,6 +22,8 @@ COMMAND_MODULES = [
     "terrainstudio.commands.infer",  # infer
     "terrainstudio.commands.train",  # train support, train pose-regressor
     "terrainstudio.learn.cli_eval",  # evaluate support
+    "terrainstudio.commands.holds_model",  # train holds, evaluate holds, plan-holds
+    "terrainstudio.commands.attitude",  # train attitude, evaluate attitude
 ]
 
 app = typer.Typer(

@@ -1,0 +1,147 @@
+"""Training of the doc 002 attitude regressors (sec. 4.1.2).
+
+Training samples are those of prediction distance ``D = 0`` (the ROI under the robot's footprint,
+features and attitude of the same frame, doc 002 sec. 4.1.1); the models are then evaluated at
+``D = 0..4`` dm (Table 5.1, ``evaluate.py``).
+
+* validation for Alg. 1's stopping rule: time blocks of the pooled samples
+  (:func:`~terrainstudio.learn.splits.split_by_time_blocks`, blocks of 40 samples, a guard gap of
+  10); the chosen features are then refitted on all samples;
+* linear: at most 28 features (doc 002 sec. 5.2's choice for both angles); PWC: at most 60 (pitch)
+  and 15 (roll);
+* GP: ARD over the whole pool of 5522 features is out of reach on a CPU (one likelihood gradient
+  costs ``n^2`` per length scale), so the GP's inputs are the first ``gp_features`` features that
+  Alg. 1 picked for the linear models of pitch and roll (interleaved, duplicates dropped) plus
+  the two flipper angles, and it is fitted on a random subset of ``gp_subset`` samples (seeded);
+  its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3).
+
+Example:
+    >>> model = train_attitude(["tmp/att/train/indoor_obstacles_s100"])    # doctest: +SKIP
+    >>> model.save("models/attitude")                                         # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .dataset import AttitudeDataConfig, AttitudeSamples, attitude_samples, world_voxels
+from .features import HaarPool
+from .models import ANGLES, AttitudeModel
+from .regression import GPRegressor, LinearRegressor, PWCRegressor, greedy_select, rms
+
+__all__ = ["AttitudeTrainOptions", "train_attitude", "training_samples", "fit_attitude"]
+
+
+@dataclass
+class AttitudeTrainOptions:
+    """Settings of :func:`train_attitude` (defaults: doc 002 and the CPU budget above)."""
+
+    linear_features: int = 28
+    pwc_features_pitch: int = 60
+    pwc_features_roll: int = 15
+    patience: int = 6
+    eps: float = 1e-3
+    gp_features: int = 16
+    gp_subset: int = 800
+    gp_restarts: int = 0
+    val_fraction: float = 0.2
+    seed: int = 0
+    methods: tuple[str, ...] = ("linear", "pwc", "gp")
+
+    def __post_init__(self) -> None:
+        bad = set(self.methods) - {"linear", "pwc", "gp"}
+        if bad or not self.methods:
+            raise ValueError(f"methods: expected some of linear, pwc, gp, found {list(self.methods)}")
+        for k in ("linear_features", "pwc_features_pitch", "pwc_features_roll", "gp_features", "gp_subset"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"{k}: expected a positive number, found {getattr(self, k)}")
+
+
+def training_samples(sessions, cfg: AttitudeDataConfig = AttitudeDataConfig(), progress=None) -> AttitudeSamples:
+    """The ``D = 0`` samples of every session, pooled (sessions opened with ``SessionReader``)."""
+    from ...sessions.reader import SessionReader
+
+    parts = []
+    for p in sessions:
+        r = p if hasattr(p, "poses") else SessionReader(p)
+        parts.append(attitude_samples(r, 0, cfg, vox=world_voxels(r, cfg)))
+        if progress:
+            progress(f"{r.name}: {len(parts[-1])} samples")
+    s = AttitudeSamples.concatenate(parts)
+    if len(s) < 20:
+        raise ValueError(f"only {len(s)} training samples in {len(parts)} session(s): too few to train")
+    return s
+
+
+def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = AttitudeTrainOptions(),
+                 cfg: AttitudeDataConfig = AttitudeDataConfig(), progress=None) -> AttitudeModel:
+    """Feature selection and the six regressors on pooled samples."""
+    from ..splits import split_by_time_blocks
+
+    t0 = time.perf_counter()
+    pool = HaarPool(cfg.roi_shape)
+    X = pool.compute(samples.heights, samples.variance, samples.flippers).astype(np.float32)
+    m = len(X)
+    _, val_idx = split_by_time_blocks(np.arange(m), opts.val_fraction, block_len=40, gap=10, seed=opts.seed)
+    val = np.zeros(m, bool)
+    val[val_idx] = True
+    Xd = X.astype(np.float64)
+    targets = {"roll": samples.roll, "pitch": samples.pitch}
+    regs: dict = {}
+    curves: dict = {}
+    order: dict = {}
+    for angle in ANGLES:
+        y = targets[angle]
+        sel, curve = greedy_select("linear", X, y, val, opts.linear_features, opts.patience, opts.eps)
+        order[angle] = sel
+        if "linear" in opts.methods:
+            regs.setdefault("linear", {})[angle] = LinearRegressor(opts.eps).fit_selected(Xd, y, sel)
+            curves[f"linear.{angle}"] = curve
+        if progress:
+            progress(f"linear {angle}: {len(sel)} features, val RMS {np.degrees(min(curve)):.2f} deg")
+        if "pwc" in opts.methods:
+            k = opts.pwc_features_pitch if angle == "pitch" else opts.pwc_features_roll
+            sel_p, curve_p = greedy_select("pwc", X, y, val, k, opts.patience, opts.eps)
+            regs.setdefault("pwc", {})[angle] = PWCRegressor(opts.eps).fit_selected(Xd, y, sel_p)
+            curves[f"pwc.{angle}"] = curve_p
+            if progress:
+                progress(f"pwc {angle}: {len(sel_p)} features, val RMS {np.degrees(min(curve_p)):.2f} deg")
+    gp_info = {}
+    if "gp" in opts.methods:
+        inter = [int(v) for pair in zip(order["pitch"], order["roll"]) for v in pair]
+        inter += [int(v) for v in list(order["pitch"]) + list(order["roll"])]
+        feats: list[int] = []
+        for v in inter:
+            if v not in feats and v < pool.n_haar:
+                feats.append(v)
+        feats = feats[: opts.gp_features] + [pool.n_haar, pool.n_haar + 1]
+        rng = np.random.default_rng(opts.seed)
+        sub = np.sort(rng.choice(m, size=min(opts.gp_subset, m), replace=False))
+        regs["gp"] = {}
+        for angle in ANGLES:
+            g = GPRegressor().fit_selected(Xd[sub], targets[angle][sub], feats, opts.gp_restarts, opts.seed)
+            regs["gp"][angle] = g
+            gp_info[angle] = {"log_marginal_likelihood": g.log_marginal_likelihood, "length_scales": g.length.tolist(),
+                              "signal_var": g.signal_var, "noise_var": g.noise_var}
+            if progress:
+                progress(f"gp {angle}: {len(feats)} inputs, {len(sub)} samples, train RMS "
+                         f"{np.degrees(rms(g.predict(Xd[sub]), targets[angle][sub])):.2f} deg")
+    fit_s = time.perf_counter() - t0
+    info = {"config": {"train": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(opts).items()}},
+            "n_samples": int(m), "n_val": int(val.sum()), "selection_val_rms_rad": curves, "gp": gp_info, "fit_time_s": fit_s}
+    # order the methods as doc 002 Table 5.1
+    regs = {k: regs[k] for k in ("linear", "pwc", "gp") if k in regs}
+    return AttitudeModel(cfg, regs, info)
+
+
+def train_attitude(sessions, opts: AttitudeTrainOptions = AttitudeTrainOptions(), cfg: AttitudeDataConfig = AttitudeDataConfig(),
+                   progress=None) -> AttitudeModel:
+    """Samples of ``sessions`` (paths or readers) and :func:`fit_attitude`."""
+    t0 = time.perf_counter()
+    s = training_samples(sessions, cfg, progress)
+    model = fit_attitude(s, opts, cfg, progress)
+    model.info["train_time_s"] = time.perf_counter() - t0
+    return model
