@@ -30,6 +30,7 @@ def register(app: typer.Typer) -> None:
         lidar_line_rate: float = typer.Option(40.0, "--lidar-line-rate", help="lidar lines per second"),
         truth_resolution: float = typer.Option(None, "--truth-resolution", help="cell size of the stored world truth (default 0.05 m)"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing session of the same name"),
+        aerial: float = typer.Option(0.0, "--aerial", help="also write an aerial coloured scan <out>/<name>_aerial.laz with this point spacing in m (doc 003; 0 = none)"),
     ) -> None:
         """Simulate a run in a procedural world and write it as a session folder (validated)."""
         from terrainstudio.sessions.simulate.run import SimConfig, simulate
@@ -61,3 +62,8 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         total = sum(res.timings.values())
         typer.echo(f"wrote {res.path} ({len(res.true_pose)} frames, {len(res.keyframes)} keyframes) in {total:.1f} s")
+        if aerial > 0:
+            from terrainstudio.sessions.simulate.aerial import aerial_scan, aerial_scan_path, write_aerial_scan
+
+            xyz, rgb, mat = aerial_scan(res.world, spacing=aerial, seed=seed)
+            typer.echo(f"wrote {write_aerial_scan(aerial_scan_path(res.path), xyz, rgb, mat)} ({len(xyz)} points)")
