@@ -35,6 +35,7 @@ from terrainstudio.core.rotations import matrix_to_rpy, rpy_to_matrix, wrap_angl
 
 from .errors import ImporterError
 from .geometry import (
+    OPTICAL_FORWARD,
     interpolate_transforms,
     invert,
     nearest_index,
@@ -44,6 +45,7 @@ from .geometry import (
     transform_from_pose,
     transform_from_xyz_quat,
 )
+from .clouds import range_filter
 from .imu_mount import estimate_imu_mount
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
 from .rosmsg import (
@@ -64,8 +66,7 @@ __all__ = ["BagImportConfig", "import_bag", "inspect_bag", "open_bag", "bag_form
 
 Progress = Callable[[str, int, int], None]
 
-# an optical frame (x right, y down, z forward) looking along base_link +x
-_OPTICAL_FORWARD = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+_OPTICAL_FORWARD = OPTICAL_FORWARD  # an optical frame (x right, y down, z forward) looking along base_link +x
 
 
 @dataclass
@@ -1042,7 +1043,7 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
     tol_c = int(cfg.cloud_tolerance_s * 1e9)
     tol_i = int(cfg.image_tolerance_s * 1e9)
     pending: dict[str, Any] = {"k": None, "chunks": []}
-    counts = {"clouds": 0, "clouds_skipped": 0, "points": 0, "images": {}, "images_skipped": 0}
+    counts = {"clouds": 0, "clouds_skipped": 0, "points": 0, "points_at_origin_dropped": 0, "points_dropped_by_range": 0, "images": {}, "images_skipped": 0}
     cams: dict[str, dict] = {}
     seen_per_topic: dict[str, int] = {}
 
@@ -1104,11 +1105,7 @@ def _pass2(reader, topics: _Topics, cfg: BagImportConfig, path: Path, st: _Pass1
             if k < 0:
                 counts["clouds_skipped"] += 1
             else:
-                rng = np.linalg.norm(pts[:, :3], axis=1)
-                keep = rng >= cfg.map.min_range
-                if cfg.map.max_range is not None:
-                    keep &= rng <= cfg.map.max_range
-                pts = pts[keep]
+                pts = range_filter(pts, cfg.map, counts)
                 p_base = pts[:, :3].astype(np.float64) @ T_bs[:3, :3].T + T_bs[:3, 3]
                 Tw = interpolate_transforms(fr.t, T_wb, [t])[0]
                 p_world = p_base @ Tw[:3, :3].T + Tw[:3, 3]

@@ -143,7 +143,11 @@ def bag_cmd(
 def clouds_cmd(
     folder: Path = typer.Argument(..., help="folder of .pcd / .ply / .las / .laz / .bin (KITTI) files, or one file"),
     out: Path = typer.Option(..., "--out", help="folder the session is written into"),
-    poses: Optional[Path] = typer.Option(None, "--poses", help="poses CSV: file,t,x,y,z,roll,pitch,yaw (or ...,qx,qy,qz,qw); none = map-frame survey"),
+    poses: Optional[Path] = typer.Option(None, "--poses", help="poses CSV (file,t,x,y,z,roll,pitch,yaw | ...,qx,qy,qz,qw), a trajectory file (TUM, KITTI poses.txt, Open3D trajectory.log, 4x4 per line / block) or a folder of per-scan <stem>.txt; none = one scan at the origin (.bin / .pcd) or a map-frame survey"),
+    pose_format: str = typer.Option("auto", "--pose-format", help="auto | csv | tum | xyzq | kitti | matrix_line | log | matrix_block"),
+    up: str = typer.Option("z", "--up", help="up axis of the pose file's world: z | y | -y (KITTI / Open3D camera worlds: -y)"),
+    sensor_axes: str = typer.Option("flu", "--sensor-axes", help="the clouds' sensor frame: flu (lidar: x forward, z up) | rdf (camera optical: x right, y down, z forward)"),
+    frame_period: float = typer.Option(0.1, "--frame-period", help="seconds between frames when the poses have no times"),
     name: Optional[str] = typer.Option(None, "--name"),
     robot: str = typer.Option("tracked_flippers", "--robot"),
     extrinsics: Optional[str] = typer.Option(None, "--extrinsics", help="sensor pose in base_link 'x,y,z,roll,pitch,yaw'"),
@@ -173,7 +177,8 @@ def clouds_cmd(
     except ImporterError as exc:
         _fail(exc)
     _run(import_clouds, folder, out, poses=poses, name=name, robot=robot, extrinsics=ext, world_frame=world_frame,
-         classes=list(classes) if classes else None, map_config=mc, overwrite=overwrite, bar=not no_progress)
+         classes=list(classes) if classes else None, map_config=mc, overwrite=overwrite, bar=not no_progress,
+         pose_format=pose_format, up=up, sensor_axes=sensor_axes, frame_period_s=frame_period)
 
 
 @import_app.command("dem")

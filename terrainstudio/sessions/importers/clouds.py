@@ -25,8 +25,9 @@ from typing import Callable
 import numpy as np
 
 from .errors import ImporterError
-from .geometry import invert, transform_from_pose, transform_from_xyz_quat
+from .geometry import OPTICAL_FORWARD, invert, pose_from_transform, transform_from_pose, transform_from_xyz_quat
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
+from .posefiles import natural_key, read_pose_file, read_pose_folder, up_axis_rotation
 
 __all__ = ["CLOUD_SUFFIXES", "read_cloud", "read_poses_csv", "import_clouds"]
 
@@ -149,10 +150,7 @@ def read_poses_csv(path) -> tuple[list[str], np.ndarray, np.ndarray]:
     a = np.asarray(rows)
     t = np.round(a[:, 0] * 1e9).astype(np.int64)
     if ncols == 9:
-        T = transform_from_xyz_quat(a[:, 1:4], a[:, 4:8])
-        from .geometry import pose_from_transform
-
-        poses = pose_from_transform(T)
+        poses = pose_from_transform(transform_from_xyz_quat(a[:, 1:4], a[:, 4:8]))
     else:
         poses = a[:, 1:7]
     order = np.argsort(t, kind="stable")
@@ -172,6 +170,86 @@ def _is_number(s: str) -> bool:
         return False
 
 
+SENSOR_SCAN_SUFFIXES = (".bin", ".pcd")  # formats of single sensor scans (KITTI velodyne, PCL)
+
+
+def pcd_viewpoint(path) -> np.ndarray | None:
+    """The ``VIEWPOINT tx ty tz qw qx qy qz`` of a PCD header as ``T_world_sensor (4, 4)``, or None
+    when absent or the identity (PCL's default)."""
+    lines = _text_header(Path(path), b"\nDATA")
+    vp = next((ln.split()[1:] for ln in lines if ln.upper().startswith("VIEWPOINT")), None)
+    if vp is None or len(vp) != 7:
+        return None
+    try:
+        v = [float(x) for x in vp]
+    except ValueError:
+        return None
+    if np.allclose(v, [0, 0, 0, 1, 0, 0, 0]):
+        return None
+    return transform_from_xyz_quat(v[:3], [v[4], v[5], v[6], v[3]])
+
+
+def range_filter(pts: np.ndarray, cfg: MapConfig, counts: dict) -> np.ndarray:
+    """Drop points nearer than ``min_range`` (the robot itself; also the (0, 0, 0) padding of
+    KITTI / PCD scans, counted apart) or beyond ``max_range``."""
+    rng = np.linalg.norm(pts[:, :3], axis=1)
+    keep = rng >= cfg.min_range
+    if cfg.max_range is not None:
+        keep &= rng <= cfg.max_range
+    counts["points_at_origin_dropped"] += int(np.count_nonzero(np.all(pts[:, :3] == 0, axis=1) & ~keep))
+    counts["points_dropped_by_range"] += int(np.count_nonzero(~keep))
+    return pts[keep]
+
+
+def _cloud_paths(src: Path) -> list[Path]:
+    if src.is_file():
+        return [src]
+    paths = sorted((fp for fp in src.iterdir() if fp.suffix.lower() in CLOUD_SUFFIXES), key=lambda q: natural_key(q.name))
+    if not paths:
+        raise ImporterError(f"{src}: expected cloud files {CLOUD_SUFFIXES}, found none")
+    return paths
+
+
+def _pair_poses(src: Path, poses, paths: list[Path], fmt: str, period_s: float, warnings: list) -> tuple[list[Path], np.ndarray, np.ndarray, bool]:
+    """Cloud files with their poses: ``(paths, t_ns (N,), T (N, 4, 4), T_is_base)`` (the CSV holds
+    base_link poses; the trajectory formats the sensor's)."""
+    pp = Path(poses)
+    if pp.is_dir():
+        Ts, missing = read_pose_folder(pp, [fp.stem for fp in paths])
+        if not Ts:
+            raise ImporterError(f"{pp}: expected per-scan pose files <stem>.txt for the clouds of {src} ({paths[0].stem}.txt, ...), found none")
+        if missing:
+            warnings.append(f"{len(missing)} cloud file(s) without a pose file in {pp} not imported: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+        kept = [fp for fp in paths if fp.stem in Ts]
+        return kept, np.round(np.arange(len(kept)) * period_s * 1e9).astype(np.int64), np.stack([Ts[fp.stem] for fp in kept]), False
+    pf = read_pose_file(pp, fmt)
+    if pf.names is not None:  # csv: one row per file
+        base = src if src.is_dir() else src.parent
+        kept = [base / f for f in pf.names]
+        for fp in kept:
+            if not fp.is_file():
+                raise ImporterError(f"{pp}: file {fp.name}: expected a cloud file in {base}, found no such file")
+        listed = {fp.name for fp in kept}
+        unposed = [fp.name for fp in paths if fp.name not in listed]
+        if unposed:
+            warnings.append(f"{len(unposed)} cloud file(s) of {src.name} without a pose in {pp.name} not imported: {', '.join(unposed[:5])}{' ...' if len(unposed) > 5 else ''}")
+        return kept, pf.t_ns, pf.T, True
+    if pf.t_ns is not None and len(paths) != len(pf.T):  # TUM: pair by the time in the file names
+        try:
+            stamps = np.array([float(fp.stem) for fp in paths])
+        except ValueError:
+            raise ImporterError(f"{pp}: expected {len(paths)} poses for the {len(paths)} clouds of {src} (or clouds named by their time), found {len(pf.T)}") from None
+        idx = np.abs(pf.t_ns[None, :] * 1e-9 - stamps[:, None]).argmin(1)
+        ok = np.abs(pf.t_ns[idx] * 1e-9 - stamps) <= 0.02
+        if not ok.all():
+            warnings.append(f"{int((~ok).sum())} cloud file(s) with no pose within 0.02 s in {pp.name} not imported")
+        return [fp for fp, o in zip(paths, ok) if o], pf.t_ns[idx[ok]], pf.T[idx[ok]], False
+    if len(paths) != len(pf.T):
+        raise ImporterError(f"{pp}: expected one pose per cloud file ({len(paths)} in {src}, in name order), found {len(pf.T)} poses ({pf.fmt})")
+    t = pf.t_ns if pf.t_ns is not None else np.round(np.arange(len(paths)) * period_s * 1e9).astype(np.int64)
+    return paths, t, pf.T, False
+
+
 def import_clouds(
     folder,
     out_dir,
@@ -184,21 +262,34 @@ def import_clouds(
     map_config: MapConfig | None = None,
     progress: Progress | None = None,
     overwrite: bool = False,
+    pose_format: str = "auto",
+    up: str = "z",
+    sensor_axes: str = "flu",
+    frame_period_s: float = 0.1,
 ) -> Path:
-    """Import cloud files (+ a poses CSV) into ``<out_dir>/<name>``.
+    """Import cloud files (+ poses) into ``<out_dir>/<name>``.
 
     Args:
-        folder: folder of cloud files (or one cloud file, without poses).
+        folder: folder of cloud files, or one cloud file.
         out_dir: where the session goes.
-        poses: poses CSV (see the module docstring); None = map-frame survey (one frame).
+        poses: a poses CSV (base_link poses, see the module docstring), a trajectory file
+            (``posefiles.py``: TUM, KITTI, Open3D log, 4 x 4 per line / block: the sensor's poses),
+            or a folder of per-scan pose files; None = a single sensor scan (``.bin`` / ``.pcd``:
+            at the sensor origin, or the PCD VIEWPOINT) or a map-frame survey.
         extrinsics: ``[x, y, z, roll, pitch, yaw]`` of the sensor in base_link.
         world_frame: the clouds are already in the map frame (with poses).
         classes: LAS classification codes to keep (e.g. ``[2]`` ground).
         map_config: keyframe heightmap settings.
         progress: ``callable(stage, done, total)``.
+        pose_format: of ``poses`` (``posefiles.POSE_FORMATS``; ``auto`` from its shape).
+        up: the pose file's world up axis (``z``, ``y``, ``-y``), turned to z up.
+        sensor_axes: ``flu`` (x forward, y left, z up, a lidar) or ``rdf`` (x right, y down, z
+            forward: a camera / depth sensor's optical frame) for the sensor frame of the clouds.
+        frame_period_s: time between frames when the pose file has no times.
 
     Returns:
-        the session folder.
+        the session folder; ``source.counts`` holds ``points_at_origin_dropped`` and
+        ``source.warnings`` the clouds left out or merged without poses.
     """
     from terrainstudio.sessions import SessionWriter
 
@@ -206,21 +297,40 @@ def import_clouds(
     src = Path(folder)
     if not src.exists():
         raise ImporterError(f"{src}: expected a folder of cloud files, found no such path")
-    T_bs = transform_from_pose(np.asarray(extrinsics, float)) if extrinsics is not None else np.eye(4)
     if extrinsics is not None and len(extrinsics) != 6:
         raise ImporterError(f"extrinsics: expected [x, y, z, roll, pitch, yaw], found {extrinsics}")
+    if sensor_axes not in ("flu", "rdf"):
+        raise ImporterError(f"--sensor-axes: expected flu or rdf, found {sensor_axes!r}")
+    T_bs = transform_from_pose(np.asarray(extrinsics, float)) if extrinsics is not None else np.eye(4)
+    if sensor_axes == "rdf":
+        T_bs = T_bs @ OPTICAL_FORWARD
+    R_up = up_axis_rotation(up)
+    warnings: list[str] = []
+    counts = {"points_at_origin_dropped": 0, "points_dropped_by_range": 0}
+    paths = _cloud_paths(src)
+    mode = "survey"
+    pose_fmt = None
     if poses is not None:
-        if not src.is_dir():
-            raise ImporterError(f"{src}: expected a folder of cloud files (with --poses), found a file")
-        files, t, pose = read_poses_csv(poses)
-        paths = [src / f for f in files]
-        for fp in paths:
-            if not fp.is_file():
-                raise ImporterError(f"{poses}: file {fp.name}: expected a cloud file in {src}, found no such file")
+        paths, t, T_in, is_base = _pair_poses(src, poses, paths, pose_format, frame_period_s, warnings)
+        pose_fmt = "csv" if is_base else read_pose_file(poses, pose_format).fmt if not Path(poses).is_dir() else "folder"
+        T_in = R_up @ T_in
+        T_wb = T_in if is_base else T_in @ invert(T_bs)
+        pose = pose_from_transform(T_wb)
+        mode = "map" if world_frame else "sensor"
+    elif len(paths) == 1 and paths[0].suffix.lower() in SENSOR_SCAN_SUFFIXES and not world_frame:
+        mode = "sensor origin"
+        vp = pcd_viewpoint(paths[0]) if paths[0].suffix.lower() == ".pcd" else None
+        # the robot at (0, 0, 0), level (the sensor where the extrinsics put it), or at the PCD's VIEWPOINT
+        T_wb = (R_up @ vp @ invert(T_bs))[None] if vp is not None else np.eye(4)[None]
+        if vp is not None:
+            warnings.append(f"{paths[0].name}: placed at its PCD VIEWPOINT {pose_from_transform(vp).round(4).tolist()} (x, y, z, roll, pitch, yaw)")
+        t = np.array([0], np.int64)
+        pose = pose_from_transform(T_wb)
     else:
-        paths = [src] if src.is_file() else sorted(fp for fp in src.iterdir() if fp.suffix.lower() in CLOUD_SUFFIXES)
-        if not paths:
-            raise ImporterError(f"{src}: expected cloud files {CLOUD_SUFFIXES}, found none")
+        sensor_like = [fp.name for fp in paths if fp.suffix.lower() in SENSOR_SCAN_SUFFIXES]
+        if len(paths) > 1 and sensor_like:
+            warnings.append(f"{len(paths)} cloud files of {src.name} merged without poses into one map-frame survey: scans of a moving sensor "
+                            f"({', '.join(sensor_like[:3])}{' ...' if len(sensor_like) > 3 else ''}) do not line up without their poses; give --poses")
         t = pose = None
     session_name = name or (src.stem if src.is_file() else src.name)
 
@@ -232,16 +342,11 @@ def import_clouds(
             T_wb = transform_from_pose(pose)
             for k, fp in enumerate(paths):
                 pts = read_cloud(fp, classes)
-                if world_frame:
+                if mode == "map":
                     Tbw = invert(T_wb[k])
                     p_base = pts[:, :3] @ Tbw[:3, :3].T + Tbw[:3, 3]
                 else:
-                    p_s = pts[:, :3]
-                    rng = np.linalg.norm(p_s, axis=1)
-                    keep = rng >= cfg.min_range
-                    if cfg.max_range is not None:
-                        keep &= rng <= cfg.max_range
-                    pts = pts[keep]
+                    pts = range_filter(pts, cfg, counts)
                     p_base = pts[:, :3] @ T_bs[:3, :3].T + T_bs[:3, 3]
                 p_world = p_base @ T_wb[k, :3, :3].T + T_wb[k, :3, 3]
                 acc.add(int(t[k]), p_world, robot_z=float(pose[k, 2]))
@@ -278,11 +383,15 @@ def import_clouds(
             "importer": "clouds",
             "path": str(src),
             "poses": str(poses) if poses is not None else None,
+            "pose_format": pose_fmt,
+            "up": up,
+            "sensor_axes": sensor_axes,
             "files": [fp.name for fp in paths],
-            "frame": "map (survey)" if poses is None else ("map" if world_frame else "sensor"),
+            "frame": {"survey": "map (survey)", "map": "map", "sensor": "sensor", "sensor origin": "sensor at the origin (one scan without poses)"}[mode],
             "extrinsics": extrinsics,
             "classes": classes,
             "map": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "extra"},
-            "counts": {"clouds": len(paths), "points": int(n_points), "keyframes": int(len(kfs))},
+            "counts": {"clouds": len(paths), "points": int(n_points), "keyframes": int(len(kfs)), **counts},
+            "warnings": warnings,
         }
     return w.path

@@ -18,6 +18,7 @@ from terrainstudio.core.poses import matrix_to_pose, pose_to_matrix, rigid_trans
 from terrainstudio.core.rotations import quat_wxyz_to_matrix
 
 __all__ = [
+    "OPTICAL_FORWARD",
     "register_depth",
     "transform_from_xyz_quat",
     "transform_from_pose",
@@ -29,6 +30,10 @@ __all__ = [
     "nearest_index",
     "quat_xyzw_to_matrix",
 ]
+
+
+# ``T_base_optical`` of a camera optical frame (x right, y down, z forward, REP 103) looking along base_link +x
+OPTICAL_FORWARD = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def quat_xyzw_to_matrix(q_xyzw) -> np.ndarray:
