@@ -144,12 +144,31 @@ class TrainTask(Protocol):
 
 
 class BaseTrainTask:
-    """Defaults for the optional parts of ``TrainTask``; subclass and fill in the rest."""
+    """Defaults for the optional parts of ``TrainTask``; subclass and fill in the rest.
+
+    A subclass that sets ``self._train`` (and ``self._val``) and ``self.seed`` and defines
+    ``architecture()`` gets ``build_model`` (the registered architecture, its initial weights drawn
+    after ``torch.manual_seed(seed)``), ``train_dataset`` and ``val_dataset`` from here.
+    """
 
     name = "task"
+    seed = 0
+    _train: Dataset | None = None
+    _val: Dataset | None = None
+
+    def build_model(self) -> nn.Module:
+        from .checkpoint import build_model
+
+        torch.manual_seed(self.seed)
+        return build_model(self.architecture())
+
+    def train_dataset(self) -> Dataset:
+        if self._train is None:
+            raise NotImplementedError(f"{type(self).__name__}: set self._train or override train_dataset()")
+        return self._train
 
     def val_dataset(self) -> Dataset | None:
-        return None
+        return self._val
 
     def collate(self, samples: list) -> Any:
         return default_collate(samples)

@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..trainer import BaseTrainTask
+
 __all__ = ["PoseRegressor", "sample_patches", "pose_predicting_loss", "load_regressor", "RegressorOptions",
            "RegressorTask", "regressor_samples", "train_regressor", "REGRESSOR_ARCH"]
 
@@ -211,7 +213,7 @@ class _TensorDataset(torch.utils.data.Dataset):
         return {k: v[i] for k, v in self.d.items()}
 
 
-class RegressorTask:
+class RegressorTask(BaseTrainTask):
     """``g_omega`` for the learn trainer (L2 on roll, pitch, z; validation on held-out keyframes)."""
 
     name = TASK
@@ -235,23 +237,8 @@ class RegressorTask:
     def architecture(self) -> dict:
         return {"name": REGRESSOR_ARCH, "kwargs": {"size": self.opts.size, "n_joints": self.n_joints, "width": self.opts.width}}
 
-    def build_model(self):
-        from terrainstudio.learn.checkpoint import build_model
-
-        torch.manual_seed(self.seed)
-        return build_model(self.architecture())
-
-    def train_dataset(self):
-        return self._train
-
-    def val_dataset(self):
-        return self._val
-
     def collate(self, samples):
         return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
-
-    def set_epoch(self, epoch: int) -> None:
-        return None
 
     def training_step(self, model, batch, device):
         est = model(batch["patch"].to(device), batch["joints"].to(device))

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..trainer import BaseTrainTask
 from . import networks
 from .dataset import SupportDataset, collate_support
 from .losses import METHODS, LossWeights, kkt_consistency_loss, method_loss
@@ -101,7 +102,7 @@ def split_keyframes(sessions: list, val_fraction: float, gap: int = 1, seed: int
     return train, val
 
 
-class SupportTask:
+class SupportTask(BaseTrainTask):
     """The doc 000 support-terrain :class:`~terrainstudio.learn.trainer.TrainTask`."""
 
     name = "support"
@@ -161,12 +162,6 @@ class SupportTask:
             else:
                 model.load_state_dict(state, strict=True)
         return model
-
-    def train_dataset(self):
-        return self._train
-
-    def val_dataset(self):
-        return self._val
 
     def collate(self, samples):
         return collate_support(samples)
