@@ -323,8 +323,9 @@ def terrain_classes(seed: int) -> World:
 
 
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
-               n_holds: int = 60) -> tuple[MeshPart, np.ndarray]:
+               n_holds: int = 60, shapes: bool = False) -> tuple[MeshPart, np.ndarray]:
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
+    ``shapes``: also wide edges and tall pinches beside the round holds (doc 004's "new holds").
 
     The wall is a heightfield over ``(y, z)``: a vertex at ``(y, z)`` lies at ``x = x_wall - d(y, z)``
     where ``d`` is the protrusion of the holds. Hold classes: low large holds = foot (1), high small
@@ -346,7 +347,11 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
         else:
             c, rad = 3, rng.uniform(0.05, 0.09)
         prot = rad * rng.uniform(0.6, 1.0)
-        q = 1 - ((yy - hy) ** 2 + (zz - hz) ** 2) / rad**2
+        if shapes:
+            ay, az = ((1.0, 1.0), (2.0, 0.55), (0.6, 1.5))[int(rng.integers(0, 3))]
+            q = 1 - (((yy - hy) / ay) ** 2 + ((zz - hz) / az) ** 2) / rad**2
+        else:
+            q = 1 - ((yy - hy) ** 2 + (zz - hz) ** 2) / rad**2
         bump = prot * np.sqrt(np.clip(q, 0, None))
         inside = bump > 0.004
         top = inside & (bump > d)
@@ -416,6 +421,9 @@ _BUILDERS = {
     "terrain_classes": terrain_classes,
     "climbing_wall": climbing_wall,
 }
+from .holds_worlds import HOLD_WORLDS  # noqa: E402  (doc 004 hold worlds; they use the helpers above)
+
+_BUILDERS.update(HOLD_WORLDS)
 WORLD_NAMES: list[str] = list(_BUILDERS)
 
 

@@ -1,0 +1,99 @@
+"""Doc 004 sec. III-B: the hold CNN with the camera-tilt side channel ("Mix-in"), and the linear
+model of the sec. III-E baseline as a module (so both are safetensors checkpoints of one registry).
+
+:class:`HoldNet`: four convolutions with 30, 30, 60, 60 kernels (``kernel`` x ``kernel``, padding
+keeps the size), ReLU after each, 2 x 2 max-pooling after the 1st, 2nd and 4th; flatten; the side
+channel ``(cos θ, sin θ, θ / 90°)`` concatenated ("mixed in"); two fully connected layers of 500
+with ReLU; six outputs ``(l_f, l_h, x_f, y_f, x_h, y_h)``: ``l`` are logits (``p = sigmoid(l)``, the
+two-class NLL of eq. 1 is the binary cross-entropy of ``l``), ``x, y`` the hold position in the
+patch normalised to [0, 1]. ``channels`` picks the input channels (Table II "I only" / "D only"),
+``side=False`` removes the side channel ("no angle").
+
+Example:
+    >>> import torch
+    >>> net = HoldNet()
+    >>> net(torch.zeros(4, 2, 60, 60), torch.zeros(4, 3)).shape
+    torch.Size([4, 6])
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from terrainstudio.learn.checkpoint import register_architecture
+
+__all__ = ["HoldNet", "LinearHoldModel", "CNN_ARCH", "LINEAR_ARCH", "CHANNELS"]
+
+CNN_ARCH = "holds_cnn_v1"
+LINEAR_ARCH = "holds_linear_v1"
+CHANNELS = ("intensity", "depth")
+
+
+class HoldNet(nn.Module):
+    """Doc 004 Fig. 4. Input ``images: (B, C, 60, 60)`` (C = len(channels)), ``side: (B, 3)``;
+    output ``(B, 6)``."""
+
+    def __init__(self, channels: list[str] | tuple[str, ...] = CHANNELS, side: bool = True, kernel: int = 3,
+                 patch: int = 60, widths: tuple[int, ...] = (30, 30, 60, 60), hidden: int = 500):
+        super().__init__()
+        bad = [c for c in channels if c not in CHANNELS]
+        if bad or not channels:
+            raise ValueError(f"channels: expected a non-empty subset of {list(CHANNELS)}, found {list(channels)}")
+        self.channels = list(channels)
+        self.index = [CHANNELS.index(c) for c in channels]
+        self.use_side = bool(side)
+        w1, w2, w3, w4 = widths
+        p = kernel // 2
+        self.features = nn.Sequential(
+            nn.Conv2d(len(channels), w1, kernel, padding=p), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+            nn.Conv2d(w1, w2, kernel, padding=p), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+            nn.Conv2d(w2, w3, kernel, padding=p), nn.ReLU(inplace=True),
+            nn.Conv2d(w3, w4, kernel, padding=p), nn.ReLU(inplace=True), nn.MaxPool2d(2),
+        )
+        n_flat = w4 * (patch // 8) ** 2
+        self.fc = nn.Sequential(
+            nn.Linear(n_flat + (3 if side else 0), hidden), nn.ReLU(inplace=True),
+            nn.Linear(hidden, hidden), nn.ReLU(inplace=True),
+            nn.Linear(hidden, 6),
+        )
+
+    def forward(self, images: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
+        """images: (B, 2, P, P) both channels (the unused one is dropped here); side: (B, 3)."""
+        x = images[:, self.index] if images.shape[1] != len(self.index) else images
+        f = torch.flatten(self.features(x), 1)
+        if self.use_side:
+            f = torch.cat([f, side.to(f.dtype)], 1)
+        return self.fc(f)
+
+
+class LinearHoldModel(nn.Module):
+    """The sec. III-E baseline as fitted by scikit-learn, in float64 buffers (explicit parameters,
+    no pickle): standardisation ``z = (f - mean) / scale``, two linear SVM decision functions
+    ``d = z W_c^T + b_c`` (foot, hand; ``p = sigmoid(d)``, positive when ``d > 0``) and four linear
+    regressions of the hold position ``t = z W_r^T + b_r``. Input ``features: (B, 22)``; output
+    ``(B, 6)`` like :class:`HoldNet` (decision values in place of the logits)."""
+
+    def __init__(self, n_features: int = 22):
+        super().__init__()
+        d = torch.float64
+        self.register_buffer("mean", torch.zeros(n_features, dtype=d))
+        self.register_buffer("scale", torch.ones(n_features, dtype=d))
+        self.register_buffer("w_cls", torch.zeros(2, n_features, dtype=d))
+        self.register_buffer("b_cls", torch.zeros(2, dtype=d))
+        self.register_buffer("w_reg", torch.zeros(4, n_features, dtype=d))
+        self.register_buffer("b_reg", torch.full((4,), 0.5, dtype=d))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        z = (features.to(torch.float64) - self.mean) / self.scale
+        return torch.cat([z @ self.w_cls.T + self.b_cls, z @ self.w_reg.T + self.b_reg], 1)
+
+
+@register_architecture(CNN_ARCH)
+def holds_cnn(channels: list[str] = list(CHANNELS), side: bool = True, kernel: int = 3) -> nn.Module:
+    return HoldNet(channels=channels, side=side, kernel=kernel)
+
+
+@register_architecture(LINEAR_ARCH)
+def holds_linear(n_features: int = 22) -> nn.Module:
+    return LinearHoldModel(n_features)

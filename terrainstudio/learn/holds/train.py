@@ -1,0 +1,276 @@
+"""Training of the doc 004 hold models: the :class:`HoldsTask` of the learn trainer (the CNN and
+its Table II ablations) and :func:`fit_linear` (the sec. III-E SVM baseline, scikit-learn).
+
+Methods (``HoldsOptions.method``): ``cnn`` (intensity + depth + the tilt side channel, "our
+method"), ``no_angle`` (side channel removed), ``i_only`` (intensity only), ``d_only`` (depth only),
+``svm`` (linear SVMs + linear regressions on the 22 features).
+
+Class imbalance (issue 15 item 8): with ``class_weight=True`` the NLL of positive labels is weighted
+by ``clip(negatives / positives, 1, 20)`` of the training set, per class (eq. 1 otherwise); the SVMs
+use ``class_weight="balanced"``. Checkpoints are selected on ``val_f1`` (mean F1 of foot and hand at
+p >= 0.5, max).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from terrainstudio.learn.trainer import BaseTrainTask
+
+from . import networks
+from .dataset import HoldImages, HoldTrainDataset, load_hold_images
+from .losses import multitask_loss
+from .metrics import hold_scores
+
+__all__ = ["HoldsOptions", "HoldsTask", "train_holds", "fit_linear", "fit_linear_model", "METHODS", "METHOD_TITLES", "split_images"]
+
+METHODS = ("cnn", "no_angle", "i_only", "d_only", "svm")
+METHOD_TITLES = {"cnn": "Our method", "no_angle": "No angle", "i_only": "I Only", "d_only": "D Only", "svm": "SVM"}
+ROBOT = "rgbd_camera"
+
+
+@dataclass
+class HoldsOptions:
+    """Task options of a hold model (JSON in the card's ``config.task``)."""
+
+    method: str = "cnn"
+    source: str = "truth"            # truth (simulated masks) | painted (the label store)
+    class_weight: bool = True
+    lam: float = 1.0                 # λ of eq. 1
+    kernel: int = 3
+    variants: int = 9                # x9 augmentation
+    val_sessions: list[str] | None = None
+    val_every: int = 5               # without val_sessions: every 5th image of each session validates
+    epoch_size: int | None = 8192    # augmented items per epoch (None: all 9 x N)
+    camera: str | None = None
+    default_tilt: float | None = None
+    svm_c: float = 0.1
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method: expected one of {list(METHODS)}, found {self.method!r}")
+        if self.source not in ("truth", "painted"):
+            raise ValueError(f"source: expected 'truth' or 'painted', found {self.source!r}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def architecture(self) -> dict:
+        if self.method == "svm":
+            return {"name": networks.LINEAR_ARCH, "kwargs": {"n_features": 22}}
+        ch = {"i_only": ["intensity"], "d_only": ["depth"]}.get(self.method, ["intensity", "depth"])
+        return {"name": networks.CNN_ARCH, "kwargs": {"channels": ch, "side": self.method != "no_angle",
+                                                      "kernel": int(self.kernel)}}
+
+    def input_channels(self) -> list[str]:
+        a = self.architecture()
+        if self.method == "svm":
+            return ["depth", "tilt"]
+        return list(a["kwargs"]["channels"]) + (["tilt"] if a["kwargs"]["side"] else [])
+
+
+def split_images(data: HoldImages, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """Patch indices (train, val): image ``m`` of each session validates when ``m % every == every - 1``."""
+    val_img = np.array([(i["m"] % every) == every - 1 for i in data.info], bool)
+    v = val_img[data.image]
+    return np.nonzero(~v)[0], np.nonzero(v)[0]
+
+
+def _evaluate(model, card_like, data: HoldImages) -> dict:
+    from .predict import predict_patches
+
+    prob, coords = predict_patches(model, card_like, data.images, data.side)
+    return hold_scores(prob, coords, data.labels, data.targets, data.sizes)
+
+
+class HoldsTask(BaseTrainTask):
+    """The doc 004 hold :class:`~terrainstudio.learn.trainer.TrainTask` (CNN methods)."""
+
+    name = "holds"
+
+    def __init__(self, sessions, options: HoldsOptions, seed: int = 0, hold_store=None, images: dict | None = None,
+                 store_versions: dict | None = None):
+        if options.method == "svm":
+            raise ValueError("method 'svm' is fitted by fit_linear(), not by the trainer")
+        self.sessions = [str(p) for p in sessions]
+        self.opts = options
+        self.seed = int(seed)
+        self.store_versions = store_versions or {}
+        o = options
+        kw = dict(source=o.source, hold_store=hold_store, camera=o.camera, default_tilt=o.default_tilt, images=images)
+        data = load_hold_images(self.sessions, **kw)
+        if o.val_sessions:
+            self.train_data = data
+            self.val_data = load_hold_images([str(p) for p in o.val_sessions], **kw)
+        else:
+            tr, va = split_images(data, o.val_every)
+            self.train_data, self.val_data = data.subset(tr), data.subset(va)
+        if len(self.train_data) == 0:
+            raise ValueError("no training patches (with depth) in the given sessions")
+        rate = np.maximum(self.train_data.labels.mean(0), 1e-6)
+        w = np.clip((1 - rate) / rate, 1.0, 20.0) if o.class_weight else np.ones(2)
+        self.pos_weight = torch.tensor(w, dtype=torch.float32)
+        self._train = HoldTrainDataset(self.train_data, variants=o.variants, seed=self.seed, epoch_size=o.epoch_size)
+        self._val = HoldTrainDataset(self.val_data, variants=1) if len(self.val_data) else None
+
+    def architecture(self) -> dict:
+        return self.opts.architecture()
+
+    def set_epoch(self, epoch: int) -> None:
+        self._train.set_epoch(epoch)
+
+    def training_step(self, model, batch, device):
+        out = model(batch["image"].to(device), batch["side"].to(device))
+        loss, m = multitask_loss(out, batch["label"].to(device), batch["target"].to(device), self.opts.lam,
+                                 self.pos_weight.to(device))
+        return loss, m
+
+    @torch.no_grad()
+    def validate(self, model, dataset, device) -> dict:
+        d = dataset.data
+        out = _outputs(getattr(model, "module", model), d, device)
+        loss, _ = multitask_loss(out, torch.from_numpy(d.labels.astype(np.float32)), torch.from_numpy(d.targets),
+                                 self.opts.lam, self.pos_weight)
+        o = out.double().numpy()
+        s = hold_scores(1 / (1 + np.exp(-o[:, :2])), o[:, 2:], d.labels, d.targets, d.sizes)
+        res = {"val_loss": float(loss)}
+        for c in ("foot", "hand"):
+            for k in ("f1", "balanced_error", "error", "reg_px"):
+                res[f"val_{c}_{k}"] = float(s[c][k])
+        res["val_f1"] = 0.5 * (res["val_foot_f1"] + res["val_hand_f1"])
+        return res
+
+    def card_info(self) -> dict:
+        return _card_info(self.opts, self.sessions, self.opts.val_sessions, self.train_data, self.val_data,
+                          self.store_versions, self.pos_weight.tolist())
+
+
+def _outputs(net, d: HoldImages, device, chunk: int = 512) -> torch.Tensor:
+    """(N, 6) outputs of ``net`` on the patches of ``d`` in eval mode (its mode restored after)."""
+    mode = net.training
+    net.eval()
+    try:
+        return torch.cat([net(torch.from_numpy(d.images[a:a + chunk].astype(np.float32)).to(device),
+                              torch.from_numpy(d.side[a:a + chunk]).to(device)).cpu() for a in range(0, len(d), chunk)])
+    finally:
+        net.train(mode)
+
+
+def _card_info(o: HoldsOptions, sessions, val_sessions, train_data, val_data, store_versions, pos_weight) -> dict:
+    from terrainstudio.learn.checkpoint import session_content_hash
+
+    data = [{"name": Path(p).name, "path": str(p), "hash": session_content_hash(p), "split": "train"} for p in sessions]
+    data += [{"name": Path(p).name, "path": str(p), "hash": session_content_hash(p), "split": "val"}
+             for p in (val_sessions or [])]
+    terrains = sorted({i["terrain"] for i in train_data.info})
+    return {
+        "method": o.method,
+        "robot": ROBOT,
+        "input_channels": o.input_channels(),
+        "data": data,
+        "extra": {"doc": "004", "options": o.to_dict(), "terrains": terrains,
+                  "train_patches": len(train_data), "val_patches": len(val_data),
+                  "train_positive_rate": dict(zip(("foot", "hand"), train_data.positive_rate())),
+                  "val_positive_rate": dict(zip(("foot", "hand"), val_data.positive_rate())),
+                  "pos_weight": dict(zip(("foot", "hand"), pos_weight)),
+                  "label_store_versions": store_versions,
+                  "positives": "a patch is positive when its central 80 % holds more than 20 hold pixels "
+                               "(doc 004 sec. III-C); rates over patches with depth"},
+    }
+
+
+def train_holds(sessions, options: HoldsOptions, config, on_progress=None, should_stop=None, **kw):
+    """Train one hold model (``svm``: :func:`fit_linear`); returns ``(out_dir, card)``."""
+    if options.method == "svm":
+        return fit_linear(sessions, options, config.out_dir, seed=config.seed, **kw)
+    from terrainstudio.learn.trainer import train
+
+    task = HoldsTask(sessions, options, seed=config.seed, **kw)
+    res = train(task, config, on_progress=on_progress, should_stop=should_stop)
+    return res.best_dir, res.card
+
+
+def fit_linear_model(X: np.ndarray, labels: np.ndarray, targets: np.ndarray, c: float = 0.1,
+                     seed: int = 0) -> networks.LinearHoldModel:
+    """Fit the sec. III-E linear baseline with scikit-learn and copy its fitted parameters into a
+    :class:`~.networks.LinearHoldModel` (float64; no pickle). X: (N, F) features; labels: (N, 2);
+    targets: (N, 4). ``StandardScaler``; per class a ``LinearSVC(C=c, class_weight="balanced")``
+    (a constant decision when the class has one label only); per coordinate a ``Ridge(alpha=1)``
+    on that class's positives (at least 2; else the constant 0.5)."""
+    from sklearn.linear_model import Ridge
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    scaler = StandardScaler().fit(X)
+    Z = scaler.transform(X)
+    model = networks.LinearHoldModel(X.shape[1])
+    sd = {k: v.clone() for k, v in model.state_dict().items()}
+    sd["mean"] = torch.from_numpy(scaler.mean_.astype(np.float64))
+    sd["scale"] = torch.from_numpy(scaler.scale_.astype(np.float64))
+    for k in range(2):
+        y = labels[:, k].astype(int)
+        if 0 < y.sum() < len(y):
+            svm = LinearSVC(C=c, class_weight="balanced", dual=False, max_iter=5000, random_state=seed).fit(Z, y)
+            sd["w_cls"][k] = torch.from_numpy(svm.coef_[0].astype(np.float64))
+            sd["b_cls"][k] = float(svm.intercept_[0])
+        else:
+            sd["w_cls"][k] = 0.0
+            sd["b_cls"][k] = 1.0 if y.sum() else -1.0
+        pos = labels[:, k] > 0
+        for j in range(2):
+            if pos.sum() >= 2:
+                r = Ridge(alpha=1.0).fit(Z[pos], targets[pos, 2 * k + j])
+                sd["w_reg"][2 * k + j] = torch.from_numpy(r.coef_.astype(np.float64))
+                sd["b_reg"][2 * k + j] = float(r.intercept_)
+    model.load_state_dict(sd)
+    return model.eval()
+
+
+def fit_linear(sessions, options: HoldsOptions, out_dir, seed: int = 0, hold_store=None, images=None,
+               store_versions=None):
+    """Fit the sec. III-E baseline (scikit-learn: ``StandardScaler``, ``LinearSVC`` per class with
+    balanced class weights, ``Ridge`` per coordinate on the positives; on the patches and their
+    mirror images) and write it as a checkpoint of :class:`~.networks.LinearHoldModel`."""
+    from terrainstudio.learn.checkpoint import ModelCard, git_commit, save_checkpoint
+
+    from .features import hold_features
+
+    t0 = time.time()
+    o = options
+    kw = dict(source=o.source, hold_store=hold_store, camera=o.camera, default_tilt=o.default_tilt, images=images)
+    data = load_hold_images([str(p) for p in sessions], **kw)
+    if o.val_sessions:
+        train_data, val_data = data, load_hold_images([str(p) for p in o.val_sessions], **kw)
+    else:
+        tr, va = split_images(data, o.val_every)
+        train_data, val_data = data.subset(tr), data.subset(va)
+    if len(train_data) == 0:
+        raise ValueError("no training patches (with depth) in the given sessions")
+    dep = train_data.images[:, 1].astype(np.float32)
+    tilt = train_data.tilt.astype(np.float64)
+    X = np.concatenate([hold_features(dep, tilt), hold_features(dep[:, :, ::-1], tilt)])
+    lab = np.concatenate([train_data.labels, train_data.labels])
+    tg = np.concatenate([train_data.targets, train_data.targets])
+    tg[len(train_data):, [0, 2]] = 1.0 - tg[len(train_data):, [0, 2]]
+    model = fit_linear_model(X, lab, tg, c=o.svm_c, seed=seed)
+    card = ModelCard(name=Path(out_dir).name, task="holds", method="svm", robot=ROBOT,
+                     architecture={**o.architecture(), "module": networks.__name__}, input_channels=o.input_channels(),
+                     data=[], config={"task": o.to_dict(), "seed": seed}, git_commit=git_commit(), metrics={},
+                     train_time_s=0.0, n_parameters=0, weights_sha256="", created="")
+    info = _card_info(o, [str(p) for p in sessions], o.val_sessions, train_data, val_data, store_versions or {}, [1.0, 1.0])
+    card.data = info["data"]
+    card.extra = {**info["extra"], "sklearn": {"scaler": "StandardScaler", "classifier": f"LinearSVC(C={o.svm_c}, "
+                                                "class_weight='balanced')", "regression": "Ridge(alpha=1)"}}
+    if len(val_data):
+        s = _evaluate(model, card, val_data)
+        card.metrics = {f"val_{c}_{k}": float(s[c][k]) for c in ("foot", "hand") for k in ("f1", "balanced_error", "error", "reg_px")}
+        card.metrics["val_f1"] = 0.5 * (card.metrics["val_foot_f1"] + card.metrics["val_hand_f1"])
+    card.train_time_s = time.time() - t0
+    save_checkpoint(out_dir, model, card)
+    return Path(out_dir), card

@@ -1,0 +1,280 @@
+"""Doc 004 hold models (learn/holds): features, loss, network, metrics, the linear baseline's
+checkpoint round trip, the augmented dataset, training / evaluation on the sample climbing wall."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from terrainstudio.learn.holds.features import FEATURE_NAMES, hold_features
+from terrainstudio.learn.holds.losses import multitask_loss
+from terrainstudio.learn.holds.metrics import class_scores, hold_scores
+from terrainstudio.learn.holds.networks import HoldNet, LinearHoldModel
+
+torch.set_num_threads(1)
+
+
+# ----------------------------------------------------------------------------- features
+def _brute_features(patch: np.ndarray, tilt: float) -> list[float]:
+    """Explicit loops over pixels: doc 004 sec. III-E, 7 features at 10 / 30 / 50 px + the angle."""
+    P = patch.shape[0]
+    c0 = P // 2 - 1
+    centre = (patch[c0, c0] + patch[c0, c0 + 1] + patch[c0 + 1, c0] + patch[c0 + 1, c0 + 1]) / 4
+    out = []
+    for s in (10, 30, 50):
+        a = (P - s) // 2
+        vals = [patch[r, c] for r in range(a, a + s) for c in range(a, a + s)]
+        mean = sum(vals) / len(vals)
+        std = (sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5
+        sx = [patch[r, c + 1] - patch[r, c] for r in range(a, a + s) for c in range(a, a + s - 1)]
+        sy = [patch[r + 1, c] - patch[r, c] for r in range(a, a + s - 1) for c in range(a, a + s)]
+        cx = [patch[r, c + 2] - 2 * patch[r, c + 1] + patch[r, c] for r in range(a, a + s) for c in range(a, a + s - 2)]
+        cy = [patch[r + 2, c] - 2 * patch[r + 1, c] + patch[r, c] for r in range(a, a + s - 2) for c in range(a, a + s)]
+        out += [std, max(vals) - centre, min(vals) - centre, sum(sx) / len(sx), sum(sy) / len(sy),
+                sum(cx) / len(cx), sum(cy) / len(cy)]
+    return out + [tilt]
+
+
+def test_features_match_brute_force_loops():
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:60, 0:60].astype(float)
+    patches = np.stack([rng.normal(0, 0.05, (60, 60)) + 0.01 * xx - 0.002 * yy,
+                        0.001 * (xx - 30) ** 2 + 0.003 * (yy - 29.5) ** 2,
+                        -0.2 * np.exp(-((xx - 30) ** 2 + (yy - 30) ** 2) / 50.0)])
+    tilt = np.array([0.3, -0.7, 0.0])
+    f = hold_features(patches, tilt)
+    assert f.shape == (3, 22) and len(FEATURE_NAMES) == 22
+    for i in range(3):
+        np.testing.assert_allclose(f[i], _brute_features(patches[i], tilt[i]), rtol=1e-10, atol=1e-12)
+    # analytic checks on the quadratic bowl: curvature x = 2 * 0.001, y = 2 * 0.003 at every scale
+    np.testing.assert_allclose(f[1, [5, 12, 19]], 0.002, atol=1e-12)
+    np.testing.assert_allclose(f[1, [6, 13, 20]], 0.006, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- loss
+def test_loss_equals_hand_computation_of_eq1():
+    out = torch.tensor([[0.5, -1.0, 0.6, 0.4, 0.1, 2.5], [-2.0, 0.3, 0.0, 0.0, 0.9, 0.2]], dtype=torch.float64)
+    labels = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+    targets = torch.tensor([[0.5, 0.5, 0.5, 0.5], [0.5, 0.5, 0.3, 0.9]], dtype=torch.float64)
+    sig = lambda v: 1 / (1 + np.exp(-v))  # noqa: E731
+    sl1 = lambda d: 0.5 * d * d if abs(d) < 1 else abs(d) - 0.5  # noqa: E731
+    # sample 0: foot positive, hand negative; regression on the foot only
+    l0 = -np.log(sig(0.5)) - np.log(1 - sig(-1.0)) + (sl1(0.1) + sl1(-0.1))
+    # sample 1: foot negative, hand positive (|0.2 - 0.9| = 0.7 < 1; 0.6 < 1)
+    l1 = -np.log(1 - sig(-2.0)) - np.log(sig(0.3)) + (sl1(0.6) + sl1(-0.7))
+    loss, parts = multitask_loss(out, labels, targets, lam=1.0)
+    assert float(loss) == pytest.approx((l0 + l1) / 2, rel=1e-12)
+    # lambda scales the regression part only; a weight 3 on positive labels scales their NLL
+    loss2, _ = multitask_loss(out, labels, targets, lam=2.0, pos_weight=torch.tensor([3.0, 3.0]))
+    c0 = -3 * np.log(sig(0.5)) - np.log(1 - sig(-1.0))
+    c1 = -np.log(1 - sig(-2.0)) - 3 * np.log(sig(0.3))
+    r = (sl1(0.1) + sl1(-0.1)) + (sl1(0.6) + sl1(-0.7))
+    assert float(loss2) == pytest.approx((c0 + c1 + 2 * r) / 2, rel=1e-12)
+    # the linear branch of smooth L1 for |d| >= 1
+    out[0, 5] = 2.5
+    labels2 = torch.tensor([[0.0, 1.0], [0.0, 0.0]], dtype=torch.float64)
+    _, p = multitask_loss(out, labels2, targets, lam=1.0)
+    assert p["reg"] == pytest.approx((sl1(0.1 - 0.5) + (2.0 - 0.5)) / 2, rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- network
+def test_network_is_the_sec_iii_b_architecture():
+    net = HoldNet()
+    convs = [m for m in net.features if isinstance(m, torch.nn.Conv2d)]
+    pools = [i for i, m in enumerate(net.features) if isinstance(m, torch.nn.MaxPool2d)]
+    assert [c.out_channels for c in convs] == [30, 30, 60, 60]
+    assert len(pools) == 3 and isinstance(net.features[pools[0] - 2], torch.nn.Conv2d)
+    fcs = [m for m in net.fc if isinstance(m, torch.nn.Linear)]
+    assert [f.out_features for f in fcs] == [500, 500, 6] and fcs[0].in_features == 60 * 7 * 7 + 3
+    torch.manual_seed(0)
+    x = torch.randn(2, 2, 60, 60)
+    s1, s2 = torch.tensor([[1.0, 0.0, 0.0]] * 2), torch.tensor([[0.7, 0.7, 0.5]] * 2)
+    assert not torch.allclose(net(x, s1), net(x, s2))  # the tilt reaches the outputs
+    blind = HoldNet(side=False)
+    assert torch.equal(blind(x, s1), blind(x, s2))
+    i_only = HoldNet(channels=["intensity"])
+    x2 = x.clone()
+    x2[:, 1] = 5.0
+    assert torch.equal(i_only(x, s1), i_only(x2, s1))  # depth never read
+    with pytest.raises(ValueError, match="channels"):
+        HoldNet(channels=["rgb"])
+
+
+# ----------------------------------------------------------------------------- metrics
+def test_metrics_match_sklearn():
+    from sklearn.metrics import balanced_accuracy_score, precision_recall_fscore_support
+
+    rng = np.random.default_rng(1)
+    lab = rng.random(500) < 0.1
+    prob = np.clip(lab * 0.4 + rng.random(500) * 0.7, 0, 1)
+    s = class_scores(prob, lab, 0.5)
+    pred = prob >= 0.5
+    p, r, f, _ = precision_recall_fscore_support(lab, pred, average="binary", zero_division=0)
+    assert (s["precision"], s["recall"], s["f1"]) == pytest.approx((p, r, f), abs=1e-12)
+    assert s["balanced_error"] == pytest.approx(1 - balanced_accuracy_score(lab, pred), abs=1e-12)
+    assert s["error"] == pytest.approx(np.mean(pred != lab), abs=1e-12)
+    # a constant "no hold" answer: error = positive rate, balanced error 0.5, F1 0
+    c = class_scores(np.zeros(500), lab)
+    assert c["error"] == pytest.approx(lab.mean()) and c["balanced_error"] == 0.5 and c["f1"] == 0
+    # regression error in patch px on the labelled positives only
+    labels = np.array([[1, 0], [0, 1], [0, 0]])
+    coords = np.array([[0.5, 0.5, 0.0, 0.0], [0.0, 0.0, 0.2, 0.2], [0.9, 0.9, 0.9, 0.9]])
+    targets = np.array([[0.5, 0.55, 0.5, 0.5], [0.5, 0.5, 0.5, 0.6], [0.5, 0.5, 0.5, 0.5]])
+    h = hold_scores(np.zeros((3, 2)), coords, labels, targets, np.array([40, 80, 10]))
+    assert h["foot"]["reg_px"] == pytest.approx(0.05 * 60) and h["foot"]["reg_image_px"] == pytest.approx(0.05 * 40)
+    assert h["hand"]["reg_px"] == pytest.approx(0.5 * 60)
+
+
+# ----------------------------------------------------------------------------- linear baseline
+def test_linear_baseline_round_trip_gives_sklearn_predictions(tmp_path):
+    from sklearn.linear_model import Ridge
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import LinearSVC
+
+    from terrainstudio.learn.checkpoint import ModelCard, load_checkpoint, save_checkpoint
+    from terrainstudio.learn.holds.train import fit_linear_model
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(400, 22)) * rng.uniform(0.1, 5, 22) + rng.normal(size=22)
+    labels = np.stack([X[:, 0] + 0.3 * X[:, 3] > 1.0, X[:, 5] < -0.5], 1).astype(np.uint8)
+    targets = np.clip(0.5 + 0.05 * X[:, :4], 0, 1)
+    model = fit_linear_model(X, labels, targets, c=0.1)
+    scaler = StandardScaler().fit(X)
+    Z = scaler.transform(X)
+    ref_cls = [LinearSVC(C=0.1, class_weight="balanced", dual=False, max_iter=5000).fit(Z, labels[:, k]).decision_function(Z)
+               for k in range(2)]
+    ref_reg = [Ridge(alpha=1.0).fit(Z[labels[:, c // 2] > 0], targets[labels[:, c // 2] > 0, c]).predict(Z) for c in range(4)]
+    with torch.no_grad():
+        out = model(torch.from_numpy(X)).numpy()
+    np.testing.assert_allclose(out[:, :2], np.stack(ref_cls, 1), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out[:, 2:], np.stack(ref_reg, 1), rtol=1e-9, atol=1e-9)
+    card = ModelCard(name="svm", task="holds", method="svm", robot="rgbd_camera",
+                     architecture={"name": "holds_linear_v1", "kwargs": {"n_features": 22},
+                                   "module": "terrainstudio.learn.holds.networks"},
+                     input_channels=["depth", "tilt"], data=[], config={}, git_commit=None, metrics={},
+                     train_time_s=0.0, n_parameters=0, weights_sha256="", created="")
+    save_checkpoint(tmp_path / "svm", model, card)
+    assert not any(p.suffix in (".pkl", ".joblib") for p in (tmp_path / "svm").iterdir())
+    loaded, _ = load_checkpoint(tmp_path / "svm", task="holds")
+    with torch.no_grad():
+        assert np.array_equal(loaded(torch.from_numpy(X)).numpy(), out)
+
+
+def test_linear_model_is_standardised_linear_function():
+    m = LinearHoldModel(3)
+    sd = m.state_dict()
+    sd["mean"][:] = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    sd["scale"][:] = torch.tensor([2.0, 4.0, 1.0], dtype=torch.float64)
+    sd["w_cls"][0] = torch.tensor([1.0, 0.0, -1.0], dtype=torch.float64)
+    sd["b_cls"][0] = 0.25
+    m.load_state_dict(sd)
+    out = m(torch.tensor([[3.0, 6.0, 1.0]], dtype=torch.float64))
+    assert float(out[0, 0]) == pytest.approx((3 - 1) / 2 - (1 - 3) / 1 + 0.25)
+
+
+# ----------------------------------------------------------------------------- dataset
+def _tiny_images():
+    from terrainstudio.learn.holds.dataset import HoldImages
+
+    rng = np.random.default_rng(3)
+    n = 4
+    return HoldImages(images=rng.uniform(-1, 1, (n, 2, 60, 60)).astype(np.float16),
+                      side=np.tile(np.array([[1.0, 0.0, 0.0]], np.float32), (n, 1)),
+                      labels=np.array([[1, 0], [0, 1], [0, 0], [1, 1]], np.uint8),
+                      targets=np.array([[0.2, 0.3, 0.5, 0.5], [0.5, 0.5, 0.7, 0.1], [0.5] * 4, [0.1, 0.2, 0.3, 0.4]], np.float32),
+                      sizes=np.full(n, 40, np.int32), tilt=np.zeros(n, np.float32), image=np.zeros(n, np.int32),
+                      info=[{"session": "s", "path": "s", "terrain": "t", "camera": "arm", "m": 0}])
+
+
+def test_x9_augmentation_on_the_fly():
+    from terrainstudio.learn.holds.dataset import HoldTrainDataset
+
+    d = _tiny_images()
+    ds = HoldTrainDataset(d, variants=9, seed=5)
+    assert len(ds) == 36
+    base = d.images.astype(np.float32)
+    for i in range(36):
+        k, v = divmod(i, 9)
+        it = ds[i]
+        img, t = it["image"].numpy(), it["target"].numpy()
+        src = base[k][:, :, ::-1] if v % 2 else base[k]
+        np.testing.assert_array_equal(img[1], src[1])  # depth never jittered
+        exp_t = d.targets[k].copy()
+        if v % 2:
+            exp_t[[0, 2]] = 1 - exp_t[[0, 2]]
+        np.testing.assert_allclose(t, exp_t, atol=1e-7)
+        assert np.array_equal(it["label"].numpy(), d.labels[k].astype(np.float32))
+        if v < 2:
+            np.testing.assert_array_equal(img[0], src[0])
+        else:  # I' = clip(c I + b) with c in [0.7, 1.3], b in [-0.2, 0.2]: recover c, b by least squares
+            m = np.abs(img[0]) < 0.999
+            A = np.stack([src[0][m], np.ones(m.sum())], 1)
+            c, b = np.linalg.lstsq(A, img[0][m], rcond=None)[0]
+            assert 0.7 <= c <= 1.3 and -0.2 <= b <= 0.2
+            np.testing.assert_allclose(img[0], np.clip(c * src[0] + b, -1, 1), atol=1e-5)
+    sub = HoldTrainDataset(d, variants=9, seed=5, epoch_size=10)
+    assert len(sub) == 10
+    a = [int(x) for x in sub._items]
+    sub.set_epoch(1)
+    assert a != [int(x) for x in sub._items] and len(set(a)) == 10
+
+
+# ----------------------------------------------------------------------------- simulated worlds
+def test_hold_worlds_terrain_types():
+    from terrainstudio.sessions.simulate.worlds import WORLD_NAMES, make_world
+
+    assert {"holds_wall", "holds_floor", "holds_stairs", "climbing_wall"} <= set(WORLD_NAMES)
+    wall = make_world("holds_wall", 0)
+    assert len(wall.extra) == 2
+    for part in wall.extra:
+        assert set(np.unique(part.hold)) == {0, 1, 2, 3}
+    east, west = wall.extra
+    assert east.vertices[:, 0].max() <= 3.0 + 1e-6 and west.vertices[:, 0].min() >= -3.0 - 1e-6  # faces inwards
+    floor = make_world("holds_floor", 0)
+    plate = floor.extra[0]
+    assert set(np.unique(plate.hold)) == {0, 1}  # the rotated-down wall: footholds only
+    assert plate.vertices[:, 2].min() >= 0.0 and np.ptp(plate.vertices[:, 0]) == pytest.approx(6.0, abs=1e-5)
+    stairs = make_world("holds_stairs", 0)
+    assert stairs.grid.layers["hold"].any() and set(np.unique(stairs.grid.layers["hold"])) == {0, 1}
+    lane = stairs.grid.layers["elevation"][stairs.grid.layers["elevation"] < 2.0]  # the wall block is 3 m
+    assert lane.max() == pytest.approx(0.9, abs=0.01)
+    a, b = make_world("holds_wall", 1), make_world("holds_wall", 1)  # new holds every seed, deterministic
+    assert np.array_equal(a.extra[0].vertices, b.extra[0].vertices)
+    assert not np.array_equal(a.extra[0].vertices, wall.extra[0].vertices)
+
+
+# ----------------------------------------------------------------------------- CLI on the sample wall
+def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    data = repo_root / "sample_data" / "climbing_wall"
+    r = CliRunner()
+    res = r.invoke(app, ["train", "holds", "--data", str(data), "--out", str(tmp_path / "m" / "cnn"), "--max-steps", "3",
+                         "--epoch-size", "48", "--batch", "16", "--threads", "1", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = r.invoke(app, ["train", "holds", "--method", "svm", "--data", str(data), "--out", str(tmp_path / "m" / "svm")])
+    assert res.exit_code == 0, res.output
+    card = json.loads((tmp_path / "m" / "svm" / "card.json").read_text())
+    assert card["task"] == "holds" and card["method"] == "svm" and card["extra"]["train_positive_rate"]["foot"] > 0
+    assert sorted(p.name for p in (tmp_path / "m" / "svm").iterdir() if p.suffix != ".png") == ["README.md", "card.json", "model.safetensors"]
+    res = r.invoke(app, ["evaluate", "holds", str(tmp_path / "m"), "--data", str(data), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert [m["name"] for m in out["models"]] == ["cnn", "svm"]
+    s = out["table_ii"]["svm"]["foot"]
+    assert s["tp"] + s["fp"] + s["fn"] + s["tn"] == out["data"]["patches"] > 2000
+    assert set(out["table_i"]["svm"]) == {"climbing_wall"}
+    from terrainstudio.learn.holds.evaluate import format_text
+
+    text = format_text(out)  # what the command prints without --json
+    assert "Table I" in text and "Table II" in text and "svm | climbing_wall" in text
+    # a corrupted checkpoint is a clear error
+    w = tmp_path / "m" / "cnn" / "model.safetensors"
+    w.write_bytes(w.read_bytes()[:-10] + b"0123456789")
+    res = r.invoke(app, ["evaluate", "holds", str(tmp_path / "m" / "cnn"), "--data", str(data)])
+    assert res.exit_code == 1 and "corrupted" in res.output
