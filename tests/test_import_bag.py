@@ -211,7 +211,7 @@ def test_not_a_bag_and_no_poses(tmp_path, small_bag):
     with pytest.raises(ImporterError, match="suffix"):
         import_bag(tmp_path / "x.txt", tmp_path / "out") if (tmp_path / "x.txt").write_text("x") else None
     with pytest.raises(ImporterError, match="pose_source"):
-        import_bag(small_bag, tmp_path / "out", BagImportConfig(pose_source="gps"))
+        import_bag(small_bag, tmp_path / "out", BagImportConfig(pose_source="slam"))
     assert _no_leftovers(tmp_path / "out")
 
 

@@ -29,7 +29,7 @@ def test_husky_inspect(husky):
     info = inspect_bag(bag)
     by = {t["topic"]: t for t in info["topics"]}
     assert by["/imu/data"]["count"] == 11865 and by["/husky_velocity_controller/odom"]["count"] == 3952
-    assert by["/fix"]["role"] is None  # NavSatFix: listed, not imported
+    assert by["/fix"]["role"] == "gps"  # NavSatFix: the GPS signal and the georeference
     assert 390 < info["duration_s"] < 400
 
 

@@ -15,6 +15,7 @@ A session is one folder per recorded run (see ``docs/SESSION_FORMAT.md``)::
       frames/foot_force.npy      (N, F, 3) float64 N, per foot, base_link                   (optional)
       frames/foot_contact.npy    (N, F)    bool                                             (optional)
       frames/foot_positions.npy  (N, F, 3) float64 m, map                                   (optional)
+      frames/gps.npy             (N, 6)    float64 lat, lon [deg], alt [m], status, std_h [m], dt [s] (optional)
       keyframes/frame_index.npy  (K,)      int64   strictly increasing frame numbers
       keyframes/sparse.npy       (K, H, W) float32 robot-centric sparse input heights, NaN unknown
       keyframes/ground_truth.npy (K, H, W) float32 robot-centric dense ground truth, NaN unknown
@@ -59,6 +60,7 @@ __all__ = [
     "POSE_COLUMNS",
     "IMU_COLUMNS",
     "VELOCITY_COLUMNS",
+    "GPS_COLUMNS",
     "LIDAR_COLUMNS",
 ]
 
@@ -71,6 +73,7 @@ TRUTH_DIR = "truth"
 POSE_COLUMNS = ["x", "y", "z", "roll", "pitch", "yaw"]
 IMU_COLUMNS = ["ax", "ay", "az", "wx", "wy", "wz"]
 VELOCITY_COLUMNS = ["vx", "vy", "wz"]
+GPS_COLUMNS = ["lat", "lon", "alt", "status", "std_h", "dt"]
 LIDAR_COLUMNS = ["x", "y", "z", "intensity"]
 
 UNITS = {
@@ -129,6 +132,7 @@ FRAME_ARRAYS: dict[str, ArraySpec] = {
     "foot_force": ArraySpec("frames/foot_force.npy", "float64", ("N", "F", 3), description="force per foot, N, base_link"),
     "foot_contact": ArraySpec("frames/foot_contact.npy", "bool", ("N", "F"), description="foot in stance"),
     "foot_positions": ArraySpec("frames/foot_positions.npy", "float64", ("N", "F", 3), description="foot positions in map, m"),
+    "gps": ArraySpec("frames/gps.npy", "float64", ("N", 6), description="GNSS fix nearest the frame: lat, lon [deg WGS84], alt [m], NavSatStatus (-1 no fix), horizontal std [m], fix time - frame time [s]; NaN without a fix"),
 }
 
 KEYFRAME_ARRAYS: dict[str, ArraySpec] = {

@@ -211,6 +211,7 @@ class SessionReader:
     foot_contact = _frame_array("foot_contact")
     foot_positions = _frame_array("foot_positions")
     foot_names = _channel_names("foot_names")
+    gps = _frame_array("gps", '``(N, 6)`` GNSS fix per frame: lat, lon [deg], alt [m], status, std_h [m], dt [s]; NaN without a fix.')
 
     def frame_at_time(self, t_ns: int) -> int:
         """The latest frame at or before ``t_ns`` (0 if before the first)."""

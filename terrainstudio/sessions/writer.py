@@ -230,6 +230,7 @@ class SessionWriter:
         foot_contact=None,
         foot_names: list[str] | None = None,
         foot_positions=None,
+        gps=None,
     ) -> None:
         """Per-frame arrays (all indexed by frame number ``k = 0 .. N-1``).
 
@@ -241,6 +242,8 @@ class SessionWriter:
             joints: ``(N, J)`` joint angles [rad], with ``joint_names`` (J names).
             flipper_mode: ``(N,)`` int index into ``mode_names``.
             velocity: ``(N, 3)`` vx, vy [m/s], wz [rad/s] in base_link.
+            gps: ``(N, 6)`` GNSS fix per frame: lat, lon [deg], alt [m], status, horizontal std [m],
+                fix time - frame time [s] (NaN rows without a fix).
             power: ``(N,)`` W.
             foot_force: ``(N, F, 3)`` N in base_link; foot_contact ``(N, F)`` bool;
                 foot_positions ``(N, F, 3)`` m in map; ``foot_names`` (F names).
@@ -286,6 +289,9 @@ class SessionWriter:
             self._save(F.FRAME_ARRAYS["velocity"], _as(velocity, np.float64, "velocity", (N, 3)))
         if power is not None:
             self._save(F.FRAME_ARRAYS["power"], _as(power, np.float64, "power", (N,)))
+        if gps is not None:
+            self._save(F.FRAME_ARRAYS["gps"], _as(gps, np.float64, "gps", (N, 6)))
+            self.manifest["channels"]["gps"] = F.GPS_COLUMNS
         n_feet = None
         for key, arr, shp, dt in (
             ("foot_force", foot_force, (N, None, 3), np.float64),

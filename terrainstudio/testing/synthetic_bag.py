@@ -53,6 +53,8 @@ class SyntheticBagTruth:
     depth_written: list = field(default_factory=list)  # (h', w') float32 depth as published (the depth camera's)
     K_depth: np.ndarray = None
     odom_poses: np.ndarray = None  # (N, 6) what the odometry published (= poses unless odom_yaw_scale)
+    gps_t: np.ndarray = None  # (G,) NavSatFix stamps
+    gps_fix: np.ndarray = None  # (G, 3) lat, lon [deg], alt [m]
 
 
 def _stamp(store, t_ns: int):
@@ -174,6 +176,9 @@ def write_synthetic_bag(
     slope: float = 0.1,
     odom_yaw_scale: float = 1.0,
     imu_frame: str = "imu_link",
+    gps_hz: float = 0.0,
+    gps_origin: tuple = (50.0770, 14.4378, 250.0),
+    gps_map_yaw: float = 0.0,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -196,6 +201,9 @@ def write_synthetic_bag(
             heading and planar path (roll = pitch = 0) integrated from it (the truth, the IMU and
             the lidar stay consistent); ``truth.odom_poses`` holds what it published.
         imu_frame: the IMU messages' frame_id (``"base_link"``: an IMU that claims the body frame).
+        gps_hz: publish ``sensor_msgs/NavSatFix`` on ``/fix`` at this rate (0: none): the true
+            position, the odom frame turned by ``gps_map_yaw`` into east-north-up, starting at
+            ``gps_origin`` (lat, lon [deg], alt [m]); ``truth.gps_t`` / ``truth.gps_fix`` hold them.
         bumps: amplitude [m] of bumps ``bumps * sin(2 x) * cos(1.5 y)`` added to the plane the lidar
             sees (the robot still drives on the plane), for map-building tests on rough ground.
     """
@@ -336,6 +344,21 @@ def write_synthetic_bag(
         truth.compressed.append(rgb2)
         ok, buf = cv2.imencode(".png", rgb2[..., ::-1])
         msgs.append((int(t[k]), "/rear/image_raw/compressed", T["sensor_msgs/msg/CompressedImage"](header=_header(store, int(t[k]), "camera_optical", ros1), format="png", data=buf.reshape(-1))))
+    if gps_hz > 0:  # GNSS fixes of the true position (east-north-up = the odom frame turned by gps_map_yaw)
+        from terrainstudio.sessions.importers.georef import latlon_to_utm, utm_to_latlon
+
+        tg = T0_NS + np.round(np.arange(int(duration_s * gps_hz)) / gps_hz * 1e9).astype(np.int64)
+        P = interpolate_transforms(t, T_wb, tg)[:, :3, 3]
+        c, s_ = np.cos(gps_map_yaw), np.sin(gps_map_yaw)
+        e0, n0, zone, north = latlon_to_utm(gps_origin[0], gps_origin[1])
+        lat, lon = utm_to_latlon(e0 + c * P[:, 0] - s_ * P[:, 1], n0 + s_ * P[:, 0] + c * P[:, 1], zone, north)
+        alt = gps_origin[2] + P[:, 2] - P[0, 2]
+        truth.gps_t, truth.gps_fix = tg, np.column_stack([lat, lon, alt])
+        for k in range(len(tg)):
+            fx = T["sensor_msgs/msg/NavSatFix"](header=_header(store, int(tg[k]), "gps", ros1), status=T["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+                                                latitude=float(lat[k]), longitude=float(lon[k]), altitude=float(alt[k]),
+                                                position_covariance=np.array([0.0004, 0, 0, 0, 0.0004, 0, 0, 0, 0.0016]), position_covariance_type=2)
+            msgs.append((int(tg[k]), "/fix", fx))
     # joints
     truth.joint_t = t
     truth.joints = np.column_stack([0.1 * np.sin(s), -0.2 * np.cos(s)])
@@ -347,7 +370,7 @@ def write_synthetic_bag(
     types = {"/tf_static": "tf2_msgs/msg/TFMessage", "/tf": "tf2_msgs/msg/TFMessage", "/odom": "nav_msgs/msg/Odometry", "/imu/data": "sensor_msgs/msg/Imu",
              "/lidar/points": "sensor_msgs/msg/PointCloud2", "/front/image_raw": "sensor_msgs/msg/Image", "/front/camera_info": "sensor_msgs/msg/CameraInfo",
              "/rear/image_raw/compressed": "sensor_msgs/msg/CompressedImage", "/joint_states": "sensor_msgs/msg/JointState",
-             "/depth_cam/camera_info": "sensor_msgs/msg/CameraInfo"}
+             "/depth_cam/camera_info": "sensor_msgs/msg/CameraInfo", "/fix": "sensor_msgs/msg/NavSatFix"}
     if depth is not None:
         types[depth_topic] = "sensor_msgs/msg/CompressedImage" if depth.startswith("compressed") else "sensor_msgs/msg/Image"
     used = sorted({m_[1] for m_ in msgs})

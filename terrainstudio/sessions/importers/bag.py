@@ -78,12 +78,16 @@ class BagImportConfig:
         robot: robot model name stored in the session (a shipped robot, ``list_robots()``);
             None = chosen from the topic names (``husky`` / ``jackal`` in a topic name: that
             robot, else ``tracked_flippers``), the choice recorded in ``source.robot``.
-        cloud_topics, odom_topic, imu_topic, image_topics, camera_info_topics, joint_topic: topics;
+        cloud_topics, odom_topic, imu_topic, image_topics, camera_info_topics, joint_topic,
+            gps_topic (``sensor_msgs/NavSatFix``): topics;
             empty / None = found by message type when ``auto_topics`` (one odometry, one IMU, one
             joint-state topic at most; all clouds and images).
         pose_source: ``"odom"``, ``"tf"``, ``"fused"`` (odometry translation + IMU heading,
             ``fusion.py``) or ``"auto"`` (fused when odometry and an IMU are present, else
             odometry, else tf).
+        gps_tolerance_s: a frame's GPS signal is the fix nearest in time within this.
+        gps_heading: pose source gps: ``"aligned"`` (the IMU heading turned by its mean
+            difference to the GPS course while moving) or ``"imu"`` (as the IMU reports it).
         fusion_tau_s: time constant [s] pulling the integrated gyro heading to the IMU
             orientation's yaw (None: the gyro alone).
         map_frame, base_frame: the tf frames of the world and of the robot body.
@@ -114,6 +118,9 @@ class BagImportConfig:
     image_topics: list[str] = field(default_factory=list)
     camera_info_topics: list[str] = field(default_factory=list)
     joint_topic: str | None = None
+    gps_topic: str | None = None
+    gps_tolerance_s: float = 1.0
+    gps_heading: str = "aligned"
     auto_topics: bool = True
     pose_source: str = "auto"
     fusion_tau_s: float | None = 2.0
@@ -142,7 +149,7 @@ class BagImportConfig:
         topics = d.pop("topics", None) or {}
         if not isinstance(topics, dict):
             raise ImporterError(f"{where}: topics: expected a mapping role -> topic, found {type(topics).__name__}")
-        alias = {"cloud": "cloud_topics", "clouds": "cloud_topics", "odom": "odom_topic", "imu": "imu_topic", "image": "image_topics", "images": "image_topics", "camera_info": "camera_info_topics", "joint": "joint_topic", "joints": "joint_topic"}
+        alias = {"cloud": "cloud_topics", "clouds": "cloud_topics", "odom": "odom_topic", "imu": "imu_topic", "image": "image_topics", "images": "image_topics", "camera_info": "camera_info_topics", "joint": "joint_topic", "joints": "joint_topic", "gps": "gps_topic", "navsat": "gps_topic"}
         for k, v in topics.items():
             if k not in alias:
                 raise ImporterError(f"{where}: topics.{k}: expected one of {sorted(alias)}, found an unknown role")
@@ -177,10 +184,10 @@ class BagImportConfig:
         return cls.from_dict(d, str(p))
 
     def check(self) -> "BagImportConfig":
-        for key, allowed in (("pose_source", ("auto", "odom", "tf", "fused")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag")), ("imu_mount", ("tf", "auto"))):
+        for key, allowed in (("pose_source", ("auto", "odom", "tf", "fused", "gps")), ("roll_pitch_from", ("auto", "pose", "imu")), ("time_source", ("header", "bag")), ("imu_mount", ("tf", "auto")), ("gps_heading", ("aligned", "imu"))):
             if getattr(self, key) not in allowed:
                 raise ImporterError(f"{key}: expected one of {allowed}, found {getattr(self, key)!r}")
-        for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s", "depth_tolerance_s"):
+        for key in ("tolerance_s", "cloud_tolerance_s", "image_tolerance_s", "depth_tolerance_s", "gps_tolerance_s"):
             if not (getattr(self, key) > 0):
                 raise ImporterError(f"{key}: expected a positive number of seconds, found {getattr(self, key)}")
         if self.imu_mount_rpy is not None and len(self.imu_mount_rpy) != 3:
@@ -377,6 +384,7 @@ class _Topics:
     joint: str | None
     tf: list[str]
     tf_static: list[str]
+    gps: str | None = None
 
 
 def _resolve_topics(reader, cfg: BagImportConfig, path: Path) -> _Topics:
@@ -417,6 +425,7 @@ def _resolve_topics(reader, cfg: BagImportConfig, path: Path) -> _Topics:
         image=many(cfg.image_topics, "image", "--image-topic"),
         camera_info=many(cfg.camera_info_topics, "camera_info", "--camera-info-topic"),
         joint=single(cfg.joint_topic, "joint", "--joint-topic"),
+        gps=single(cfg.gps_topic, "gps", "--gps-topic"),
         tf=tf,
         tf_static=tf_static,
     )
@@ -463,7 +472,7 @@ def _quat(q) -> list[float]:
 
 
 def _pass1(reader, topics: _Topics, cfg: BagImportConfig, path: Path, progress: Progress | None) -> _Pass1:
-    want = {t for t in (topics.odom, topics.imu, topics.joint) if t} | set(topics.camera_info) | set(topics.tf) | set(topics.tf_static)
+    want = {t for t in (topics.odom, topics.imu, topics.joint, topics.gps) if t} | set(topics.camera_info) | set(topics.tf) | set(topics.tf_static)
     conns = [c for c in reader.connections if c.topic in want]
     total = sum(c.msgcount for c in conns)
     st = _Pass1()
@@ -493,6 +502,11 @@ def _pass1(reader, topics: _Topics, cfg: BagImportConfig, path: Path, progress: 
             if cov.size and cov[0] == -1:
                 st.imu_has_orientation = False
             st.imu_frame = st.imu_frame or strip_frame(msg.header.frame_id)
+        elif tp == topics.gps:
+            cov = np.asarray(msg.position_covariance, float)
+            known = int(msg.position_covariance_type) > 0 and cov.size == 9
+            st.gps_t.append(_msg_time(msg, bag_t, cfg))
+            st.gps_fix.append([float(msg.latitude), float(msg.longitude), float(msg.altitude), float(msg.status.status), float(np.sqrt(max(cov[0], 0.0))) if known else np.nan])
         elif tp == topics.joint:
             names = [str(n) for n in msg.name]
             st.joint_t.append(_msg_time(msg, bag_t, cfg))
@@ -537,6 +551,8 @@ class _Frames:
     joints: np.ndarray | None
     joint_names: list[str] | None
     notes: dict
+    gps: np.ndarray | None = None
+    georef: dict | None = None
 
 
 def _imu_mount_estimate(st: _Pass1):
@@ -636,6 +652,122 @@ def _fuse_with_imu(st: _Pass1, cfg: BagImportConfig, path: Path, t: np.ndarray, 
     return T_f, "fused"
 
 
+def _gps_fixes(st: _Pass1, path: Path):
+    """Valid fixes (status >= 0): ``(t, fix (M, 5), E, N, zone, north)``, or None without any."""
+    if not st.gps_t:
+        return None
+    t, fix = _sort_unique(np.asarray(st.gps_t, np.int64), np.asarray(st.gps_fix, float))
+    ok = (fix[:, 3] >= 0) & np.isfinite(fix[:, :3]).all(1)
+    if not ok.any():
+        return None
+    from .georef import latlon_to_utm
+
+    t, fix = t[ok], fix[ok]
+    E, N, zone, north = latlon_to_utm(fix[:, 0], fix[:, 1])
+    return t, fix, np.atleast_1d(E), np.atleast_1d(N), zone, north
+
+
+def _georef_dict(fixes, origin: np.ndarray, T_utm_map: np.ndarray, how: str, rms: float | None) -> dict:
+    from .georef import epsg_of
+
+    _, fix, _, _, zone, north = fixes
+    return {
+        "crs": f"WGS84 / UTM zone {zone}{'N' if north else 'S'}", "epsg": epsg_of(zone, north), "zone": int(zone), "north": bool(north),
+        "origin_utm": [float(v) for v in origin], "origin_latlon": [float(fix[0, 0]), float(fix[0, 1]), float(fix[0, 2])],
+        "T_utm_map": np.asarray(T_utm_map, float).round(12).tolist(), "how": how, "fit_rms_m": None if rms is None else round(float(rms), 4),
+        "n_fixes": int(len(fix)),
+    }
+
+
+def _gps_poses(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path, notes: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Poses from GPS positions (UTM relative to the first fix) and the IMU's attitude / heading."""
+    fixes = _gps_fixes(st, path)
+    if fixes is None:
+        raise ImporterError(f"{path}: --pose-source gps: expected sensor_msgs/msg/NavSatFix fixes (status >= 0), found {'no NavSatFix topic' if topics.gps is None else 'none with a fix on ' + topics.gps}")
+    if not st.imu_t or not st.imu_has_orientation:
+        raise ImporterError(f"{path}: --pose-source gps: expected an IMU with orientations for the heading, found {'no IMU topic' if not st.imu_t else 'no orientation (orientation_covariance[0] = -1)'}")
+    gt, fix, E, N, zone, north = fixes
+    origin = np.array([E[0], N[0], fix[0, 2]])
+    base = np.asarray(st.odom_t if st.odom_t else st.imu_t, np.int64)
+    t = np.unique(base[(base >= gt[0]) & (base <= gt[-1])])
+    if len(t) < 2:
+        raise ImporterError(f"{path}: --pose-source gps: expected odometry or IMU samples during the GPS fixes, found {len(t)}")
+    pos = np.column_stack([np.interp(t, gt, E - origin[0]), np.interp(t, gt, N - origin[1]), np.interp(t, gt, fix[:, 2] - origin[2])])
+    it, iq, _, _ = _imu_arrays(st)
+    R_bi, _ = _imu_mount(st, cfg, notes)
+    idx = nearest_index(it, t, None)
+    R_wb = quat_xyzw_to_matrix(iq[idx]) @ R_bi.T
+    T = np.tile(np.eye(4), (len(t), 1, 1))
+    T[:, :3, :3] = R_wb
+    T[:, :3, 3] = pos
+    # the IMU heading (REP 145: orientation in ENU) against the GPS course where the robot moves
+    d = np.diff(np.column_stack([E, N]), axis=0)
+    dt = np.diff(gt) * 1e-9
+    moving = np.linalg.norm(d, axis=1) / np.maximum(dt, 1e-9) > 0.3
+    check = None
+    if moving.sum() >= 3:
+        tm = (gt[1:] + gt[:-1])[moving] // 2
+        course = np.arctan2(d[moving, 1], d[moving, 0])
+        Ri = quat_xyzw_to_matrix(iq[nearest_index(it, tm, None)]) @ R_bi.T
+        diff = np.angle(np.exp(1j * (np.arctan2(Ri[:, 1, 0], Ri[:, 0, 0]) - course)))
+        med = float(np.angle(np.mean(np.exp(1j * diff))))  # circular mean
+        check = float(np.degrees(med))
+        if cfg.gps_heading == "aligned":
+            c, s_ = np.cos(-med), np.sin(-med)
+            Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            T[:, :3, :3] = Rz @ T[:, :3, :3]
+        if abs(check) > 15.0:
+            fix_how = f"turned by {-check:+.0f} deg onto the GPS course (gps_heading aligned)" if cfg.gps_heading == "aligned" else "kept (gps_heading imu): the positions are right, the heading is not"
+            notes["warnings"].append(f"GPS: the IMU heading differs from the GPS course by {check:+.0f} deg (mean over {int(moving.sum())} moving fixes): "
+                                     f"an IMU whose yaw is not east-referenced (REP 145); heading {fix_how}")
+    notes["pose_source"] = f"GPS {topics.gps} (UTM zone {zone}{'N' if north else 'S'}, relative to the first fix) + IMU {topics.imu} attitude and heading"
+    notes["gps_heading_vs_course_deg"] = None if check is None else round(check, 2)
+    notes["georeference"] = _georef_dict(fixes, origin, np.eye(4), "the map frame is UTM (east, north, up) relative to the first fix", None)
+    return t, T
+
+
+def _gps_signal(st: _Pass1, cfg: BagImportConfig, path: Path, t: np.ndarray, T: np.ndarray, notes: dict):
+    """``(gps (N, 6), georeference)`` at the frames, or ``(None, None)`` without fixes."""
+    fixes = _gps_fixes(st, path)
+    if fixes is None:
+        if st.gps_t:
+            notes["warnings"].append("GPS: no NavSatFix with a fix (status >= 0): no GPS signal, no georeference")
+        return None, None
+    gt, fix, E, N, zone, north = fixes
+    idx = nearest_index(gt, t, int(cfg.gps_tolerance_s * 1e9))
+    ok = idx >= 0
+    sig = np.full((len(t), 6), np.nan)
+    sig[ok, :5] = fix[idx[ok]]
+    sig[ok, 5] = (gt[idx[ok]] - t[ok]) * 1e-9
+    georef = notes.pop("georeference", None)
+    if georef is None:  # tie the pose frame to UTM: the rigid fit of the path onto the fixes
+        from .georef import fit_planar_rigid
+
+        origin = np.array([E[0], N[0], fix[0, 2]])
+        inside = (gt >= t[0]) & (gt <= t[-1])
+        if inside.sum() < 2:
+            notes["warnings"].append("GPS: no fix during the poses: no georeference")
+            return sig, None
+        P = interpolate_transforms(t, T, gt[inside])[:, :3, 3]
+        U = np.column_stack([E[inside] - origin[0], N[inside] - origin[1], fix[inside, 2] - origin[2]])
+        Tu = np.eye(4)
+        if np.ptp(P[:, :2], axis=0).max() >= 5.0:
+            th, tr, rms = fit_planar_rigid(P[:, :2], U[:, :2])
+            c, s_ = np.cos(th), np.sin(th)
+            Tu[:2, :2] = [[c, -s_], [s_, c]]
+            Tu[:2, 3] = tr
+            how = f"yaw {np.degrees(th):.2f} deg and offset fitted from {int(inside.sum())} fixes to the path (2-D rigid)"
+        else:
+            Tu[:2, 3] = (U[:, :2] - P[:, :2]).mean(0)
+            rms = float(np.sqrt(np.mean(np.sum((P[:, :2] + Tu[:2, 3] - U[:, :2]) ** 2, 1))))
+            how = "offset only: the path spans less than 5 m, the yaw between map and UTM is unknown"
+            notes["warnings"].append("GPS: " + how)
+        Tu[2, 3] = float(np.mean(U[:, 2] - P[:, 2]))
+        georef = _georef_dict(fixes, origin, Tu, how, rms)
+    notes["gps"] = f"nearest fix within {cfg.gps_tolerance_s} s ({int(ok.sum())} of {len(t)} frames)"
+    return sig, georef
+
+
 def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) -> _Frames:
     notes: dict[str, Any] = {"warnings": []}
     source = cfg.pose_source
@@ -646,7 +778,10 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
         notes["pose_source_choice"] = f"{source} (asked)"
     if source == "fused" and not st.imu_t:
         raise ImporterError(f"{path}: --pose-source fused: expected sensor_msgs/msg/Imu messages, found {'no IMU topic' if topics.imu is None else 'no messages on ' + topics.imu}")
-    if source in ("odom", "fused"):
+    if source == "gps":
+        t, T = _gps_poses(st, topics, cfg, path, notes)
+        velocity = T_odom = None
+    elif source in ("odom", "fused"):
         if not st.odom_t:
             raise ImporterError(f"{path}: --odom-topic: expected nav_msgs/msg/Odometry messages for the poses, found {'no odometry topic' if topics.odom is None else 'no messages on ' + topics.odom}")
         t, T, tw = _sort_unique(np.asarray(st.odom_t, np.int64), np.stack(st.odom_T), np.asarray(st.odom_twist))
@@ -721,7 +856,8 @@ def _make_frames(st: _Pass1, topics: _Topics, cfg: BagImportConfig, path: Path) 
         jt, J = _sort_unique(jt, J)
         idx = nearest_index(jt, t, int(cfg.tolerance_s * 1e9))
         joints = np.where((idx >= 0)[:, None], J[np.maximum(idx, 0)], np.nan)
-    return _Frames(t, pose, T, odom, velocity, imu, joints, names, notes)
+    gps, georef = _gps_signal(st, cfg, path, t, T, notes)
+    return _Frames(t, pose, T, odom, velocity, imu, joints, names, notes, gps, georef)
 
 
 # ---------------------------------------------------------------------- pass 2
@@ -981,7 +1117,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
         warnings: list[str] = fr.notes.pop("warnings")
         robot, robot_how = _choose_robot(reader, cfg, fr, warnings)
         with SessionWriter(out_dir, name, robot=robot, description=f"imported from {p.name}", overwrite=overwrite) as w:
-            w.set_frames(fr.t, fr.pose, odom=fr.odom, imu=fr.imu, joints=fr.joints, joint_names=fr.joint_names, velocity=fr.velocity)
+            w.set_frames(fr.t, fr.pose, odom=fr.odom, imu=fr.imu, joints=fr.joints, joint_names=fr.joint_names, velocity=fr.velocity, gps=fr.gps)
             acc, counts = _pass2(reader, topics, cfg, p, st, fr, w, warnings, progress)
             if acc.n_scans:
                 kfs = select_keyframes(fr.t, fr.pose, cfg.map)
@@ -996,6 +1132,7 @@ def import_bag(path, out_dir, config: BagImportConfig | None = None, progress: P
                 "format": bag_format(p),
                 "topics": dataclasses.asdict(topics),
                 "robot": {"name": robot, "choice": robot_how},
+                "georeference": fr.georef,
                 "pose_source": {"asked": cfg.pose_source, "used": fr.notes["pose_source_used"], "choice": fr.notes["pose_source_choice"], "fusion": fr.notes.get("fusion")},
                 "alignment": {
                     "frames": "one per pose sample" + (f", thinned to {cfg.frame_rate_hz} Hz" if cfg.frame_rate_hz else ""),

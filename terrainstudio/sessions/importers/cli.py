@@ -96,8 +96,9 @@ def bag_cmd(
     image_topic: Optional[List[str]] = typer.Option(None, "--image-topic", help="Image / CompressedImage topic (repeatable)"),
     camera_info_topic: Optional[List[str]] = typer.Option(None, "--camera-info-topic", help="CameraInfo topic (repeatable)"),
     joint_topic: Optional[str] = typer.Option(None, "--joint-topic", help="sensor_msgs/JointState topic"),
+    gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="sensor_msgs/NavSatFix topic (a signal and the georeference; --pose-source gps: the positions)"),
     depth_pair: Optional[List[str]] = typer.Option(None, "--depth-pair", help="DEPTH_TOPIC=COLOUR_TOPIC: attach a depth stream to a colour camera ('DEPTH_TOPIC=' for a depth-only camera; repeatable)"),
-    pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | fused (odometry translation + IMU heading) | auto (fused when odometry and an IMU are present)"),
+    pose_source: Optional[str] = typer.Option(None, "--pose-source", help="odom | tf | fused (odometry translation + IMU heading) | gps (NavSatFix positions + IMU heading) | auto (fused when odometry and an IMU are present)"),
     map_frame: Optional[str] = typer.Option(None, "--map-frame", help="tf world frame (pose source tf)"),
     base_frame: Optional[str] = typer.Option(None, "--base-frame", help="tf robot body frame"),
     imu_mount_rpy: Optional[str] = typer.Option(None, "--imu-mount-rpy", help="IMU rotation in base_link 'roll,pitch,yaw' rad (else tf)"),
@@ -113,7 +114,7 @@ def bag_cmd(
 
     try:
         cfg = BagImportConfig.from_yaml(config) if config else BagImportConfig()
-        for key, val in (("imu_mount", imu_mount), ("name", name), ("robot", robot), ("odom_topic", odom_topic), ("imu_topic", imu_topic), ("joint_topic", joint_topic), ("pose_source", pose_source), ("map_frame", map_frame), ("base_frame", base_frame), ("frame_rate_hz", frame_rate)):
+        for key, val in (("imu_mount", imu_mount), ("name", name), ("robot", robot), ("odom_topic", odom_topic), ("imu_topic", imu_topic), ("joint_topic", joint_topic), ("gps_topic", gps_topic), ("pose_source", pose_source), ("map_frame", map_frame), ("base_frame", base_frame), ("frame_rate_hz", frame_rate)):
             if val is not None:
                 setattr(cfg, key, val)
         for key, val in (("cloud_topics", cloud_topic), ("image_topics", image_topic), ("camera_info_topics", camera_info_topic)):
@@ -148,6 +149,7 @@ def clouds_cmd(
     up: str = typer.Option("z", "--up", help="up axis of the pose file's world: z | y | -y (KITTI / Open3D camera worlds: -y)"),
     sensor_axes: str = typer.Option("flu", "--sensor-axes", help="the clouds' sensor frame: flu (lidar: x forward, z up) | rdf (camera optical: x right, y down, z forward)"),
     frame_period: float = typer.Option(0.1, "--frame-period", help="seconds between frames when the poses have no times"),
+    georef_from: Optional[Path] = typer.Option(None, "--georef-from", help="a session imported with GPS: place this survey (UTM metres of its zone, e.g. an aerial LAS / LAZ) in that run's map frame"),
     name: Optional[str] = typer.Option(None, "--name"),
     robot: str = typer.Option("tracked_flippers", "--robot"),
     extrinsics: Optional[str] = typer.Option(None, "--extrinsics", help="sensor pose in base_link 'x,y,z,roll,pitch,yaw'"),
@@ -172,13 +174,30 @@ def clouds_cmd(
             raise ValueError
     except ValueError:
         _fail(ImporterError(f"--extrinsics: expected 'x,y,z,roll,pitch,yaw', found {extrinsics!r}"))
+    georef = None
     try:
         mc = _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill).check()
+        if georef_from is not None:
+            georef = _georef_of(georef_from)
     except ImporterError as exc:
         _fail(exc)
     _run(import_clouds, folder, out, poses=poses, name=name, robot=robot, extrinsics=ext, world_frame=world_frame,
          classes=list(classes) if classes else None, map_config=mc, overwrite=overwrite, bar=not no_progress,
-         pose_format=pose_format, up=up, sensor_axes=sensor_axes, frame_period_s=frame_period)
+         pose_format=pose_format, up=up, sensor_axes=sensor_axes, frame_period_s=frame_period, georef=georef)
+
+
+def _georef_of(session: Path) -> dict:
+    """The georeference of an imported session (``source.georeference`` of its manifest)."""
+    from .errors import ImporterError
+
+    try:
+        manifest = json.loads((Path(session) / "manifest.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ImporterError(f"--georef-from {session}: expected a session folder with a manifest.json, found {type(exc).__name__}: {exc}") from None
+    g = (manifest.get("source") or {}).get("georeference")
+    if not g:
+        raise ImporterError(f"--georef-from {session}: expected a session imported with GPS (source.georeference), found none")
+    return g
 
 
 @import_app.command("dem")
@@ -218,7 +237,7 @@ def inspect_cmd(
     w = max([len(t["topic"]) for t in info["topics"]] + [5])
     wt = max([len(t["type"] or "?") for t in info["topics"]] + [4])
     typer.echo(f"{'topic':<{w}}  {'type':<{wt}}  {'count':>7}  {'rate Hz':>8}  {'frame_id':<16}  option")
-    opt = {"cloud": "--cloud-topic", "odom": "--odom-topic", "imu": "--imu-topic", "image": "--image-topic", "camera_info": "--camera-info-topic", "joint": "--joint-topic", "tf": "(tf)"}
+    opt = {"cloud": "--cloud-topic", "odom": "--odom-topic", "imu": "--imu-topic", "image": "--image-topic", "camera_info": "--camera-info-topic", "joint": "--joint-topic", "gps": "--gps-topic", "tf": "(tf)"}
     for t in info["topics"]:
         rate = f"{t['rate_hz']:.2f}" if t["rate_hz"] else "-"
         use = opt.get(t["role"], "not imported")

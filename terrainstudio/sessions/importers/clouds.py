@@ -27,6 +27,7 @@ import numpy as np
 from .errors import ImporterError
 from .geometry import OPTICAL_FORWARD, invert, pose_from_transform, transform_from_pose, transform_from_xyz_quat
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
+from .georef import map_from_utm
 from .posefiles import natural_key, read_pose_file, read_pose_folder, up_axis_rotation
 
 __all__ = ["CLOUD_SUFFIXES", "read_cloud", "read_poses_csv", "import_clouds"]
@@ -266,6 +267,7 @@ def import_clouds(
     up: str = "z",
     sensor_axes: str = "flu",
     frame_period_s: float = 0.1,
+    georef: dict | None = None,
 ) -> Path:
     """Import cloud files (+ poses) into ``<out_dir>/<name>``.
 
@@ -286,6 +288,9 @@ def import_clouds(
         sensor_axes: ``flu`` (x forward, y left, z up, a lidar) or ``rdf`` (x right, y down, z
             forward: a camera / depth sensor's optical frame) for the sensor frame of the clouds.
         frame_period_s: time between frames when the pose file has no times.
+        georef: a run's georeference (``source.georeference`` of a session imported with GPS):
+            the clouds (a survey, e.g. an aerial LAS / LAZ in metres of the same UTM zone) are
+            moved into that run's map frame, so the survey lies under the run.
 
     Returns:
         the session folder; ``source.counts`` holds ``points_at_origin_dropped`` and
@@ -299,6 +304,8 @@ def import_clouds(
         raise ImporterError(f"{src}: expected a folder of cloud files, found no such path")
     if extrinsics is not None and len(extrinsics) != 6:
         raise ImporterError(f"extrinsics: expected [x, y, z, roll, pitch, yaw], found {extrinsics}")
+    if georef is not None and poses is not None:
+        raise ImporterError("georef: expected a survey without --poses (aerial scans in UTM), found --poses as well")
     if sensor_axes not in ("flu", "rdf"):
         raise ImporterError(f"--sensor-axes: expected flu or rdf, found {sensor_axes!r}")
     T_bs = transform_from_pose(np.asarray(extrinsics, float)) if extrinsics is not None else np.eye(4)
@@ -317,7 +324,7 @@ def import_clouds(
         T_wb = T_in if is_base else T_in @ invert(T_bs)
         pose = pose_from_transform(T_wb)
         mode = "map" if world_frame else "sensor"
-    elif len(paths) == 1 and paths[0].suffix.lower() in SENSOR_SCAN_SUFFIXES and not world_frame:
+    elif len(paths) == 1 and paths[0].suffix.lower() in SENSOR_SCAN_SUFFIXES and not world_frame and georef is None:
         mode = "sensor origin"
         vp = pcd_viewpoint(paths[0]) if paths[0].suffix.lower() == ".pcd" else None
         # the robot at (0, 0, 0), level (the sensor where the extrinsics put it), or at the PCD's VIEWPOINT
@@ -358,7 +365,10 @@ def import_clouds(
         else:
             clouds = []
             for k, fp in enumerate(paths):
-                clouds.append(read_cloud(fp, classes))
+                c = read_cloud(fp, classes)
+                if georef is not None:
+                    c[:, :3] = map_from_utm(georef, c[:, 0], c[:, 1], c[:, 2])
+                clouds.append(c)
                 if progress is not None:
                     progress("clouds", k + 1, len(paths))
             allp = np.concatenate(clouds)
@@ -387,7 +397,8 @@ def import_clouds(
             "up": up,
             "sensor_axes": sensor_axes,
             "files": [fp.name for fp in paths],
-            "frame": {"survey": "map (survey)", "map": "map", "sensor": "sensor", "sensor origin": "sensor at the origin (one scan without poses)"}[mode],
+            "georeference": georef,
+            "frame": {"survey": "map (survey)" + (" of the georeferenced run: UTM moved into its map frame" if georef is not None else ""), "map": "map", "sensor": "sensor", "sensor origin": "sensor at the origin (one scan without poses)"}[mode],
             "extrinsics": extrinsics,
             "classes": classes,
             "map": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "extra"},

@@ -35,6 +35,7 @@ SUPPORTED_TYPES = {
     "image": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
     "joint": ("sensor_msgs/msg/JointState",),
+    "gps": ("sensor_msgs/msg/NavSatFix",),
 }
 
 
