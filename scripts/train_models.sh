@@ -49,7 +49,7 @@ simulate() {  # world folder seeds...
 }
 
 THREADS=${THREADS:-1}
-CHAINS=${CHAINS:-"rigid flexible"}
+CHAINS=${CHAINS:-"rigid flexible terrain"}
 REUSE=${REUSE:-0}   # 1: keep intermediate checkpoints of WORK that exist (a rerun of one stage)
 common=(--threads "$THREADS" --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
 have() { [ "$REUSE" = 1 ] && [ -f "$1/card.json" ]; }
@@ -83,6 +83,28 @@ flexible_chain() {
   $TS train support "${soft[@]}" --init "$WORK/soft_r_kkt_stage1" --out "$MODELS/soft_r_kkt" --lr 1e-4 \
     --time-limit "$(cap 240)" "${common[@]}"
   log "flexible: soft_r_kkt"
+}
+
+terrain_chain() {  # doc 001 (docs/TERRAIN.md): ERFNet + skip + Mean Teacher from weak labels; held-out seeds 0-1
+  local d="$DATA/terrain"
+  local sim=(--world terrain_classes --duration 120 --rate 100 --camera-rate 2 --image-size 160x120 --no-features
+             --keyframe-interval 60 --lidar-beams 91 --lidar-line-rate 10)
+  mkdir -p "$d/train" "$d/val" "$d/eval"
+  for s in ${SEEDS_TERRAIN:-100 101 102} val:103 eval:0 eval:1; do
+    local split=train seed=$s
+    case $s in val:*) split=val seed=${s#val:};; eval:*) split=eval seed=${s#eval:};; esac
+    case "$split: 0 1 2 3 4 5 6 7 8 9 " in train:*" $seed "*|val:*" $seed "*) echo "seed $seed is an evaluation seed" >&2; exit 2;; esac
+    [ -f "$d/$split/terrain_classes_s$seed/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate "${sim[@]}" \
+      --seed "$seed" --out "$d/$split" >/dev/null
+  done
+  log "terrain: simulated"
+  # weak labels: the simulator's true change times as transitions -> propagation (+ ground reaction score)
+  OMP_NUM_THREADS=1 $TS train terrain --labels truth --data "$d/train" --val "$d/val" --out "$MODELS/terrain_erfnet" \
+    --steps "${STEPS_TERRAIN:-300}" --time-limit "$(cap 380)" --threads "$THREADS" --no-progress
+  log "terrain: trained"
+  OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval" --json > "$WORK/terrain_eval.json"
+  OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval"
+  log "terrain: evaluated on held-out seeds 0-1"
 }
 
 pids=()

@@ -68,11 +68,13 @@ __all__ = [
     "short_interval_warnings",
     "foothold_selection",
     "MASK_DIR",
+    "INDEX_DIR",
     "DEFAULT_CANOPY_M",
     "DROP_REASONS",
 ]
 
 MASK_DIR = "masks"
+INDEX_DIR = "footholds"
 
 #: Vegetation height (m) a camera sees above the ground, per class name (see PropagationConfig).
 DEFAULT_CANOPY_M = {"grass": 0.35, "bushes": 0.5, "vegetation": 0.35, "moss": 0.1}
@@ -111,6 +113,9 @@ class PropagationConfig:
             semi-diameters ``x_1 - x_c``, ``x_2 - x_c`` (too small up close).
         short_interval_m: labelled intervals with less travel than this get a warning (with the
             default border margin of 0.5 m they give no foothold at all).
+        write_index_masks: also write ``footholds/<camera>/<m:06d>.png`` (16-bit: 0 = none, else
+            1 + the index of the foothold in ``footholds.npz``), so that any per-foothold value
+            (the ground reaction score) reaches the pixels its ellipse covers.
         use_depth: False skips the occlusion test (doc 001 neglects occlusions).
         track_tol: tracked robots: contact-part points within this height (m, base_link) of the
             lowest one touch the ground.
@@ -143,6 +148,7 @@ class PropagationConfig:
     plane_window: int = 8
     exact_ellipse: bool = True
     short_interval_m: float = 1.0
+    write_index_masks: bool = False
     use_depth: bool = True
     track_tol: float = 0.03
     spacing: float | None = None
@@ -994,6 +1000,8 @@ def _propagate_cameras(reader, cfg, per_cam, feet, poses, out, pool, writes, sta
         T_bc = _camera_T(reader, cam_name, cam)
         if out is not None and cfg.write_masks:
             (out / MASK_DIR / cam_name).mkdir(parents=True, exist_ok=True)
+        if out is not None and cfg.write_index_masks:
+            (out / INDEX_DIR / cam_name).mkdir(parents=True, exist_ok=True)
         want_depth = cfg.use_depth and bool(getattr(cam, "has_depth", True))
         depth_next = _submit_depth(pool, reader, cam_name, np.arange(min(cfg.batch_images, frames.size))) if want_depth else None
         for s in range(0, frames.size, cfg.batch_images):
@@ -1039,9 +1047,18 @@ def _propagate_cameras(reader, cfg, per_cam, feet, poses, out, pool, writes, sta
                 sel = b_idx == bi
                 mask = np.zeros((h, w), np.uint8)
                 draw_ellipses(mask, center[sel], axes[sel], angle[sel], feet.class_id[p_idx[sel]], z3[sel, 0])
+                unknown = None
                 if depth is not None and cfg.clear_unknown_depth:
                     dm = depth[bi]
-                    mask[~(np.isfinite(dm) & (dm > 0))] = 0
+                    unknown = ~(np.isfinite(dm) & (dm > 0))
+                    mask[unknown] = 0
+                if out is not None and cfg.write_index_masks:
+                    imask = np.zeros((h, w), np.uint16)
+                    draw_ellipses(imask, center[sel], axes[sel], angle[sel], p_idx[sel] + 1, z3[sel, 0])
+                    if unknown is not None:
+                        imask[unknown] = 0
+                    writes.append(pool.submit(cv2.imwrite, str(out / INDEX_DIR / cam_name / f"{m:06d}.png"), imask,
+                                              [cv2.IMWRITE_PNG_COMPRESSION, 1]))
                 n_lab = int(np.count_nonzero(mask))
                 n_agree = None
                 if compare_truth:

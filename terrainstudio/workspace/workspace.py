@@ -24,6 +24,7 @@ import numpy as np
 from .catalogue import SessionCatalogue, session_id_for
 from .errors import InvalidRequest, NotFound, Unavailable
 from .jobs import Job, JobContext, JobKind, JobService
+from .terrain import terrain_job_kinds
 
 __all__ = ["Workspace", "DEFAULT_DB_NAME"]
 
@@ -432,6 +433,7 @@ class Workspace:
             JobKind("rerun", self._run_rerun, one_per_session="conflict"),
             JobKind("import", self._run_import),
             JobKind("train", self._run_train, lane="compute"),
+            *terrain_job_kinds(self),
         ]
 
     def close(self) -> None:
