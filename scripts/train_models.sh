@@ -49,7 +49,7 @@ simulate() {  # world folder seeds...
 }
 
 THREADS=${THREADS:-1}
-CHAINS=${CHAINS:-"rigid flexible terrain"}
+CHAINS=${CHAINS:-"rigid flexible terrain cot"}
 REUSE=${REUSE:-0}   # 1: keep intermediate checkpoints of WORK that exist (a rerun of one stage)
 common=(--threads "$THREADS" --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
 have() { [ "$REUSE" = 1 ] && [ -f "$1/card.json" ]; }
@@ -105,6 +105,26 @@ terrain_chain() {  # doc 001 (docs/TERRAIN.md): ERFNet + skip + Mean Teacher fro
   OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval" --json > "$WORK/terrain_eval.json"
   OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval"
   log "terrain: evaluated on held-out seeds 0-1"
+}
+
+cot_chain() {  # doc 003 (docs/COT.md): every Table I learner, online, on terrain_patches; Table I on seeds 0-9
+  local d="$DATA/cot" lite=(--rate 10 --keyframe-interval 100 --no-features --lidar-beams 91 --lidar-line-rate 10)
+  mkdir -p "$d/train" "$d/eval"
+  for s in ${SEEDS_COT:-100 101}; do  # training runs (robot RGB-D view)
+    case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
+    [ -f "$d/train/terrain_patches_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world terrain_patches \
+      --seed "$s" --duration "${DURATION_COT:-300}" "${lite[@]}" --out "$d/train" >/dev/null
+  done
+  for s in 0 1 2 3 4 5 6 7 8 9; do  # held-out runs with their aerial scans (never trained on)
+    [ -f "$d/eval/terrain_patches_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world terrain_patches \
+      --seed "$s" --duration "${DURATION_COT:-300}" "${lite[@]}" --no-camera --aerial 0.1 --out "$d/eval" >/dev/null
+  done
+  log "cot: simulated"
+  rm -f "$d/train/cot_features.sqlite"*
+  OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 $TS train cot --data "$d/train" --out "$MODELS/cot"
+  OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 $TS evaluate cot "$MODELS/cot" --data "$d/eval" --max-pairs 5 --write-card \
+    | tee "$WORK/logs/cot_table1.txt"
+  log "cot: cot"
 }
 
 pids=()

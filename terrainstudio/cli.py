@@ -24,6 +24,7 @@ COMMAND_MODULES = [
     "terrainstudio.learn.cli_eval",  # evaluate support
     "terrainstudio.commands.holds_model",  # train holds, evaluate holds, plan-holds
     "terrainstudio.commands.attitude",  # train attitude, evaluate attitude
+    "terrainstudio.commands.cot",  # train cot, evaluate cot, cot-map
     "terrainstudio.commands.terrain",  # train terrain, evaluate terrain
 ]
 

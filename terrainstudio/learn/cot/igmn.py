@@ -115,8 +115,7 @@ class IGMN:
             self._create(z)
             return
         e = z - self.mu  # (K, D)
-        Le = np.einsum("kij,kj->ki", self.prec, e)
-        d2 = np.einsum("ki,ki->k", e, Le)
+        d2 = ((self.prec @ e[:, :, None])[:, :, 0] * e).sum(1)
         if d2.min() > self.threshold and K < self.max_components:
             self._create(z)
         else:
@@ -143,13 +142,13 @@ class IGMN:
         # step 1: A = (1 - w) C + w e* e*^T  ->  L_A = L / (1 - w) - c (L e*)(L e*)^T
         one_w = 1.0 - w
         L = self.prec
-        Le = np.einsum("kij,kj->ki", L, es)
-        q = np.einsum("ki,ki->k", es, Le)
+        Le = (L @ es[:, :, None])[:, :, 0]
+        q = (es * Le).sum(1)
         r = w / one_w
         LA = L / one_w[:, None, None] - (r / one_w / (1.0 + r * q))[:, None, None] * (Le[:, :, None] * Le[:, None, :])
         # step 2: C' = A - dmu dmu^T  ->  L' = L_A + (L_A dmu)(L_A dmu)^T / (1 - dmu^T L_A dmu)
-        Ld = np.einsum("kij,kj->ki", LA, dmu)
-        s = 1.0 - np.einsum("ki,ki->k", dmu, Ld)
+        Ld = (LA @ dmu[:, :, None])[:, :, 0]
+        s = 1.0 - (dmu * Ld).sum(1)
         with np.errstate(divide="ignore", invalid="ignore"):
             prec = LA + (Ld[:, :, None] * Ld[:, None, :]) / s[:, None, None]
             # determinant lemma: |A| = (1 - w)^D |C| (1 + r q), |C'| = |A| (1 - dmu^T L_A dmu)

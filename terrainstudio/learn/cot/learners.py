@@ -248,8 +248,8 @@ class HoeffdingLearner(CotLearner):
     kind = "hoeffding"
     incremental = True
 
-    def __init__(self, *a, y_lo: float = 0.0, y_hi: float = 3.0, n_classes: int = 10, grace_period: int = 100,
-                 delta: float = 1e-5, tau: float = 0.05, **kw):
+    def __init__(self, *a, y_lo: float = 0.0, y_hi: float = 3.0, n_classes: int = 10, grace_period: int = 50,
+                 delta: float = 0.01, tau: float = 0.1, **kw):
         super().__init__(*a, y_lo=y_lo, y_hi=y_hi, n_classes=n_classes, grace_period=grace_period, delta=delta, tau=tau, **kw)
         self.tree = self._new_tree()
         lo = (y_lo - self.y_mean) / self.y_std

@@ -134,6 +134,14 @@ class FeatureStore:
                 self._db.execute("DELETE FROM features WHERE session = ?", (session,))
 
     # ------------------------------------------------------------------ reading
+    def features(self, session: str | None = None) -> np.ndarray:
+        """Every stored feature vector (of one session): ``(K, dim)``."""
+        sql, args = "SELECT f FROM features", ()
+        if session is not None:
+            sql, args = sql + " WHERE session = ?", (session,)
+        blob = b"".join(r[0] for r in self._db.execute(sql + " ORDER BY id", args))
+        return np.frombuffer(blob, "<f8").reshape(-1, self.dim).copy()
+
     def pair(self, xy, radius: float = 0.2, session: str | None = None, before_t_ns: int | None = None):
         """Features stored within ``radius`` (horizontal) of ``xy``: ``(features (K, dim), ids (K,), xyz (K, 3))``.
 

@@ -1,5 +1,6 @@
 """The routers of the app, included by :func:`terrainstudio.server.app.create_app` in this order."""
 
+from .cot import router as cot
 from .holds import router as holds
 from .jobs import router as jobs
 from .labels import router as labels
@@ -7,7 +8,7 @@ from .rerun import router as rerun
 from .sessions import router as sessions
 from .viewer import router as viewer
 
-ROUTERS = [sessions, jobs, labels, holds, rerun, viewer]
-ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "rerun", "viewer"]
+ROUTERS = [sessions, jobs, labels, holds, rerun, viewer, cot]
+ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "rerun", "viewer", "cot"]
 
 __all__ = ["ROUTERS", "ROUTER_NAMES"]
