@@ -23,7 +23,7 @@ def bag(tmp_path_factory):
 def test_import_help_lists_commands():
     res = runner.invoke(app, ["import", "--help"])
     assert res.exit_code == 0
-    for cmd in ("bag", "clouds", "dem", "inspect"):
+    for cmd in ("bag", "clouds", "rgbd", "dem", "inspect"):
         assert cmd in res.output
 
 

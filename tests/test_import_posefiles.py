@@ -131,7 +131,7 @@ def test_pose_folder_single_file_and_missing_poses(tmp_path):
     out = import_clouds(tmp_path / "c", tmp_path / "s", poses=tmp_path / "p", map_config=MC, name="folder")
     r = _check_run(out, T[:3], scans[:3])
     warn = r.manifest["source"]["warnings"]
-    assert len(warn) == 1 and "1 cloud file(s) without a pose file" in warn[0] and "000003" in warn[0]
+    assert len(warn) == 1 and "1 file(s) without a pose file" in warn[0] and "000003" in warn[0]
     # one cloud file with a one-pose file
     one = tmp_path / "one.txt"
     _write_poses(one, "kitti", T[2:3])

@@ -1,4 +1,4 @@
-"""``terrainstudio import bag | clouds | dem | inspect``.
+"""``terrainstudio import bag | clouds | rgbd | dem | inspect``.
 
 Each command prints where the session went (or, on bad input, one clear error line and exit
 code 2 — never a traceback); long imports show a progress bar (rich, which comes with Typer).
@@ -16,7 +16,7 @@ import typer
 
 __all__ = ["register"]
 
-import_app = typer.Typer(help="Import recordings (ROS1/ROS2 bags, MCAP, point-cloud files, elevation rasters) as sessions.", no_args_is_help=True)
+import_app = typer.Typer(help="Import recordings (ROS1/ROS2 bags, MCAP, point-cloud files, RGB-D image folders, elevation rasters) as sessions.", no_args_is_help=True)
 
 
 @contextmanager
@@ -219,6 +219,38 @@ def dem_cmd(
 
     _run(import_dem, file, out, resolution=resolution, height_range=height_range, min_height=min_height,
          unknown_value=unknown_value, z_scale=z_scale, name=name, robot=robot, overwrite=overwrite, bar=not no_progress)
+
+
+@import_app.command("rgbd")
+def rgbd_cmd(
+    folder: Path = typer.Argument(..., help="RGB-D folder: rgb/ + depth/ (or color/, colour/, image/), TUM (rgb.txt, depth.txt), or with --associations"),
+    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    colour_dir: Optional[str] = typer.Option(None, "--colour-dir", help="colour image sub-folder (default: rgb / color / colour / image)"),
+    depth_dir: Optional[str] = typer.Option(None, "--depth-dir", help="depth image sub-folder (default: depth)"),
+    associations: Optional[Path] = typer.Option(None, "--associations", help="association file: t_rgb rgb/x.png t_depth depth/x.png a line (TUM associate.py)"),
+    depth_format: str = typer.Option("auto", "--depth-format", help="tum (/5000) | mm (/1000) | sun (SUN RGB-D bit rotation, mm) | nyu_raw (NYU raw disparity) | scale (--depth-scale) | auto"),
+    depth_scale: Optional[float] = typer.Option(None, "--depth-scale", help="metres per depth unit (depth format scale)"),
+    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="intrinsics file: fx fy cx cy | 3x3 | JSON (fx.., K, Open3D intrinsic_matrix) | ROS calibration YAML"),
+    fx: Optional[float] = typer.Option(None, "--fx"),
+    fy: Optional[float] = typer.Option(None, "--fy"),
+    cx: Optional[float] = typer.Option(None, "--cx"),
+    cy: Optional[float] = typer.Option(None, "--cy"),
+    poses: Optional[Path] = typer.Option(None, "--poses", help="camera poses: TUM groundtruth.txt, xyzq, KITTI, 4x4, Open3D log, CSV, or a folder of per-image files"),
+    pose_format: str = typer.Option("auto", "--pose-format"),
+    up: str = typer.Option("z", "--up", help="up axis of the poses' world: z | y | -y"),
+    tilt: Optional[float] = typer.Option(None, "--tilt", help="camera tilt [deg] for all images when there are no poses (with poses it is derived)"),
+    every: int = typer.Option(1, "--every", help="keep every n-th image pair"),
+    name: Optional[str] = typer.Option(None, "--name"),
+    robot: str = typer.Option("tracked_flippers", "--robot"),
+    overwrite: bool = typer.Option(False, "--overwrite"),
+    no_progress: bool = typer.Option(False, "--no-progress"),
+) -> None:
+    """Import colour + depth image pairs (TUM, Kinect millimetres, SUN RGB-D, NYU) as a one-camera session."""
+    from .rgbd import import_rgbd
+
+    _run(import_rgbd, folder, out, colour_dir=colour_dir, depth_dir=depth_dir, associations=associations, depth_format=depth_format,
+         depth_scale=depth_scale, intrinsics=intrinsics, fx=fx, fy=fy, cx=cx, cy=cy, poses=poses, pose_format=pose_format, up=up,
+         tilt_deg=tilt, every=every, name=name, robot=robot, overwrite=overwrite, bar=not no_progress)
 
 
 @import_app.command("inspect")

@@ -28,7 +28,7 @@ from .errors import ImporterError
 from .geometry import OPTICAL_FORWARD, invert, pose_from_transform, transform_from_pose, transform_from_xyz_quat
 from .maps import MapConfig, ScanAccumulator, keyframe_maps, select_keyframes
 from .georef import map_from_utm
-from .posefiles import natural_key, read_pose_file, read_pose_folder, up_axis_rotation
+from .posefiles import natural_key, pair_poses, read_pose_file, up_axis_rotation
 
 __all__ = ["CLOUD_SUFFIXES", "read_cloud", "read_poses_csv", "import_clouds"]
 
@@ -211,46 +211,6 @@ def _cloud_paths(src: Path) -> list[Path]:
     return paths
 
 
-def _pair_poses(src: Path, poses, paths: list[Path], fmt: str, period_s: float, warnings: list) -> tuple[list[Path], np.ndarray, np.ndarray, bool]:
-    """Cloud files with their poses: ``(paths, t_ns (N,), T (N, 4, 4), T_is_base)`` (the CSV holds
-    base_link poses; the trajectory formats the sensor's)."""
-    pp = Path(poses)
-    if pp.is_dir():
-        Ts, missing = read_pose_folder(pp, [fp.stem for fp in paths])
-        if not Ts:
-            raise ImporterError(f"{pp}: expected per-scan pose files <stem>.txt for the clouds of {src} ({paths[0].stem}.txt, ...), found none")
-        if missing:
-            warnings.append(f"{len(missing)} cloud file(s) without a pose file in {pp} not imported: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
-        kept = [fp for fp in paths if fp.stem in Ts]
-        return kept, np.round(np.arange(len(kept)) * period_s * 1e9).astype(np.int64), np.stack([Ts[fp.stem] for fp in kept]), False
-    pf = read_pose_file(pp, fmt)
-    if pf.names is not None:  # csv: one row per file
-        base = src if src.is_dir() else src.parent
-        kept = [base / f for f in pf.names]
-        for fp in kept:
-            if not fp.is_file():
-                raise ImporterError(f"{pp}: file {fp.name}: expected a cloud file in {base}, found no such file")
-        listed = {fp.name for fp in kept}
-        unposed = [fp.name for fp in paths if fp.name not in listed]
-        if unposed:
-            warnings.append(f"{len(unposed)} cloud file(s) of {src.name} without a pose in {pp.name} not imported: {', '.join(unposed[:5])}{' ...' if len(unposed) > 5 else ''}")
-        return kept, pf.t_ns, pf.T, True
-    if pf.t_ns is not None and len(paths) != len(pf.T):  # TUM: pair by the time in the file names
-        try:
-            stamps = np.array([float(fp.stem) for fp in paths])
-        except ValueError:
-            raise ImporterError(f"{pp}: expected {len(paths)} poses for the {len(paths)} clouds of {src} (or clouds named by their time), found {len(pf.T)}") from None
-        idx = np.abs(pf.t_ns[None, :] * 1e-9 - stamps[:, None]).argmin(1)
-        ok = np.abs(pf.t_ns[idx] * 1e-9 - stamps) <= 0.02
-        if not ok.all():
-            warnings.append(f"{int((~ok).sum())} cloud file(s) with no pose within 0.02 s in {pp.name} not imported")
-        return [fp for fp, o in zip(paths, ok) if o], pf.t_ns[idx[ok]], pf.T[idx[ok]], False
-    if len(paths) != len(pf.T):
-        raise ImporterError(f"{pp}: expected one pose per cloud file ({len(paths)} in {src}, in name order), found {len(pf.T)} poses ({pf.fmt})")
-    t = pf.t_ns if pf.t_ns is not None else np.round(np.arange(len(paths)) * period_s * 1e9).astype(np.int64)
-    return paths, t, pf.T, False
-
-
 def import_clouds(
     folder,
     out_dir,
@@ -318,7 +278,7 @@ def import_clouds(
     mode = "survey"
     pose_fmt = None
     if poses is not None:
-        paths, t, T_in, is_base = _pair_poses(src, poses, paths, pose_format, frame_period_s, warnings)
+        paths, t, T_in, is_base = pair_poses(src, poses, paths, pose_format, frame_period_s, warnings)
         pose_fmt = "csv" if is_base else read_pose_file(poses, pose_format).fmt if not Path(poses).is_dir() else "folder"
         T_in = R_up @ T_in
         T_wb = T_in if is_base else T_in @ invert(T_bs)

@@ -28,7 +28,7 @@ import numpy as np
 from .errors import ImporterError
 from .geometry import transform_from_xyz_quat
 
-__all__ = ["PoseFile", "read_pose_file", "read_pose_folder", "up_axis_rotation", "natural_key", "POSE_FORMATS"]
+__all__ = ["PoseFile", "pair_poses", "read_pose_file", "read_pose_folder", "up_axis_rotation", "natural_key", "POSE_FORMATS"]
 
 POSE_FORMATS = ("auto", "csv", "tum", "xyzq", "kitti", "matrix_line", "log", "matrix_block")
 
@@ -202,3 +202,51 @@ def read_pose_folder(folder, stems: list[str]) -> tuple[dict[str, np.ndarray], l
             raise ImporterError(f"{f}: expected one pose (a per-scan pose file), found {len(pf.T)}")
         out[s] = pf.T[0]
     return out, missing
+
+
+def pair_poses(src: Path, poses, paths: list[Path], fmt: str, period_s: float, warnings: list) -> tuple[list[Path], np.ndarray, np.ndarray, bool]:
+    """Data files (clouds, colour images) of ``src`` with their poses: ``(paths, t_ns (N,), T (N, 4, 4), T_is_base)`` (the CSV holds
+    base_link poses; the trajectory formats the sensor's)."""
+    pp = Path(poses)
+    if pp.is_dir():
+        Ts, missing = read_pose_folder(pp, [fp.stem for fp in paths])
+        if not Ts:
+            raise ImporterError(f"{pp}: expected per-scan pose files <stem>.txt for the clouds of {src} ({paths[0].stem}.txt, ...), found none")
+        if missing:
+            warnings.append(f"{len(missing)} file(s) without a pose file in {pp} not imported: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+        kept = [fp for fp in paths if fp.stem in Ts]
+        return kept, np.round(np.arange(len(kept)) * period_s * 1e9).astype(np.int64), np.stack([Ts[fp.stem] for fp in kept]), False
+    pf = read_pose_file(pp, fmt)
+    if pf.names is not None:  # csv: one row per file
+        base = src if src.is_dir() else src.parent
+        kept = [base / f for f in pf.names]
+        for fp in kept:
+            if not fp.is_file():
+                raise ImporterError(f"{pp}: file {fp.name}: expected a data file in {base}, found no such file")
+        listed = {fp.name for fp in kept}
+        unposed = [fp.name for fp in paths if fp.name not in listed]
+        if unposed:
+            warnings.append(f"{len(unposed)} file(s) of {src.name} without a pose in {pp.name} not imported: {', '.join(unposed[:5])}{' ...' if len(unposed) > 5 else ''}")
+        return kept, pf.t_ns, pf.T, True
+    if pf.t_ns is not None and len(paths) != len(pf.T):  # TUM: pair by the time in the file names
+        try:
+            stamps = np.array([float(fp.stem) for fp in paths])
+        except ValueError:
+            raise ImporterError(f"{pp}: expected {len(paths)} poses for the {len(paths)} clouds of {src} (or clouds named by their time), found {len(pf.T)}") from None
+        idx = np.abs(pf.t_ns[None, :] * 1e-9 - stamps[:, None]).argmin(1)
+        ok = np.abs(pf.t_ns[idx] * 1e-9 - stamps) <= 0.02
+        if not ok.all():
+            warnings.append(f"{int((~ok).sum())} file(s) with no pose within 0.02 s in {pp.name} not imported")
+        return [fp for fp, o in zip(paths, ok) if o], pf.t_ns[idx[ok]], pf.T[idx[ok]], False
+    numbered = all(fp.stem.isdigit() for fp in paths)
+    if len(paths) < len(pf.T) and numbered:  # e.g. images 1..3 of a 5-pose file: file n takes pose n
+        first = 1 if min(int(fp.stem) for fp in paths) >= 1 else 0
+        idx = np.array([int(fp.stem) - first for fp in paths])
+        if idx.max() < len(pf.T):
+            warnings.append(f"{len(pf.T)} poses in {pp.name} for {len(paths)} files: file n takes pose line n ({'1' if first else '0'}-based, by the file numbers)")
+            t = pf.t_ns[idx] if pf.t_ns is not None else np.round(idx * period_s * 1e9).astype(np.int64)
+            return paths, t, pf.T[idx], False
+    if len(paths) != len(pf.T):
+        raise ImporterError(f"{pp}: expected one pose per cloud file ({len(paths)} in {src}, in name order), found {len(pf.T)} poses ({pf.fmt})")
+    t = pf.t_ns if pf.t_ns is not None else np.round(np.arange(len(paths)) * period_s * 1e9).astype(np.int64)
+    return paths, t, pf.T, False
