@@ -15,6 +15,14 @@
 // [ and ] brush size, ctrl+z undo, ctrl+shift+z or ctrl+y redo, 0 reset zoom. Wheel zooms at the
 // pointer; middle / right drag or alt+drag pans.
 //
+// Hold prediction (doc 004, issue 15): "predict" runs a hold model on the image and draws each
+// prediction above the threshold at its regressed position (foot red, hand yellow; dot = true
+// positive, cross = false positive against the painted mask's patch labels, as doc 004 Fig. 6);
+// "accept" turns them into painted labels as ONE undoable edit (recorded with the model's name and
+// version); "predict run" predicts every image as a job; "plan route" draws the sec. IV route;
+// "train" trains a hold model on the painted images as a job. The image list marks each image
+// painted (●), predicted only (◐) or untouched (○).
+//
 // Mounts when the session page's store (lib.js `page`) has the session; follows its frame.
 
 import { api, apiRaw, el, page, sidPath, testHandle, withToken } from "./lib.js";
@@ -39,6 +47,8 @@ const STYLE = `
 #paint-panel .pp-status { font-size:11px; color:var(--muted,#9aa0aa); }
 #paint-panel .pp-status.bad { color:var(--bad,#ff6b6b); }
 #paint-panel .pp-iou td, #paint-panel .pp-iou th { padding:1px 6px; font-variant-numeric:tabular-nums; }
+#paint-panel .pp-pred input[type=range] { width:110px; }
+#paint-panel .pp-pred .muted { font-size:11px; }
 #paint-panel .sw { display:inline-block; width:10px; height:10px; margin-right:3px; vertical-align:middle; }
 `;
 
@@ -116,14 +126,21 @@ class PaintPanel {
     this.$iou = el("div", { id: "paint-iou", class: "pp-iou" });
     this.$import = el("input", { type: "file", accept: "image/png", id: "paint-import", style: "display:none", onchange: () => this.importPng() });
     this.$export = el("span", { id: "paint-export" });
+    this.$model = el("select", { id: "paint-model", title: "hold model (models/ and <data folder>/models/)" });
+    this.$thr = el("input", { type: "range", id: "paint-threshold", min: 0.05, max: 0.95, step: 0.05, value: 0.5,
+      oninput: () => { this.$thrVal.textContent = (+this.$thr.value).toFixed(2); this.drawPredictions(); } });
+    this.$thrVal = el("span", { id: "paint-threshold-value" }, "0.50");
+    this.$predInfo = el("span", { id: "paint-pred-info", class: "muted" }, "");
+    this.$trainName = el("input", { id: "paint-train-name", placeholder: "model name", size: 10 });
     const expand = btn("⤢", "expand / shrink the panel", () => { this.box.classList.toggle("expanded"); this.fit(); }, { id: "paint-expand" });
 
     // painted view
     this.base = el("canvas", { id: "paint-base" });
     this.overlay = el("canvas", { id: "paint-overlay" });
     this.gridCanvas = el("canvas", { id: "paint-gridlayer" });
+    this.predCanvas = el("canvas", { id: "paint-predlayer" });
     this.overlay.style.opacity = this.opacity;
-    this.stack = el("div", { class: "pp-stack" }, this.base, this.overlay, this.gridCanvas);
+    this.stack = el("div", { class: "pp-stack" }, this.base, this.overlay, this.gridCanvas, this.predCanvas);
     this.cursor = el("div", { class: "pp-cursor" });
     this.viewEl = el("div", { class: "pp-view", id: "paint-view-painted" }, this.stack, this.cursor);
     // truth view (same transform)
@@ -142,6 +159,15 @@ class PaintPanel {
       el("div", { class: "pp-row" }, this.$undo, this.$redo,
         btn("−", "zoom out", () => this.zoomAt(1 / 1.25)), btn("+", "zoom in", () => this.zoomAt(1.25)), btn("fit", "fit (0)", () => this.fit()),
         el("label", {}, this.$grid, " proposal grid"), el("label", {}, this.$truth, " truth beside")),
+      el("div", { class: "pp-row pp-pred" }, "model ", this.$model,
+        btn("predict holds", "predict holds on this image", () => this.predict(), { id: "paint-predict" }),
+        el("label", {}, " threshold ", this.$thr, this.$thrVal),
+        btn("accept", "paint the predictions above the threshold (one undoable edit)", () => this.accept(), { id: "paint-accept" }),
+        btn("clear", "hide the predictions and the route", () => this.clearPredictions(), { id: "paint-pred-clear" }),
+        btn("plan route", "doc 004 sec. IV route from the predicted holds", () => this.planRoute(), { id: "paint-route" }),
+        btn("predict run", "predict every image of this camera (a job)", () => this.predictRun(), { id: "paint-predict-run" }),
+        this.$trainName, btn("train", "train a hold model on the painted images of this session (a job)", () => this.train(), { id: "paint-train" }),
+        this.$predInfo),
       el("div", { class: "pp-views" }, this.viewEl, this.truthEl),
       this.$status, this.$iou,
       el("div", { class: "pp-row" }, "export: ", this.$export, btn("import PNG…", "import a PNG mask into this image", () => this.$import.click(), { id: "paint-import-btn" }), this.$import),
@@ -189,6 +215,134 @@ class PaintPanel {
       el("a", { href: withToken(this.url("/export/masks.zip")), id: "paint-export-zip", download: "" }, "PNG masks (zip)"), " · ",
       (this.$maskLink = el("a", { href: "#", id: "paint-export-png", download: "" }, "this mask (PNG)")), " ");
     this.selectCamera(this.cameras[0].name);
+    this.loadModels();
+  }
+
+  // ------------------------------------------------------------------ hold prediction (doc 004)
+  async loadModels(select) {
+    let r;
+    try { r = await api("/api/holds/models"); } catch (e) { this.$predInfo.textContent = "hold models unavailable: " + e.message; return; }
+    this.$model.innerHTML = "";
+    for (const m of r.models) this.$model.append(el("option", { value: m.name }, `${m.name} (${m.method}, ${m.origin})`));
+    const pick = select || (r.models.find((m) => m.name === "holds_cnn") || r.models[0] || {}).name;
+    if (pick) this.$model.value = pick;
+    if (!r.models.length) this.$predInfo.textContent = "no hold model: train one (train) or run scripts/train_models.sh";
+  }
+  predInfo(text, bad = false) { this.$predInfo.textContent = text; this.$predInfo.className = bad ? "pp-status bad" : "muted"; }
+  async predict() {
+    const cam = this.cam, m = this.m;
+    this.predInfo("predicting…");
+    try {
+      const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/predict`), { method: "POST", body: { model: this.$model.value || null } });
+      if (cam !== this.cam || m !== this.m) return;
+      this.pred = r; this.route = null;
+      this.drawPredictions();
+    } catch (e) { this.pred = null; this.drawPredictions(); this.predInfo("predict: " + e.message, true); }
+  }
+  clearPredictions() { this.pred = null; this.route = null; this.drawPredictions(); this.predInfo(""); }
+  predCounts() {
+    const p = this.pred, t = +this.$thr.value, c = { foot: [0, 0], hand: [0, 0] };
+    if (!p) return c;
+    for (let i = 0; i < p.n; i++) {
+      if (p.p_foot[i] >= t) c.foot[p.label_foot[i] ? 0 : 1]++;
+      if (p.p_hand[i] >= t) c.hand[p.label_hand[i] ? 0 : 1]++;
+    }
+    return c;
+  }
+  drawPredictions() {
+    const g = this.predCanvas.getContext("2d");
+    g.clearRect(0, 0, this.W, this.H);
+    const p = this.pred;
+    if (p) {
+      const t = +this.$thr.value;
+      for (const [key, pk, lk, col] of [["foot_xy", "p_foot", "label_foot", "#ff3030"], ["hand_xy", "p_hand", "label_hand", "#ffe030"]]) {
+        g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2;
+        for (let i = 0; i < p.n; i++) {
+          if (p[pk][i] < t) continue;
+          const [x, y] = p[key][i];
+          if (p[lk][i]) { g.beginPath(); g.arc(x, y, 4, 0, 2 * Math.PI); g.fill(); } // true positive: dot
+          else { g.beginPath(); g.moveTo(x - 4, y - 4); g.lineTo(x + 4, y + 4); g.moveTo(x - 4, y + 4); g.lineTo(x + 4, y - 4); g.stroke(); } // false positive: cross
+        }
+      }
+      const c = this.predCounts();
+      this.predInfo(`${p.model} v${p.version.slice(0, 8)} · foot ${c.foot[0]} TP / ${c.foot[1]} FP · hand ${c.hand[0]} TP / ${c.hand[1]} FP` +
+        (p.painted ? "" : " (image not painted: every prediction counts as FP)"));
+    }
+    const rt = this.route;
+    if (rt && rt.found) {
+      g.strokeStyle = "#30e0ff"; g.lineWidth = 3; g.beginPath();
+      rt.path.forEach(([x, y], i) => (i ? g.lineTo(x, y) : g.moveTo(x, y))); g.stroke();
+      g.lineWidth = 2;
+      for (const s of rt.steps) {
+        const [x, y] = rt.holds[s.hold].px;
+        g.strokeStyle = s.limb < 2 ? "#ff40ff" : "#40ff90";
+        g.beginPath();
+        if (s.limb < 2) { g.moveTo(x - 6, y - 6); g.lineTo(x + 6, y + 6); g.moveTo(x - 6, y + 6); g.lineTo(x + 6, y - 6); } // front limb: cross
+        else g.arc(x, y, 6, 0, 2 * Math.PI); // rear limb: circle
+        g.stroke();
+      }
+    }
+  }
+  accept() {
+    if (!this.pred) { this.predInfo("predict first", true); return; }
+    if (this.stroke) this.finishStroke();
+    const cam = this.cam, m = this.m, thr = +this.$thr.value, model = this.pred.model;
+    this.enqueue(async () => {
+      try {
+        const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/accept`), { method: "POST", body: { model, threshold: thr, base_version: this.version } });
+        if (cam === this.cam && m === this.m) { this.version = r.version; this.stale = true; }
+        this.lastAccept = r;
+        this.predInfo(`accepted ${r.accepted_foot} foot / ${r.accepted_hand} hand predictions of ${r.model} (${r.changed_pixels} px) · undo takes them back`);
+        this.refreshImageStatus();
+      } catch (e) {
+        if (e.status === 409) { this.stale = true; throw new Error("accept refused: another tab changed this image; reloaded — accept again"); }
+        throw e;
+      }
+    });
+  }
+  async planRoute() {
+    const cam = this.cam, m = this.m;
+    this.predInfo("planning…");
+    try {
+      const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/route`), { method: "POST", body: { model: this.$model.value || null, threshold: +this.$thr.value } });
+      if (cam !== this.cam || m !== this.m) return;
+      this.route = r; this.drawPredictions();
+      this.predInfo(r.found ? `route: ${r.path.length} body positions, ${r.steps.length} steps, ${r.n_holds} holds (${(r.time_s * 1000).toFixed(0)} ms)`
+        : `no route: ${r.reason}`, !r.found);
+    } catch (e) { this.predInfo("plan route: " + e.message, true); }
+  }
+  async followJob(id, what) {
+    for (;;) {
+      const j = await api(`/api/jobs/${id}`);
+      this.predInfo(`${what}: ${j.status} ${j.message || ""}`, j.status === "failed");
+      if (["done", "failed", "cancelled"].includes(j.status)) return j;
+      await new Promise((res) => setTimeout(res, 1000));
+    }
+  }
+  async predictRun() {
+    try {
+      const r = await api(this.url(`/${encodeURIComponent(this.cam)}/predict-run`), { method: "POST", body: { model: this.$model.value || null } });
+      const j = await this.followJob(r.job_id, "predict run");
+      if (j.status === "done") this.predInfo(`predicted ${j.result.images} images (${j.result.foot_holds} foot / ${j.result.hand_holds} hand patches ≥ 0.5)`);
+      this.refreshImageStatus();
+    } catch (e) { this.predInfo("predict run: " + e.message, true); }
+  }
+  async train() {
+    const name = this.$trainName.value.trim() || `holds_${this.sid.replace(/[^A-Za-z0-9_-]/g, "_")}`;
+    try {
+      const r = await api("/api/holds/train", { method: "POST", body: { sessions: [this.sid], name } });
+      const j = await this.followJob(r.job_id, `train ${name}`);
+      if (j.status === "done") { await this.loadModels(name); this.predInfo(`trained ${name} (v${j.result.version.slice(0, 8)}): in the model list`); }
+    } catch (e) { this.predInfo("train: " + e.message, true); }
+  }
+  async refreshImageStatus() {
+    if (!this.cam) return;
+    let r;
+    try { r = await api(this.url(`/${encodeURIComponent(this.cam)}/status`)); } catch (e) { return; }
+    this.imageStatus = r;
+    const c = this.cameras.find((x) => x.name === r.camera), mark = { painted: "●", predicted: "◐", untouched: "○" };
+    if (!c || r.camera !== this.cam) return;
+    [...this.$img.options].forEach((o, m) => { o.textContent = `${mark[r.status[m]] || ""} ${m} (frame ${c.frames[m]})`; o.dataset.status = r.status[m]; });
   }
 
   selectCamera(name) {
@@ -216,7 +370,8 @@ class PaintPanel {
     const c = this.cameras.find((x) => x.name === cam);
     this.cam = cam; this.m = m; this.W = c.width; this.H = c.height; this.pending = [];
     this.$img.value = String(m);
-    for (const cv of [this.base, this.overlay, this.gridCanvas, this.truthBase, this.truthOverlay]) { cv.width = this.W; cv.height = this.H; }
+    for (const cv of [this.base, this.overlay, this.gridCanvas, this.predCanvas, this.truthBase, this.truthOverlay]) { cv.width = this.W; cv.height = this.H; }
+    this.pred = null; this.route = null;
     for (const s of [this.stack, this.truthStack]) { s.style.width = this.W + "px"; s.style.height = this.H + "px"; }
     this.ctx = this.overlay.getContext("2d", { willReadFrequently: false });
     this.overlayData = this.ctx.createImageData(this.W, this.H);
@@ -229,6 +384,7 @@ class PaintPanel {
     await Promise.all([this.loadImage(), this.reloadMask()]);
     if (this.$truth.checked) this.loadTruth();
     if (this.$grid.checked) this.refreshGrid();
+    this.refreshImageStatus();
     this.loaded = true;
   }
 

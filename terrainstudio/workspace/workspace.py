@@ -24,6 +24,7 @@ import numpy as np
 from .catalogue import SessionCatalogue, session_id_for
 from .errors import InvalidRequest, NotFound, Unavailable
 from .jobs import Job, JobContext, JobKind, JobService
+from .holds_model import holds_job_kinds
 from .terrain import terrain_job_kinds
 
 __all__ = ["Workspace", "DEFAULT_DB_NAME"]
@@ -433,6 +434,7 @@ class Workspace:
             JobKind("rerun", self._run_rerun, one_per_session="conflict"),
             JobKind("import", self._run_import),
             JobKind("train", self._run_train, lane="compute"),
+            *holds_job_kinds(self),
             *terrain_job_kinds(self),
         ]
 

@@ -2,13 +2,14 @@
 
 from .cot import router as cot
 from .holds import router as holds
+from .holds_predict import router as holds_predict
 from .jobs import router as jobs
 from .labels import router as labels
 from .rerun import router as rerun
 from .sessions import router as sessions
 from .viewer import router as viewer
 
-ROUTERS = [sessions, jobs, labels, holds, rerun, viewer, cot]
-ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "rerun", "viewer", "cot"]
+ROUTERS = [sessions, jobs, labels, holds, holds_predict, rerun, viewer, cot]
+ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "holds_predict", "rerun", "viewer", "cot"]
 
 __all__ = ["ROUTERS", "ROUTER_NAMES"]
