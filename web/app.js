@@ -463,5 +463,5 @@ if (route === "index") {
 } else {
   document.title = "TerrainStudio — session";
   initSession();
-  for (const m of ["./labels.js", "./paint.js", "./rerun.js", "./cot.js"]) import(m).catch((e) => console.error(`${m} failed to load`, e));
+  for (const m of ["./labels.js", "./paint.js", "./rerun.js", "./cot.js", "./attitude.js"]) import(m).catch((e) => console.error(`${m} failed to load`, e));
 }

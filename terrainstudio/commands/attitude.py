@@ -72,6 +72,7 @@ def evaluate_attitude_cmd(
     distances: str = typer.Option("0,10,20,30,40", "--distances", help="prediction distances in cm (multiples of 10, at most 70)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     no_physics: bool = typer.Option(False, "--no-physics", help="leave out the pose-solver column"),
+    write_card: bool = typer.Option(False, "--write-card", help="store the table in each model's card (metrics.table_5_1)"),
 ) -> None:
     """Doc 002 Table 5.1: RMS pitch and roll errors [deg] per method and prediction distance, with the
     first-principle pose solver on the same DEM as the physics reference column."""
@@ -92,6 +93,15 @@ def evaluate_attitude_cmd(
     except ValueError as e:
         _fail(str(e))
     typer.echo(json.dumps(res, indent=1) if as_json else format_table(res), nl=as_json)
+    if write_card:
+        from terrainstudio.learn.attitude.evaluate import find_models
+        from terrainstudio.learn.checkpoint import read_card
+        from terrainstudio.learn.checkpoint import write_card as _write
+
+        for p in find_models(models or []):
+            card = read_card(p)
+            card.metrics["table_5_1"] = res
+            _write(p, card)
 
 
 def register(app: typer.Typer) -> None:

@@ -453,8 +453,12 @@ def dem_from_moments(count: np.ndarray, mean: np.ndarray, var: np.ndarray, fill_
     return fill_plane_batch(elev, fill_radius), np.maximum(fill_plane_batch(var, fill_radius), 0.0), unknown
 
 
-def attitude_samples(reader, shift_dm: int = 0, cfg: AttitudeDataConfig = AttitudeDataConfig(), vox: WorldVoxels | None = None) -> AttitudeSamples:
+def attitude_samples(reader, shift_dm: int = 0, cfg: AttitudeDataConfig = AttitudeDataConfig(), vox: WorldVoxels | None = None,
+                     require_future: bool = True) -> AttitudeSamples:
     """Doc 002 Alg. 2 on one run for one prediction distance ``D = shift_dm`` decimetres.
+
+    With ``require_future=False`` (prediction, not evaluation) frames whose future sample lies past
+    the end of the run are kept too, with ``target_frame`` -1 and NaN roll / pitch.
 
     Raises:
         ValueError: not a tracked-flipper run, or ``shift_dm`` outside 0..7.
@@ -468,7 +472,7 @@ def attitude_samples(reader, shift_dm: int = 0, cfg: AttitudeDataConfig = Attitu
     vx = np.asarray(reader.velocity, np.float64)[:, 0]
     d = travelled_distance(t_s, vx, poses[:, 4])
     j = future_frames(d, shift_dm * cfg.resolution, cfg.tolerance)
-    cand = np.flatnonzero((vx > cfg.min_speed) & (j >= 0))
+    cand = np.flatnonzero((vx > cfg.min_speed) & ((j >= 0) | (not require_future)))
     count, mean, var = roi_moments(vox, poses, cand, np.full(len(cand), shift_dm), cfg)
     elev, v, unknown = dem_from_moments(count, mean, var, cfg.fill_radius)
     keep = unknown <= cfg.max_unknown
@@ -480,8 +484,8 @@ def attitude_samples(reader, shift_dm: int = 0, cfg: AttitudeDataConfig = Attitu
         variance=v[keep].astype(np.float32),
         frame=cand.astype(np.int64),
         target_frame=j[cand],
-        roll=poses[j[cand], 3].copy(),
-        pitch=poses[j[cand], 4].copy(),
+        roll=np.where(j[cand] >= 0, poses[j[cand], 3], np.nan),
+        pitch=np.where(j[cand] >= 0, poses[j[cand], 4], np.nan),
         mode=modes,
         flippers=mode_flippers(robot, modes),
         unknown=unknown[keep],

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import AttitudeDataConfig, AttitudeSamples, attitude_samples, dem_from_moments, fill_plane_batch, robot_centric_moments, world_voxels
+from .dataset import AttitudeDataConfig, AttitudeSamples, attitude_samples, fill_plane_batch, robot_centric_moments, world_voxels
 from .models import AttitudeModel
 from .regression import rms
 

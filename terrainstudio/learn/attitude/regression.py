@@ -238,7 +238,10 @@ class GPRegressor:
         self.y_std = 1.0
         self._L = None
 
-    def fit_selected(self, X: np.ndarray, y: np.ndarray, selected, n_restarts: int = 0, seed: int = 0) -> "GPRegressor":
+    def fit_selected(self, X: np.ndarray, y: np.ndarray, selected, n_restarts: int = 0, seed: int = 0,
+                     noise_floor: float = 1e-5) -> "GPRegressor":
+        """Fit on the columns ``selected`` of ``X``; ``noise_floor``: the smallest noise variance
+        (a fraction of the target variance) the likelihood may choose."""
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
@@ -247,7 +250,7 @@ class GPRegressor:
         self.mu, self.sd = _standardise_params(Xs)
         Z = (Xs - self.mu) / self.sd
         d = Z.shape[1]
-        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.full(d, 3.0), (1e-2, 1e4)) + WhiteKernel(0.05, (1e-5, 1.0))
+        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.full(d, 3.0), (1e-2, 1e4)) + WhiteKernel(max(0.05, noise_floor), (noise_floor, 1.0))
         gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=n_restarts, random_state=seed)
         gp.fit(Z, np.asarray(y, np.float64))
         k = gp.kernel_

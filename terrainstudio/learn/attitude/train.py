@@ -13,7 +13,10 @@ features and attitude of the same frame, doc 002 sec. 4.1.1); the models are the
   costs ``n^2`` per length scale), so the GP's inputs are the first ``gp_features`` features that
   Alg. 1 picked for the linear models of pitch and roll (interleaved, duplicates dropped) plus
   the two flipper angles, and it is fitted on a random subset of ``gp_subset`` samples (seeded);
-  its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3).
+  its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3). The noise variance may not
+  fall below ``gp_noise_floor`` (5 %) of the target variance: left free, the likelihood chose
+  0.03 % and the GP interpolated the training runs' DEM noise (held-out pitch RMS at D = 0: 2.83 deg
+  without the floor, 2.57 deg with it, on a 60 s run of seed 7).
 
 Example:
     >>> model = train_attitude(["tmp/att/train/indoor_obstacles_s100"])    # doctest: +SKIP
@@ -47,6 +50,7 @@ class AttitudeTrainOptions:
     gp_features: int = 16
     gp_subset: int = 800
     gp_restarts: int = 0
+    gp_noise_floor: float = 0.05
     val_fraction: float = 0.2
     seed: int = 0
     methods: tuple[str, ...] = ("linear", "pwc", "gp")
@@ -122,7 +126,7 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
         sub = np.sort(rng.choice(m, size=min(opts.gp_subset, m), replace=False))
         regs["gp"] = {}
         for angle in ANGLES:
-            g = GPRegressor().fit_selected(Xd[sub], targets[angle][sub], feats, opts.gp_restarts, opts.seed)
+            g = GPRegressor().fit_selected(Xd[sub], targets[angle][sub], feats, opts.gp_restarts, opts.seed, opts.gp_noise_floor)
             regs["gp"][angle] = g
             gp_info[angle] = {"log_marginal_likelihood": g.log_marginal_likelihood, "length_scales": g.length.tolist(),
                               "signal_var": g.signal_var, "noise_var": g.noise_var}

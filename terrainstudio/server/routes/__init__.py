@@ -1,5 +1,6 @@
 """The routers of the app, included by :func:`terrainstudio.server.app.create_app` in this order."""
 
+from .attitude import router as attitude
 from .cot import router as cot
 from .holds import router as holds
 from .holds_predict import router as holds_predict
@@ -9,7 +10,7 @@ from .rerun import router as rerun
 from .sessions import router as sessions
 from .viewer import router as viewer
 
-ROUTERS = [sessions, jobs, labels, holds, holds_predict, rerun, viewer, cot]
-ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "holds_predict", "rerun", "viewer", "cot"]
+ROUTERS = [sessions, jobs, labels, holds, holds_predict, rerun, viewer, cot, attitude]
+ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "holds_predict", "rerun", "viewer", "cot", "attitude"]
 
 __all__ = ["ROUTERS", "ROUTER_NAMES"]

@@ -1,0 +1,68 @@
+"""Doc 002 inference on demand: workspace functions and the HTTP routes (docs/HTTP_API.md)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from _attitude_support import attitude_workspace
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    from terrainstudio.server import create_app
+
+    with attitude_workspace(tmp_path_factory.mktemp("att_api")) as (ws, data), TestClient(create_app(ws, start_viser=False)) as c:
+        yield c, data
+
+
+def test_series_has_measured_and_predicted_curves_and_danger_bands(client):
+    c, data = client
+    r = c.get("/api/sessions/indoor_obstacles/attitude", params={"model": "attitude_small", "distance_cm": 30})
+    assert r.status_code == 200, r.text
+    s = r.json()
+    assert s["methods"] == ["linear", "pwc", "gp"] and s["method"] == "gp"
+    n = len(s["t_s"])
+    assert len(s["measured"]["pitch"]) == n == 300
+    m = len(s["frame"])
+    assert 100 < m < n and all(len(s["predicted"][k]["pitch"]) == m for k in s["methods"])
+    # the arrival frame is 30 cm further by travelled distance; predictions near the measurement there
+    arr = np.array(s["arrival_frame"])
+    ok = arr >= 0
+    err = np.array(s["predicted"]["gp"]["pitch"])[ok] - np.array(s["measured"]["pitch"])[arr[ok]]
+    assert np.sqrt(np.mean(err**2)) < 10.0
+    assert s["danger"] == []  # nothing near 45 / 35 deg in the sample run
+    tight = c.get("/api/sessions/indoor_obstacles/attitude", params={"model": "attitude_small", "pitch_limit_deg": 10}).json()
+    assert tight["danger"] and all(a <= b for a, b in tight["danger"])
+    p = np.array(tight["predicted"]["gp"]["pitch"])
+    f = np.array(tight["frame"])
+    flagged = set(f[np.abs(p) > 10].tolist())
+    assert flagged and all(any(a <= k <= b for a, b in tight["danger"]) for k in flagged)
+    cached = list((data / "indoor_obstacles" / "derived" / "attitude").glob("attitude_small-*/d3.json"))
+    assert len(cached) == 1 and json.loads(cached[0].read_text())["frame"] == s["frame"]
+
+
+def test_advisor_gives_five_modes_and_marks_the_safest(client):
+    c, _ = client
+    r = c.get("/api/sessions/indoor_obstacles/attitude/advice", params={"model": "attitude_small", "frame": 120})
+    assert r.status_code == 200, r.text
+    a = r.json()
+    assert [m["mode"] for m in a["modes"]] == [1, 2, 3, 4, 5]
+    risk = {m["mode"]: m["risk"] for m in a["modes"]}
+    assert a["safest"] == min(risk, key=risk.get)
+    assert all(m["physics"] is None or abs(m["physics"]["pitch_deg"]) < 90 for m in a["modes"])
+    assert {m["name"] for m in a["modes"]} >= {"compact", "front_obstacle"}
+
+
+def test_other_robot_and_bad_input_get_clear_messages(client):
+    c, _ = client
+    r = c.get("/api/sessions/terrain_patches/attitude")
+    assert r.status_code == 422 and "tracked robot with flipper modes" in r.json()["detail"] and "quadruped" in r.json()["detail"]
+    assert c.get("/api/sessions/indoor_obstacles/attitude", params={"distance_cm": 35}).status_code == 422
+    assert c.get("/api/sessions/indoor_obstacles/attitude", params={"model": "nope"}).status_code == 404
+    assert c.get("/api/sessions/indoor_obstacles/attitude/advice", params={"frame": 10_000}).status_code == 422
+    models = c.get("/api/attitude/models").json()["models"]
+    assert "attitude_small" in [m["name"] for m in models]
