@@ -1,5 +1,5 @@
 """Issue 20 point 7: a damaged recording names its fault and the repair; `import dem --no-progress`;
-`--pose-source tf` on a bag without /tf says so."""
+`--pose-source tf` on a bag without /tf says so. Point 5 for bags: (0, 0, 0) padding counted."""
 
 from __future__ import annotations
 
@@ -60,3 +60,15 @@ def test_dem_no_progress(tmp_path):
     assert "raster" not in res.output and "session written" in res.output
     res = runner.invoke(app, ["import", "dem", str(tmp_path / "m_100cm.png"), "--out", str(tmp_path / "s2"), "--resolution", "0.1"])
     assert res.exit_code == 0 and "raster" in res.output  # the bar's stage
+
+
+def test_bag_counts_points_at_the_origin(tmp_path):
+    from terrainstudio.sessions import SessionReader
+
+    truth = write_synthetic_bag(tmp_path / "z.bag", "ros1", duration_s=1.0, cloud_points=200, image_hz=1.0, zero_points=7)
+    r = SessionReader(import_bag(tmp_path / "z.bag", tmp_path / "s"))
+    counts = r.manifest["source"]["counts"]
+    n = len(truth.cloud_t)
+    assert counts["points_at_origin_dropped"] == 7 * n and counts["points_dropped_by_range"] >= 7 * n
+    first = truth.clouds_sensor[0][:, :3]  # the published cloud, padding included
+    assert len(r.lidar_scan(0)) == int((np.linalg.norm(first, axis=1) >= 0.3).sum()) == len(first) - 7 - int(((np.linalg.norm(first, axis=1) < 0.3) & np.any(first != 0, axis=1)).sum())

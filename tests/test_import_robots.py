@@ -85,3 +85,10 @@ def test_husky_bag_picks_the_husky(realdata, tmp_path):
         pytest.skip("husky bag absent")
     r = SessionReader(import_bag(bag, tmp_path, BagImportConfig(frame_rate_hz=0.5, imu_mount_rpy=[np.pi / 2, 0.0, -np.pi / 2])))
     assert r.robot_name == "husky" and r.manifest["source"]["robot"]["choice"] == "from the topic names ('husky' in a topic)"
+    # no point clouds in this bag: `infer pose` refuses, saying why
+    from terrainstudio.workspace import Workspace, WorkspaceError
+
+    ws = Workspace(tmp_path)
+    with pytest.raises(WorkspaceError, match="method 'pose' expected keyframe heightmaps, found none"):
+        ws.submit_inference(r.path.name, "pose")
+    ws.close()

@@ -179,6 +179,7 @@ def write_synthetic_bag(
     gps_hz: float = 0.0,
     gps_origin: tuple = (50.0770, 14.4378, 250.0),
     gps_map_yaw: float = 0.0,
+    zero_points: int = 0,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -201,6 +202,7 @@ def write_synthetic_bag(
             heading and planar path (roll = pitch = 0) integrated from it (the truth, the IMU and
             the lidar stay consistent); ``truth.odom_poses`` holds what it published.
         imu_frame: the IMU messages' frame_id (``"base_link"``: an IMU that claims the body frame).
+        zero_points: this many (0, 0, 0) points (a driver's padding for missing returns) end each cloud.
         gps_hz: publish ``sensor_msgs/NavSatFix`` on ``/fix`` at this rate (0: none): the true
             position, the odom frame turned by ``gps_map_yaw`` into east-north-up, starting at
             ``gps_origin`` (lat, lon [deg], alt [m]); ``truth.gps_t`` / ``truth.gps_fix`` hold them.
@@ -310,6 +312,8 @@ def write_synthetic_bag(
         T_lw = invert(T_wb[k] @ T_bl)
         ps = pw @ T_lw[:3, :3].T + T_lw[:3, 3]
         pts = np.column_stack([ps, rng.uniform(0, 100, cloud_points)]).astype(np.float32)
+        if zero_points:
+            pts = np.vstack([pts, np.zeros((zero_points, 4), np.float32)])
         truth.clouds_sensor.append(pts)
         fields = ("a", "b", "c", "d") if bad_cloud_fields else ("x", "y", "z", "intensity")
         msgs.append((int(t[k]), "/lidar/points", _cloud_msg(store, int(t[k]), "lidar", pts, ros1, fields)))
