@@ -11,7 +11,7 @@ import pytest
 from terrainstudio.sessions import SessionReader, validate_session
 from terrainstudio.sessions.importers import ImporterError
 from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag, inspect_bag
-from terrainstudio.sessions.importers.geometry import invert, transform_from_pose
+from terrainstudio.sessions.importers.geometry import transform_from_pose
 from terrainstudio.testing.synthetic_bag import T_BASE_LIDAR, write_synthetic_bag
 
 

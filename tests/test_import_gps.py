@@ -10,9 +10,7 @@ import pytest
 from terrainstudio.sessions import SessionReader, validate_session
 from terrainstudio.sessions.importers import ImporterError
 from terrainstudio.sessions.importers.bag import BagImportConfig, import_bag
-from terrainstudio.sessions.importers.clouds import import_clouds
 from terrainstudio.sessions.importers.georef import latlon_to_utm, map_from_utm, utm_from_map, utm_to_latlon, utm_zone
-from terrainstudio.sessions.importers.maps import MapConfig
 from terrainstudio.testing.synthetic_bag import write_synthetic_bag
 
 # (lat, lon, zone, north, easting, northing): PROJ 9 (pyproj 3.7.2, EPSG:4326 -> EPSG:326zz / 327zz)
