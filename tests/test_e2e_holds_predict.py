@@ -18,6 +18,7 @@ from _support import CHROMIUM_ARGS, free_port, kill_hard, start_server
 from test_holds_model_api import write_tiny_model
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+BROWSER_ARGS = CHROMIUM_ARGS  # the conftest's module-scoped browser, launched with these
 
 W, H = 640, 480
 API = "/api/sessions/wall/holds/arm"
@@ -34,16 +35,6 @@ def server(tmp_path):
     yield {"proc": proc, "port": port, "data": tmp_path}
     if proc.poll() is None:
         kill_hard(proc)
-
-
-@pytest.fixture()
-def browser(chromium_path):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def _open(browser, port):
