@@ -182,3 +182,23 @@ def test_kinect_frames_of_realdata(realdata, tmp_path):
     assert 1.0 < np.nanmedian(dep) < 5.0 and np.nanmax(dep) <= 9.823 + 1e-3
     tilt = np.degrees(r.camera_tilt("rgbd"))
     assert np.all(np.abs(tilt) < 30), tilt  # a hand-held camera in a room, near level
+
+
+def test_kinect_frames_make_a_holds_dataset_without_tilt(realdata, tmp_path):
+    """Painted real images give doc 004 patches with the tilt derived from the poses (no --tilt)."""
+    from terrainstudio.labels.patches_dataset import DatasetRequest, build_session_dataset
+    from terrainstudio.workspace import Workspace
+
+    d = realdata / "rgbd_kinect"
+    if not d.is_dir():
+        pytest.skip("rgbd_kinect absent")
+    import_rgbd(d, tmp_path, depth_format="mm", fx=518.0, fy=519.0, cx=325.5, cy=253.5, poses=d / "pose.txt", up="-y", name="kinect")
+    ws = Workspace(tmp_path)
+    try:
+        hs = ws.hold_store
+        hs.add_stroke("kinect", "rgbd", 0, (480, 640), "brush", 1, 20.0, np.array([[100, 400], [500, 420]]))
+        r = ws.reader("kinect")
+        ps = build_session_dataset(r, DatasetRequest(source="painted"), hs, "kinect")  # default_tilt None: a missing tilt would raise
+        assert len(ps.tilt) > 0 and np.allclose(ps.tilt, r.camera_tilt("rgbd")[0], atol=1e-6)
+    finally:
+        ws.close()
