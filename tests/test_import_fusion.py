@@ -75,6 +75,24 @@ def test_agreeing_odometry_is_kept(tmp_path):
     np.testing.assert_allclose(r.poses, truth.poses, atol=1e-5)  # the IMU heading agrees to 5e-6 rad
 
 
+@pytest.mark.parametrize("orientation", [True, False])
+def test_noisy_biased_gyro(tmp_path, orientation):
+    """A gyro with 0.003 rad/s bias and 0.01 rad/s noise: with the IMU orientation the filter pulls
+    the bias out (steady lag = bias x tau = 6 mrad); the gyro alone drifts 0.003 x 16 s = 48 mrad;
+    both stay far closer to the truth than the slipping odometry (15 m off)."""
+    truth = write_synthetic_bag(tmp_path / "n.bag", "ros1", duration_s=16.0, cloud_hz=1.0, cloud_points=50, image_hz=0.5, slope=0.0,
+                                odom_yaw_scale=3.0, gyro_bias=0.003, gyro_noise=0.01, imu_orientation=orientation)
+    r = SessionReader(import_bag(tmp_path / "n.bag", tmp_path / "s"))
+    fusion = r.manifest["source"]["pose_source"]["fusion"]
+    assert ("pulled to the IMU orientation" in fusion["heading"]) == orientation
+    err = np.linalg.norm(r.poses[:, :2] - truth.poses[:, :2], axis=1).max()
+    yaw_err = np.abs(np.angle(np.exp(1j * (r.poses[:, 5] - truth.poses[:, 5])))).max()
+    if orientation:
+        assert err < 0.1 and yaw_err < 0.012, (err, yaw_err)
+    else:
+        assert err < 0.5 and yaw_err < 0.06, (err, yaw_err)
+
+
 def test_odom_only_and_bad_mounting(slipping, tmp_path):
     d, truth = slipping
     r = SessionReader(import_bag(d / "slip.bag", d / "s", BagImportConfig(name="odom", pose_source="odom")))

@@ -138,7 +138,7 @@ async function initSession() {
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
       if (ev.type === "applied") { if (!layersLoaded || (ev.layers && ev.layers.join(",") !== shownLayers.join(","))) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
-      else if (ev.type === "click") showCell(ev.report);
+      else if (ev.type === "click") { showCell(ev.report); page.set({ lastClick: ev.report }); }
       else if (ev.type === "job") { refreshJobs(); refreshResults(); layersLoaded = false; }
       else if (ev.type === "labels") { layersLoaded = false; }
       else if (ev.type === "error") showStatus(ev.detail, true);
@@ -463,5 +463,5 @@ if (route === "index") {
 } else {
   document.title = "TerrainStudio — session";
   initSession();
-  for (const m of ["./labels.js", "./paint.js", "./rerun.js", "./cot.js", "./attitude.js"]) import(m).catch((e) => console.error(`${m} failed to load`, e));
+  for (const m of ["./labels.js", "./paint.js", "./rerun.js", "./cot.js", "./attitude.js", "./terrain.js"]) import(m).catch((e) => console.error(`${m} failed to load`, e));
 }

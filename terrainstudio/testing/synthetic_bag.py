@@ -180,6 +180,9 @@ def write_synthetic_bag(
     gps_origin: tuple = (50.0770, 14.4378, 250.0),
     gps_map_yaw: float = 0.0,
     zero_points: int = 0,
+    gyro_bias: float = 0.0,
+    gyro_noise: float = 0.0,
+    imu_orientation: bool = True,
 ) -> SyntheticBagTruth:
     """Write a recording and return what went in.
 
@@ -202,6 +205,9 @@ def write_synthetic_bag(
             heading and planar path (roll = pitch = 0) integrated from it (the truth, the IMU and
             the lidar stay consistent); ``truth.odom_poses`` holds what it published.
         imu_frame: the IMU messages' frame_id (``"base_link"``: an IMU that claims the body frame).
+        gyro_bias, gyro_noise: a constant bias and white noise (std) [rad/s] on the published gyro
+            (``truth.imu_base`` keeps the true rates).
+        imu_orientation: publish the IMU orientation (else ``orientation_covariance[0] = -1``).
         zero_points: this many (0, 0, 0) points (a driver's padding for missing returns) end each cloud.
         gps_hz: publish ``sensor_msgs/NavSatFix`` on ``/fix`` at this rate (0: none): the true
             position, the odom frame turned by ``gps_map_yaw`` into east-north-up, starting at
@@ -279,6 +285,7 @@ def write_synthetic_bag(
 
     Twi = interpolate_transforms(t, T_wb, ti)
     imu_base = np.zeros((m, 6))
+    imu_rng = np.random.default_rng(seed + 1)  # its own stream: the other data stay as without noise
     si = (ti - T0_NS) * 1e-9
     v_i, a_i = speed_of(si), accel_of(si)
     for j in range(m):
@@ -293,8 +300,9 @@ def write_synthetic_bag(
         qw = _matrix_to_wxyz(Rwi)
         im = T["sensor_msgs/msg/Imu"](
             header=_header(store, int(ti[j]), imu_frame, ros1),
-            orientation=_quat(store, [qw[1], qw[2], qw[3], qw[0]]), orientation_covariance=np.zeros(9),
-            angular_velocity=_vec(store, R_bi.T @ gyr_b), angular_velocity_covariance=np.zeros(9),
+            orientation=_quat(store, [qw[1], qw[2], qw[3], qw[0]] if imu_orientation else [0.0, 0.0, 0.0, 0.0]),
+            orientation_covariance=np.zeros(9) if imu_orientation else np.r_[-1.0, np.zeros(8)],
+            angular_velocity=_vec(store, R_bi.T @ (gyr_b + gyro_bias + gyro_noise * imu_rng.standard_normal(3))), angular_velocity_covariance=np.zeros(9),
             linear_acceleration=_vec(store, R_bi.T @ acc_b), linear_acceleration_covariance=np.zeros(9),
         )
         msgs.append((int(ti[j]), "/imu/data", im))

@@ -249,8 +249,9 @@ def ground_reaction_signal(ws, session_id: str) -> dict | None:
     if g is None:
         return None
     t = (np.asarray(r.timestamps, np.int64) - int(r.timestamps[0])) * 1e-9
-    with np.errstate(all="ignore"):
-        fs = np.nanmean(np.where(np.isfinite(g.frame_score), g.frame_score, np.nan), axis=1)
+    fsc = np.where(np.isfinite(g.frame_score), g.frame_score, 0.0)
+    n = np.isfinite(g.frame_score).sum(1)
+    fs = np.where(n > 0, fsc.sum(1) / np.maximum(n, 1), np.nan)
     step = max(1, len(t) // 2000)
     return {"t": [round(float(v), 3) for v in t[::step]],
             "score": [None if not np.isfinite(v) else round(float(v), 4) for v in fs[::step]],

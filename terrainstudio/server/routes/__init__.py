@@ -8,9 +8,10 @@ from .jobs import router as jobs
 from .labels import router as labels
 from .rerun import router as rerun
 from .sessions import router as sessions
+from .terrain import router as terrain
 from .viewer import router as viewer
 
-ROUTERS = [sessions, jobs, labels, holds, holds_predict, rerun, viewer, cot, attitude]
-ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "holds_predict", "rerun", "viewer", "cot", "attitude"]
+ROUTERS = [sessions, jobs, labels, holds, holds_predict, rerun, viewer, cot, attitude, terrain]
+ROUTER_NAMES = ["sessions", "jobs", "labels", "holds", "holds_predict", "rerun", "viewer", "cot", "attitude", "terrain"]
 
 __all__ = ["ROUTERS", "ROUTER_NAMES"]
