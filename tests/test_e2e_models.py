@@ -81,6 +81,7 @@ def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser
     _scene(base, tab, lambda s: "ground_truth" in s["scene"]["maps"])
     # the inference panel offers the model (and the pose on its map)
     page.wait_for_function(f"[...document.querySelectorAll('#model-select option')].some(o => o.value === '{MODEL}')", polling=100)
+    page.evaluate("window.TS.showTab('infer')")  # the side panel's tabs (web/tabs.js)
     assert page.is_visible("#run-model-all") and not page.is_visible("#no-models")
     assert page.evaluate("[...document.querySelectorAll('#pose-map option')].map(o => o.value)").count(MODEL) == 1
 
@@ -97,6 +98,7 @@ def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser
     # the prediction is its own layer of the tab's scene; showing it changes what is drawn
     sc = _scene(base, tab, lambda s: f"predicted:{MODEL}" in s["scene"]["maps"])
     layer = f"predicted:{MODEL}"
+    page.evaluate("window.TS.showTab('view')")
     page.wait_for_selector(f'input[data-layer="{layer}"]')
     for other in ("ground_truth", "input"):
         if page.is_checked(f'input[data-layer="{other}"]'):
@@ -117,6 +119,7 @@ def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser
     assert changed > 0.01, f"only {changed:.4f} of the 3D view's pixels changed when the model's layer was shown"
 
     # the pose on the model's map: a column of the pose rows and a band of the error strip
+    page.evaluate("window.TS.showTab('infer')")
     page.select_option("#pose-map", MODEL)
     page.click("#run-pose-all")
     page.wait_for_function(

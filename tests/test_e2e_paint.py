@@ -52,7 +52,7 @@ def _open(browser, port):
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(f"http://127.0.0.1:{port}/session/wall")
+    page.goto(f"http://127.0.0.1:{port}/session/wall?tab=holds")  # the side panel's holds tab
     page.wait_for_function("window.TS && window.TS.paint && window.TS.paint.loaded", timeout=60_000)
     page.click("#paint-expand")
     page.evaluate("window.TS.paint.fit()")

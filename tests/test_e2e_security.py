@@ -159,7 +159,7 @@ def test_stale_tab_cannot_delete_a_new_class(servers, chromium_path):
         browser = p.chromium.launch(executable_path=chromium_path, headless=True, args=CHROMIUM_ARGS)
         a, b = browser.new_page(), browser.new_page()
         for pg in (b, a):
-            pg.goto(f"{base}/session/run")
+            pg.goto(f"{base}/session/run?tab=labels")  # the side panel's labels tab
             pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.classes.length > 0"
                                  " && document.querySelectorAll('.lb-vocab-row').length === window.TS.labels.classes.length"
                                  " && document.querySelector('#lb-new-name') && document.querySelector('#lb-save-vocab')", timeout=30_000, polling=200)

@@ -239,6 +239,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     _shot(page, "session_view.png")
 
     # run li + pose (solve on the li map) for this frame; read the Table I cells
+    page.evaluate("window.TS.showTab('infer')")  # the side panel's tabs (web/tabs.js)
     page.select_option("#pose-map", "li")
     page.click("#run-pose-frame")
     page.wait_for_function(
@@ -256,6 +257,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     page.evaluate("window.TS.seek(37)")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 37 and "predicted:li" in s["scene"]["maps"])
     page.wait_for_function("[...document.querySelectorAll('#robot-map option')].some(o => o.value === 'predicted:li')", polling=100)
+    page.evaluate("window.TS.showTab('view')")
     page.select_option("#robot-map", "predicted:li")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["robot"]["map"] == "predicted:li"
                      and (s["scene"]["solver"] or {}).get("status") == "shown", timeout=300)
@@ -277,6 +279,7 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     page, errors = _shared_session_page(browser, base)
     tab = page.evaluate("window.TS.tabId")
     _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 0)
+    page.evaluate("window.TS.showTab('labels')")
     page.wait_for_selector("#labels-panel button", timeout=60000)
     classes = httpx.get(f"{base}/api/labels/classes").json()
     # class 3 ("grass" by default) from frame 0, class 5 from frame 30 (keys 3 and 5 at those frames)
@@ -312,6 +315,7 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     feet = tscene.label_handles()["feet"]
     assert len(feet.points) == lab["n_footholds"]
     # the layer row of the page switches the overlay
+    page.evaluate("window.TS.showTab('view')")
     page.wait_for_selector('input[data-layer="labels"]', timeout=60000)
     page.uncheck('input[data-layer="labels"]')
     _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is False)
@@ -361,8 +365,8 @@ def test_imported_session_without_keyframes_or_cameras(server, browser):
     page.keyboard.press("ArrowRight")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 1)
     assert sc["scene"]["robot"]["position"][0] == pytest.approx(3.0 / 29, abs=1e-6)
-    page.wait_for_selector("#labels-panel button")
-    page.wait_for_selector("#rerun-panel")
+    page.wait_for_selector("#labels-panel button", state="attached")
+    page.wait_for_selector("#rerun-panel", state="attached")
     assert "no cameras" in page.inner_text("#camera-panel")
     assert page.inner_text("#status") == "" or "error" not in page.get_attribute("#status", "class")
     assert not errors, errors
@@ -380,8 +384,8 @@ def test_panels_mount_without_the_3d_view(data_dir, browser):
         page.wait_for_selector("#viewer-off")
         assert "3D view unavailable" in page.inner_text("#viewer-off")
         _panels_mounted_once(page)
-        page.wait_for_selector("#labels-panel button")
-        page.wait_for_selector("#rerun-panel")
+        page.wait_for_selector("#labels-panel button", state="attached")
+        page.wait_for_selector("#rerun-panel", state="attached")
         page.wait_for_selector("#paint-panel[data-mounted]", state="attached")
         page.keyboard.press("ArrowRight")
         page.wait_for_function("window.TS.frame === 1", polling=100)

@@ -3,7 +3,8 @@
 // store `page` of lib.js (session, frame, ...) that the labels / paint / rerun panels subscribe to,
 // and provides page.seek(k).
 
-import { $, api, el, fmt, page, sidPath, token, withToken } from "./lib.js";
+import { $, api, el, fmt, page, sidPath, testHandle, token, withToken } from "./lib.js";
+import { initTabs } from "./tabs.js";
 
 const params = new URLSearchParams(location.search);
 
@@ -105,6 +106,8 @@ class Plot {
 async function initSession() {
   const sid = decodeURIComponent(location.pathname.split("/session/")[1] || "").replaceAll("~", "/");
   const tabId = makeTabId();
+  const tabs = initTabs($("#side"), $("#side-tabs"), { initial: params.get("tab") });
+  testHandle.showTab = tabs.show; testHandle.tabs = tabs;
   page.set({ sessionId: sid, tabId });
   page.seek = (k) => seek(k);
   const cur = () => page.get().frame;
@@ -307,20 +310,45 @@ async function initSession() {
   $("#run-li-all").addEventListener("click", () => runJob("li", "all"));
   $("#run-pose-frame").addEventListener("click", () => runJob("pose", "frame"));
   $("#run-pose-all").addEventListener("click", () => runJob("pose", "all"));
+  // The job list is updated in place (a row per job id, created once): its cancel button stays under
+  // the pointer while the progress moves, so a click on it lands.
   let jobsTimer = null;
+  const jobLabel = (j) => j.kind === "infer" ? `${j.method}${j.params.map ? "(" + j.params.map + ")" : ""} · ${j.n_indices} idx` : j.title;
+  async function cancelJob(id, btn) {
+    btn.disabled = true; btn.textContent = "cancelling…";
+    try { await api("/api/jobs/" + id, { method: "DELETE" }); } catch (e) { showStatus("cancel: " + e.message, true); }
+    refreshJobs();
+  }
   async function refreshJobs() {
     clearTimeout(jobsTimer);
     const { jobs } = await api("/api/jobs?session_id=" + encodeURIComponent(sid));
-    const box = $("#jobs"); box.innerHTML = "";
-    let active = false;
-    for (const j of jobs.slice(-8).reverse()) {
+    const box = $("#jobs");
+    const shown = jobs.slice(-8).reverse();
+    const keep = new Set(shown.map((j) => j.id));
+    for (const row of [...box.children]) if (!keep.has(row.dataset.job)) row.remove();
+    let active = false, prev = null;
+    for (const j of shown) {
       const running = j.status === "running" || j.status === "queued"; active ||= running;
-      const row = el("div", { class: "job", "data-job": j.id, "data-status": j.status },
-        el("span", {}, j.kind === "infer" ? `${j.method}${j.params.map ? "(" + j.params.map + ")" : ""} · ${j.n_indices} idx` : j.title),
-        el("span", { class: "progress" }, el("i", { style: `width:${Math.round(j.progress * 100)}%` })),
-        el("span", { class: j.status === "failed" ? "error" : "muted" }, j.status + (j.error ? ": " + j.error : "")));
-      if (running) row.append(el("button", { onclick: async () => { await api("/api/jobs/" + j.id, { method: "DELETE" }); refreshJobs(); } }, "cancel"));
-      box.append(row);
+      let row = box.querySelector(`.job[data-job="${CSS.escape(j.id)}"]`);
+      if (!row) {
+        row = el("div", { class: "job", "data-job": j.id },
+          el("span", { class: "job-title" }, jobLabel(j)),
+          el("span", { class: "progress" }, el("i", {})),
+          el("span", { class: "job-status" }));
+      }
+      if ((prev ? prev.nextSibling : box.firstChild) !== row) { if (prev) prev.after(row); else box.prepend(row); }
+      prev = row;
+      row.dataset.status = j.status;
+      row.querySelector(".progress > i").style.width = `${Math.round(j.progress * 100)}%`;
+      const st = row.querySelector(".job-status");
+      st.className = "job-status " + (j.status === "failed" ? "error" : "muted");
+      st.textContent = j.status + (j.error ? ": " + j.error : "");
+      let btn = row.querySelector("button.job-cancel");
+      if (running && !btn) {
+        btn = el("button", { class: "job-cancel", title: "stop this job after its current step" }, "cancel");
+        btn.addEventListener("click", () => cancelJob(j.id, btn));
+        row.append(btn);
+      } else if (!running && btn) btn.remove();
     }
     if (active) jobsTimer = setTimeout(() => { refreshJobs(); }, 500);
     else { refreshResults(); refreshLayers(); }
@@ -422,7 +450,7 @@ async function initSession() {
     if (lastSent !== cur()) sendState({ frame: cur() });
     const frameEl = $("#viewer");
     frameEl.dataset.tab = tabId;
-    frameEl.addEventListener("load", () => forwardViewerKeys(frameEl));
+    frameEl.addEventListener("load", () => { forwardViewerKeys(frameEl); viserPanel(frameEl); });
     frameEl.src = withToken(`/viser/${tabId}/`);
     connectWs();
     setTimeout(refreshLayers, 1500);
@@ -449,6 +477,44 @@ function forwardViewerKeys(frameEl) {
     document.body.dispatchEvent(fwd);
     if (fwd.defaultPrevented) e.preventDefault();
   });
+}
+
+// viser's own control panel (connection, scene tree, developer settings) took ~40 % of the 3D view:
+// the server minimises it for every tab (viewer.py); "viser panel" (remembered in localStorage
+// "ts.viserPanel") opens it again. The iframe is same-origin (the proxy), so the page presses viser's
+// own minimise / expand control of the panel (viser 1.1: aria-expanded on that control).
+const VISER_PANEL_KEY = "ts.viserPanel";
+function viserPanel(frameEl) {
+  const cb = $("#show_viser_panel");
+  if (!cb) return;
+  let doc;
+  try { doc = frameEl.contentDocument; } catch (_) { return; }
+  if (!doc) return;
+  cb.checked = localStorage.getItem(VISER_PANEL_KEY) === "1";
+  // Only the user's wish is acted on: unticked, the server's minimise stands (no click in the
+  // iframe, which could take the keyboard focus from the page); ticked, the panel is expanded.
+  const CTL = '[aria-label="Minimize panel"][aria-expanded], [aria-label="Expand column"][aria-expanded], [data-dock-region-collapse]';
+  const sync = (act) => {  // true once viser's control exists
+    const b = doc.querySelector(CTL);
+    if (!b) return false;
+    const shown = b.getAttribute("aria-expanded") === "true";
+    if (act && shown !== cb.checked) {
+      b.click();
+      if (document.activeElement === frameEl) { frameEl.blur(); window.focus(); }  // the keys stay the page's
+    }
+    frameEl.dataset.viserPanel = (act && shown !== cb.checked ? !shown : shown) ? "shown" : "hidden";
+    return true;
+  };
+  if (!cb.__tsBound) {
+    cb.__tsBound = true;
+    cb.addEventListener("change", () => { localStorage.setItem(VISER_PANEL_KEY, cb.checked ? "1" : "0"); sync(true); });
+  }
+  // viser builds its panel after its WebSocket connects and the server's minimise arrives a moment
+  // later: follow its DOM for a while (a remembered "shown" is applied once it is minimised)
+  const obs = new MutationObserver(() => sync(cb.checked));
+  obs.observe(doc.body || doc.documentElement, { childList: true, subtree: true, attributes: true, attributeFilter: ["aria-expanded"] });
+  setTimeout(() => obs.disconnect(), 20000);
+  sync(cb.checked);
 }
 
 // ------------------------------------------------------------------ start

@@ -438,8 +438,7 @@ async function init(pg) {
     return;
   }
   try {
-    const st = await api(`${S.base}/labels/masks/${encodeURIComponent((S.cameras[0] || {}).name || "none")}/0?style=raw`).then(() => true, () => false);
-    if (st) S.maskVersion = Date.now();
+    if ((await api(`${S.base}/labels/masks`)).available) S.maskVersion = Date.now();  // masks of an earlier propagation
   } catch (_) { /* no masks yet */ }
   S.ready = true;
   render();

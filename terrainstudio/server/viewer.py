@@ -214,7 +214,9 @@ class ViewerManager:
             return
         t = self.tab(tab_id)
         try:
-            client.gui.configure_theme(control_layout="collapsible", dark_mode=True, show_logo=False, show_share_button=False)
+            client.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False)
+            client.gui.main_panel.dock_right()
+            client.gui.main_panel.minimize()  # viser's developer panel folded away (the page's "viser panel" opens it)
         except Exception:  # cosmetic only
             pass
         with t.cond:

@@ -352,6 +352,20 @@ def _hex_rgb(color: str) -> tuple[int, int, int]:
     return int(color[1:3], 16), int(color[3:5], 16), int(color[5:7], 16)
 
 
+@router.get("/api/sessions/{session_id}/labels/masks")
+def masks_status(session_id: str, st: State) -> dict:
+    """Which propagated image masks exist (``<session>/derived/labels/masks``): ``available`` and the
+    number of masks per camera; the page asks this instead of probing a mask (no 404 per page)."""
+    reader = st.reader(session_id)
+    root = reader.path / "derived" / "labels" / "masks"
+    counts = {cam: (len(list((root / cam).glob("*.png"))) if (root / cam).is_dir() else 0) for cam in reader.cameras}
+    return {"available": any(counts.values()), "cameras": counts}
+
+
+# the overlay's opacity of a labelled pixel: the camera image stays visible under the class colour
+OVERLAY_ALPHA = 120
+
+
 @router.get("/api/sessions/{session_id}/labels/masks/{camera}/{m}")
 def get_mask(session_id: str, camera: str, m: int, st: State,
              style: Literal["raw", "overlay"] = Query("overlay")):
@@ -374,7 +388,7 @@ def get_mask(session_id: str, camera: str, m: int, st: State,
     lut = np.zeros((256, 4), np.uint8)
     for c in _store(st).classes():
         r, g, b = _hex_rgb(c.color)
-        lut[c.id] = (b, g, r, 200)  # cv2 writes BGRA
+        lut[c.id] = (b, g, r, OVERLAY_ALPHA)  # cv2 writes BGRA
     ok, png = cv2.imencode(".png", lut[mask])
     return Response(png.tobytes(), media_type="image/png")
 

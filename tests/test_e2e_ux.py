@@ -1,0 +1,257 @@
+"""The app as a user lives in it (issue 19), in a real headless Chromium (Playwright): the side
+panels in tabs that remember their state, viser's developer panel folded away, the camera image
+visible under the label overlay, the job list updated in place, ...
+
+One browser (conftest ``browser``) and one server with viser per module; a 60-frame synthetic
+session with 64 x 64 maps keeps software WebGL cheap. Every wait is on a condition.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from terrainstudio.testing.synthetic import make_synthetic_session
+from _support import serve
+
+pytestmark = pytest.mark.e2e
+pytest.importorskip("playwright")
+
+N = 60
+VIEWPORT = {"width": 1400, "height": 950}  # the issue's 950 px window
+_APPS: dict = {}  # base URL -> the app (its workspace)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ux_e2e")
+    make_synthetic_session(d, "demo_run", n_frames=N, n_keyframes=4, grid_shape=(64, 64), n_images=4,
+                           image_size=(160, 120), lidar_points=200)
+    return d
+
+
+@pytest.fixture(scope="module")
+def server(data_dir):
+    from terrainstudio.server import create_app
+
+    app = create_app(data_dir)
+    with serve(app, ws="websockets-sansio") as base:
+        _APPS[base] = app
+        yield base
+
+
+def _open(browser, url, viewport=VIEWPORT, context=None):
+    page = context.new_page() if context is not None else browser.new_page(viewport=viewport)
+    page.set_default_timeout(90_000)
+    page.goto(url)
+    page.wait_for_function(f"() => window.TS && window.TS.nFrames === {N} && window.TS.session", polling=100)
+    return page
+
+
+def _visible_ids(page, ids):
+    return [i for i in ids if page.locator(f"#{i}").is_visible()]
+
+
+# ---------------------------------------------------------------------- point 8: layout
+def test_side_panels_in_tabs_remembered(browser, server):
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = _open(browser, f"{server}/session/demo_run", context=ctx)
+        page.wait_for_selector("#lb-root", state="attached")
+        page.wait_for_selector("#rerun-panel", state="attached")
+        tabs = page.eval_on_selector_all("#side-tabs [data-tab-button]", "bs => bs.map(b => b.dataset.tabButton)")
+        assert tabs[:5] == ["view", "infer", "labels", "holds", "rerun"], tabs
+        panels = {"view": ["plots", "color-mode", "cell-report"], "infer": ["run-li-frame", "run-pose-all"],
+                  "labels": ["lb-root"], "holds": ["paint"], "rerun": ["rerun-write"]}
+        every = [i for ids in panels.values() for i in ids]
+        # the default tab is "view": only its panels show, the camera above the tabs
+        assert page.evaluate("window.TS.tabs.current()") == "view"
+        assert _visible_ids(page, every) == panels["view"]
+        assert page.locator("#camera-img").is_visible()
+        for name, ids in panels.items():
+            page.click(f'#side-tabs [data-tab-button="{name}"]')
+            assert _visible_ids(page, every) == ids, name
+            # the tab's content starts above the fold of the 950 px window
+            top = page.locator(f"#{ids[0]}").bounding_box()["y"]
+            assert top < VIEWPORT["height"] - 100, (name, top)
+            assert page.get_attribute(f'#side-tabs [data-tab-button="{name}"]', "aria-selected") == "true"
+        # the holds tab has its own image: the camera panel hides there
+        page.click('#side-tabs [data-tab-button="holds"]')
+        assert not page.locator("#camera-img").is_visible()
+        # remembered: a reload (and another page of the browser) opens on the holds tab
+        page.reload()
+        page.wait_for_function("() => window.TS && window.TS.tabs && window.TS.tabs.current() === 'holds'")
+        assert page.locator("#paint-panel").is_visible() and not page.locator("#color-mode").is_visible()
+        # ?tab= opens a tab without changing the remembered one
+        other = _open(browser, f"{server}/session/demo_run?tab=rerun", context=ctx)
+        assert other.evaluate("window.TS.tabs.current()") == "rerun"
+        assert other.evaluate("localStorage.getItem('ts.sideTab')") == "holds"
+        other.close()
+        # a new panel needs only its data-tab attribute to get a tab
+        page.evaluate("""() => document.querySelector('#side').append(Object.assign(document.createElement('div'),
+            { id: 'attitude-panel', textContent: 'attitude here' }))""")
+        page.evaluate("() => document.querySelector('#attitude-panel').dataset.tab = 'attitude'")
+        page.wait_for_selector('#side-tabs [data-tab-button="attitude"]')
+        assert not page.locator("#attitude-panel").is_visible()
+        page.click('#side-tabs [data-tab-button="attitude"]')
+        assert page.locator("#attitude-panel").is_visible() and not page.locator("#paint-panel").is_visible()
+    finally:
+        ctx.close()
+
+
+def test_viser_developer_panel_hidden_by_default(browser, server):
+    ctx = browser.new_context(viewport={"width": 1100, "height": 720})
+    try:
+        page = _open(browser, f"{server}/session/demo_run", context=ctx)
+        page.wait_for_function("() => document.querySelector('#viewer').dataset.viserPanel === 'hidden'", polling=200)
+        ctl = "[aria-expanded][aria-label='Minimize panel'], [aria-expanded][aria-label='Expand column'], [data-dock-region-collapse]"
+        frame = page.frame_locator("#viewer")
+        assert frame.locator(ctl).first.get_attribute("aria-expanded") == "false"
+        # the 3D canvas takes (nearly) the whole iframe: no panel over a third of the view
+        iw = page.locator("#viewer").bounding_box()["width"]
+        page.wait_for_function("""() => { const d = document.querySelector('#viewer').contentDocument;
+            const c = d && d.querySelector('canvas');
+            return c && c.getBoundingClientRect().width > 0.9 * document.querySelector('#viewer').getBoundingClientRect().width; }""",
+                               polling=200)
+        # the toggle brings it back (the canvas narrows), and is remembered
+        page.check("#show_viser_panel")
+        page.wait_for_function("""(ctl) => { const d = document.querySelector('#viewer').contentDocument;
+            const c = d.querySelector(ctl); return c && c.getAttribute('aria-expanded') === 'true'
+              && d.querySelector('canvas').getBoundingClientRect().width < 0.8 * document.querySelector('#viewer').getBoundingClientRect().width; }""",
+                               arg=ctl, polling=200)
+        assert page.evaluate("localStorage.getItem('ts.viserPanel')") == "1"
+        assert iw > 0
+    finally:
+        ctx.close()
+
+
+# ---------------------------------------------------------------------- helpers: labels through the API
+def _label_and_propagate(base, sid="demo_run", marks=((0, 3),)):
+    import time
+
+    import httpx
+
+    v = httpx.get(f"{base}/api/sessions/{sid}/labels").json()["version"]
+    for frame, cls in marks:
+        r = httpx.post(f"{base}/api/sessions/{sid}/labels/edits",
+                       json={"op": "insert", "frame": frame, "class_id": cls, "base_version": v, "client_id": "api"})
+        assert r.status_code == 200, r.text
+        v = r.json()["version"]
+    assert httpx.post(f"{base}/api/sessions/{sid}/labels/propagate", json={}).status_code == 200
+    t0 = time.time()
+    while True:
+        st = httpx.get(f"{base}/api/sessions/{sid}/labels/propagate").json()
+        if st["status"] not in ("queued", "running"):
+            assert st["status"] == "done", st
+            return st
+        assert time.time() - t0 < 120
+        time.sleep(0.2)
+
+
+def _png(data: bytes):
+    import cv2
+    import numpy as np
+
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+# ---------------------------------------------------------------------- point 1 (+ the mask probe of point 10)
+def test_camera_image_visible_under_the_label_overlay(browser, server):
+    import httpx
+    import numpy as np
+
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        # a session page before any propagation asks no mask (no 404 on every page)
+        bad: list = []
+        page = ctx.new_page()
+        page.on("response", lambda r: bad.append(r.url) if r.status == 404 else None)
+        page.goto(f"{server}/session/demo_run?tab=labels")
+        page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", polling=100)
+        page.wait_for_function("() => document.querySelector('#camera-img').complete", polling=100)
+        assert not [u for u in bad if "/labels/" in u], bad
+        page.close()
+
+        _label_and_propagate(server)
+        info = httpx.get(f"{server}/api/sessions/demo_run").json()
+        cam = info["cameras"][0]
+        masks = [_png(httpx.get(f"{server}/api/sessions/demo_run/labels/masks/{cam['name']}/{i}", params={"style": "raw"}).content) > 0
+                 for i in range(len(cam["frames"]))]
+        m = int(np.argmax([k.mean() for k in masks]))  # the image with the most labelled pixels
+        frame, labelled = cam["frames"][m], masks[m]
+        assert 0.0 < labelled.mean() < 0.9
+        page = ctx.new_page()
+        page.goto(f"{server}/session/demo_run?tab=labels&frame={frame}")
+        page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", polling=100)
+        # the overlay is on after a propagation, drawn over the camera image
+        page.wait_for_function("""() => { const o = document.querySelector('#lb-mask-overlay');
+            return o && o.style.display === 'block' && o.complete && o.naturalWidth > 0; }""", polling=100)
+        page.wait_for_function("() => document.querySelector('#camera-img').complete", polling=100)
+        box = page.locator("#camera-img").bounding_box()
+        with_overlay = _png(page.screenshot(clip=box)).astype(float)[..., :3]
+        page.uncheck("#lb-overlay")
+        page.wait_for_function("() => document.querySelector('#lb-mask-overlay').style.display === 'none'")
+        without = _png(page.screenshot(clip=box)).astype(float)[..., :3]
+        assert without.mean() > 20  # the camera image itself is not black
+        same = (np.abs(with_overlay - without).max(axis=2) <= 12).mean()
+        # the unlabelled pixels (transparent overlay) show the image unchanged
+        assert same >= 0.8 * (1.0 - labelled.mean()), (same, labelled.mean())
+        # and where labelled the image still shows through: the overlay's alpha is partial
+        ov = _png(httpx.get(f"{server}/api/sessions/demo_run/labels/masks/{cam['name']}/{m}").content)
+        alpha = ov[..., 3]
+        assert set(np.unique(alpha[labelled]).tolist()) == {120} and not alpha[~labelled].any()
+        assert with_overlay.mean() > 0.5 * without.mean()
+    finally:
+        ctx.close()
+
+
+# ---------------------------------------------------------------------- point 3: the job list
+def test_job_list_updated_in_place_and_cancel_lands(browser, server, tmp_path):
+    import time
+
+    import httpx
+
+    ws = _APPS[server].state.ts.workspace
+    blocker = None
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = _open(browser, f"{server}/session/demo_run?tab=infer", context=ctx)
+        # jobs of one lane run one after another: a training (a real one, of a tiny net, no session)
+        # holds the compute lane, so the session's li job waits, queued, with its cancel button
+        from _learn_tiny import TinyTask
+        from terrainstudio.learn.support.train import SupportOptions
+        from terrainstudio.learn.trainer import TrainConfig
+
+        blocker = ws.submit_training([], SupportOptions(), TrainConfig(out_dir=tmp_path / "tiny", epochs=100_000, threads=1,
+                                                                       progress=False, time_limit_s=300), task=TinyTask())
+        r = httpx.post(f"{server}/api/jobs", json={"session_id": "demo_run", "method": "li", "frames": "all"})
+        assert r.status_code == 202, r.text
+        target = r.json()["id"]
+        sel = f'#jobs .job[data-job="{target}"] button.job-cancel'
+        polls: list = []
+        page.on("request", lambda r: polls.append(r.url) if "/api/jobs?session_id" in r.url else None)
+        page.click("#run-li-frame")  # the page's own submission starts its polling of the list
+        page.wait_for_selector(sel)
+        btn = page.query_selector(sel)
+        row = page.query_selector(f'#jobs .job[data-job="{target}"]')
+        n0 = len(polls)
+        t0 = time.time()
+        while len(polls) < n0 + 2:  # two refreshes of the list
+            assert time.time() - t0 < 30
+            page.wait_for_timeout(50)
+        # the same elements after the refreshes: a pointer on the button stays on it
+        assert btn.evaluate("b => b.isConnected") and row.evaluate("r => r.isConnected")
+        page.hover(sel)
+        n1 = len(polls)
+        while len(polls) < n1 + 1:  # one more refresh under the pointer
+            page.wait_for_timeout(50)
+        assert btn.evaluate("b => b.isConnected && b.matches(':hover')")
+        page.mouse.down()
+        page.mouse.up()
+        page.wait_for_function(f"""() => {{ const r = document.querySelector('#jobs .job[data-job="{target}"]');
+            return r && r.dataset.status === 'cancelled'; }}""", polling=100)
+        assert httpx.get(f"{server}/api/jobs/{target}").json()["status"] == "cancelled"
+        assert ws.jobs.get(blocker.id).status == "running"
+    finally:
+        if blocker is not None:
+            ws.jobs.cancel(blocker.id)
+        ctx.close()
