@@ -66,3 +66,20 @@ def test_other_robot_and_bad_input_get_clear_messages(client):
     assert c.get("/api/sessions/indoor_obstacles/attitude/advice", params={"frame": 10_000}).status_code == 422
     models = c.get("/api/attitude/models").json()["models"]
     assert "attitude_small" in [m["name"] for m in models]
+
+
+def test_log_attitude_writes_a_rerun_recording(client, tmp_path):
+    from rerun.chunk import RrdReader
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    _, data = client
+    out = tmp_path / "att.rrd"
+    res = CliRunner().invoke(app, ["log-attitude", str(data / "indoor_obstacles"), "--out", str(out), "--model", "attitude_small", "--every", "50"])
+    assert res.exit_code == 0, res.output
+    assert "advised" in res.output and out.stat().st_size > 1000
+    entities = {c.entity_path for c in RrdReader(out).stream()}
+    assert {"/plots/attitude_ahead/pitch/predicted/gp", "/plots/attitude_ahead/roll/measured", "/log/mode_advisor"} <= entities
+    bad = CliRunner().invoke(app, ["log-attitude", str(data / "terrain_patches"), "--out", str(tmp_path / "x.rrd")])
+    assert bad.exit_code == 2 and "tracked robot" in bad.output

@@ -104,5 +104,34 @@ def evaluate_attitude_cmd(
             _write(p, card)
 
 
+def log_attitude_cmd(
+    session: Path = typer.Argument(..., help="session folder (tracked robot)"),
+    out: Path = typer.Option(..., "--out", help="the .rrd file to write"),
+    model: Optional[str] = typer.Option(None, "--model", help="attitude checkpoint name (default: the first in models/)"),
+    distance_cm: int = typer.Option(30, "--distance-cm", help="prediction distance (multiple of 10, 0..70)"),
+    every: int = typer.Option(10, "--every", help="mode advice every N frames"),
+    pitch_limit: float = typer.Option(45.0, "--pitch-limit"),
+    roll_limit: float = typer.Option(35.0, "--roll-limit"),
+) -> None:
+    """Doc 002 in rerun: measured and predicted attitude ahead, the danger flag and the mode advisor."""
+    from terrainstudio.viz.attitude import log_attitude_rerun
+    from terrainstudio.workspace import Workspace
+    from terrainstudio.workspace.attitude import attitude_advice, attitude_series
+    from terrainstudio.workspace.errors import WorkspaceError
+
+    if every < 1:
+        _fail(f"--every: expected a positive number of frames, found {every}")
+    try:
+        ws, sid = Workspace.for_session(session)
+        kw = dict(model=model, distance_cm=distance_cm, pitch_limit_deg=pitch_limit, roll_limit_deg=roll_limit)
+        series = attitude_series(ws, sid, **kw)
+        advice = [attitude_advice(ws, sid, int(f), physics=False, **kw) for f in series["frame"][::every]]
+    except (WorkspaceError, ValueError) as e:
+        _fail(str(e))
+    log_attitude_rerun(series, advice, out)
+    typer.echo(f"wrote {out}: {len(series['frame'])} predicted frames, {len(advice)} advised, {len(series['danger'])} danger interval(s)")
+
+
 def register(app: typer.Typer) -> None:
-    """The commands join the ``train`` / ``evaluate`` groups that their modules register."""
+    """``train attitude`` / ``evaluate attitude`` join the groups their modules register; ``log-attitude``."""
+    app.command("log-attitude")(log_attitude_cmd)
