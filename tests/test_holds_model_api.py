@@ -128,3 +128,30 @@ def test_clear_errors(data, client, repo_root, tmp_path):
     assert r.status_code == 422 and "depth" in r.json()["detail"]
     r = c2.post("/api/sessions/small/holds/front/0/predict", json={"model": "tiny"})
     assert r.status_code == 422 and "expected at least 577 x 417 px" in r.json()["detail"]
+
+
+def test_train_from_painted_images_as_a_job(client, data):
+    import time
+
+    assert client.post("/api/holds/train", json={"sessions": ["wall"], "name": "mine"}).status_code == 422  # nothing painted
+    for m in (0, 1):
+        bbox, bits = rasterise_stroke([[120, 100], [300, 160]], 20, (480, 640))
+        client.post(f"{BASE}/{m}/strokes", json={"tool": "brush", "class_id": 3, "radius": 20, "points": [[120, 100], [300, 160]],
+                                                 "bbox": list(bbox), "pixels": base64.b64encode(pack_bits(bits)).decode()})
+    r = client.post("/api/holds/train", json={"sessions": ["wall"], "name": "mine", "max_steps": 2})
+    assert r.status_code == 200, r.text
+    for _ in range(1200):
+        j = client.get(f"/api/jobs/{r.json()['job_id']}").json()
+        if j["status"] in ("done", "failed", "cancelled"):
+            break
+        time.sleep(0.1)
+    assert j["status"] == "done", j
+    names = [m["name"] for m in client.get("/api/holds/models").json()["models"]]
+    assert "mine" in names
+    import json
+
+    card = json.loads((data / "models" / "mine" / "card.json").read_text())
+    assert card["extra"]["options"]["source"] == "painted"
+    assert card["extra"]["label_store_versions"]["wall"] == {"arm/0": 1, "arm/1": 1}
+    p = client.post(f"{BASE}/0/predict", json={"model": "mine"})
+    assert p.status_code == 200 and p.json()["model"] == "mine"
