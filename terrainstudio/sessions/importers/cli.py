@@ -108,7 +108,7 @@ def bag_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing session of that name"),
     no_progress: bool = typer.Option(False, "--no-progress", help="no progress bar"),
 ) -> None:
-    """Import a ROS1 / ROS2 bag or an MCAP file (clouds, odometry, IMU, tf, images, joints)."""
+    """Import a ROS1 / ROS2 bag or an MCAP file (clouds, odometry fused with the IMU, tf, GPS, images, joints)."""
     from .bag import BagImportConfig
     from .errors import ImporterError
 
@@ -164,7 +164,7 @@ def clouds_cmd(
     overwrite: bool = typer.Option(False, "--overwrite"),
     no_progress: bool = typer.Option(False, "--no-progress"),
 ) -> None:
-    """Import point-cloud files with a poses CSV (or a map-frame survey such as LAS)."""
+    """Import point-cloud files with poses (CSV, TUM, KITTI, Open3D log, 4x4), one scan, or a map-frame survey such as LAS."""
     from .clouds import import_clouds
     from .errors import ImporterError
 
