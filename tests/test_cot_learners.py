@@ -44,6 +44,8 @@ def test_against_library_predictions():
     assert tree.sklearn_model.get_depth() == 5
     ref = np.array([ht.centres[ht.tree.predict_one(dict(enumerate(x)))] for x in (Xt - ht.x_mean) / ht.x_std])
     np.testing.assert_array_equal(ht.predict(Xt), ref * ht.y_std + ht.y_mean)
+    ht._flat = None  # a few rows right after learning take river's own traversal: the same answers
+    np.testing.assert_array_equal(ht.predict(Xt[:20]), ref[:20] * ht.y_std + ht.y_mean)
     assert ht.tree.n_nodes > 1
 
 

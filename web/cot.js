@@ -95,7 +95,7 @@ function mount(state) {
     try { const r = await api(`/api/sessions/${sid}/cot/rerun`, { method: "POST" }); info.textContent = `wrote ${r.path} (${r.bytes} bytes)`; } catch (e) { info.textContent = e.message; }
   };
 
-  api(`/api/sessions/${sid}`.replace(/\/$/, "") + "/cot").then((s) => { sig = s; drawPlot(); loadMap(); }).catch((e) => {
+  api(`/api/sessions/${sid}/cot`).then((s) => { sig = s; drawPlot(); loadMap(); }).catch((e) => {
     status.textContent = e.message.replace(/^\d+: /, ""); status.classList.add("error"); mapBtn.disabled = true;
   });
   page.watch("frame", drawPlot);

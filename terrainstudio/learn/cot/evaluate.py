@@ -133,3 +133,19 @@ def record_table(model_path, model_result: dict, sessions: list[str]) -> None:
     card.extra["held_out_sessions"] = [Path(s).name for s in sessions]
     card.metrics = {"best": model_result["best"], "incremental_vs_batch": model_result["incremental_vs_batch"]}
     write_card(model_path, card)
+    readme = Path(model_path) / "README.md"
+    readme.write_text(readme.read_text() + table_markdown(card.extra["table"], card.extra["held_out_sessions"], card.metrics))
+
+
+def table_markdown(rows: list[dict], sessions: list[str], metrics: dict) -> str:
+    """Table I as a markdown section (for the model's README)."""
+    out = [f"\n## Table I (doc 003) on {len(sessions)} held-out runs ({', '.join(sessions)})\n",
+           "Inference phase from the aerial scan; |predicted - measured CoT| per stride, mean and variance (x 100, x 10^4).\n",
+           "| learner | colour | geometry | mean x 100 | var x 10^4 | strides |", "|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["learner"], r["mean"])):
+        out.append(f"| {r['learner']} | {r['colour']} | {r['geometry']} | {100 * r['mean']:.2f} | {1e4 * r['var']:.1f} | {r['n']} |")
+    ivb = metrics.get("incremental_vs_batch", {})
+    if ivb:
+        out.append(f"\nBest incremental / best batch: {ivb['best_incremental']:.4f} / {ivb['best_batch']:.4f} = {ivb['ratio']:.3f}"
+                   f" ({'within' if ivb['within_20_percent'] else 'not within'} 20 %).")
+    return "\n".join(out) + "\n"

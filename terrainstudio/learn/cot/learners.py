@@ -334,6 +334,10 @@ class HoeffdingLearner(CotLearner):
         self._flat = None
 
     def _predict(self, Xs):
+        if self._flat is None and len(Xs) <= 32 and self.tree._root is not None:
+            # a few rows right after learning: river's own traversal, cheaper than re-flattening the tree
+            idx = [max(p, key=p.get) for p in (self.tree.predict_proba_one(dict(enumerate(x))) for x in Xs)]
+            return self.centres[np.asarray(idx, np.int64)]
         if self._flat is None:
             self._flat = self._flatten()
         f = self._flat
