@@ -123,3 +123,22 @@ def test_training_from_weak_labels_learns_and_round_trips(tiny_runs, tmp_path):
     assert ev["score"]["pixels"] > 0 and np.isfinite(ev["score"]["rmse"])
     # a short run already beats chance (5 classes) against the true class images
     assert ev["mean_class_accuracy"] > 0.35
+
+
+def test_worn_variant_changes_only_the_look(tmp_path):
+    """terrain_classes_worn: the same geometry, truth and depth as terrain_classes, another look."""
+    from terrainstudio.sessions import SessionReader
+    from terrainstudio.sessions.simulate.run import SimConfig, simulate
+
+    runs = {}
+    for world in ("terrain_classes", "terrain_classes_worn"):
+        cfg = SimConfig(world=world, seed=9, duration_s=3.0, features=False, keyframe_interval_s=3.0,
+                        camera_rate_hz=1.0, image_width=80, image_height=60, name=world)
+        runs[world] = SessionReader(simulate(cfg, tmp_path).path)
+    a, b = runs["terrain_classes"], runs["terrain_classes_worn"]
+    assert b.manifest["simulator"]["world"] == "terrain_classes_worn"
+    for m in range(len(a.camera_frames("front"))):
+        np.testing.assert_array_equal(a.truth_image_class("front", m), b.truth_image_class("front", m))
+        np.testing.assert_array_equal(a.depth("front", m), b.depth("front", m))
+        ia, ib = a.image("front", m).astype(float), b.image("front", m).astype(float)
+        assert np.abs(ia - ib).mean() > 10  # another light and worn surfaces

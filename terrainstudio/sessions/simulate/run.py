@@ -468,7 +468,8 @@ def simulate(cfg: SimConfig, out_dir, overwrite: bool = False, progress=None) ->
             T_bc = np.broadcast_to(T0, (len(cam_k), 4, 4))
         T_wb = pose_to_matrix(pose[cam_k])
         T_wc = T_wb @ T_bc
-        imgs = render_cameras(scene, cam_cfg, T_wc, rngs["camera"])  # all images, batched ray casts
+        imgs = render_cameras(scene, cam_cfg, T_wc, rngs["camera"],  # all images, batched ray casts
+                              appearance=getattr(world, "appearance", None))
         tilts = np.arcsin(np.clip(T_wc[:, 2, 2], -1, 1))  # elevation of the optical axis
         for m, k in enumerate(cam_k):
             img = {key: v[m] for key, v in imgs.items()}

@@ -97,6 +97,31 @@ def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:
     return np.array([[f, 0.0, (cfg.width - 1) / 2], [0.0, f, (cfg.height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
+def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.ndarray, shade: np.ndarray, L: np.ndarray):
+    """A harder look (held-out variants): worn albedo patches, cast and cloud shadows, light gain / tint."""
+    xy = p[:, :2]
+    if app.get("worn"):
+        # patches of worn, dusty surface (0.6 m and 2.5 m scales), blended towards a grey-brown
+        n = 0.5 * _hash01(np.floor(xy / 0.6) @ np.eye(2, 3), (12.9898, 78.233, 0.0)) + \
+            0.5 * _hash01(np.floor(xy / 2.5) @ np.eye(2, 3), (39.346, 11.135, 0.0))
+        w = np.clip(float(app["worn"]) * (2.0 * n - 0.3), 0, 0.85)[:, None]
+        albedo = (1 - w) * albedo + w * np.array([0.52, 0.48, 0.42])
+    if app.get("shadows"):
+        idx = np.flatnonzero(seen)
+        rays = np.empty((idx.size, 6), np.float32)
+        rays[:, :3] = p[idx] + 0.03 * L
+        rays[:, 3:] = L
+        blocked = np.zeros(len(p), bool)
+        if idx.size:
+            blocked[idx] = np.isfinite(scene.cast_rays(rays)["t"])
+        cloud = np.sin(xy[:, 0] * 0.35 + 1.3) * np.sin(xy[:, 1] * 0.28 - 0.4) + 0.5 * np.sin(xy[:, 0] * 0.9 + xy[:, 1] * 0.7)
+        dark = blocked | (cloud > 0.55)
+        shade = np.where(dark, 0.35 + 0.25 * (shade - 0.35), shade)
+    shade = shade * float(app.get("gain", 1.0))
+    tint = np.asarray(app.get("tint", (1.0, 1.0, 1.0)), float)
+    return np.clip(albedo * tint, 0, 1), shade
+
+
 def _hash01(p: np.ndarray, k: tuple[float, float, float]) -> np.ndarray:
     s = np.sin(p @ np.asarray(k)) * 43758.5453
     return s - np.floor(s)
@@ -218,8 +243,14 @@ def render_cameras(
     rng: np.random.Generator,
     light_dir=(0.4, 0.3, 0.85),
     max_rays: int = 640_000,
+    appearance: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Render M RGB-D images, ray-cast together (one ``cast_rays`` call per chunk of images).
+
+    ``appearance`` (a world's, optional; see :func:`_appearance`): ``light_dir`` (a low sun),
+    ``gain`` (overall brightness), ``shadows`` (cast shadows: a second ray from each hit towards
+    the light, plus drifting cloud shadows), ``worn`` (0..1: albedo blended with a worn, dusty
+    tone in patches), ``tint`` (RGB multipliers of the light).
 
     The pixel rays ``K^-1 [u, v, 1]`` are computed once; each chunk of about ``max_rays`` rays
     (whole images) is cast in one call and shaded with array operations only. Random draws happen
@@ -242,7 +273,9 @@ def render_cameras(
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     d_cam = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], -1).reshape(-1, 3)
     d_norm = np.linalg.norm(d_cam, axis=1).astype(np.float32)  # range = z-depth * |d|
-    L = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
+    app = dict(appearance or {})
+    L = np.asarray(app.get("light_dir", light_dir), float)
+    L = L / np.linalg.norm(L)
     sky = np.array([0.62, 0.75, 0.9])
     out = {
         "rgb": np.empty((M, h, w, 3), np.uint8),
@@ -275,6 +308,8 @@ def render_cameras(
             p = T[a + m, :3, 3] + rays[m, :, 3:] * zf[:, None].astype(np.float64)
             albedo = surface_color(p, mat, hit["color"][sl])
             shade = 0.35 + 0.65 * np.clip(np.abs(hit["normal"][sl] @ L32), 0, 1)
+            if app:
+                albedo, shade = _appearance(app, scene, p, seen, albedo, shade, L32)
             rgb = np.where(seen[:, None], albedo * shade[:, None], sky)
             rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(0.01)
             out["rgb"][a + m] = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(h, w, 3)

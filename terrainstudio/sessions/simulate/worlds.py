@@ -76,6 +76,7 @@ class World:
     camera: dict = field(default_factory=dict)
     description: str = ""
     ceiling_m: float | None = None
+    appearance: dict = field(default_factory=dict)  # camera look of held-out variants (sensors.render_cameras)
 
     @property
     def support(self) -> np.ndarray:
@@ -322,6 +323,18 @@ def terrain_classes(seed: int) -> World:
                                description="terrain_patches with a compact loop through every class (doc 001)")
 
 
+def terrain_classes_worn(seed: int) -> World:
+    """A harder held-out variant of ``terrain_classes`` for doc 001's image model: a low evening sun
+    from another side (cast shadows, dimmer, warmer light), drifting cloud shadows and worn,
+    dusty patches on every material. The geometry, materials and path are ``terrain_classes``'."""
+    import dataclasses
+
+    return dataclasses.replace(terrain_classes(seed), name="terrain_classes_worn",
+                               appearance=dict(light_dir=(-0.7, 0.45, 0.35), gain=0.75, shadows=True, worn=0.45,
+                                               tint=(1.08, 0.97, 0.85)),
+                               description="terrain_classes under a low sun, cloud shadows and worn textures (held out)")
+
+
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
                n_holds: int = 60, shapes: bool = False) -> tuple[MeshPart, np.ndarray]:
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
@@ -419,6 +432,7 @@ _BUILDERS = {
     "outdoor_flexible": outdoor_flexible,
     "terrain_patches": terrain_patches,
     "terrain_classes": terrain_classes,
+    "terrain_classes_worn": terrain_classes_worn,
     "climbing_wall": climbing_wall,
 }
 from .holds_worlds import HOLD_WORLDS  # noqa: E402  (doc 004 hold worlds; they use the helpers above)
