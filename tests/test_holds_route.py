@@ -86,3 +86,16 @@ def test_flex_is_the_fraction_of_reachable_poses():
     pred2, _ = _wall_scene(far)
     r2 = plan_route(pred2, depth, K, 0.0, config=cfg)
     assert r2["flex_max"] == 0.0 and not r2["found"]
+
+
+def test_level_frame_back_to_the_optical_frame():
+    from terrainstudio.workspace.holds_model import _level_to_optical
+
+    rng = np.random.default_rng(1)
+    xy = rng.uniform([0, 0], [W, H], (20, 2))
+    z = rng.uniform(0.5, 5.0, 20)
+    for tilt in (-0.7, 0.0, 0.45):
+        O = _level_to_optical(backproject(xy, z, K, tilt), tilt)
+        np.testing.assert_allclose(O[:, 2], z, atol=1e-12)
+        np.testing.assert_allclose(O[:, 0], (xy[:, 0] - 0.5 - K[0, 2]) / K[0, 0] * z, atol=1e-12)
+        np.testing.assert_allclose(O[:, 1], (xy[:, 1] - 0.5 - K[1, 2]) / K[1, 1] * z, atol=1e-12)

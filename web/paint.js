@@ -304,10 +304,10 @@ class PaintPanel {
     const cam = this.cam, m = this.m;
     this.predInfo("planning…");
     try {
-      const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/route`), { method: "POST", body: { model: this.$model.value || null, threshold: +this.$thr.value } });
+      const r = await api(this.url(`/${encodeURIComponent(cam)}/${m}/route`), { method: "POST", body: { model: this.$model.value || null, threshold: +this.$thr.value, tab_id: page.get().tabId || null } });
       if (cam !== this.cam || m !== this.m) return;
       this.route = r; this.drawPredictions();
-      this.predInfo(r.found ? `route: ${r.path.length} body positions, ${r.steps.length} steps, ${r.n_holds} holds (${(r.time_s * 1000).toFixed(0)} ms)`
+      this.predInfo(r.found ? `route: ${r.path.length} body positions, ${r.steps.length} steps, ${r.n_holds} holds (${(r.time_s * 1000).toFixed(0)} ms) · 3D: ${r.view_3d}`
         : `no route: ${r.reason}`, !r.found);
     } catch (e) { this.predInfo("plan route: " + e.message, true); }
   }

@@ -319,7 +319,25 @@ def plan_route_image(ws, session_id: str, camera: str, m: int, model_name: str |
     info = reader.camera(camera)
     res = plan_route(pred, depth, np.asarray(info.K), tilt, threshold=threshold)
     res.update({"model": entry["name"], "version": entry["version"]})
+    if res["found"]:  # the path and the footholds in the map frame (recorded pose x camera extrinsics)
+        from terrainstudio.core import pose_to_matrix
+
+        frame = int(reader.camera_frames(camera)[m])
+        T = pose_to_matrix(np.asarray(reader.poses[frame], float)) @ np.asarray(reader.camera_pose(camera, m), float)
+        to_world = lambda P: _level_to_optical(np.asarray(P, float).reshape(-1, 3), tilt) @ T[:3, :3].T + T[:3, 3]  # noqa: E731
+        Hx = np.array([h["xyz"] for h in res["holds"]]).reshape(-1, 3)
+        res["path_world"] = np.round(to_world(res["path_xyz"]), 3).tolist()
+        for limbs, key in (((0, 1), "front_world"), ((2, 3), "rear_world")):
+            ids = sorted({s["hold"] for s in res["steps"] if s["limb"] in limbs})
+            res[key] = np.round(to_world(Hx[ids]), 3).tolist() if ids else []
     return res
+
+
+def _level_to_optical(P: np.ndarray, tilt: float) -> np.ndarray:
+    """Inverse of :func:`terrainstudio.learn.holds.route.backproject`'s frame change: (N, 3) points
+    (forward, left, up; camera pitched up by ``tilt``) -> the optical frame (x right, y down, z forward)."""
+    c, s = np.cos(tilt), np.sin(tilt)
+    return np.stack([-P[:, 1], s * P[:, 0] - c * P[:, 2], c * P[:, 0] + s * P[:, 2]], 1)
 
 
 def holds_job_kinds(ws) -> list[JobKind]:

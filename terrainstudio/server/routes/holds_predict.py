@@ -15,6 +15,7 @@ another size than its depth or mask 422; a stale ``base_version`` 409.
 
 from __future__ import annotations
 
+import numpy as np
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -43,6 +44,7 @@ class RouteIn(BaseModel):
 
     model: str | None = None
     threshold: float = Field(0.5, gt=0.0, lt=1.0)
+    tab_id: str | None = Field(None, description="also draw the route in this tab's 3D view (when connected)")
 
 
 class TrainIn(BaseModel):
@@ -88,7 +90,30 @@ def post_accept(session_id: str, camera: str, m: int, body: AcceptIn, st: State)
 def post_route(session_id: str, camera: str, m: int, body: RouteIn, st: State) -> dict:
     from terrainstudio.workspace.holds_model import plan_route_image
 
-    return plan_route_image(st.workspace, session_id, camera, m, body.model, body.threshold)
+    res = plan_route_image(st.workspace, session_id, camera, m, body.model, body.threshold)
+    res["view_3d"] = _show_3d(st, body.tab_id, res)
+    return res
+
+
+def _show_3d(st, tab_id: str | None, res: dict) -> str:
+    """Draw the route in the tab's viser view; says why not when it cannot (no viewer, no tab, no route)."""
+    if not tab_id:
+        return "not asked"
+    if st.viz is None:
+        return "no 3D viewer in this server"
+    try:
+        tab = st.viz.tab(tab_id, create=False)
+    except (KeyError, ValueError) as exc:
+        return f"tab {tab_id}: {exc}"
+    if tab.client is None:
+        return f"tab {tab_id}: no 3D view connected"
+    from terrainstudio.viz.holds import remove_route_layer, show_route_layer
+
+    if not res.get("found"):
+        remove_route_layer(tab.client.scene)
+        return "no route"
+    show_route_layer(tab.client.scene, np.asarray(res["path_world"]), np.asarray(res["front_world"]), np.asarray(res["rear_world"]))
+    return "shown"
 
 
 @router.post(PREFIX + "/predict-run")
