@@ -49,7 +49,7 @@ simulate() {  # world folder seeds...
 }
 
 THREADS=${THREADS:-1}
-CHAINS=${CHAINS:-"rigid flexible terrain cot"}
+CHAINS=${CHAINS:-"rigid flexible terrain cot holds"}
 REUSE=${REUSE:-0}   # 1: keep intermediate checkpoints of WORK that exist (a rerun of one stage)
 common=(--threads "$THREADS" --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
 have() { [ "$REUSE" = 1 ] && [ -f "$1/card.json" ]; }
@@ -83,6 +83,26 @@ flexible_chain() {
   $TS train support "${soft[@]}" --init "$WORK/soft_r_kkt_stage1" --out "$MODELS/soft_r_kkt" --lr 1e-4 \
     --time-limit "$(cap 240)" "${common[@]}"
   log "flexible: soft_r_kkt"
+}
+
+holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; Tables I / II on seeds 0 (held out)
+  local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5)
+  mkdir -p "$d/train" "$d/eval"
+  for w in holds_wall holds_floor holds_stairs; do
+    for s in ${SEEDS_HOLDS:-100 101}; do  # training runs: 1 image / s, tilt swept over -45..45 deg
+      case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
+      [ -f "$d/train/${w}_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed "$s" \
+        --duration "${DURATION_HOLDS:-40}" "${lite[@]}" --out "$d/train" >/dev/null
+    done
+    [ -f "$d/eval/${w}_s0/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed 0 \
+      --duration "${DURATION_HOLDS_EVAL:-40}" "${lite[@]}" --out "$d/eval" >/dev/null
+  done
+  log "holds: simulated"
+  OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$MODELS" --method cnn,no_angle,i_only,d_only,svm \
+    --threads 1 --no-progress --max-steps "${HOLDS_STEPS:-500}" --epoch-size 4800 --val-every 7 --batch 32 --lr 1e-3
+  log "holds: trained"
+  OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* --data "$d/eval" --write-card | tee "$WORK/logs/holds_tables.txt"
+  log "holds: evaluated"
 }
 
 terrain_chain() {  # doc 001 (docs/TERRAIN.md): ERFNet + skip + Mean Teacher from weak labels; held-out seeds 0-1
