@@ -205,34 +205,37 @@ def test_camera_image_visible_under_the_label_overlay(browser, server):
 
 
 # ---------------------------------------------------------------------- point 3: the job list
-def test_job_list_updated_in_place_and_cancel_lands(browser, server, tmp_path):
+def test_job_list_updated_in_place_and_cancel_lands(browser, server):
     import time
 
     import httpx
 
     ws = _APPS[server].state.ts.workspace
-    blocker = None
+    target = None
     ctx = browser.new_context(viewport=VIEWPORT)
     try:
         page = _open(browser, f"{server}/session/demo_run?tab=infer", context=ctx)
-        # jobs of one lane run one after another: a training (a real one, of a tiny net, no session)
-        # holds the compute lane, so the session's li job waits, queued, with its cancel button
-        from _learn_tiny import TinyTask
-        from terrainstudio.learn.support.train import SupportOptions
-        from terrainstudio.learn.trainer import TrainConfig
+        # a job that runs until it is cancelled, moving its progress (a job kind of the real job
+        # service, so the list and the cancel go through the app's routes as any job's)
+        from terrainstudio.workspace.jobs import JobKind
 
-        blocker = ws.submit_training([], SupportOptions(), TrainConfig(out_dir=tmp_path / "tiny", epochs=100_000, threads=1,
-                                                                       progress=False, time_limit_s=300), task=TinyTask())
-        r = httpx.post(f"{server}/api/jobs", json={"session_id": "demo_run", "method": "li", "frames": "all"})
-        assert r.status_code == 202, r.text
-        target = r.json()["id"]
+        def hold(ctx, params):
+            for i in range(2400):  # at most 2 minutes
+                ctx.progress("holding", i % 100, 100)
+                ctx.check_cancelled()
+                time.sleep(0.05)
+            return {}
+
+        ws.jobs.register_kind(JobKind("ux_hold", hold, title=lambda p: "hold (until cancelled)"), replace=True)
+        target = ws.jobs.submit("ux_hold", "demo_run", {}).id
         sel = f'#jobs .job[data-job="{target}"] button.job-cancel'
         polls: list = []
         page.on("request", lambda r: polls.append(r.url) if "/api/jobs?session_id" in r.url else None)
-        page.click("#run-li-frame")  # the page's own submission starts its polling of the list
+        page.reload()  # the page reads the list at load and polls it while a job is active
         page.wait_for_selector(sel)
         btn = page.query_selector(sel)
         row = page.query_selector(f'#jobs .job[data-job="{target}"]')
+        width0 = row.evaluate("r => r.querySelector('.progress > i').style.width")
         n0 = len(polls)
         t0 = time.time()
         while len(polls) < n0 + 2:  # two refreshes of the list
@@ -240,6 +243,7 @@ def test_job_list_updated_in_place_and_cancel_lands(browser, server, tmp_path):
             page.wait_for_timeout(50)
         # the same elements after the refreshes: a pointer on the button stays on it
         assert btn.evaluate("b => b.isConnected") and row.evaluate("r => r.isConnected")
+        assert row.evaluate("r => r.querySelector('.progress > i').style.width") != width0  # the row itself moved on
         page.hover(sel)
         n1 = len(polls)
         while len(polls) < n1 + 1:  # one more refresh under the pointer
@@ -250,8 +254,7 @@ def test_job_list_updated_in_place_and_cancel_lands(browser, server, tmp_path):
         page.wait_for_function(f"""() => {{ const r = document.querySelector('#jobs .job[data-job="{target}"]');
             return r && r.dataset.status === 'cancelled'; }}""", polling=100)
         assert httpx.get(f"{server}/api/jobs/{target}").json()["status"] == "cancelled"
-        assert ws.jobs.get(blocker.id).status == "running"
     finally:
-        if blocker is not None:
-            ws.jobs.cancel(blocker.id)
+        if target is not None and not ws.jobs.get(target).finished:
+            ws.jobs.cancel(target)
         ctx.close()
