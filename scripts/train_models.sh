@@ -49,7 +49,7 @@ simulate() {  # world folder seeds...
 }
 
 THREADS=${THREADS:-1}
-CHAINS=${CHAINS:-"rigid flexible terrain cot holds"}
+CHAINS=${CHAINS:-"rigid flexible terrain cot holds attitude"}
 REUSE=${REUSE:-0}   # 1: keep intermediate checkpoints of WORK that exist (a rerun of one stage)
 common=(--threads "$THREADS" --no-progress --crop 64 --val-crop 64 --batch 8 --width 12 --epochs 100000)
 have() { [ "$REUSE" = 1 ] && [ -f "$1/card.json" ]; }
@@ -145,6 +145,24 @@ cot_chain() {  # doc 003 (docs/COT.md): every Table I learner, online, on terrai
   OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 $TS evaluate cot "$MODELS/cot" --data "$d/eval" --max-pairs 5 --write-card \
     | tee "$WORK/logs/cot_table1.txt"
   log "cot: cot"
+}
+
+attitude_chain() {  # doc 002 (docs/ATTITUDE.md): linear / PWC / GP of roll and pitch; Table 5.1 on seeds 0-9
+  local d="$DATA/attitude" lite=(--no-camera --no-features --keyframe-interval 100)
+  mkdir -p "$d/train" "$d/eval"
+  for s in ${SEEDS_ATT:-100 101 102 103}; do  # training runs (the operator changes flipper modes before obstacles)
+    case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
+    [ -f "$d/train/indoor_obstacles_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world indoor_obstacles \
+      --seed "$s" --duration "${DURATION_ATT:-120}" "${lite[@]}" --out "$d/train" >/dev/null
+  done
+  for s in 0 1 2 3 4 5 6 7 8 9; do  # held-out runs (never trained on)
+    [ -f "$d/eval/indoor_obstacles_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world indoor_obstacles \
+      --seed "$s" --duration "${DURATION_ATT_EVAL:-40}" "${lite[@]}" --out "$d/eval" >/dev/null
+  done
+  log "attitude: simulated"
+  OMP_NUM_THREADS=1 $TS train attitude --data "$d/train" --out "$MODELS/attitude" --threads 1 --seed 0
+  OMP_NUM_THREADS=1 $TS evaluate attitude "$MODELS/attitude" --data "$d/eval" --write-card | tee "$WORK/logs/attitude_table5_1.txt"
+  log "attitude: attitude"
 }
 
 pids=()
