@@ -40,14 +40,17 @@ def register(app: typer.Typer) -> None:
         data_dir: Path | None = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
         db: Path | None = typer.Option(None, "--db", help=DB_HELP),
         any_session: bool = typer.Option(False, "--any-session", help="accept rows whose session column names another session"),
+        replace_with_empty: bool = typer.Option(False, "--replace-with-empty", help="accept a file without transitions (deletes every transition)"),
     ) -> None:
-        """Replace a session's transitions by those of a CSV (one undoable edit)."""
+        """Replace a session's transitions by those of a CSV (one undoable edit). Refused (exit 2): a
+        file without transitions (unless --replace-with-empty), negative times, a class that
+        disagrees with its class_id."""
         from terrainstudio.labels.store import LabelError
         from terrainstudio.workspace import WorkspaceError
 
         ws, sid = open_workspace(session, data_dir, db)
         try:
-            tr = ws.import_labels(sid, file, check_session=not any_session)
+            tr = ws.import_labels(sid, file, check_session=not any_session, replace_with_empty=replace_with_empty)
         except (LabelError, WorkspaceError, ValueError) as exc:
             fail(exc)
         typer.echo(f"imported {len(tr)} transitions into {sid} (version {ws.label_store.version(sid)})")

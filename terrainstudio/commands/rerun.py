@@ -27,7 +27,7 @@ def log_rerun(
     with_derived: bool = typer.Option(
         False, "--with-derived", help="Include every cached map method's maps and every pose source's poses from <session>/derived, with their errors vs ground truth."
     ),
-    db: Optional[Path] = typer.Option(None, "--db", "--labels", help="Label store (default <data-dir>/labels.sqlite, the store `serve` uses; --labels is the old name)."),
+    db: Optional[Path] = typer.Option(None, "--db", help="Label store (default <data-dir>/labels.sqlite, the store `serve` uses)."),
     no_labels: bool = typer.Option(False, "--no-labels", help="Leave labels out."),
     data_dir: Optional[Path] = typer.Option(None, "--data-dir", help=DATA_DIR_HELP),
     cameras: Optional[str] = typer.Option(None, "--cameras", help="Comma-separated camera names (default: all)."),

@@ -89,6 +89,13 @@ def transitions_json(session: str, transitions: Sequence[Transition], timestamps
 
 
 def _class_id(value: str | None, cid: str | None, vocab: Sequence[TerrainClass], where: str) -> int:
+    """The class id of a row: from ``class`` (a name, or a small id) or ``class_id``; both given and
+    naming different classes is refused (neither silently wins)."""
+    if value not in (None, "") and cid not in (None, ""):
+        a, b = _class_id(value, None, vocab, where), _class_id(None, cid, vocab, where)
+        if a != b:
+            raise LabelError(f"{where} class and class_id disagree: class {value!r} is id {a}, class_id is {b}")
+        return a
     by_name = {c.name: c.id for c in vocab}
     ids = {c.id for c in vocab}
     if value not in (None, ""):
@@ -169,6 +176,11 @@ def _to_transitions(t_start: np.ndarray, cls: list[int], timestamps: np.ndarray)
     ts = np.asarray(timestamps, np.int64)
     if t_start.size == 0:
         return []
+    neg = np.flatnonzero(t_start < 0)
+    if neg.size:  # a negative time is a unit or offset mistake, not "frame 0"
+        i = int(neg[0])
+        raise LabelError(f"t_start: expected times >= 0 ns (this session's frames run from {int(ts[0])} to "
+                         f"{int(ts[-1])} ns), found {int(t_start[i])} in transition {i + 1}")
     frames = frames_at_times(t_start, ts)
     order = np.argsort(frames, kind="stable")
     out: dict[int, Transition] = {}
@@ -237,11 +249,21 @@ def export_labels(reader, session_id: str, store: LabelStore, out_dir: str | Pat
     return written
 
 
+def refuse_empty(transitions: list[Transition], allowed: bool, source: str) -> None:
+    """LabelError for an import without transitions unless ``allowed`` (it would replace every
+    transition of the session with nothing)."""
+    if not transitions and not allowed:
+        raise LabelError(f"{source}: expected at least one transition, found none (importing it would delete every "
+                         "transition of the session; pass --replace-with-empty / replace_with_empty=true to do that)")
+
+
 def import_labels(reader, session_id: str, store: LabelStore, path: str | Path, base_version: int | None = None,
-                  client_id: str = "import", check_session: bool = True) -> list[Transition]:
+                  client_id: str = "import", check_session: bool = True, replace_with_empty: bool = False) -> list[Transition]:
     """Replace the session's transitions by those of a CSV (or our JSON) file: one undoable edit.
 
-    ``check_session``: refuse rows whose ``session`` column names another session."""
+    ``check_session``: refuse rows whose ``session`` column names another session.
+    ``replace_with_empty``: allow a file without transitions (else refused: it would delete every
+    transition of the session)."""
     p = Path(path)
     if not p.is_file():
         raise LabelError(f"FILE: expected a transitions CSV file, found no file at {str(p)!r}")
@@ -252,6 +274,7 @@ def import_labels(reader, session_id: str, store: LabelStore, path: str | Path, 
         tr = parse_transitions_json(text, ts, vocab, session=session_id if check_session else None)
     else:
         tr = parse_transitions_csv(text, ts, vocab, session=session_id if check_session else None)
+    refuse_empty(tr, replace_with_empty, str(p))
     if base_version is None:
         base_version = store.version(session_id)
     return store.replace_transitions(session_id, tr, base_version, client_id=client_id, op="import").transitions

@@ -291,12 +291,14 @@ class Workspace:
         root = Path(self.reader(sid).path)
         return {"written": {k: [str(Path(p).relative_to(root)) for p in v] for k, v in written.items()}}
 
-    def import_labels(self, session_id: str, file, check_session: bool = True):
-        """Replace the session's transitions by those of a CSV (one undoable edit)."""
+    def import_labels(self, session_id: str, file, check_session: bool = True, replace_with_empty: bool = False):
+        """Replace the session's transitions by those of a CSV (one undoable edit; an empty file only
+        with ``replace_with_empty``)."""
         from terrainstudio.labels.export import import_labels
 
         sid = self.canonical_id(session_id)
-        return import_labels(self.reader(sid), sid, self.label_store, file, check_session=check_session)
+        return import_labels(self.reader(sid), sid, self.label_store, file, check_session=check_session,
+                             replace_with_empty=replace_with_empty)
 
     # ---------------------------------------------------------------- rerun
     def recordings(self, session_id: str) -> list[dict]:

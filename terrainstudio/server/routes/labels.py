@@ -314,15 +314,18 @@ def export_files(session_id: str, st: State, body: ExportIn = Body(default_facto
              responses={409: {"description": "stale base_version"}, 400: {"description": "bad CSV"}})
 def import_csv(session_id: str, st: State, text: str = Body(..., media_type="text/csv"),
                base_version: int = Query(..., ge=0, le=INT64), client_id: str = Query("import", max_length=128),
-               check_session: bool = Query(True)):
-    """Replace the transitions by those of a transitions CSV (one undoable edit)."""
-    from terrainstudio.labels.export import parse_transitions_csv
+               check_session: bool = Query(True), replace_with_empty: bool = Query(False)):
+    """Replace the transitions by those of a transitions CSV (one undoable edit). Refused (400): a
+    CSV without transitions (unless ``replace_with_empty``), negative times, a ``class`` that
+    disagrees with its ``class_id``."""
+    from terrainstudio.labels.export import parse_transitions_csv, refuse_empty
     from terrainstudio.labels.store import LabelError
 
     reader = st.reader(session_id)
     store, sid = _store(st), _sid(st, session_id)
     try:
         tr = parse_transitions_csv(text, np.asarray(reader.timestamps), store.classes(), sid if check_session else None)
+        refuse_empty(tr, replace_with_empty, "CSV")
     except LabelError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=400)
     return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader)
