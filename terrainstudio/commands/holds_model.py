@@ -103,7 +103,7 @@ def evaluate_holds_cmd(
     regression error in patch px (r), precision, recall, F1 and balanced error for foot and hand."""
     import json
 
-    from terrainstudio.learn.holds.evaluate import evaluate_holds, format_text
+    from terrainstudio.learn.holds.evaluate import evaluate_holds, format_text, json_safe
 
     try:
         if not 0.0 < threshold < 1.0:
@@ -121,14 +121,14 @@ def evaluate_holds_cmd(
 
             for m in res["models"]:
                 card = read_card(m["path"])
-                card.metrics["eval"] = {"sessions": [Path(p).name for p in sessions], "threshold": threshold,
-                                        "table_ii": res["table_ii"][m["name"]], "table_i": res["table_i"][m["name"]],
-                                        "data": res["data"]}
+                card.metrics["eval"] = json_safe({"sessions": [Path(p).name for p in sessions], "threshold": threshold,
+                                                  "table_ii": res["table_ii"][m["name"]], "table_i": res["table_i"][m["name"]],
+                                                  "data": res["data"]})
                 _write(m["path"], card)
     except (ValueError, FileNotFoundError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1)
-    typer.echo(json.dumps(res, indent=1) if as_json else format_text(res), nl=as_json)
+    typer.echo(json.dumps(json_safe(res), indent=1, allow_nan=False) if as_json else format_text(res), nl=as_json)
 
 
 def register(app: typer.Typer) -> None:

@@ -17,7 +17,7 @@ from .dataset import load_hold_images
 from .metrics import CLASSES, hold_scores
 from .predict import load_hold_model, predict_patches
 
-__all__ = ["evaluate_holds", "format_text", "model_dirs"]
+__all__ = ["evaluate_holds", "format_text", "model_dirs", "json_safe"]
 
 
 def model_dirs(paths) -> list[Path]:
@@ -75,13 +75,26 @@ def evaluate_holds(models, sessions, threshold: float = 0.5, source: str = "trut
     return res
 
 
+def json_safe(x):
+    """The result with every non-finite float replaced by None (strict JSON: a class without labelled
+    positives has no regression error)."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
 def _pct(v):
     return f"{100 * v:6.2f}%"
 
 
 def _row(label, s):
     f, h = s["foot"], s["hand"]
-    return (f"{label:<28}{_pct(f['error'])} {_pct(h['error'])} {f['reg_px']:7.2f} {h['reg_px']:7.2f}   "
+    reg = lambda v: "      —" if v is None or not np.isfinite(v) else f"{v:7.2f}"  # noqa: E731
+    return (f"{label:<28}{_pct(f['error'])} {_pct(h['error'])} {reg(f['reg_px'])} {reg(h['reg_px'])}   "
             f"{f['precision']:.3f} {f['recall']:.3f} {f['f1']:.3f} {f['balanced_error']:.3f}   "
             f"{h['precision']:.3f} {h['recall']:.3f} {h['f1']:.3f} {h['balanced_error']:.3f}")
 

@@ -28,7 +28,7 @@ from .dataset import HoldImages, HoldTrainDataset, load_hold_images
 from .losses import multitask_loss
 from .metrics import hold_scores
 
-__all__ = ["HoldsOptions", "HoldsTask", "train_holds", "fit_linear", "fit_linear_model", "METHODS", "METHOD_TITLES", "split_images"]
+__all__ = ["HoldsOptions", "HoldsTask", "train_holds", "fit_linear", "fit_linear_model", "load_split", "train_table_ii", "METHODS", "METHOD_TITLES", "split_images"]
 
 METHODS = ("cnn", "no_angle", "i_only", "d_only", "svm")
 METHOD_TITLES = {"cnn": "Our method", "no_angle": "No angle", "i_only": "I Only", "d_only": "D Only", "svm": "SVM"}
@@ -75,6 +75,20 @@ class HoldsOptions:
         return list(a["kwargs"]["channels"]) + (["tilt"] if a["kwargs"]["side"] else [])
 
 
+def load_split(sessions, o: HoldsOptions, hold_store=None, images: dict | None = None) -> tuple[HoldImages, HoldImages]:
+    """(train, val) patches: ``o.val_sessions`` validate, else every ``o.val_every``-th image."""
+    kw = dict(source=o.source, hold_store=hold_store, camera=o.camera, default_tilt=o.default_tilt, images=images)
+    data = load_hold_images([str(p) for p in sessions], **kw)
+    if o.val_sessions:
+        train, val = data, load_hold_images([str(p) for p in o.val_sessions], **kw)
+    else:
+        tr, va = split_images(data, o.val_every)
+        train, val = data.subset(tr), data.subset(va)
+    if len(train) == 0:
+        raise ValueError("no training patches (with depth) in the given sessions")
+    return train, val
+
+
 def split_images(data: HoldImages, every: int) -> tuple[np.ndarray, np.ndarray]:
     """Patch indices (train, val): image ``m`` of each session validates when ``m % every == every - 1``."""
     val_img = np.array([(i["m"] % every) == every - 1 for i in data.info], bool)
@@ -95,7 +109,7 @@ class HoldsTask(BaseTrainTask):
     name = "holds"
 
     def __init__(self, sessions, options: HoldsOptions, seed: int = 0, hold_store=None, images: dict | None = None,
-                 store_versions: dict | None = None):
+                 store_versions: dict | None = None, split: tuple[HoldImages, HoldImages] | None = None):
         if options.method == "svm":
             raise ValueError("method 'svm' is fitted by fit_linear(), not by the trainer")
         self.sessions = [str(p) for p in sessions]
@@ -103,16 +117,7 @@ class HoldsTask(BaseTrainTask):
         self.seed = int(seed)
         self.store_versions = store_versions or {}
         o = options
-        kw = dict(source=o.source, hold_store=hold_store, camera=o.camera, default_tilt=o.default_tilt, images=images)
-        data = load_hold_images(self.sessions, **kw)
-        if o.val_sessions:
-            self.train_data = data
-            self.val_data = load_hold_images([str(p) for p in o.val_sessions], **kw)
-        else:
-            tr, va = split_images(data, o.val_every)
-            self.train_data, self.val_data = data.subset(tr), data.subset(va)
-        if len(self.train_data) == 0:
-            raise ValueError("no training patches (with depth) in the given sessions")
+        self.train_data, self.val_data = split or load_split(self.sessions, o, hold_store, images)
         rate = np.maximum(self.train_data.labels.mean(0), 1e-6)
         w = np.clip((1 - rate) / rate, 1.0, 20.0) if o.class_weight else np.ones(2)
         self.pos_weight = torch.tensor(w, dtype=torch.float32)
@@ -233,7 +238,7 @@ def fit_linear_model(X: np.ndarray, labels: np.ndarray, targets: np.ndarray, c: 
 
 
 def fit_linear(sessions, options: HoldsOptions, out_dir, seed: int = 0, hold_store=None, images=None,
-               store_versions=None):
+               store_versions=None, split: tuple[HoldImages, HoldImages] | None = None):
     """Fit the sec. III-E baseline (scikit-learn: ``StandardScaler``, ``LinearSVC`` per class with
     balanced class weights, ``Ridge`` per coordinate on the positives; on the patches and their
     mirror images) and write it as a checkpoint of :class:`~.networks.LinearHoldModel`."""
@@ -243,15 +248,7 @@ def fit_linear(sessions, options: HoldsOptions, out_dir, seed: int = 0, hold_sto
 
     t0 = time.time()
     o = options
-    kw = dict(source=o.source, hold_store=hold_store, camera=o.camera, default_tilt=o.default_tilt, images=images)
-    data = load_hold_images([str(p) for p in sessions], **kw)
-    if o.val_sessions:
-        train_data, val_data = data, load_hold_images([str(p) for p in o.val_sessions], **kw)
-    else:
-        tr, va = split_images(data, o.val_every)
-        train_data, val_data = data.subset(tr), data.subset(va)
-    if len(train_data) == 0:
-        raise ValueError("no training patches (with depth) in the given sessions")
+    train_data, val_data = split or load_split([str(p) for p in sessions], o, hold_store, images)
     dep = train_data.images[:, 1].astype(np.float32)
     tilt = train_data.tilt.astype(np.float64)
     X = np.concatenate([hold_features(dep, tilt), hold_features(dep[:, :, ::-1], tilt)])
@@ -271,6 +268,22 @@ def fit_linear(sessions, options: HoldsOptions, out_dir, seed: int = 0, hold_sto
         s = _evaluate(model, card, val_data)
         card.metrics = {f"val_{c}_{k}": float(s[c][k]) for c in ("foot", "hand") for k in ("f1", "balanced_error", "error", "reg_px")}
         card.metrics["val_f1"] = 0.5 * (card.metrics["val_foot_f1"] + card.metrics["val_hand_f1"])
+        card.metrics = {k: (v if np.isfinite(v) else None) for k, v in card.metrics.items()}  # strict JSON
     card.train_time_s = time.time() - t0
     save_checkpoint(out_dir, model, card)
     return Path(out_dir), card
+
+
+def train_table_ii(sessions, methods, options: HoldsOptions, config, out_root, seeds=(0,), on_progress=None,
+                   should_stop=None, **kw) -> list[tuple[Path, object]]:
+    """Train the Table II rows ``methods`` on one loaded split (the data are cut once): model
+    ``out_root/holds_<method>`` (seed ``s`` other than the first: ``holds_<method>_s<s>``)."""
+    split = load_split(sessions, options, kw.get("hold_store"), kw.get("images"))
+    out = []
+    for seed in seeds:
+        for m in methods:
+            name = f"holds_{m}" + ("" if seed == seeds[0] else f"_s{seed}")
+            cfg = dataclasses.replace(config, out_dir=Path(out_root) / name, seed=int(seed), name=name)
+            opts = dataclasses.replace(options, method=m)
+            out.append(train_holds(sessions, opts, cfg, on_progress, should_stop, split=split, **kw))
+    return out
