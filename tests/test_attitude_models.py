@@ -150,3 +150,26 @@ def test_load_refuses_changed_weights_and_other_checkpoints(small_model, tmp_pat
         AttitudeModel.load(out)
     with pytest.raises(ValueError, match="not an attitude model"):
         AttitudeModel.load("models/rigid_r")
+
+
+def test_train_and_evaluate_commands(tmp_path):
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    run = CliRunner()
+    out = tmp_path / "att"
+    res = run.invoke(app, ["train", "attitude", "--data", "sample_data/indoor_obstacles", "--out", str(out), "--methods", "linear,pwc",
+                           "--linear-features", "6", "--pwc-features-pitch", "6", "--pwc-features-roll", "3"])
+    assert res.exit_code == 0, res.output
+    res = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "0,20", "--json"])
+    assert res.exit_code == 0, res.output
+    table = json.loads(res.stdout[res.stdout.index("{"):])
+    assert table["columns"] == ["att/linear", "att/pwc", "physics"] and [r["distance_cm"] for r in table["rows"]] == [0, 20]
+    assert all(0 < r["pitch"]["physics"] < 20 and r["n"] > 100 for r in table["rows"])
+    text = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "10", "--no-physics"])
+    assert "Table 5.1" in text.stdout and "linear" in text.stdout
+    bad = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/terrain_patches"])
+    assert bad.exit_code == 2 and "tracked robot with flipper modes" in bad.output
+    assert run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "35"]).exit_code == 2
+    assert run.invoke(app, ["train", "attitude", "--data", "sample_data/terrain_patches", "--out", str(tmp_path / "x")]).exit_code == 2
