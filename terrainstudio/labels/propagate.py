@@ -904,6 +904,8 @@ def propagate(
     else:
         feet_all, reason = foothold_selection(reader, fc, cfg)
         feet = feet_all.select(reason == 0)
+    if cfg.write_index_masks and len(feet) > 65535:
+        raise ValueError(f"write_index_masks: at most 65,535 footholds fit a 16-bit index mask, found {len(feet)}")
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
