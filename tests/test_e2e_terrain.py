@@ -104,6 +104,7 @@ def test_overlay_cost_grid_and_a_planned_path(server, browser):
     page.click("#tr-grs")
     page.wait_for_function("document.querySelector('#tr-grs-info').textContent.includes('stances')", polling=300)
     assert not page.locator("#tr-grs-plot").is_hidden()
+    assert page.evaluate("document.querySelector('#timeline-bands').nextElementSibling.id") == "tr-grs-plot"  # under the timeline
     # the cost grid (a job), shown in the 3D view
     page.click("#tr-costmap")
     page.wait_for_function("document.querySelector('#tr-status').textContent.includes('cost grid in the 3D view')",

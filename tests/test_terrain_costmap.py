@@ -131,3 +131,28 @@ def test_cost_grid_of_a_simulated_run_from_oracle_predictions(tmp_path):
     print(f"cells {obs.sum()}, |mean - true stiffness| < 0.05 in {np.mean(err < 0.05):.3f}")
     assert np.mean(err < 0.05) > 0.9
     assert np.all(g.var[obs] < 0.1**2 + 1e-9 + 0.001 * 30)  # measured: below one measurement's variance + process noise
+
+
+def test_rerun_layer_writes_the_grid_and_the_path(tmp_path):
+    rr = pytest.importorskip("rerun")
+    from terrainstudio.viz.terrain import cost_grid_points, log_terrain_rerun, path_segments
+
+    H, W = 30, 20
+    mean = np.linspace(-1, 1, H * W).reshape(H, W)
+    mean[:2] = np.nan
+    g = CostGrid(mean, np.ones((H, W)), np.isfinite(mean).astype(np.int64), np.zeros((H, W)), np.zeros(2), 0.1, {})
+    cost = planning_cost(g)
+    pts, col = cost_grid_points(g, cost)
+    assert len(pts) == np.isfinite(mean).sum() and col.dtype == np.uint8
+    # cheapest cells green, costliest red
+    i_cheap, i_cost = np.argmin(cost[np.isfinite(mean)]), np.argmax(cost[np.isfinite(mean)])
+    assert col[i_cheap, 1] > col[i_cheap, 0] and col[i_cost, 0] > col[i_cost, 1]
+    path = dijkstra_path(g, np.array([0.5, 0.2]), np.array([2.5, 1.5]))["path"]
+    assert path_segments(path).shape == (len(path) - 1, 2, 3)
+    out = tmp_path / "terrain.rrd"
+    rec = rr.RecordingStream("terrain_test")
+    rec.save(str(out))
+    log_terrain_rerun(rec, g, cost, path)
+    rec.flush()
+    del rec
+    assert out.stat().st_size > 1000

@@ -1,7 +1,7 @@
 // Terrain properties from images (doc 001, issue 16): the terrain panel of the session page.
 //
 // * predicted class / ground reaction score / confidence overlay on the camera image (toggle, opacity);
-// * the ground reaction score of the run's stances (computed on demand, drawn as a signal);
+// * the ground reaction score of the run's stances (computed on demand, drawn under the timeline);
 // * the sec. III-E cost grid (a job), shown as a layer of the 3D view; "plan path": the next two
 //   clicks in the 3D view are start and goal, the Dijkstra path is drawn in 3D;
 // * "train terrain model": the chosen sessions' current transitions -> propagate -> train (a job);
@@ -69,8 +69,24 @@ function place() {
 }
 
 // ------------------------------------------------------------------ ground reaction score signal
+function strip() {
+  // the score under the timeline (after the label bands): click = go to that frame
+  let cv = $("#tr-grs-plot");
+  if (!cv) {
+    const anchor = $("#timeline-bands");
+    if (!anchor) return null;
+    cv = el("canvas", { id: "tr-grs-plot", title: "ground reaction score per frame (click: go there)", style: "width:100%;height:70px;display:block" });
+    cv.addEventListener("click", (e) => {
+      const r = cv.getBoundingClientRect();
+      page.seek(Math.floor(((e.clientX - r.left) / r.width) * (page.get().nFrames || 1)));
+    });
+    anchor.after(cv);
+  }
+  return cv;
+}
+
 function drawSignal(sig) {
-  const cv = $("#tr-grs-plot");
+  const cv = strip();
   if (!cv) return;
   cv.hidden = false;
   const w = (cv.width = cv.clientWidth || 300), h = (cv.height = 70);
@@ -88,7 +104,7 @@ function drawSignal(sig) {
   g.stroke();
   const k = frameNow(), n = page.get().nFrames || 1;
   g.strokeStyle = "#fff"; g.beginPath(); g.moveTo((k / n) * w, 0); g.lineTo((k / n) * w, h); g.stroke();
-  $("#tr-grs-info").textContent = `ground reaction score of ${sig.stances.length} stances (standardised per leg and direction; high = rigid)`;
+  $("#tr-grs-info").textContent = `ground reaction score of ${sig.stances.length} stances, drawn under the timeline (standardised per leg and direction; high = rigid)`;
   S.signal = sig;
 }
 
@@ -201,7 +217,7 @@ async function init(pg) {
   }
   if (st.has_forces) {
     kids.push(el("div", {}, el("button", { id: "tr-grs", onclick: () => loadSignal(true) }, "ground reaction score"),
-      " ", el("span", { id: "tr-grs-info", class: "muted" })), el("canvas", { id: "tr-grs-plot", hidden: true, style: "width:100%" }));
+      " ", el("span", { id: "tr-grs-info", class: "muted" })));
   }
   kids.push(el("div", { id: "tr-status", class: "muted" }));
   root.replaceChildren(...kids);

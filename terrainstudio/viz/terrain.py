@@ -20,7 +20,7 @@ def cost_colors(cost: np.ndarray) -> np.ndarray:
     """``(..., 3)`` uint8: green (cheapest) through yellow to red (costliest) over the cost's range."""
     c = np.asarray(cost, float)
     lo, hi = np.nanmin(c), np.nanmax(c)
-    t = np.clip((c - lo) / max(hi - lo, 1e-9), 0, 1)
+    t = np.nan_to_num(np.clip((c - lo) / max(hi - lo, 1e-9), 0, 1), nan=0.5)  # NaN (unobserved): the middle
     r = np.clip(2 * t, 0, 1)
     g = np.clip(2 * (1 - t), 0, 1)
     return (np.stack([r, g, 0.15 * np.ones_like(t)], -1) * 255).astype(np.uint8)
