@@ -278,3 +278,23 @@ def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
     w.write_bytes(w.read_bytes()[:-10] + b"0123456789")
     res = r.invoke(app, ["evaluate", "holds", str(tmp_path / "m" / "cnn"), "--data", str(data)])
     assert res.exit_code == 1 and "corrupted" in res.output
+
+
+def test_float16_checkpoint_loads_as_float32_with_the_same_outputs(tmp_path):
+    from test_holds_model_api import write_tiny_model
+
+    from terrainstudio.learn.holds.predict import load_hold_model
+    from terrainstudio.learn.holds.train import halve_checkpoint
+
+    d = write_tiny_model(tmp_path)
+    m0, _ = load_hold_model(d)
+    size0 = (d / "model.safetensors").stat().st_size
+    card = halve_checkpoint(d)
+    m1, c1 = load_hold_model(d)
+    assert c1.extra["weights_dtype"] == "float16" == card.extra["weights_dtype"]
+    assert (d / "model.safetensors").stat().st_size < 0.51 * size0
+    assert next(m1.parameters()).dtype == torch.float32
+    torch.manual_seed(1)
+    x, s = torch.randn(8, 2, 60, 60), torch.randn(8, 3)
+    with torch.no_grad():
+        np.testing.assert_allclose(m1(x, s).numpy(), m0(x, s).numpy(), atol=1e-3)

@@ -51,6 +51,7 @@ class HoldsOptions:
     camera: str | None = None
     default_tilt: float | None = None
     svm_c: float = 0.1
+    half: bool = True                # store a CNN's weights in float16
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -191,14 +192,36 @@ def _card_info(o: HoldsOptions, sessions, val_sessions, train_data, val_data, st
 
 
 def train_holds(sessions, options: HoldsOptions, config, on_progress=None, should_stop=None, **kw):
-    """Train one hold model (``svm``: :func:`fit_linear`); returns ``(out_dir, card)``."""
+    """Train one hold model (``svm``: :func:`fit_linear`); returns ``(out_dir, card)``. A CNN's
+    selected checkpoint is stored in float16 when ``options.half`` (:func:`halve_checkpoint`)."""
     if options.method == "svm":
         return fit_linear(sessions, options, config.out_dir, seed=config.seed, **kw)
     from terrainstudio.learn.trainer import train
 
     task = HoldsTask(sessions, options, seed=config.seed, **kw)
     res = train(task, config, on_progress=on_progress, should_stop=should_stop)
-    return res.best_dir, res.card
+    card = halve_checkpoint(res.best_dir) if options.half else res.card
+    return res.best_dir, card
+
+
+def halve_checkpoint(path):
+    """Rewrite a CNN checkpoint's weights in float16 (half the bytes: 3.6 instead of 7.1 MB; the 2943
+    x 500 first fully connected layer is most of them). ``load_checkpoint`` casts them back to the
+    network's float32; the card records ``extra.weights_dtype``. Returns the new card."""
+    import json
+
+    from safetensors.torch import load_file
+
+    from terrainstudio.learn.checkpoint import WEIGHTS_FILE, read_card, save_checkpoint
+
+    path = Path(path)
+    card = read_card(path)
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in load_file(str(path / WEIGHTS_FILE)).items()}
+    hist = path / "history.jsonl"
+    history = [json.loads(line) for line in hist.read_text().splitlines() if line.strip()] if hist.is_file() else None
+    card.extra = {**card.extra, "weights_dtype": "float16"}
+    save_checkpoint(path, state, card, history=history)
+    return card
 
 
 def fit_linear_model(X: np.ndarray, labels: np.ndarray, targets: np.ndarray, c: float = 0.1,
