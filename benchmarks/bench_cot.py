@@ -69,12 +69,12 @@ def bench_features(n: int) -> None:
     side = np.sqrt(n / 100.0)  # 0.1 m spacing
     P, C = _cloud(n, side)
     compute_features(P[:2000], C[:2000])  # compile / load the kernel
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     F, cnt = compute_features(P, C)
-    t = time.perf_counter() - t0
+    t, cpu = time.perf_counter() - t0, time.process_time() - c0
     idx = np.random.default_rng(1).choice(n, 2000, replace=False)
     tb = _per_point_baseline(P, C, idx) * n / len(idx)
-    print(f"features: {n:,} points ({side:.0f} x {side:.0f} m, {cnt.mean():.1f} neighbours within 0.3 m): {t:.2f} s "
+    print(f"features: {n:,} points ({side:.0f} x {side:.0f} m, {cnt.mean():.1f} neighbours within 0.3 m): {t:.2f} s wall, {cpu:.2f} s CPU "
           f"(target < 5 s: {'met' if t < 5 else 'NOT met'}); per-point open3d loop {tb:.1f} s (scaled from 2,000): x{tb / t:.0f}")
 
 
@@ -103,10 +103,10 @@ def bench_learners(n: int = 3000) -> None:
     for kind in LEARNERS:
         extra = {"y_lo": 0.5, "y_hi": 1.5} if kind == "hoeffding" else {}
         lr = make_learner(kind, X.mean(0), X.std(0), y.mean(), y.std(), **extra)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(n):
             lr.learn_one(X[i], y[i])
-        t = (time.perf_counter() - t0) / n
+        t, cpu = (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
         if kind == "igmn":
             g = lr.igmn
             mu = list(g.mu)
@@ -133,7 +133,7 @@ def bench_learners(n: int = 3000) -> None:
             for i in range(1400, 1410):
                 fresh.learn_one(X[i], y[i])
             tb, base = (time.perf_counter() - t1) / 10, "refit per sample"
-        print(f"  {kind:<9}: {1e3 * t:.3f} ms / sample ({'met' if t < 1e-3 else 'NOT met'}); {base} {1e3 * tb:.3f} ms: x{tb / t:.1f}")
+        print(f"  {kind:<9}: {1e3 * t:.3f} ms / sample wall, {1e3 * cpu:.3f} ms CPU ({'met' if t < 1e-3 else 'NOT met'}); {base} {1e3 * tb:.3f} ms: x{tb / t:.1f}")
 
 
 def _model(path: Path | None):
@@ -161,9 +161,9 @@ def bench_map(model_path: Path | None) -> None:
     key = key or model.best()
     P, C = _cloud(1_000_000, 200.0, seed=4)
     cot_map(P[:5000], C[:5000], model, key, 0.5)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cm = cot_map(P, C, model, key, 0.5)
-    t = time.perf_counter() - t0
+    t, cpu = time.perf_counter() - t0, time.process_time() - c0
     # baseline: one cell at a time (its points, a feature query at the nearest point, a prediction)
     res = 0.5
     cells = np.random.default_rng(5).choice(cm.cot.size, 2000, replace=False)
@@ -179,7 +179,7 @@ def bench_map(model_path: Path | None) -> None:
         F, _ = compute_features(P[box], C[box], queries=P[q:q + 1], plane=MAP_PLANE)
         model.predict(key, F)
     tb = (time.perf_counter() - t1) * cm.cot.size / len(cells)
-    print(f"aerial CoT map: 200 x 200 m, {cm.cot.size:,} cells of 0.5 m from 1,000,000 points, learner {'/'.join(key)}: {t:.2f} s "
+    print(f"aerial CoT map: 200 x 200 m, {cm.cot.size:,} cells of 0.5 m from 1,000,000 points, learner {'/'.join(key)}: {t:.2f} s wall, {cpu:.2f} s CPU "
           f"(target < 10 s: {'met' if t < 10 else 'NOT met'}); per-cell loop {tb:.0f} s (scaled from 2,000 cells): x{tb / t:.0f}")
 
 
@@ -190,6 +190,11 @@ def main() -> None:
     ap.add_argument("--skip", default="", help="comma list of features, learners, map")
     a = ap.parse_args()
     skip = set(a.skip.split(","))
+    import os
+
+    import numba
+
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; numba threads {numba.get_num_threads()}")
     if "features" not in skip:
         bench_features(a.points)
     if "learners" not in skip:

@@ -76,135 +76,148 @@ def _smallest_eigvec(a00, a01, a02, a11, a12, a22, lam):
 
 
 @nb.njit(cache=True, parallel=True)
-def neighbourhood_features(P, C, LAB, H, Q, HQ, order, starts, x0, y0, nx, ny, cell, r_col, r_geo, k, normal, own, out, counts):
+def neighbourhood_features(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, r_col, r_geo, k, normal, own, out, counts):
     """Fill ``out (M, 23)`` and ``counts (M,)`` (see features.compute_features for the columns).
 
     P: (N, 3) points (plane-centred), C / LAB: (N, 3) colours, H: (N,) heights, all **in cell order**
     (row t is the cloud's point ``sorted[t]``); Q: (M, 3) queries (best in cell order too), HQ: (M,)
-    their heights; own: (M,) position in the cell order of each query's own (nearest) point;
-    order: unused placeholder kept for the signature (pass ``np.arange(N)``).
+    their heights; own: (M,) position in the cell order of each query's own (nearest) point.
     """
     M = Q.shape[0]
     rc2 = r_col * r_col
     rg2 = r_geo * r_geo
-    for m in nb.prange(M):
-        qx, qy, qz = Q[m, 0], Q[m, 1], Q[m, 2]
-        ci = int(math.floor((qx - x0) / cell))
-        cj = int(math.floor((qy - y0) / cell))
-        n = 0.0
-        sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
-        sh = shh = 0.0
-        hmin = 1e300
-        hmax = -1e300
-        nc = 0.0
-        col = np.zeros(6)
-        kd = np.full(k, np.inf)
-        ki = np.full(k, -1, np.int64)
-        for di in range(-1, 2):
-            ii = ci + di
-            if ii < 0 or ii >= nx:
+    chunk = 4096
+    n_chunks = (M + chunk - 1) // chunk
+    for ch in nb.prange(n_chunks):  # per chunk of queries: the k-NN buffers are allocated once
+        kd = np.empty(k)
+        ki = np.empty(k, np.int64)
+        for m in range(ch * chunk, min(M, (ch + 1) * chunk)):
+            _one_query(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, rc2, rg2, k, normal, own, out, counts, m, kd, ki)
+
+
+@nb.njit(cache=True)
+def _one_query(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, rc2, rg2, k, normal, own, out, counts, m, kd, ki):
+    """One query of :func:`neighbourhood_features` (``kd`` / ``ki``: its k-NN buffers)."""
+    qx, qy, qz = Q[m, 0], Q[m, 1], Q[m, 2]
+    ci = int(math.floor((qx - x0) / cell))
+    cj = int(math.floor((qy - y0) / cell))
+    n = 0.0
+    sx = sy = sz = sxx = sxy = sxz = syy = syz = szz = 0.0
+    sh = shh = 0.0
+    hmin = 1e300
+    hmax = -1e300
+    nc = 0.0
+    c0 = c1 = c2 = c3 = c4 = c5 = 0.0
+    kd[:] = np.inf
+    ki[:] = -1
+    for di in range(-1, 2):
+        ii = ci + di
+        if ii < 0 or ii >= nx:
+            continue
+        for dj in range(-1, 2):
+            jj = cj + dj
+            if jj < 0 or jj >= ny:
                 continue
-            for dj in range(-1, 2):
-                jj = cj + dj
-                if jj < 0 or jj >= ny:
+            c = ii * ny + jj
+            for p in range(starts[c], starts[c + 1]):  # points are stored in cell order
+                dx = P[p, 0] - qx
+                dy = P[p, 1] - qy
+                dz = P[p, 2] - qz
+                d2 = dx * dx + dy * dy + dz * dz
+                if d2 > rg2:
                     continue
-                c = ii * ny + jj
-                for p in range(starts[c], starts[c + 1]):  # points are stored in cell order
-                    dx = P[p, 0] - qx
-                    dy = P[p, 1] - qy
-                    dz = P[p, 2] - qz
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 > rg2:
-                        continue
-                    n += 1.0
-                    sx += dx
-                    sy += dy
-                    sz += dz
-                    sxx += dx * dx
-                    sxy += dx * dy
-                    sxz += dx * dz
-                    syy += dy * dy
-                    syz += dy * dz
-                    szz += dz * dz
-                    h = H[p]
-                    sh += h
-                    shh += h * h
-                    hmin = min(hmin, h)
-                    hmax = max(hmax, h)
-                    if d2 <= rc2:
-                        nc += 1.0
-                        for a in range(3):
-                            col[a] += C[p, a]
-                            col[3 + a] += LAB[p, a]
-                    if d2 < kd[k - 1] or (d2 == kd[k - 1] and p < ki[k - 1]):
-                        s = k - 1
-                        while s > 0 and (kd[s - 1] > d2 or (kd[s - 1] == d2 and ki[s - 1] > p)):
-                            kd[s] = kd[s - 1]
-                            ki[s] = ki[s - 1]
-                            s -= 1
-                        kd[s] = d2
-                        ki[s] = p
-        o = order[own[m]]
-        for a in range(3):
-            out[m, a] = C[o, a]
-            out[m, 3 + a] = LAB[o, a]
-        if nc > 0:
-            for a in range(6):
-                out[m, 6 + a] = col[a] / nc
-        else:
-            for a in range(6):
-                out[m, 6 + a] = out[m, a]
-        counts[m] = int(n)
-        out[m, 12] = HQ[m]
-        if n > 0:
-            hm = sh / n
-            out[m, 13] = hm
-            out[m, 14] = math.sqrt(max(shh / n - hm * hm, 0.0))
-            out[m, 15] = hmax - hmin
-        else:
-            out[m, 13] = HQ[m]
-        if n >= 3:
-            mx, my, mz = sx / n, sy / n, sz / n
-            l1, l2, l3 = _eigvals_sym3(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz,
-                                       syy / n - my * my, syz / n - my * mz, szz / n - mz * mz)
-            l1, l2, l3 = max(l1, 0.0), max(l2, 0.0), max(l3, 0.0)
-            if l1 > 1e-12:
-                out[m, 16] = (l1 - l2) / l1
-                out[m, 17] = (l2 - l3) / l1
-                out[m, 18] = l3 / l1
-                out[m, 19] = l3 / (l1 + l2 + l3)
-        # plane through the k nearest neighbours
-        kn = 0
-        mx = my = mz = 0.0
+                n += 1.0
+                sx += dx
+                sy += dy
+                sz += dz
+                sxx += dx * dx
+                sxy += dx * dy
+                sxz += dx * dz
+                syy += dy * dy
+                syz += dy * dz
+                szz += dz * dz
+                h = H[p]
+                sh += h
+                shh += h * h
+                hmin = min(hmin, h)
+                hmax = max(hmax, h)
+                if d2 <= rc2:
+                    nc += 1.0
+                    c0 += C[p, 0]
+                    c1 += C[p, 1]
+                    c2 += C[p, 2]
+                    c3 += LAB[p, 0]
+                    c4 += LAB[p, 1]
+                    c5 += LAB[p, 2]
+                if d2 < kd[k - 1] or (d2 == kd[k - 1] and p < ki[k - 1]):
+                    s = k - 1
+                    while s > 0 and (kd[s - 1] > d2 or (kd[s - 1] == d2 and ki[s - 1] > p)):
+                        kd[s] = kd[s - 1]
+                        ki[s] = ki[s - 1]
+                        s -= 1
+                    kd[s] = d2
+                    ki[s] = p
+    o = own[m]
+    for a in range(3):
+        out[m, a] = C[o, a]
+        out[m, 3 + a] = LAB[o, a]
+    if nc > 0:
+        out[m, 6], out[m, 7], out[m, 8] = c0 / nc, c1 / nc, c2 / nc
+        out[m, 9], out[m, 10], out[m, 11] = c3 / nc, c4 / nc, c5 / nc
+    else:
+        for a in range(6):
+            out[m, 6 + a] = out[m, a]
+    counts[m] = int(n)
+    out[m, 12] = HQ[m]
+    if n > 0:
+        hm = sh / n
+        out[m, 13] = hm
+        out[m, 14] = math.sqrt(max(shh / n - hm * hm, 0.0))
+        out[m, 15] = hmax - hmin
+    else:
+        out[m, 13] = HQ[m]
+    if n >= 3:
+        mx, my, mz = sx / n, sy / n, sz / n
+        l1, l2, l3 = _eigvals_sym3(sxx / n - mx * mx, sxy / n - mx * my, sxz / n - mx * mz,
+                                   syy / n - my * my, syz / n - my * mz, szz / n - mz * mz)
+        l1, l2, l3 = max(l1, 0.0), max(l2, 0.0), max(l3, 0.0)
+        if l1 > 1e-12:
+            out[m, 16] = (l1 - l2) / l1
+            out[m, 17] = (l2 - l3) / l1
+            out[m, 18] = l3 / l1
+            out[m, 19] = l3 / (l1 + l2 + l3)
+    # plane through the k nearest neighbours
+    kn = 0
+    mx = my = mz = 0.0
+    for s in range(k):
+        if ki[s] >= 0:
+            kn += 1
+            mx += P[ki[s], 0]
+            my += P[ki[s], 1]
+            mz += P[ki[s], 2]
+    ok = False
+    vx = vy = vz = 0.0
+    if kn >= 3:
+        mx /= kn
+        my /= kn
+        mz /= kn
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
         for s in range(k):
             if ki[s] >= 0:
-                kn += 1
-                mx += P[ki[s], 0]
-                my += P[ki[s], 1]
-                mz += P[ki[s], 2]
-        ok = False
-        vx = vy = vz = 0.0
-        if kn >= 3:
-            mx /= kn
-            my /= kn
-            mz /= kn
-            a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-            for s in range(k):
-                if ki[s] >= 0:
-                    ex = P[ki[s], 0] - mx
-                    ey = P[ki[s], 1] - my
-                    ez = P[ki[s], 2] - mz
-                    a00 += ex * ex
-                    a01 += ex * ey
-                    a02 += ex * ez
-                    a11 += ey * ey
-                    a12 += ey * ez
-                    a22 += ez * ez
-            l1, l2, l3 = _eigvals_sym3(a00, a01, a02, a11, a12, a22)
-            vx, vy, vz, ok = _smallest_eigvec(a00, a01, a02, a11, a12, a22, l3)
-        if ok:
-            if vx * normal[0] + vy * normal[1] + vz * normal[2] < 0:
-                vx, vy, vz = -vx, -vy, -vz
-            out[m, 20], out[m, 21], out[m, 22] = vx, vy, vz
-        else:
-            out[m, 20], out[m, 21], out[m, 22] = normal[0], normal[1], normal[2]
+                ex = P[ki[s], 0] - mx
+                ey = P[ki[s], 1] - my
+                ez = P[ki[s], 2] - mz
+                a00 += ex * ex
+                a01 += ex * ey
+                a02 += ex * ez
+                a11 += ey * ey
+                a12 += ey * ez
+                a22 += ez * ez
+        l1, l2, l3 = _eigvals_sym3(a00, a01, a02, a11, a12, a22)
+        vx, vy, vz, ok = _smallest_eigvec(a00, a01, a02, a11, a12, a22, l3)
+    if ok:
+        if vx * normal[0] + vy * normal[1] + vz * normal[2] < 0:
+            vx, vy, vz = -vx, -vy, -vz
+        out[m, 20], out[m, 21], out[m, 22] = vx, vy, vz
+    else:
+        out[m, 20], out[m, 21], out[m, 22] = normal[0], normal[1], normal[2]

@@ -171,7 +171,7 @@ def compute_features(points, colours, queries=None, cfg: FeatureConfig | None = 
     counts_s = np.zeros(M, np.int64)
     neighbourhood_features(np.ascontiguousarray(Pc[order]), np.ascontiguousarray(C[order]), np.ascontiguousarray(lab[order]),
                            np.ascontiguousarray(H[order]), np.ascontiguousarray(Qc[qo]), np.ascontiguousarray(HQ[qo]),
-                           np.arange(len(order), dtype=np.int64), starts, x0, y0, nx, ny, float(cfg.r_geom),
+                           starts, x0, y0, nx, ny, float(cfg.r_geom),
                            float(cfg.r_colour), float(cfg.r_geom), int(cfg.k_normal), normal, rank[own[qo]], out_s, counts_s)
     out = np.empty_like(out_s)
     counts = np.empty_like(counts_s)

@@ -115,8 +115,9 @@ class _BatchLearner(CotLearner):
     def __init__(self, *a, max_buffer: int = 2000, refit_every: int = 1000, **kw) -> None:
         super().__init__(*a, max_buffer=max_buffer, refit_every=refit_every, **kw)
         self._rng = np.random.default_rng([self.seed, 17])
-        self._buf_x = np.zeros((0, self.dim))
-        self._buf_y = np.zeros(0)
+        self._buf_x = np.zeros((int(max_buffer), self.dim))  # the reservoir (first _n rows filled)
+        self._buf_y = np.zeros(int(max_buffer))
+        self._n = 0
         self._seen = 0
         self._since_fit = 0
         self.fitted = False
@@ -124,9 +125,9 @@ class _BatchLearner(CotLearner):
     def _learn(self, x: np.ndarray, y: float) -> None:
         cap = self.params["max_buffer"]
         self._seen += 1
-        if len(self._buf_y) < cap:
-            self._buf_x = np.vstack([self._buf_x, x[None]]) if len(self._buf_y) else x[None].copy()
-            self._buf_y = np.append(self._buf_y, y)
+        if self._n < cap:
+            self._buf_x[self._n], self._buf_y[self._n] = x, y
+            self._n += 1
         else:
             j = int(self._rng.integers(0, self._seen))
             if j < cap:
@@ -136,8 +137,8 @@ class _BatchLearner(CotLearner):
             self.finish()
 
     def finish(self) -> None:
-        if len(self._buf_y) >= 2:
-            self._fit(self._buf_x, self._buf_y)
+        if self._n >= 2:
+            self._fit(self._buf_x[: self._n], self._buf_y[: self._n])
             self.fitted = True
         self._since_fit = 0
 
