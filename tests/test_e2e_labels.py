@@ -147,6 +147,9 @@ def test_stale_tab_gets_conflict_and_reloads(server, chromium_path):
                 pg.goto(f"{server}/session/walk")
                 pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", timeout=60_000)
             v0, _ = _server_labels(server)
+            # tab a misses b's change: its live polls of the labels are held back (else it would show it)
+            import re
+            a.route(re.compile(r".*/api/sessions/walk/labels$"), lambda route: route.abort() if route.request.method == "GET" else route.continue_())
             # tab b edits first
             b.evaluate("() => window.TS.seek(300)")
             b.evaluate("() => document.activeElement && document.activeElement.blur()")

@@ -39,9 +39,13 @@ def server(data_dir):
         yield base
 
 
-def _open(browser, url, viewport=VIEWPORT, context=None):
+def _open(browser, url, viewport=VIEWPORT, context=None, viser=False):
+    """A page at ``url`` once its session is loaded; without ``viser`` the 3D view's iframe is not
+    loaded (its software WebGL would slow the test down; the page works without it)."""
     page = context.new_page() if context is not None else browser.new_page(viewport=viewport)
     page.set_default_timeout(90_000)
+    if not viser:
+        page.route("**/viser/**", lambda route: route.abort())
     page.goto(url)
     page.wait_for_function(f"() => window.TS && window.TS.nFrames === {N} && window.TS.session", polling=100)
     return page
@@ -88,12 +92,12 @@ def test_side_panels_in_tabs_remembered(browser, server):
         other.close()
         # a new panel needs only its data-tab attribute to get a tab
         page.evaluate("""() => document.querySelector('#side').append(Object.assign(document.createElement('div'),
-            { id: 'attitude-panel', textContent: 'attitude here' }))""")
-        page.evaluate("() => document.querySelector('#attitude-panel').dataset.tab = 'attitude'")
-        page.wait_for_selector('#side-tabs [data-tab-button="attitude"]')
-        assert not page.locator("#attitude-panel").is_visible()
-        page.click('#side-tabs [data-tab-button="attitude"]')
-        assert page.locator("#attitude-panel").is_visible() and not page.locator("#paint-panel").is_visible()
+            { id: 'ux-demo-panel', textContent: 'a new area here' }))""")
+        page.evaluate("() => document.querySelector('#ux-demo-panel').dataset.tab = 'uxdemo'")
+        page.wait_for_selector('#side-tabs [data-tab-button="uxdemo"]')
+        assert not page.locator("#ux-demo-panel").is_visible()
+        page.click('#side-tabs [data-tab-button="uxdemo"]')
+        assert page.locator("#ux-demo-panel").is_visible() and not page.locator("#paint-panel").is_visible()
     finally:
         ctx.close()
 
@@ -101,7 +105,7 @@ def test_side_panels_in_tabs_remembered(browser, server):
 def test_viser_developer_panel_hidden_by_default(browser, server):
     ctx = browser.new_context(viewport={"width": 1100, "height": 720})
     try:
-        page = _open(browser, f"{server}/session/demo_run", context=ctx)
+        page = _open(browser, f"{server}/session/demo_run", context=ctx, viser=True)
         page.wait_for_function("() => document.querySelector('#viewer').dataset.viserPanel === 'hidden'", polling=200)
         ctl = "[aria-expanded][aria-label='Minimize panel'], [aria-expanded][aria-label='Expand column'], [data-dock-region-collapse]"
         frame = page.frame_locator("#viewer")
@@ -164,6 +168,7 @@ def test_camera_image_visible_under_the_label_overlay(browser, server):
         # a session page before any propagation asks no mask (no 404 on every page)
         bad: list = []
         page = ctx.new_page()
+        page.route("**/viser/**", lambda route: route.abort())
         page.on("response", lambda r: bad.append(r.url) if r.status == 404 else None)
         page.goto(f"{server}/session/demo_run?tab=labels")
         page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", polling=100)
@@ -179,8 +184,7 @@ def test_camera_image_visible_under_the_label_overlay(browser, server):
         m = int(np.argmax([k.mean() for k in masks]))  # the image with the most labelled pixels
         frame, labelled = cam["frames"][m], masks[m]
         assert 0.0 < labelled.mean() < 0.9
-        page = ctx.new_page()
-        page.goto(f"{server}/session/demo_run?tab=labels&frame={frame}")
+        page = _open(browser, f"{server}/session/demo_run?tab=labels&frame={frame}", context=ctx)
         page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", polling=100)
         # the overlay is on after a propagation, drawn over the camera image
         page.wait_for_function("""() => { const o = document.querySelector('#lb-mask-overlay');
@@ -257,4 +261,102 @@ def test_job_list_updated_in_place_and_cancel_lands(browser, server):
     finally:
         if target is not None and not ws.jobs.get(target).finished:
             ws.jobs.cancel(target)
+        ctx.close()
+
+
+# ---------------------------------------------------------------------- point 5: conflicts, live labels
+def _labels_ready(page):
+    page.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", polling=100)
+
+
+def _tr(page):
+    return [tuple(t) for t in page.evaluate("() => window.TS.labels.transitions.map(t => [t.frame, t.class_id])")]
+
+
+def test_refused_edit_kept_reapplied_and_labels_live_in_every_tab(browser, server):
+    import re
+
+    import httpx
+
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        a = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
+        b = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
+        for pg in (a, b):
+            _labels_ready(pg)
+        # live: an edit in tab b appears in tab a without a reload
+        b.evaluate("() => { window.TS.seek(10); document.activeElement && document.activeElement.blur(); }")
+        b.keyboard.press("4")
+        a.wait_for_function("() => window.TS.labels.transitions.some(t => t.frame === 10 && t.class_id === 4)", polling=100)
+        # tab a misses the next change (its polls are held back): its edit is refused, but kept
+        a.route(re.compile(r".*/api/sessions/demo_run/labels$"), lambda route: route.abort() if route.request.method == "GET" else route.continue_())
+        v = httpx.get(f"{server}/api/sessions/demo_run/labels").json()["version"]
+        r = httpx.post(f"{server}/api/sessions/demo_run/labels/edits",
+                       json={"op": "insert", "frame": 40, "class_id": 5, "base_version": v, "client_id": "another"})
+        assert r.status_code == 200
+        a.evaluate("() => { window.TS.seek(20); document.activeElement && document.activeElement.blur(); }")
+        a.keyboard.press("2")
+        a.wait_for_selector("#lb-reapply")
+        msg = a.text_content("#labels-msg")
+        assert "another tab" in msg and "conflict: conflict" not in msg and msg.count("conflict") == 1, msg
+        assert (40, 5) in _tr(a) and (20, 2) not in _tr(a)  # the other change is shown, the refused edit listed
+        assert "from frame 20" in a.text_content("#lb-rejected")
+        a.click("#lb-reapply")
+        a.wait_for_function("() => !document.querySelector('#lb-reapply') && window.TS.labels.pending === 0", polling=100)
+        server_tr = [(t["frame"], t["class_id"]) for t in httpx.get(f"{server}/api/sessions/demo_run/labels").json()["transitions"]]
+        assert (20, 2) in server_tr and (40, 5) in server_tr and (10, 4) in server_tr
+        assert _tr(a) == server_tr
+        # and tab b follows without a reload
+        b.wait_for_function("() => window.TS.labels.transitions.some(t => t.frame === 20 && t.class_id === 2)", polling=100)
+        assert _tr(b) == server_tr
+    finally:
+        ctx.close()
+
+
+# ---------------------------------------------------------------------- point 4: key feedback, help
+def _toasts(page):
+    return page.eval_on_selector_all("#toasts .toast", "ts => ts.map(t => t.textContent)")
+
+
+def test_keys_say_what_they_did_and_the_help_overlay(browser, server):
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
+        _labels_ready(page)
+        page.evaluate("() => { window.TS.seek(7); document.activeElement && document.activeElement.blur(); }")
+        # ? opens the help with the rules of every context; Esc closes it
+        page.keyboard.press("?")
+        assert page.locator("#help-overlay").is_visible()
+        text = page.text_content("#help-overlay")
+        for w in ("1", "9", "replaces", "hold painting", "text / number box", "3D view", "Esc", "ctrl"):
+            assert w in text, w
+        page.keyboard.press("Escape")
+        assert not page.locator("#help-overlay").is_visible()
+        # a class key says what it did; a second one on the same frame says it replaced the first
+        names = {c["id"]: c["name"] for c in page.evaluate("() => window.TS.labels.classes")}
+        page.keyboard.press("2")
+        page.wait_for_function("() => [...document.querySelectorAll('#toasts .toast')].some(t => t.textContent.includes('frame 7'))")
+        assert any(names[2] in t and "frame 7" in t for t in _toasts(page)), _toasts(page)
+        page.keyboard.press("5")
+        page.wait_for_function("() => [...document.querySelectorAll('#toasts .toast')].some(t => t.textContent.startsWith('replaced'))")
+        assert any(t == f"replaced {names[2]} with {names[5]} at frame 7" for t in _toasts(page)), _toasts(page)
+        # digits over the hold painting go to the painter, and the page says so
+        page.click('#side-tabs [data-tab-button="holds"]')
+        page.wait_for_selector("#paint-panel canvas")
+        before = page.evaluate("() => window.TS.labels.transitions.length")
+        page.hover("#paint-panel", position={"x": 40, "y": 10})
+        page.keyboard.press("4")
+        page.wait_for_function("() => [...document.querySelectorAll('#toasts .toast')].some(t => t.textContent.includes('hold painter'))")
+        assert page.evaluate("() => window.TS.labels.transitions.length") == before
+        # arrows in a text box edit the box (and say how to get out); Esc hands the keys back
+        page.click('#side-tabs [data-tab-button="view"]')
+        page.click("#frame-input")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("() => [...document.querySelectorAll('#toasts .toast')].some(t => t.textContent.includes('Esc'))")
+        assert page.evaluate("() => window.TS.frame") == 7
+        page.keyboard.press("Escape")
+        assert page.evaluate("() => document.activeElement === document.body")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("() => window.TS.frame === 8")
+    finally:
         ctx.close()

@@ -3,7 +3,7 @@
 // store `page` of lib.js (session, frame, ...) that the labels / paint / rerun panels subscribe to,
 // and provides page.seek(k).
 
-import { $, api, el, fmt, page, sidPath, testHandle, token, withToken } from "./lib.js";
+import { $, api, el, fmt, page, sidPath, testHandle, toast, token, withToken } from "./lib.js";
 import { initTabs } from "./tabs.js";
 
 const params = new URLSearchParams(location.search);
@@ -185,10 +185,31 @@ async function initSession() {
     if (k >= info.n_frames - 1) { togglePlay(); return; }
     requestAnimationFrame(tick);
   }
+  // keys: the help overlay (?), Esc out of a text box, the timeline keys (with a toast for play)
+  const help = $("#help-overlay");
+  const showHelp = (on) => { help.hidden = !on; };
+  $("#help-button").addEventListener("click", () => showHelp(help.hidden));
+  $("#help-close").addEventListener("click", () => showHelp(false));
+  help.addEventListener("click", (e) => { if (e.target === help) showHelp(false); });
+  let boxHintAt = 0;
   document.addEventListener("keydown", (e) => {
-    if (e.target && (e.target.tagName === "INPUT" || e.target.tagName === "SELECT" || e.target.tagName === "TEXTAREA")) return;
+    const t = e.target;
+    const inBox = t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+    if (e.key === "Escape") {
+      if (!help.hidden) { showHelp(false); e.preventDefault(); return; }
+      if (inBox) { t.blur(); toast("keys back to the page (timeline, labels)"); e.preventDefault(); return; }
+    }
+    if (inBox) {
+      const textual = t.tagName === "TEXTAREA" || t.isContentEditable || (t.tagName === "INPUT" && !["range", "checkbox", "radio", "button", "color"].includes(t.type));
+      if (textual && (e.key === "ArrowLeft" || e.key === "ArrowRight") && Date.now() - boxHintAt > 4000) {
+        boxHintAt = Date.now();
+        toast("← → edit this box — Esc gives the keys back to the timeline", "warn");
+      }
+      return;
+    }
+    if (e.key === "?" && !e.ctrlKey && !e.metaKey) { e.preventDefault(); showHelp(help.hidden); return; }
     const big = Math.max(1, Math.round(info.n_frames / 20));
-    if (e.code === "Space") { e.preventDefault(); togglePlay(); }
+    if (e.code === "Space") { e.preventDefault(); togglePlay(); toast(playing ? `▶ playing at ${speed}×` : "⏸ paused"); }
     else if (e.key === "ArrowRight") { e.preventDefault(); seek(cur() + (e.shiftKey ? big : 1)); }
     else if (e.key === "ArrowLeft") { e.preventDefault(); seek(cur() - (e.shiftKey ? big : 1)); }
   });

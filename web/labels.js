@@ -4,18 +4,22 @@
 // , / . (one frame) and < / > (one second); Delete removes it; the class menu changes it.
 // ctrl+z / ctrl+shift+z undo / redo (server-side history: survives reloads).
 // Every edit is sent with the version it was made against; the "saved" mark appears only after
-// the server confirmed the commit; a 409 conflict reloads the current labels.
+// the server confirmed the commit. A 409 (another tab changed the labels) shows the other tab's
+// labels and keeps the refused edits: "re-apply" sends them again on top, "discard" drops them.
+// Changes made elsewhere (another tab, the CLI) appear live: the panel polls the labels' version.
 //
 // Reads the session page's store (lib.js `page`: session, frame, seek) and publishes the class
 // vocabulary to it; renders into #labels-panel and #timeline-bands.
 
-import { $, api, apiRaw, el, page, sidPath, testHandle, withToken } from "./lib.js";
+import { $, api, apiRaw, el, page, sidPath, testHandle, toast, withToken } from "./lib.js";
 
 const S = {
   ready: false, sid: null, base: null, version: 0, transitions: [], classes: [], nFrames: 0, ts: [],
   canUndo: false, canRedo: false, selected: null, queue: Promise.resolve(), pending: 0, generation: 0,
   clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, classesVersion: 0, cameras: [],
+  rejected: [],  // edits refused by a 409 (and those queued behind them): [{ path, makeBody, what }]
 };
+const POLL_MS = 1500;  // live labels: how often the panel asks the labels' version
 testHandle.labels = S; // for the tests (read-only by convention)
 const frameNow = () => page.get().frame || 0;
 const useLabels = () => page.set({ activeTool: "labels" });
@@ -54,12 +58,14 @@ function setMsg(text, bad = false) {
 }
 
 // Send edits one after another: each carries the version the previous one produced (the state
-// this tab showed when the user made it). A 409 drops the queued edits and reloads.
-function enqueue(path, makeBody) {
+// this tab showed when the user made it). A 409 keeps the refused edit and those queued behind it
+// (S.rejected) and shows the current labels; the user re-applies or discards them.
+function enqueue(path, makeBody, what = path) {
   const gen = S.generation;
+  const item = { path, makeBody, what };
   S.pending += 1; setSaved("saving");
   S.queue = S.queue.then(async () => {
-    if (gen !== S.generation) return;
+    if (gen !== S.generation) { S.rejected.push(item); renderRejected(); return; }
     try {
       const lab = await api(`${S.base}/labels/${path}`, { method: "POST", body: { ...makeBody(), base_version: S.version, client_id: S.clientId } });
       if (gen !== S.generation) return;
@@ -71,8 +77,13 @@ function enqueue(path, makeBody) {
       S.generation += 1;
       const conflict = e.status === 409;
       try {
-        if (conflict && e.data && e.data.labels) { applyServer(e.data.labels); S.pending = 0; setSaved("saved"); render(); setMsg("conflict: " + e.data.detail + " — current labels reloaded", true); }
-        else await reload((conflict ? "conflict: " : "not saved: ") + e.message);
+        if (conflict) {
+          S.rejected.push(item);
+          if (e.data && e.data.labels) { applyServer(e.data.labels); S.pending = 0; setSaved("saved"); render(); }
+          else await reload();
+          setMsg(`conflict: another tab changed these labels (now v${S.version}), shown here; your edit was not saved — re-apply it on top, or discard it`, true);
+          renderRejected();
+        } else await reload("not saved: " + e.message);
       } catch (e2) { setSaved("not saved"); setMsg("not saved: " + e2.message, true); }
     }
   });
@@ -80,13 +91,21 @@ function enqueue(path, makeBody) {
 }
 
 // ------------------------------------------------------------------ edits (optimistic locally, then confirmed)
-function insertAt(frame, classId) {
+function insertAt(frame, classId, byKey = false) {
+  const old = S.transitions.find((t) => t.frame === frame);
+  if (byKey) {  // say what the key did (a second key on one frame replaces the first one's class)
+    const name = classById(classId).name;
+    if (old && old.class_id === classId) toast(`frame ${frame} is already ${name}`);
+    else if (old) toast(`replaced ${classById(old.class_id).name} with ${name} at frame ${frame}`, "warn");
+    else toast(`${name} from frame ${frame} on`);
+    flashBands();
+  }
   S.transitions = S.transitions.filter((t) => t.frame !== frame);
   S.transitions.push({ frame, t_ns: S.ts[frame], class_id: classId });
   S.transitions.sort((a, b) => a.frame - b.frame);
   S.selected = frame;
   render();
-  return enqueue("edits", () => ({ op: "insert", frame, class_id: classId }));
+  return enqueue("edits", () => ({ op: "insert", frame, class_id: classId }), `${classById(classId).name} from frame ${frame}`);
 }
 
 function neighbours(frame) {
@@ -102,7 +121,7 @@ function moveTo(frame, to) {
   t.frame = to; t.t_ns = S.ts[to];
   S.selected = to;
   render();
-  return enqueue("edits", () => ({ op: "move", frame, to_frame: to }));
+  return enqueue("edits", () => ({ op: "move", frame, to_frame: to }), `boundary ${frame} → ${to}`);
 }
 
 function framesPerSecondAt(frame) {
@@ -113,8 +132,15 @@ function framesPerSecondAt(frame) {
   return Math.max(1, k - frame);
 }
 
+function flashBands() {
+  const tr = $("#lb-track");
+  if (!tr) return;
+  tr.classList.add("flash");
+  clearTimeout(flashBands.t); flashBands.t = setTimeout(() => tr.classList.remove("flash"), 350);
+}
+
 function nudge(frames, seconds) {
-  if (S.selected === null) { setMsg("select a boundary first (click it on the timeline)", true); return; }
+  if (S.selected === null) { setMsg("select a boundary first (click it on the timeline)", true); toast("select a boundary first (click it on the timeline)", "warn"); return; }
   const step = seconds ? Math.sign(seconds) * framesPerSecondAt(S.selected) : frames;
   return moveTo(S.selected, S.selected + step);
 }
@@ -125,7 +151,7 @@ function removeSelected() {
   S.transitions = S.transitions.filter((t) => t.frame !== frame);
   S.selected = null;
   render();
-  return enqueue("edits", () => ({ op: "delete", frame }));
+  return enqueue("edits", () => ({ op: "delete", frame }), `delete boundary ${frame}`);
 }
 
 function setClass(frame, classId) {
@@ -133,11 +159,44 @@ function setClass(frame, classId) {
   if (!t || t.class_id === classId) return;
   t.class_id = classId;
   render();
-  return enqueue("edits", () => ({ op: "set_class", frame, class_id: classId }));
+  return enqueue("edits", () => ({ op: "set_class", frame, class_id: classId }), `boundary ${frame} → ${classById(classId).name}`);
 }
 
 function undo() { return enqueue("undo", () => ({})); }
 function redo() { return enqueue("redo", () => ({})); }
+
+// ------------------------------------------------------------------ refused edits, live changes
+function renderRejected() {
+  const box = $("#lb-rejected");
+  if (!box) return;
+  if (!S.rejected.length) { box.replaceChildren(); box.hidden = true; return; }
+  box.hidden = false;
+  box.replaceChildren(el("span", {}, `not saved (${S.rejected.length}): ${S.rejected.map((r) => r.what).join("; ")} `),
+    el("button", { id: "lb-reapply", title: "send these edits again, on top of the current labels", onclick: reapply }, "re-apply"), " ",
+    el("button", { id: "lb-discard", onclick: () => { S.rejected = []; renderRejected(); setMsg("discarded the edits that were not saved"); } }, "discard"));
+}
+
+function reapply() {
+  const items = S.rejected; S.rejected = []; renderRejected();
+  setMsg(`re-applying ${items.length} edit(s) on v${S.version}…`);
+  for (const it of items) enqueue(it.path, it.makeBody, it.what);
+  return S.queue.then(() => { if (!S.rejected.length) setMsg(`re-applied ${items.length} edit(s)`); });
+}
+
+// another tab's (or the CLI's) changes: poll the version while idle, take the newer labels
+async function pollLive() {
+  try {
+    if (S.pending === 0) {
+      const lab = await api(`${S.base}/labels`);
+      if (S.pending === 0 && lab.version !== S.version) {
+        const had = S.version;
+        applyServer(lab); render(); setSaved("saved");
+        if (lab.version > had) setMsg(`updated: labels changed elsewhere (v${had} → v${lab.version})`);
+      }
+    }
+  } catch (_) { /* offline for a moment: the next poll tries again */ }
+  setTimeout(pollLive, POLL_MS);
+}
 
 // ------------------------------------------------------------------ rendering
 function classById(id) { return S.classes.find((c) => c.id === id) || { id, name: `class ${id}`, color: "#888888" }; }
@@ -247,6 +306,7 @@ function renderPanel() {
         el("button", { id: "lb-propagate", onclick: propagate, title: "project the labelled footholds into every image and the map" }, "propagate"),
         el("button", { id: "lb-export", onclick: exportAll, title: "write CSV, JSON, .npy and PNG masks into <session>/derived/labels" }, "export"),
         el("label", {}, el("input", { type: "checkbox", id: "lb-overlay", checked: S.overlay, onchange: (e) => { S.overlay = e.target.checked; updateOverlay(); } }), " mask overlay")),
+      el("div", { id: "lb-rejected", class: "error", hidden: true }),
       el("div", { id: "lb-job", class: "muted" }),
       el("details", {}, el("summary", {}, "transitions"), el("table", { id: "lb-list", style: "width:100%;font-size:12px" })),
       el("details", {}, el("summary", {}, "classes (vocabulary of this data folder)"), el("div", { id: "lb-vocab" })),
@@ -399,31 +459,39 @@ function placeOverlay() {
 // ------------------------------------------------------------------ keys
 function onKey(e) {
   if (!S.ready || e.defaultPrevented) return;
-  // keys over (or in the enlarged) paint panel belong to the painter (1-3 = hold classes, ctrl+z)
-  if (document.querySelector("#paint-panel:hover, #paint-panel .expanded, #paint-panel.expanded")) return;
   const tgt = e.target;
   if (tgt && (tgt.tagName === "INPUT" || tgt.tagName === "SELECT" || tgt.tagName === "TEXTAREA" || tgt.isContentEditable)) return;
+  const digit = /^Digit[1-9]$/.test(e.code) || /^Numpad[1-9]$/.test(e.code);
+  // keys over (or in the enlarged) paint panel belong to the painter (1-3 = hold classes, ctrl+z)
+  if (document.querySelector("#paint-panel:hover, #paint-panel .expanded, #paint-panel.expanded")) {
+    if (digit && !e.ctrlKey && !e.metaKey && !e.altKey) toast("digits go to the hold painter while the pointer is over the painting (1 foot · 2 hand · 3 both); move it away to label terrain", "warn", 2600);
+    return;
+  }
   const ctrl = e.ctrlKey || e.metaKey;
   if (ctrl && (e.key === "z" || e.key === "Z")) {
     // the paint panel has its own undo: only act when labelling was the last tool used
     const tool = page.get().activeTool;
     if (tool && tool !== "labels") return;
     e.preventDefault();
-    if (e.shiftKey) redo(); else undo();
+    if (e.shiftKey) { redo(); toast("redo (labels)"); } else { undo(); toast("undo (labels)"); }
     return;
   }
   if (ctrl || e.altKey) return;
   if (/^Digit[1-9]$/.test(e.code) || /^Numpad[1-9]$/.test(e.code)) {
     const k = +e.code.slice(-1);
-    if (k <= S.classes.length) { e.preventDefault(); useLabels(); insertAt(frameNow(), S.classes[k - 1].id); }
+    if (k <= S.classes.length) { e.preventDefault(); useLabels(); insertAt(frameNow(), S.classes[k - 1].id, true); }
+    else toast(`no class ${k}: the vocabulary has ${S.classes.length} (add one in the labels tab)`, "warn");
     return;
   }
-  if (S.selected === null) return;
+  if (S.selected === null) {
+    if ([",", ".", "<", ">", "Delete"].includes(e.key)) toast("select a boundary first (click it on the timeline)", "warn");
+    return;
+  }
   if (e.key === ",") { e.preventDefault(); nudge(-1, 0); }
   else if (e.key === ".") { e.preventDefault(); nudge(1, 0); }
   else if (e.key === "<") { e.preventDefault(); nudge(0, -1); }
   else if (e.key === ">") { e.preventDefault(); nudge(0, 1); }
-  else if (e.key === "Delete" || e.key === "Backspace") { e.preventDefault(); removeSelected(); }
+  else if (e.key === "Delete" || e.key === "Backspace") { e.preventDefault(); toast(`deleted the boundary at frame ${S.selected}`); removeSelected(); }
 }
 
 // ------------------------------------------------------------------ start
@@ -443,6 +511,7 @@ async function init(pg) {
   S.ready = true;
   render();
   setSaved("saved");
+  setTimeout(pollLive, POLL_MS);
   updateOverlay();
   document.addEventListener("keydown", onKey);
   page.watch("frame", () => { updateCursor(); updateOverlay(); });

@@ -72,6 +72,18 @@ export const fmt = (v, d = 3) => (v === null || v === undefined || Number.isNaN(
 /** A session id as one URL path segment (its "/" become "~", as the API expects). */
 export const sidPath = (id) => encodeURIComponent(id.replaceAll("/", "~"));
 
+/** Show a short message (what a key did, where keys go) at the bottom of the page for `ms`; returns
+ * the toast element (#toasts > .toast, data-kind = kind). kind: "info" | "warn". */
+export function toast(text, kind = "info", ms = 1800) {
+  let box = document.getElementById("toasts");
+  if (!box) { box = el("div", { id: "toasts", role: "status", "aria-live": "polite" }); document.body.append(box); }
+  const t = el("div", { class: "toast " + kind, "data-kind": kind }, text);
+  box.append(t);
+  while (box.children.length > 4) box.firstChild.remove();
+  setTimeout(() => t.remove(), ms);
+  return t;
+}
+
 /** A tiny store: get(), set(patch) (shallow merge; every subscriber is called with (state, prev)),
  * subscribe(fn) -> unsubscribe, watch(key, fn) (fn(value, state) whenever state[key] changes),
  * when(pred, fn) (fn(state) once, as soon as pred(state) holds: at once if it already does). */
