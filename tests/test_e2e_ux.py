@@ -360,3 +360,79 @@ def test_keys_say_what_they_did_and_the_help_overlay(browser, server):
         page.wait_for_function("() => window.TS.frame === 8")
     finally:
         ctx.close()
+
+
+# ---------------------------------------------------------------------- points 6, 7, 9: legends, Table I, replay
+def test_legends_one_robot_table_by_method_and_replay(browser, server):
+    import httpx
+
+    ctx = browser.new_context(viewport={"width": 1100, "height": 720})
+    try:
+        # point 9: a link to frame K opens at K, and the URL follows the frame
+        page = _open(browser, f"{server}/session/demo_run?frame=12", context=ctx, viser=True)
+        assert page.evaluate("window.TS.frame") == 12
+        page.evaluate("() => document.activeElement && document.activeElement.blur()")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_function("() => new URL(location.href).searchParams.get('frame') === '13'", polling=100)
+        # the image's own time against the playhead
+        info = httpx.get(f"{server}/api/sessions/demo_run").json()
+        cam = info["cameras"][0]
+        m = max(i for i, f in enumerate(cam["frames"]) if f <= 13)
+        page.wait_for_function(f"() => document.querySelector('#camera-info').dataset.imageFrame === '{cam['frames'][m]}'", polling=100)
+        txt = page.text_content("#camera-info")
+        assert f"t = {info['t_s'][cam['frames'][m]]:.2f} s" in txt and f"playhead {info['t_s'][13]:.2f} s" in txt, txt
+        # bookmarks: m marks the frame, a click on it comes back
+        page.keyboard.press("m")
+        page.wait_for_selector('#bookmarks .bookmark[data-frame="13"]')
+        page.evaluate("window.TS.seek(30)")
+        page.click('#bookmarks .bookmark[data-frame="13"] .bm-go')
+        page.wait_for_function("() => window.TS.frame === 13")
+        # hover values and a time axis on the signal plots
+        box = page.locator("#plots").bounding_box()
+        page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + 20)
+        page.wait_for_function("() => document.querySelector('#plots').dataset.hover", polling=100)
+        hov = page.evaluate("JSON.parse(document.querySelector('#plots').dataset.hover)")
+        sig = httpx.get(f"{server}/api/sessions/demo_run/signals").json()
+        assert hov["values"]["roll [rad]"][0] == pytest.approx(sig["roll"][hov["k"]], abs=1e-9)
+        assert hov["t"] == pytest.approx(sig["t_s"][hov["k"]])
+        # point 6: one robot by default (the solver's is a toggle), legends with units
+        tab = page.evaluate("window.TS.tabId")
+        assert not page.is_checked("#show_solver")
+        import time
+        t0 = time.time()
+        while True:
+            sc = httpx.get(f"{server}/api/tabs/{tab}/scene", params={"wait": 2.0}, timeout=30).json()
+            if sc.get("scene") and sc["scene"].get("color_range"):
+                break
+            assert time.time() - t0 < 90
+        assert sc["state"]["show_solver"] is False
+        lo, hi = sc["scene"]["color_range"]
+        page.wait_for_function(f"() => document.querySelector('#legend-hi').textContent === '{hi:.2f} m'", polling=200)
+        assert page.text_content("#legend-lo") == f"{lo:.2f}" and "[m]" in page.text_content("#legend-map-title")
+        page.select_option("#color-mode", "error")
+        assert page.text_content("#legend-hi") == "+0.30 m" and "too low" in page.text_content("#legend-map-title")
+        assert "in collision" in page.text_content("#legend-robot") and page.locator("#legend-robot .swatch").count() == 4
+        classes = httpx.get(f"{server}/api/labels/classes").json()
+        page.wait_for_selector("#legend-classes .swatch")
+        shown = page.eval_on_selector_all("#legend-classes .swatch", "ss => ss.map(s => [s.dataset.class, getComputedStyle(s).backgroundColor])")
+        want = [[c["name"], "rgb(%d, %d, %d)" % tuple(int(c["color"][i:i + 2], 16) for i in (1, 3, 5))] for c in classes]
+        assert shown == want
+        page.check("#show_solver")
+        t0 = time.time()
+        while httpx.get(f"{server}/api/tabs/{tab}/scene").json()["state"]["show_solver"] is not True:
+            assert time.time() - t0 < 30
+            time.sleep(0.2)
+        # the depth image gets its scale
+        page.select_option("#camera-kind", "depth")
+        page.wait_for_function("() => !document.querySelector('#depth-legend').hidden && document.querySelector('#depth-max').textContent.endsWith(' m')", polling=100)
+        # point 7: Table I by method; ground truth against itself is the reference, not 0.000
+        page.evaluate("window.TS.showTab('infer')")
+        page.select_option("#pose-map", "ground_truth")
+        page.click("#run-pose-frame")
+        page.wait_for_function("() => document.querySelector('#table-i td[data-col=\"ground_truth\"][data-reference]')", polling=200)
+        head = page.text_content('#table-i th[data-col="ground_truth"]')
+        assert "first principle" in head
+        assert page.text_content('tr[data-row="all.heightmap"] td[data-col="ground_truth"]') == "ref."
+        page.wait_for_selector("#error-legend .swatch")
+    finally:
+        ctx.close()

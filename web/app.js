@@ -3,7 +3,7 @@
 // store `page` of lib.js (session, frame, ...) that the labels / paint / rerun panels subscribe to,
 // and provides page.seek(k).
 
-import { $, api, el, fmt, page, sidPath, testHandle, toast, token, withToken } from "./lib.js";
+import { $, api, apiRaw, el, fmt, page, sidPath, testHandle, toast, token, withToken } from "./lib.js";
 import { initTabs } from "./tabs.js";
 
 const params = new URLSearchParams(location.search);
@@ -52,9 +52,13 @@ function makeTabId() {
 }
 
 class Plot {
-  // Stacked strips of series on one <canvas>, with a cursor; x is time (s).
+  // Stacked strips of series on one <canvas>, with a cursor (the playhead), a time axis [s] at the
+  // bottom and, under the pointer, a hover line with each series' value there (canvas.dataset.hover:
+  // the same as JSON, {t, values: {name: [...]}}); x is time (s), a click seeks there.
   constructor(canvas, onSeek) {
-    this.c = canvas; this.series = []; this.t = []; this.cursor = 0; this.onSeek = onSeek;
+    this.c = canvas; this.series = []; this.t = []; this.cursor = 0; this.onSeek = onSeek; this.hover = null;
+    canvas.addEventListener("mousemove", (ev) => { const r = canvas.getBoundingClientRect(); this.hover = { x: ev.clientX - r.left }; this.draw(); });
+    canvas.addEventListener("mouseleave", () => { this.hover = null; delete canvas.dataset.hover; this.draw(); });
     canvas.addEventListener("click", (ev) => {
       if (!this.t.length) return;
       const r = canvas.getBoundingClientRect(); const x = (ev.clientX - r.left) / r.width;
@@ -71,8 +75,18 @@ class Plot {
     if (c.width !== Math.round(W * dpr) || c.height !== Math.round(H * dpr)) { c.width = Math.round(W * dpr); c.height = Math.round(H * dpr); }
     const g = c.getContext("2d"); g.setTransform(dpr, 0, 0, dpr, 0, 0); g.clearRect(0, 0, W, H);
     const n = this.series.length; if (!n || !this.t.length) return;
-    const t0 = this.t[0], t1 = this.t[this.t.length - 1] || 1, sh = H / n, left = 44;
+    const AX = 14;  // the time axis below the strips
+    const t0 = this.t[0], t1 = this.t[this.t.length - 1] || 1, sh = (H - AX) / n, left = 44;
     const X = (t) => left + (t - t0) / Math.max(t1 - t0, 1e-9) * (W - left - 4);
+    // time axis: ticks at a 1-2-5 step, labelled in seconds
+    const span = Math.max(t1 - t0, 1e-9), raw = span / Math.max(2, (W - left) / 70);
+    const p10 = Math.pow(10, Math.floor(Math.log10(raw))), step = [1, 2, 5, 10].map((m) => m * p10).find((v) => v >= raw);
+    g.font = "10px system-ui"; g.textBaseline = "top"; g.fillStyle = "#9aa0aa"; g.strokeStyle = "#3a3f48";
+    for (let tt = Math.ceil(t0 / step) * step; tt <= t1 + 1e-9; tt += step) {
+      const x = X(tt); g.beginPath(); g.moveTo(x, H - AX); g.lineTo(x, H - AX + 3); g.stroke();
+      g.fillText(`${+tt.toFixed(6)}`, x - 6, H - AX + 3);
+    }
+    g.fillText("t [s]", 2, H - AX + 3);
     g.font = "10px system-ui"; g.textBaseline = "top";
     this.series.forEach((s, i) => {
       const y0 = i * sh + 3, hh = sh - 14;
@@ -99,9 +113,35 @@ class Plot {
         g.stroke();
       }
     });
-    g.strokeStyle = "#ffd34f"; g.lineWidth = 1; g.beginPath(); const xc = X(this.cursor); g.moveTo(xc, 0); g.lineTo(xc, H); g.stroke();
+    g.strokeStyle = "#ffd34f"; g.lineWidth = 1; g.beginPath(); const xc = X(this.cursor); g.moveTo(xc, 0); g.lineTo(xc, H - AX); g.stroke();
+    if (this.hover && this.hover.x >= left) {  // the values under the pointer
+      const th = t0 + (this.hover.x - left) / Math.max(W - left - 4, 1) * (t1 - t0);
+      let k = 0, lo = 0, hi = this.t.length - 1;
+      while (lo <= hi) { const m = (lo + hi) >> 1; if (this.t[m] <= th) { k = m; lo = m + 1; } else hi = m - 1; }
+      if (k + 1 < this.t.length && Math.abs(this.t[k + 1] - th) < Math.abs(this.t[k] - th)) k += 1;
+      const xh = X(this.t[k]);
+      g.strokeStyle = "#ffffff"; g.setLineDash([3, 3]); g.beginPath(); g.moveTo(xh, 0); g.lineTo(xh, H - AX); g.stroke(); g.setLineDash([]);
+      const values = {};
+      this.series.forEach((s, i) => {
+        const vs = s.lines.map((line) => line.values[k]);
+        values[s.name] = vs;
+        const txt = vs.map((v) => (v === null || v === undefined || !Number.isFinite(v)) ? "—" : v.toPrecision(3)).join(" / ");
+        const tw = g.measureText(txt).width, x = Math.min(xh + 4, W - tw - 6), y = i * sh + 3;
+        g.fillStyle = "rgba(20,22,26,.85)"; g.fillRect(x - 2, y, tw + 4, 12); g.fillStyle = "#ffffff"; g.fillText(txt, x, y + 1);
+      });
+      g.fillStyle = "#ffffff"; g.fillText(`t = ${this.t[k].toFixed(2)} s`, Math.min(xh + 4, W - 60), H - AX + 3);
+      this.c.dataset.hover = JSON.stringify({ t: this.t[k], k, values });
+    }
   }
 }
+
+// Table I columns by method: [header, what the column is]
+const METHOD_NAMES = {
+  li: ["li (gap filling)", "doc 000 baseline: the input map's gaps filled by linear interpolation; the pose solved on it"],
+  ground_truth: ["first principle on ground truth", "the pose solved on the dense ground-truth map (the solver's own error)"],
+  truth_support: ["first principle on true support", "the pose solved on the simulator's true support layer"],
+  input: ["raw input", "the pose solved on the sparse input map, gaps left unknown"],
+};
 
 async function initSession() {
   const sid = decodeURIComponent(location.pathname.split("/session/")[1] || "").replaceAll("~", "/");
@@ -164,6 +204,44 @@ async function initSession() {
     updateCamera();
     if (lastSent !== k) { sendState({ frame: k }); lastSent = k; }
     page.set({ frame: k });  // the panels follow
+    followUrl(k);
+    mapNote(k);
+  }
+  // the page URL follows the frame (?frame=K: a link opens that moment); replaced, not pushed, and at
+  // most every 250 ms while playing
+  let urlTimer = null;
+  function followUrl(k) {
+    clearTimeout(urlTimer);
+    urlTimer = setTimeout(() => {
+      const u = new URL(location.href); u.searchParams.set("frame", String(k));
+      history.replaceState(history.state, "", u.pathname + u.search + u.hash);
+    }, playing ? 250 : 0);
+  }
+  // bookmarks: frames the user marked (m or the button), kept per session in localStorage; a click goes there
+  const BM_KEY = "ts.bookmarks." + sid;
+  const bookmarks = () => { try { return JSON.parse(localStorage.getItem(BM_KEY) || "[]"); } catch (_) { return []; } };
+  function renderBookmarks() {
+    $("#bookmarks").replaceChildren(...bookmarks().map((k) => el("span", { class: "bookmark", "data-frame": k },
+      el("button", { class: "bm-go", title: `go to frame ${k}`, onclick: () => seek(k) }, `★ ${fmt(tS[k], 1)} s`),
+      el("button", { class: "bm-del", title: "remove this bookmark", onclick: () => { localStorage.setItem(BM_KEY, JSON.stringify(bookmarks().filter((b) => b !== k))); renderBookmarks(); } }, "×"))));
+  }
+  function addBookmark() {
+    const k = cur(); const b = bookmarks();
+    if (b.includes(k)) { toast(`frame ${k} is already bookmarked`); return; }
+    localStorage.setItem(BM_KEY, JSON.stringify([...b, k].sort((x, y) => x - y))); renderBookmarks();
+    toast(`bookmarked frame ${k} (t = ${fmt(tS[k], 2)} s)`);
+  }
+  $("#bookmark-add").addEventListener("click", addBookmark);
+  renderBookmarks();
+  // before the first keyframe there is no heightmap to show: say so (the session opens at frame 0)
+  function mapNote(k) {
+    const n = $("#map-note"); const kfs = info.keyframe_indices || [];
+    if (!kfs.length) { n.textContent = "no maps in this session"; n.hidden = false; return; }
+    n.hidden = k >= kfs[0];
+    if (!n.hidden) {
+      n.replaceChildren(`no map before t = ${fmt(tS[kfs[0]], 2)} s (frame ${kfs[0]}, the first keyframe) `,
+        el("button", { id: "go-first-map", onclick: () => seek(kfs[0]) }, "go there"));
+    }
   }
   slider.addEventListener("input", () => seek(+slider.value));
   frameInput.addEventListener("change", () => seek(+frameInput.value));
@@ -208,6 +286,7 @@ async function initSession() {
       return;
     }
     if (e.key === "?" && !e.ctrlKey && !e.metaKey) { e.preventDefault(); showHelp(help.hidden); return; }
+    if (e.key === "m" && !e.ctrlKey && !e.metaKey && !e.altKey) { e.preventDefault(); addBookmark(); return; }
     const big = Math.max(1, Math.round(info.n_frames / 20));
     if (e.code === "Space") { e.preventDefault(); togglePlay(); toast(playing ? `▶ playing at ${speed}×` : "⏸ paused"); }
     else if (e.key === "ArrowRight") { e.preventDefault(); seek(cur() + (e.shiftKey ? big : 1)); }
@@ -222,10 +301,31 @@ async function initSession() {
   function updateCamera() {
     if (!info.cameras.length) return;
     clearTimeout(camTimer);
-    camTimer = setTimeout(() => {
+    camTimer = setTimeout(async () => {
       const kind = $("#camera-kind").value;
       const img = $("#camera-img");
-      img.src = withToken(`/api/sessions/${sidPath(sid)}/cameras/${encodeURIComponent(camSel.value)}/frames/${cur()}?kind=${kind}`);
+      const cam = info.cameras.find((c) => c.name === camSel.value) || info.cameras[0];
+      // the image shown is the latest at or before the playhead: say when it was taken
+      let m = -1; for (let lo = 0, hi = cam.frames.length - 1; lo <= hi;) { const mid = (lo + hi) >> 1; if (cam.frames[mid] <= cur()) { m = mid; lo = mid + 1; } else hi = mid - 1; }
+      const camInfo = $("#camera-info");
+      $("#depth-legend").hidden = kind !== "depth" || m < 0;
+      if (m < 0) {  // nothing to ask the server for (no 404)
+        img.removeAttribute("src"); img.alt = "no image yet";
+        camInfo.textContent = cam.frames.length ? `no image before t = ${fmt(tS[cam.frames[0]], 2)} s (frame ${cam.frames[0]})` : "no images";
+        return;
+      }
+      const dt = tS[cur()] - tS[cam.frames[m]];
+      camInfo.textContent = `image ${m + 1}/${cam.frames.length} taken at t = ${fmt(tS[cam.frames[m]], 2)} s · playhead ${fmt(tS[cur()], 2)} s` +
+        (dt > 1e-6 ? ` (image ${fmt(dt, 2)} s older)` : " (now)");
+      camInfo.dataset.imageFrame = cam.frames[m];
+      const url = withToken(`/api/sessions/${sidPath(sid)}/cameras/${encodeURIComponent(cam.name)}/frames/${cur()}?kind=${kind}`);
+      if (kind !== "depth") { img.src = url; return; }
+      try {  // depth: the colour scale's top (X-Depth-Max-M) goes to the legend
+        const r = await apiRaw(url);
+        $("#depth-max").textContent = fmt(+r.headers.get("X-Depth-Max-M"), 2) + " m";
+        const old = img.src; img.src = URL.createObjectURL(await r.blob());
+        if (old.startsWith("blob:")) URL.revokeObjectURL(old);
+      } catch (e) { img.alt = e.message; }
     }, playing ? 60 : 0);
   }
   camSel.addEventListener("change", updateCamera); $("#camera-kind").addEventListener("change", updateCamera);
@@ -259,6 +359,7 @@ async function initSession() {
     finally { layersBusy = false; if (layersAgain) { layersAgain = false; setTimeout(refreshLayers, 0); } }
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
+    if (tab.scene && tab.scene.color_range) { colorRange = tab.scene.color_range; mapLegend(tab.state.color_mode); }
     const labels = tab.scene && tab.scene.labels;
     if (!names.length && !(labels && labels.available)) return;
     layersLoaded = true;
@@ -285,21 +386,46 @@ async function initSession() {
     robotSel.value = names.includes(cur) ? cur : "ground_truth";
   }
   $("#robot-map").addEventListener("change", (e) => sendState({ robot_map: e.target.value }));
-  $("#color-mode").addEventListener("change", (e) => sendState({ color_mode: e.target.value }));
+  $("#color-mode").addEventListener("change", (e) => { sendState({ color_mode: e.target.value }); mapLegend(e.target.value); });
+
+  // ---- legends: the map colour scale (height: turbo over the frame's shared range of world z;
+  // error: coolwarm, signed, saturating at +-0.30 m as viz/scene_colors.error_colors), the terrain
+  // classes' colours; the robot / trajectory swatches are static in index.html
+  let colorRange = null;
+  function mapLegend(mode) {
+    const bar = $("#legend-bar");
+    if (mode === "error") {
+      bar.className = "legend-bar coolwarm";
+      $("#legend-map-title").textContent = "error vs ground truth [m]: blue too low, red too high";
+      $("#legend-lo").textContent = "−0.30"; $("#legend-hi").textContent = "+0.30 m";
+    } else {
+      bar.className = "legend-bar turbo";
+      $("#legend-map-title").textContent = "height (world z) [m]";
+      $("#legend-lo").textContent = colorRange ? fmt(colorRange[0], 2) : "";
+      $("#legend-hi").textContent = colorRange ? fmt(colorRange[1], 2) + " m" : "";
+    }
+    $("#legend").dataset.mode = mode;
+  }
+  mapLegend($("#color-mode").value);
+  page.watch("labelClasses", (classes) => {
+    $("#legend-classes").replaceChildren(...(classes.length ? ["terrain classes: "] : []),
+      ...classes.flatMap((c, i) => [i ? " · " : "", el("span", { class: "swatch", style: `background:${c.color}`, "data-class": c.name }), c.name]));
+  });
   for (const k of ["show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera"]) {
     const cb = $("#" + k); cb.addEventListener("change", () => sendState({ [k]: cb.checked }));
   }
 
   // ---- clicked cell
   function showCell(rep) {
-    const lines = [`x = ${fmt(rep.x)}  y = ${fmt(rep.y)}  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
+    const lines = [`x = ${fmt(rep.x)} m  y = ${fmt(rep.y)} m  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
+    const unit = (layer) => /elevation|support|height|z$|error|uncertainty|std/.test(layer) ? " m" : "";
     if (rep.label) {
       const cls = page.get().labelClasses.find((c) => c.id === rep.label.class_id);
       lines.push(`label: ${rep.label.class_id === 0 ? "unlabelled" : (cls ? cls.name : "class " + rep.label.class_id)}`);
     }
     for (const [name, m] of Object.entries(rep.maps)) {
       if (!m.inside) { lines.push(`${name}: outside`); continue; }
-      const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : fmt(v)}`).join("  ");
+      const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : fmt(v) + unit(k)}`).join("  ");
       lines.push(`${name} [${m.i}, ${m.j}]: ${vals}`);
     }
     $("#cell-report").textContent = lines.join("\n");
@@ -380,14 +506,21 @@ async function initSession() {
     const res = await api(`/api/sessions/${sidPath(sid)}/results`);
     const t = res.table; const box = $("#metrics-table"); box.innerHTML = "";
     if (!t.columns.length) { box.append(el("div", { class: "muted" }, "no results yet: run li and pose")); errPlot.set([], []); return; }
+    // columns by method (doc 000 Table I): the support-terrain method that made the map, and the pose
+    // solved on it; the reference map against itself has no error to show ("ref.", not 0.000)
     const table = el("table", { class: "table", id: "table-i" });
-    table.append(el("thead", {}, el("tr", {}, el("th", {}, ""), el("th", {}, "errors"), ...t.columns.map((c) => el("th", { class: "num" }, c)))));
+    const method = (c) => METHOD_NAMES[c] || [`${c} (learned model)`, "its map; the pose solved on it"];
+    table.append(el("thead", {}, el("tr", {}, el("th", {}, ""), el("th", {}, "errors"), ...t.columns.map((c) =>
+      el("th", { class: "num", "data-col": c, title: method(c)[1] }, method(c)[0], el("div", { class: "muted method-sub" }, c))))));
     const tb = el("tbody");
     const units = { roll: "roll [rad]", pitch: "pitch [rad]", z: "z [m]", heightmap: "heightmap [m]" };
+    const ref = t.heightmap_reference || "ground_truth";
     for (const block of ["measured", "all"]) {
       const rows = block === "measured" ? ["roll", "pitch", "z"] : ["roll", "pitch", "z", "heightmap"];
       rows.forEach((r, i) => tb.append(el("tr", { "data-row": `${block}.${r}` }, el("td", {}, i === 0 ? block : ""), el("td", {}, units[r]),
-        ...t.columns.map((c) => el("td", { class: "num", "data-col": c }, fmt(t.blocks[block][r][c]))))));
+        ...t.columns.map((c) => (r === "heightmap" && c === ref)
+          ? el("td", { class: "num muted", "data-col": c, "data-reference": "", title: "the reference map itself: no error to measure" }, "ref.")
+          : el("td", { class: "num", "data-col": c }, fmt(t.blocks[block][r][c]))))));
     }
     table.append(tb); box.append(table);
     box.append(el("div", { class: "muted" }, `heightmap RMS against the ${t.heightmap_reference === "truth_support" ? "true support (a flexible run: doc 000 Table II)" : "ground truth"} on cells below ${t.gt_height_limit} m; measured = ${t.n_measured_frames ?? "?"}/${t.n_frames ?? "?"} frames whose input is known under every robot point (${t.n_measured_keyframes}/${t.n_keyframes} keyframes)`));
@@ -397,7 +530,8 @@ async function initSession() {
     const srcs = Object.keys(res.pose_errors);
     errPlot.set(tS, ["roll", "pitch", "z"].map((q) => ({ name: `${q} err`, lines: srcs.map((s) => ({ values: res.pose_errors[s][q], color: colors[s] || "#ddd" })) })));
     const legend = $("#error-legend"); legend.innerHTML = "";
-    srcs.forEach((s, i) => legend.append(i ? " · " : "", el("span", { style: `color:${colors[s] || "#ddd"}` }, "━ "), `pose on ${s}`));
+    srcs.forEach((s, i) => legend.append(i ? " · " : "", el("span", { class: "swatch", "data-source": s, style: `background:${colors[s] || "#ddd"}` }), `pose on ${s}`));
+    if (srcs.length) legend.append(" — per frame: roll, pitch [rad], z [m] of the pose minus the recorded one");
     errStrip.set(res.pose_errors);
   }
 
@@ -446,10 +580,9 @@ async function initSession() {
   })();
 
   // ---- the session is loaded: the labels / paint / rerun panels mount now, whatever the 3D view does
-  // Start at ?frame=K if given, else at the first keyframe (frames before it have no heightmaps to show).
-  const kfs = info.keyframe_indices || [];
+  // Start at ?frame=K if given, else at frame 0 (a note says when the first map comes).
   const askedFrame = parseInt(params.get("frame") || "", 10);
-  seek(Number.isFinite(askedFrame) ? Math.max(0, Math.min(info.n_frames - 1, askedFrame)) : (kfs.length ? kfs[0] : 0));
+  seek(Number.isFinite(askedFrame) ? Math.max(0, Math.min(info.n_frames - 1, askedFrame)) : 0);
   page.set({ session: info });
   loadSignals().catch((e) => showStatus("signals: " + e.message, true));
   refreshJobs().catch((e) => showStatus("jobs: " + e.message, true));
@@ -460,7 +593,7 @@ async function initSession() {
   // ---- 3D view (one viser client per tab, proxied through this app)
   async function startViewer() {
     try {
-      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: cur(), ...(pending || {}) } });
+      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: cur(), show_solver: $("#show_solver").checked, ...(pending || {}) } });
     } catch (e) {
       viewerOff = true;
       $("#viewer").replaceWith(el("div", { id: "viewer-off", class: "muted viewer-off" }, "3D view unavailable: " + e.message));

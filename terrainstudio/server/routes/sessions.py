@@ -188,13 +188,21 @@ def _png(img: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def depth_scale_max(depth: np.ndarray) -> float:
+    """The top of a depth image's colour scale (m): its 99th percentile of known depths."""
+    d = np.asarray(depth, np.float32)
+    finite = np.isfinite(d) & (d > 0)
+    return max(float(np.percentile(d[finite], 99)) if finite.any() else 1.0, 1e-3)
+
+
 def depth_to_rgb(depth: np.ndarray, d_max: float | None = None) -> np.ndarray:
-    """Colourise a depth image ``(h, w)`` metres (NaN unknown) as ``(h, w, 3)`` uint8 (unknown black)."""
+    """Colourise a depth image ``(h, w)`` metres (NaN unknown) as ``(h, w, 3)`` uint8 (unknown black),
+    turbo over ``[0, d_max]`` (default :func:`depth_scale_max`)."""
     from terrainstudio.viz.scene_colors import apply_colormap
 
     d = np.asarray(depth, np.float32)
     finite = np.isfinite(d) & (d > 0)
-    hi = d_max if d_max is not None else (float(np.percentile(d[finite], 99)) if finite.any() else 1.0)
+    hi = d_max if d_max is not None else depth_scale_max(d)
     rgb = apply_colormap(np.where(finite, d, np.nan), 0.0, max(hi, 1e-3), "turbo")
     return rgb
 
@@ -215,14 +223,17 @@ def camera_image(
     m = _camera_index(r, camera, k)
     if m is None:
         raise HTTPException(404, f"camera {camera!r} has no image at or before frame {k}")
+    headers = {"Cache-Control": "private, max-age=3600", "X-Image-Index": str(m)}
     if kind == "rgb":
         img = np.asarray(r.image(camera, m))
     else:
         d = r.depth(camera, m)
         if d is None:
             raise HTTPException(404, f"camera {camera!r} has no depth image {m}")
-        img = depth_to_rgb(np.asarray(d))
-    return Response(_png(img), media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
+        hi = depth_scale_max(np.asarray(d))
+        img = depth_to_rgb(np.asarray(d), hi)
+        headers["X-Depth-Max-M"] = f"{hi:.4f}"  # the colour scale is turbo over [0, this] metres (the page's legend)
+    return Response(_png(img), media_type="image/png", headers=headers)
 
 
 @router.get("/api/sessions/{session_id}/cell")
