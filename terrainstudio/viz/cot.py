@@ -90,7 +90,7 @@ def log_cot_rerun(d: dict, out_path, recording_id: str = "cot") -> Path:
     rec.log("world/cot/map", rr.Mesh3D(vertex_positions=verts, triangle_indices=faces, vertex_colors=vcol), static=True)
     rec.log("world/cot/measured", rr.Points3D(pts, colors=pcol, radii=0.12), static=True)
     rec.log("world/cot/range", rr.TextDocument(f"CoT colour range {vr[0]:.3f} .. {vr[1]:.3f} (turbo); learner {d['meta']['learner']}"), static=True)
-    rec.flush(blocking=True)
+    rec.flush()
     rec.disconnect()
     tmp.replace(out)
     return out
