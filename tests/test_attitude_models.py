@@ -173,3 +173,11 @@ def test_train_and_evaluate_commands(tmp_path):
     assert bad.exit_code == 2 and "tracked robot with flipper modes" in bad.output
     assert run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "35"]).exit_code == 2
     assert run.invoke(app, ["train", "attitude", "--data", "sample_data/terrain_patches", "--out", str(tmp_path / "x")]).exit_code == 2
+
+
+def test_selection_on_a_subset_of_the_samples():
+    opts = AttitudeTrainOptions(methods=("linear",), linear_features=5, selection_samples=100)
+    m = train_attitude(["sample_data/indoor_obstacles"], opts)
+    r = m.regressors["linear"]["pitch"]
+    assert 1 <= len(r.selected) <= 5 and m.info["n_samples"] > 100
+    assert m.info["config"]["train"]["selection_samples"] == 100

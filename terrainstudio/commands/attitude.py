@@ -33,6 +33,7 @@ def train_attitude_cmd(
     gp_features: int = typer.Option(16, "--gp-features", help="Haar inputs of the GP (the linear selections' first ones)"),
     gp_subset: int = typer.Option(800, "--gp-subset", help="training samples of the GP (a random subset)"),
     gp_restarts: int = typer.Option(0, "--gp-restarts", help="extra L-BFGS restarts of the GP's likelihood"),
+    selection_samples: Optional[int] = typer.Option(None, "--selection-samples", help="Alg. 1 scores on a random subset of this many samples (default: all)"),
     seed: int = typer.Option(0, "--seed"),
     threads: Optional[int] = typer.Option(None, "--threads", help="BLAS / torch threads"),
 ) -> None:
@@ -57,6 +58,7 @@ def train_attitude_cmd(
         sessions = _sessions(data)
         opts = AttitudeTrainOptions(linear_features=linear_features, pwc_features_pitch=pwc_pitch, pwc_features_roll=pwc_roll,
                                     gp_features=gp_features, gp_subset=gp_subset, gp_restarts=gp_restarts, seed=seed,
+                                    selection_samples=selection_samples,
                                     methods=tuple(m.strip() for m in methods.split(",") if m.strip()))
         model = train_attitude(sessions, opts, progress=lambda m: typer.echo(f"  {m}", err=True))
     except ValueError as e:

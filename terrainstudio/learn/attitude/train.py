@@ -13,7 +13,9 @@ features and attitude of the same frame, doc 002 sec. 4.1.1); the models are the
   costs ``n^2`` per length scale), so the GP's inputs are the first ``gp_features`` features that
   Alg. 1 picked for the linear models of pitch and roll (interleaved, duplicates dropped) plus
   the two flipper angles, and it is fitted on a random subset of ``gp_subset`` samples (seeded);
-  its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3). The noise variance may not
+  its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3). With ``selection_samples``
+  Alg. 1 scores the candidates on a seeded random subset of that many samples (its cost grows with
+  samples x 5522 candidates per step); the chosen features are still fitted on all samples. The noise variance may not
   fall below ``gp_noise_floor`` (5 %) of the target variance: left free, the likelihood chose
   0.03 % and the GP interpolated the training runs' DEM noise (held-out pitch RMS at D = 0: 2.83 deg
   without the floor, 2.57 deg with it, on a 60 s run of seed 7).
@@ -51,6 +53,7 @@ class AttitudeTrainOptions:
     gp_subset: int = 800
     gp_restarts: int = 0
     gp_noise_floor: float = 0.05
+    selection_samples: int | None = None
     val_fraction: float = 0.2
     seed: int = 0
     methods: tuple[str, ...] = ("linear", "pwc", "gp")
@@ -94,12 +97,16 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
     val[val_idx] = True
     Xd = X.astype(np.float64)
     targets = {"roll": samples.roll, "pitch": samples.pitch}
+    rows = np.arange(m)  # the samples Alg. 1 scores candidates on (all, or a seeded subset)
+    if opts.selection_samples and m > opts.selection_samples:
+        rows = np.sort(np.random.default_rng(opts.seed + 1).choice(m, opts.selection_samples, replace=False))
+    Xs, vs = X[rows], val[rows]
     regs: dict = {}
     curves: dict = {}
     order: dict = {}
     for angle in ANGLES:
         y = targets[angle]
-        sel, curve = greedy_select("linear", X, y, val, opts.linear_features, opts.patience, opts.eps)
+        sel, curve = greedy_select("linear", Xs, y[rows], vs, opts.linear_features, opts.patience, opts.eps)
         order[angle] = sel
         if "linear" in opts.methods:
             regs.setdefault("linear", {})[angle] = LinearRegressor(opts.eps).fit_selected(Xd, y, sel)
@@ -108,7 +115,7 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
             progress(f"linear {angle}: {len(sel)} features, val RMS {np.degrees(min(curve)):.2f} deg")
         if "pwc" in opts.methods:
             k = opts.pwc_features_pitch if angle == "pitch" else opts.pwc_features_roll
-            sel_p, curve_p = greedy_select("pwc", X, y, val, k, opts.patience, opts.eps)
+            sel_p, curve_p = greedy_select("pwc", Xs, y[rows], vs, k, opts.patience, opts.eps)
             regs.setdefault("pwc", {})[angle] = PWCRegressor(opts.eps).fit_selected(Xd, y, sel_p)
             curves[f"pwc.{angle}"] = curve_p
             if progress:
