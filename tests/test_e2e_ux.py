@@ -26,7 +26,21 @@ def data_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("ux_e2e")
     make_synthetic_session(d, "demo_run", n_frames=N, n_keyframes=4, grid_shape=(64, 64), n_images=4,
                            image_size=(160, 120), lidar_points=200)
+    _bare_session(d, "zz_bare", 30)
     return d
+
+
+def _bare_session(out, name, n):
+    """Frames only (like a bag import without images or point clouds): a second row for the browser."""
+    import numpy as np
+
+    from terrainstudio.sessions import SessionWriter
+
+    with SessionWriter(out, name, "tracked_flippers") as w:
+        t = np.arange(n, dtype=np.int64) * 100_000_000
+        pose = np.zeros((n, 6))
+        pose[:, 0] = np.linspace(0.0, 3.0, n)
+        w.set_frames(t, pose, odom=pose.copy())
 
 
 @pytest.fixture(scope="module")
@@ -434,5 +448,60 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
         assert "first principle" in head
         assert page.text_content('tr[data-row="all.heightmap"] td[data-col="ground_truth"]') == "ref."
         page.wait_for_selector("#error-legend .swatch")
+    finally:
+        ctx.close()
+
+
+# ---------------------------------------------------------------------- point 10: downloads, /docs, pages
+def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server):
+    import httpx
+
+    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    try:
+        outside: list = []
+        ctx.on("request", lambda r: outside.append(r.url) if not r.url.startswith(server) and not r.url.startswith("data:") else None)
+        # the session browser: counts, painted progress, a thumbnail, search and sort
+        page = ctx.new_page()
+        page.goto(server + "/")
+        page.wait_for_selector('tr[data-session="demo_run"]')
+        row = 'tr[data-session="demo_run"]'
+        assert page.text_content(f'{row} td[data-col="painted"]').strip().endswith("(0/4)")
+        page.wait_for_function(f"() => {{ const i = document.querySelector('{row} img.thumb'); return i && i.complete && i.naturalWidth > 0; }}")
+        assert page.locator('tr[data-session="zz_bare"] img.thumb').count() == 0
+        page.fill("#session-search", "bare")
+        page.wait_for_function("() => document.querySelectorAll('#sessions tbody tr[data-session]').length === 1")
+        assert page.get_attribute("#sessions tbody tr[data-session]", "data-session") == "zz_bare"
+        page.fill("#session-search", "")
+        page.click('#sessions th[data-sort="n_frames"]')  # ascending: the 30-frame run first
+        assert page.eval_on_selector_all("#sessions tbody tr[data-session]", "rs => rs.map(r => r.dataset.session)") == ["zz_bare", "demo_run"]
+        page.click('#sessions th[data-sort="n_frames"]')
+        assert page.eval_on_selector_all("#sessions tbody tr[data-session]", "rs => rs.map(r => r.dataset.session)") == ["demo_run", "zz_bare"]
+        # /docs: the API reference from the app itself, no CDN
+        page.goto(server + "/docs")
+        page.wait_for_selector("#ops details.op")
+        n_ops = page.locator("#ops details.op").count()
+        spec = httpx.get(f"{server}/openapi.json").json()
+        assert n_ops == sum(1 for item in spec["paths"].values() for m in item if m in ("get", "post", "put", "patch", "delete"))
+        page.fill("#filter", "labels import")
+        assert page.locator("#ops details.op:not([hidden])").count() >= 1
+        # an unknown session: a page (404) that says so and leads back
+        r = page.goto(server + "/session/no_such_run")
+        assert r.status == 404 and "text/html" in r.headers["content-type"]
+        page.wait_for_selector("#no-session")
+        assert "no_such_run" in page.text_content("#no-session h2")
+        page.click("#back-to-sessions")
+        page.wait_for_selector("a.session-link")
+        # exports download in the browser
+        page = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
+        _labels_ready(page)
+        with page.expect_download() as dl:
+            page.click('#lb-downloads a[data-format="CSV"]')
+        got = open(dl.value.path()).read()
+        assert dl.value.suggested_filename == "demo_run_transitions.csv"
+        assert got == httpx.get(f"{server}/api/sessions/demo_run/labels/export.csv").text
+        with page.expect_download() as dl:
+            page.click('#lb-downloads a[data-format=".npy"]')
+        assert dl.value.suggested_filename == "demo_run_frame_class.npy"
+        assert not outside, outside
     finally:
         ctx.close()

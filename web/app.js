@@ -15,21 +15,25 @@ async function initIndex() {
     const h = await api("/api/health");
     $("#data-dir").textContent = h.data_dir;
     const data = await api("/api/sessions");
-    tbody.innerHTML = "";
-    if (!data.sessions.length) tbody.append(el("tr", {}, el("td", { colspan: 7, class: "muted" }, "no valid sessions in this folder")));
-    for (const s of data.sessions) {
-      const sensors = [...s.sensors.cameras.map((c) => "cam:" + c), s.sensors.lidar_scans ? `lidar(${s.sensors.lidar_scans})` : null,
-        s.sensors.imu ? "imu" : null, s.sensors.odometry ? "odom" : null, s.sensors.power ? "power" : null,
-        s.sensors.joints.length ? `joints(${s.sensors.joints.length})` : null, s.sensors.foot_force ? "foot force" : null].filter(Boolean);
-      const lp = s.label_progress;
-      const prog = lp === null ? el("span", { class: "muted" }, "—")
-        : el("span", {}, el("span", { class: "progress" }, el("i", { style: `width:${Math.round(lp * 100)}%` })), ` ${Math.round(lp * 100)}%`);
-      tbody.append(el("tr", { "data-session": s.id },
-        el("td", {}, el("a", { href: withToken("/session/" + sidPath(s.id)), class: "session-link" }, s.name || s.id),
-          s.name !== s.id ? el("div", { class: "muted" }, s.id) : ""),
-        el("td", {}, s.robot), el("td", { class: "num" }, fmt(s.duration_s, 1) + " s"), el("td", { class: "num" }, s.n_frames),
-        el("td", { class: "num" }, s.n_keyframes), el("td", {}, sensors.join(", ")), el("td", {}, prog)));
+    const rows = data.sessions.map((s) => ({ s, tr: sessionRow(s), text: [s.id, s.name, s.robot, ...sensorList(s)].join(" ").toLowerCase() }));
+    // search and sort (folders with hundreds of runs): the rows are made once, filtered and ordered here
+    let sortKey = null, sortDir = 1;
+    const render = () => {
+      const q = $("#session-search").value.trim().toLowerCase();
+      let shown = rows.filter((r) => !q || q.split(/\s+/).every((w) => r.text.includes(w)));
+      if (sortKey) shown = [...shown].sort((x, y) => { const a = x.s[sortKey] ?? -1, b = y.s[sortKey] ?? -1; return (a < b ? -1 : a > b ? 1 : 0) * sortDir; });
+      tbody.replaceChildren(...shown.map((r) => r.tr));
+      if (!data.sessions.length) tbody.append(el("tr", {}, el("td", { colspan: 10, class: "muted" }, "no valid sessions in this folder")));
+      else if (!shown.length) tbody.append(el("tr", {}, el("td", { colspan: 10, class: "muted" }, "no session matches the search")));
+      $("#session-count").textContent = `${shown.length} of ${rows.length} sessions`;
+      for (const th of document.querySelectorAll("#sessions th[data-sort]")) th.dataset.dir = th.dataset.sort === sortKey ? (sortDir > 0 ? "asc" : "desc") : "";
+    };
+    for (const th of document.querySelectorAll("#sessions th[data-sort]")) {
+      th.style.cursor = "pointer";
+      th.addEventListener("click", () => { if (sortKey === th.dataset.sort) sortDir = -sortDir; else { sortKey = th.dataset.sort; sortDir = 1; } render(); });
     }
+    $("#session-search").addEventListener("input", render);
+    render();
     const inv = $("#invalid");
     inv.innerHTML = "";
     for (const b of data.invalid) {
@@ -43,6 +47,32 @@ async function initIndex() {
     tbody.innerHTML = "";
     $("#error").hidden = false; $("#error").textContent = String(e.message || e);
   }
+}
+
+function sensorList(s) {
+  return [...s.sensors.cameras.map((c) => "cam:" + c), s.sensors.lidar_scans ? `lidar(${s.sensors.lidar_scans})` : null,
+    s.sensors.imu ? "imu" : null, s.sensors.odometry ? "odom" : null, s.sensors.power ? "power" : null,
+    s.sensors.joints.length ? `joints(${s.sensors.joints.length})` : null, s.sensors.foot_force ? "foot force" : null].filter(Boolean);
+}
+
+function bar(frac) {
+  return el("span", {}, el("span", { class: "progress" }, el("i", { style: `width:${Math.round(frac * 100)}%` })), ` ${Math.round(frac * 100)}%`);
+}
+
+/** One row of the session browser: thumbnail, name, counts, terrain-label and hold-painting progress. */
+function sessionRow(s) {
+  const lp = s.label_progress;
+  const painted = s.n_images ? el("span", { title: `${s.n_painted_images} of ${s.n_images} images have painted holds` }, bar(s.n_painted_images / s.n_images), ` (${s.n_painted_images}/${s.n_images})`)
+    : el("span", { class: "muted" }, "—");
+  const thumb = s.thumbnail ? el("img", { class: "thumb", loading: "lazy", alt: "",
+    src: withToken(`/api/sessions/${sidPath(s.id)}/cameras/${encodeURIComponent(s.thumbnail.camera)}/frames/${s.thumbnail.frame}`) }) : "";
+  return el("tr", { "data-session": s.id },
+    el("td", {}, thumb),
+    el("td", {}, el("a", { href: withToken("/session/" + sidPath(s.id)), class: "session-link" }, s.name || s.id),
+      s.name !== s.id ? el("div", { class: "muted" }, s.id) : ""),
+    el("td", {}, s.robot), el("td", { class: "num" }, fmt(s.duration_s, 1) + " s"), el("td", { class: "num" }, s.n_frames),
+    el("td", { class: "num" }, s.n_keyframes), el("td", { class: "num" }, s.n_images), el("td", {}, sensorList(s).join(", ")),
+    el("td", { "data-col": "labelled" }, lp === null ? el("span", { class: "muted" }, "—") : bar(lp)), el("td", { "data-col": "painted" }, painted));
 }
 
 // ------------------------------------------------------------------ session view
@@ -154,8 +184,13 @@ async function initSession() {
   let info;
   try {
     info = await api("/api/sessions/" + sidPath(sid));
-  } catch (e) {
+  } catch (e) {  // an unknown (or invalid) session: a page that says so, with the way back
     $("#status").textContent = String(e.message); $("#status").className = "error";
+    document.title = "TerrainStudio — no such session";
+    $(".layout").replaceWith(el("main", { class: "browser", id: "no-session" },
+      el("h2", {}, e.status === 404 ? `No session "${sid}" in this data folder` : `Session "${sid}" cannot be opened`),
+      el("p", { class: "error" }, String(e.message)),
+      el("p", {}, el("a", { href: withToken("/"), id: "back-to-sessions" }, "← all sessions"))));
     return;
   }
   page.set({ nFrames: info.n_frames, timestamps: info.timestamps_ns });

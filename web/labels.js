@@ -306,6 +306,7 @@ function renderPanel() {
         el("button", { id: "lb-propagate", onclick: propagate, title: "project the labelled footholds into every image and the map" }, "propagate"),
         el("button", { id: "lb-export", onclick: exportAll, title: "write CSV, JSON, .npy and PNG masks into <session>/derived/labels" }, "export"),
         el("label", {}, el("input", { type: "checkbox", id: "lb-overlay", checked: S.overlay, onchange: (e) => { S.overlay = e.target.checked; updateOverlay(); } }), " mask overlay")),
+      el("div", { id: "lb-downloads", class: "muted" }, "download the labels: ", ...downloadLinks()),
       el("div", { id: "lb-rejected", class: "error", hidden: true }),
       el("div", { id: "lb-job", class: "muted" }),
       el("details", {}, el("summary", {}, "transitions"), el("table", { id: "lb-list", style: "width:100%;font-size:12px" })),
@@ -417,10 +418,17 @@ async function exportAll() {
     }
     if (r.status && r.status !== "done") throw new Error(r.error || r.status);
     const written = r.written || r.result.written;
-    job.textContent = "exported: " + Object.values(written).flat().join(", ");
+    job.replaceChildren("exported into the session folder: " + Object.values(written).flat().join(", "), " · download: ", ...downloadLinks());
     S.maskVersion = Date.now();
     updateOverlay();
   } catch (e) { job.textContent = "export failed: " + e.message; }
+}
+
+/** Links that download the labels in the browser (the GET export routes answer attachments). */
+function downloadLinks() {
+  const name = S.sid.replaceAll("/", "_");
+  return [["export.csv", `${name}_transitions.csv`, "CSV"], ["export.json", `${name}_transitions.json`, "JSON"], ["frame_class.npy", `${name}_frame_class.npy`, ".npy"]]
+    .flatMap(([path, file, text], i) => [i ? " " : "", el("a", { class: "lb-download", href: withToken(`${S.base}/labels/${path}`), download: file, "data-format": text }, text)]);
 }
 
 function imageIndexAt(frames, k) {

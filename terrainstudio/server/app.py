@@ -29,7 +29,7 @@ from fastapi.staticfiles import StaticFiles
 
 from terrainstudio.workspace import SessionLoadFailed, Workspace
 
-from .errors import STATUS
+from .errors import STATUS, status_for
 from .state import ServerState
 from .web_assets import find_web_dir
 
@@ -96,6 +96,8 @@ def create_app(
         title="TerrainStudio",
         version=_version(),
         description="HTTP / WebSocket API of TerrainStudio (see docs/HTTP_API.md).",
+        docs_url=None,  # /docs is the app's own offline page (web/apidocs.html), not Swagger UI from a CDN
+        redoc_url=None,
     )
     app.state.ts = state
 
@@ -121,10 +123,21 @@ def create_app(
     def index_page():
         return FileResponse(WEB_DIR / "index.html")
 
+    @app.get("/docs", include_in_schema=False)
+    def api_docs_page():
+        return FileResponse(WEB_DIR / "apidocs.html")  # reads /openapi.json; no outside request
+
     @app.get("/session/{session_id}", include_in_schema=False)
     def session_page(session_id: str):
-        state.sessions.path(session_id)  # 400 / 404 for bad ids before the page loads
-        return FileResponse(WEB_DIR / "index.html")  # one page; app.js shows the session view
+        # one page; app.js shows the session view, or (an unknown / bad id: same status) a page that
+        # says so and links the session browser, never raw JSON
+        try:
+            state.sessions.path(session_id)
+        except Exception as exc:  # noqa: BLE001 - the typed errors of the id check; others go on
+            if status_for(exc) is None:
+                raise
+            return FileResponse(WEB_DIR / "index.html", status_code=status_for(exc))
+        return FileResponse(WEB_DIR / "index.html")
 
     app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
 

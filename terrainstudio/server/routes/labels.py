@@ -273,7 +273,9 @@ def export_json(session_id: str, st: State):
     reader = st.reader(session_id)
     store, sid = _store(st), _sid(st, session_id)
     state = store.state(sid)
-    return transitions_json(sid, state.transitions, np.asarray(reader.timestamps), store.classes(), state.version)
+    doc = transitions_json(sid, state.transitions, np.asarray(reader.timestamps), store.classes(), state.version)
+    name = sid.replace("/", "_")
+    return JSONResponse(doc, headers={"Content-Disposition": f'attachment; filename="{name}_transitions.json"'})
 
 
 @router.get("/api/sessions/{session_id}/labels/frame_class.npy")
@@ -285,7 +287,9 @@ def export_npy(session_id: str, st: State):
     store, sid = _store(st), _sid(st, session_id)
     buf = io.BytesIO()
     np.save(buf, frame_classes(store.transitions(sid), reader.n_frames))
-    return Response(buf.getvalue(), media_type="application/octet-stream")
+    name = sid.replace("/", "_")
+    return Response(buf.getvalue(), media_type="application/octet-stream",
+                    headers={"Content-Disposition": f'attachment; filename="{name}_frame_class.npy"'})
 
 
 @router.post("/api/sessions/{session_id}/labels/export")

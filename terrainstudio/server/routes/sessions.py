@@ -15,6 +15,20 @@ from ..deps import State, check_frame
 router = APIRouter(tags=["sessions"])
 
 
+def _painted_images(db_path: Path | None, session_id: str) -> int:
+    """How many images of the session have a painted hold mask (hold_masks of the label store)."""
+    if db_path is None or not Path(db_path).is_file():
+        return 0
+    try:
+        con = sqlite3.connect(f"file:{db_path}?mode=ro", uri=True, timeout=1.0)
+        try:
+            return int(con.execute("SELECT COUNT(*) FROM hold_masks WHERE session = ?", (session_id,)).fetchone()[0])
+        finally:
+            con.close()
+    except sqlite3.Error:  # an older store without the holds table: none painted
+        return 0
+
+
 def _label_progress(db_path: Path | None, session_id: str, n_frames: int) -> float | None:
     """Fraction of frames covered by a terrain label (transitions table of the label store)."""
     if db_path is None or not Path(db_path).is_file() or n_frames <= 0:
@@ -41,6 +55,9 @@ def _label_progress(db_path: Path | None, session_id: str, n_frames: int) -> flo
 def session_summary(state, session_id: str, reader) -> dict:
     """The session browser's row of one session."""
     cams = list(reader.cameras or [])
+    frames = {c: np.asarray(reader.camera_frames(c)) for c in cams}
+    n_images = int(sum(len(f) for f in frames.values()))
+    thumb = next(({"camera": c, "frame": int(f[len(f) // 2])} for c, f in frames.items() if len(f)), None)
     sensors = {
         "cameras": cams,
         "lidar_scans": int(len(reader.lidar_frames)) if reader.lidar_frames is not None else 0,
@@ -60,6 +77,11 @@ def session_summary(state, session_id: str, reader) -> dict:
         "n_keyframes": int(len(reader.keyframe_indices)),
         "sensors": sensors,
         "label_progress": _label_progress(state.workspace.db_path, session_id, int(reader.n_frames)),
+        # images (every camera), how many carry painted holds (labelled work too), and the image the
+        # browser shows as the run's thumbnail (the first camera's middle image)
+        "n_images": n_images,
+        "n_painted_images": _painted_images(state.workspace.db_path, session_id),
+        "thumbnail": thumb,
     }
 
 
