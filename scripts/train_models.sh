@@ -120,7 +120,7 @@ terrain_chain() {  # doc 001 (docs/TERRAIN.md): ERFNet + skip + Mean Teacher fro
   log "terrain: simulated"
   # weak labels: the simulator's true change times as transitions -> propagation (+ ground reaction score)
   OMP_NUM_THREADS=1 $TS train terrain --labels truth --data "$d/train" --val "$d/val" --out "$MODELS/terrain_erfnet" \
-    --steps "${STEPS_TERRAIN:-300}" --time-limit "$(cap 380)" --threads "$THREADS" --no-progress
+    --steps "${STEPS_TERRAIN:-300}" --time-limit "$(cap 3600)" --threads "$THREADS" --no-progress  # ~450 s CPU
   log "terrain: trained"
   OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval" --json > "$WORK/terrain_eval.json"
   OMP_NUM_THREADS=1 $TS evaluate terrain "$MODELS/terrain_erfnet" --data "$d/eval"

@@ -74,6 +74,10 @@ def test_augmentation_moves_images_and_labels_together():
     a, b, c2, _ = augment_pair(rgb, cls, score, torch.Generator().manual_seed(1), (48, 64))
     torch.testing.assert_close(c2, c)
     assert not torch.allclose(a, b)
+    # illumination randomisation: labels unchanged, colours in range
+    a, b, c3, _ = augment_pair(rgb, cls, score, torch.Generator().manual_seed(1), (48, 64), lighting=True)
+    torch.testing.assert_close(c3, c)
+    assert float(a.min()) >= 0 and float(a.max()) <= 1 and not torch.allclose(a, b)
 
 
 @pytest.fixture(scope="module")

@@ -38,6 +38,7 @@ def train_terrain_cmd(
     lr: float = typer.Option(2e-3, "--lr"),
     mean_teacher: bool = typer.Option(True, "--mean-teacher/--no-mean-teacher", help="Mean Teacher consistency on all pixels"),
     every: int = typer.Option(1, "--every", help="use every n-th image"),
+    lighting_aug: bool = typer.Option(False, "--lighting-aug", help="also randomise the illumination (gain, tint, a shadow)"),
     threads: Optional[int] = typer.Option(1, "--threads", help="torch threads on the CPU"),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="stop after this many seconds"),
     seed: int = typer.Option(0, "--seed"),
@@ -59,7 +60,8 @@ def train_terrain_cmd(
                 rep = prepare_weak_labels(s)
                 for w in rep["warnings"]:
                     typer.echo(f"warning: {s.name}: {w}", err=True)
-        opts = TerrainOptions(mean_teacher=mean_teacher, every=every, val_sessions=[str(v) for v in vals] or None)
+        opts = TerrainOptions(mean_teacher=mean_teacher, every=every, lighting_aug=lighting_aug,
+                              val_sessions=[str(v) for v in vals] or None)
         cfg = TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=steps,
                           time_limit_s=time_limit, seed=seed, device=device, progress=False, keep_last=False,
                           select_metric="val_mean_acc" if vals else "train_loss", select_mode="max" if vals else "min")

@@ -247,8 +247,25 @@ def _jitter(x: torch.Tensor, gen: torch.Generator, b=0.2, c=0.2, s=0.2, h=0.03) 
     return x.clamp(0, 1)
 
 
+def _lighting(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Illumination randomisation per sample (optional, ``TerrainOptions.lighting_aug``): a light
+    gain in [0.6, 1.15], per-channel gains in [0.85, 1.15] (tint) and, half of the time, a shadow:
+    the image on one side of a random line darkened to 40-80 % with a soft edge."""
+    B, _, H, W = x.shape
+    u = torch.rand(B, 8, generator=gen)
+    gain = (0.6 + 0.55 * u[:, 0]).view(B, 1, 1, 1)
+    tint = (0.85 + 0.3 * u[:, 1:4]).view(B, 3, 1, 1)
+    yy, xx = torch.meshgrid(torch.linspace(-1, 1, H), torch.linspace(-1, 1, W), indexing="ij")
+    ang = (u[:, 4] * 2 * np.pi).view(B, 1, 1)
+    off = (u[:, 5] * 1.6 - 0.8).view(B, 1, 1)
+    side = torch.sigmoid(((torch.cos(ang) * xx + torch.sin(ang) * yy) - off) / 0.05)  # 1 on the shadow side
+    depth = (0.2 + 0.4 * u[:, 6]).view(B, 1, 1) * (u[:, 7] < 0.5).float().view(B, 1, 1)
+    shade = (1 - depth * side)[:, None]
+    return (x * gain * tint * shade).clamp(0, 1)
+
+
 def augment_pair(rgb: torch.Tensor, cls: torch.Tensor, score: torch.Tensor, gen: torch.Generator,
-                 out_size: tuple[int, int] | None = None, jitter: bool = True):
+                 out_size: tuple[int, int] | None = None, jitter: bool = True, lighting: bool = False):
     """The Mean Teacher's two views of a batch: one geometric transform for both (flip, rotation in
     [-5, 5] deg, crop to a scale in [0.6, 1]), colour jitter drawn per view.
 
@@ -275,6 +292,8 @@ def augment_pair(rgb: torch.Tensor, cls: torch.Tensor, score: torch.Tensor, gen:
     s = torch.where(inside & (lab[:, 1] < 1e5), lab[:, 1], torch.full_like(lab[:, 1], float("nan")))
     if not jitter:
         return img, img.clone(), c, s
+    if lighting:
+        return _jitter(_lighting(img, gen), gen), _jitter(_lighting(img, gen), gen), c, s
     return _jitter(img, gen), _jitter(img, gen), c, s
 
 

@@ -44,6 +44,7 @@ class TerrainOptions:
     ramp_steps: int = 100
     score_weight: float = 0.5
     every: int = 1  # use every n-th image (doc 001: every tenth of a 10 Hz stream)
+    lighting_aug: bool = False  # also randomise the illumination (gain, tint, a shadow) per view
     val_sessions: list[str] | None = None
     label_version: dict | None = None  # {session: label-store version} the masks were made from
 
@@ -160,7 +161,7 @@ class TerrainTask:
     def training_step(self, model, batch, device):
         o = self.opts
         rgb, cls, score = batch
-        s_img, t_img, c, s = augment_pair(rgb, cls, score, self._gen, tuple(o.train_size))
+        s_img, t_img, c, s = augment_pair(rgb, cls, score, self._gen, tuple(o.train_size), lighting=o.lighting_aug)
         s_img, c, s = s_img.to(device), c.to(device), s.to(device)
         out = model(s_img)
         t_out = None
