@@ -505,3 +505,50 @@ def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server)
         assert not outside, outside
     finally:
         ctx.close()
+
+
+# ---------------------------------------------------------------------- point 11: the rerun web viewer, offline
+@pytest.mark.slow  # the viewer's wasm starts in software WebGL: ~1-2 min on the shared 2-core machine
+def test_rerun_web_viewer_through_the_app_makes_no_outside_request(browser, server):
+    import re
+    import time
+    from urllib.parse import quote
+
+    import httpx
+
+    r = httpx.post(f"{server}/api/sessions/demo_run/rerun", json={"frames": "0:20", "max_meshes": 2})
+    assert r.status_code == 202, r.text
+    t0 = time.time()
+    while (st := httpx.get(f"{server}/api/sessions/demo_run/rerun").json())["recording"]["status"] in ("queued", "running"):
+        assert time.time() - t0 < 120
+        time.sleep(0.3)
+    assert st["recording"]["status"] == "done", st
+    v = httpx.post(f"{server}/api/sessions/demo_run/rerun/viewer", json={}, timeout=60)
+    if v.status_code == 503:
+        pytest.skip(v.json()["detail"])
+    v = v.json()
+    try:
+        url = f"{server}{v['app_viewer']}?url={quote(server + v['app_rrd'], safe='')}"
+        page_r = httpx.get(url)
+        assert page_r.status_code == 200 and "default-src 'self'" in page_r.headers["content-security-policy"]
+        # no web-font links or outside scripts left in the page (its analytics snippet only runs on app.rerun.io)
+        assert "fonts.googleapis" not in page_r.text and not re.search(r'<script[^>]+src="https?://', page_r.text)
+        ctx = browser.new_context(viewport={"width": 900, "height": 600})
+        try:
+            requests: list = []
+            ctx.on("request", lambda q: requests.append(q.url))
+            page = ctx.new_page()
+            page.goto(url)
+            # the viewer starts (its canvas) and fetches the recording from the app
+            page.wait_for_selector("canvas", timeout=90_000)
+            t0 = time.time()
+            while not any("/rerun/files/" in u for u in requests):
+                assert time.time() - t0 < 60, requests
+                page.wait_for_timeout(200)
+            page.wait_for_timeout(1500)
+            outside = [u for u in requests if not u.startswith(server) and not u.startswith(("data:", "blob:"))]
+            assert not outside, outside
+        finally:
+            ctx.close()
+    finally:
+        httpx.delete(f"{server}/api/rerun/viewer")

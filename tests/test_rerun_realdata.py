@@ -35,5 +35,5 @@ def test_husky_bag_recording_poses(realdata, tmp_path):
             for k, tr, tk in zip(rb.column("frame").to_pylist(), rb.column("Transform3D:translation").to_pylist(), t):
                 seen.append(k)
                 np.testing.assert_allclose(tr[0], poses[k, :3], atol=1e-4)
-                assert tk == int(reader.timestamps[k])
+                assert tk == int(reader.timestamps[k]) - int(reader.timestamps[0])  # a duration since the first frame
     assert sorted(seen) == list(range(100, 600))

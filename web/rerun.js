@@ -5,6 +5,10 @@
 
 import { api, el, page, sidPath, withToken } from "./lib.js";
 
+// The viewer through the app (no outside request: CSP of /rerun-viewer/), reading the recording from
+// the app; the viewer's own port (v.url) only when the server is older.
+const viewerUrl = (v) => v.app_viewer ? withToken(`${v.app_viewer}?url=${encodeURIComponent(location.origin + v.app_rrd)}`) : v.url;
+
 function mount(pg) {
   const host = document.getElementById("actions");
   if (!host || document.getElementById("rerun-panel")) return;
@@ -37,7 +41,7 @@ function mount(pg) {
     const mine = v.running && v.session_id === pg.sessionId;
     stop.hidden = !v.running;
     link.hidden = !mine;
-    if (mine) { link.href = v.url; link.textContent = `viewer :${v.web_port}`; }
+    if (mine) { link.href = viewerUrl(v); link.textContent = "viewer"; link.title = `rerun web viewer (through this app; its own port: ${v.web_port})`; }
   }
 
   function showJob(job) {
@@ -87,7 +91,7 @@ function mount(pg) {
       const v = await api(`${base}/viewer`, { method: "POST", body: {} });
       status.textContent = "viewer running on 127.0.0.1";
       await refresh();
-      window.open(v.url, "_blank", "noopener");
+      window.open(viewerUrl(v), "_blank", "noopener");
     } catch (e) { status.textContent = e.message; status.className = "error"; }
   });
   stop.addEventListener("click", async () => {

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+import uuid
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -373,13 +374,15 @@ def log_session(
     blueprint = build_blueprint([c for c in cameras], present_layers, bool(pose_preds), [p.source for p in pose_preds])
 
     tmp = out.with_name(out.name + ".partial")
-    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or str(reader.name))
+    # a recording id of its own per recording (two recordings of one session do not merge in the viewer)
+    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or f"{reader.name}-{uuid.uuid4().hex[:12]}")
     rec.save(str(tmp), default_blueprint=blueprint)
     pool = ThreadPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else None
     try:
         def idx(fr: np.ndarray):
             fr = np.asarray(fr, np.int64)
-            return [rr.TimeColumn("frame", sequence=fr), rr.TimeColumn("time", timestamp=t_ns[fr].astype("datetime64[ns]"))]
+            # "time": a duration since the session's first frame (a run that starts at t = 0 showed 1970 dates)
+            return [rr.TimeColumn("frame", sequence=fr), rr.TimeColumn("time", duration=(t_ns[fr] - t_ns[0]).astype("timedelta64[ns]"))]
 
         clock = _StageClock(summary)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)

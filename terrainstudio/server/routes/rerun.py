@@ -14,10 +14,11 @@ rerun web viewer bound to 127.0.0.1.
 
 from __future__ import annotations
 
+import re
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from terrainstudio.workspace import InvalidRequest
@@ -89,22 +90,72 @@ def download_recording(session_id: str, st: State, name: str | None = None):
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
+@router.get("/api/sessions/{session_id}/rerun/files/{name}")
+def recording_file(session_id: str, name: str, st: State):
+    """A recording by name, at a path that ends in ``.rrd`` (the web viewer loads it from there)."""
+    path = st.workspace.recording_path(session_id, name)
+    return FileResponse(path, media_type="application/octet-stream")
+
+
+def _viewer_url(sid: str, status: dict) -> dict:
+    """``app_viewer`` / ``app_rrd``: the viewer through this app, loading the recording from the app
+    itself (``app_viewer?url=<origin + app_rrd>``): every request of that page stays on the app's
+    origin (CSP)."""
+    if status.get("running"):
+        from urllib.parse import quote
+
+        rrd = f"/api/sessions/{quote(sid.replace('/', '~'), safe='')}/rerun/files/{quote(status['file'], safe='')}"
+        status = {**status, "app_rrd": rrd, "app_viewer": "/rerun-viewer/"}  # open app_viewer?url=<origin + app_rrd>
+    return status
+
+
 @router.post("/api/sessions/{session_id}/rerun/viewer")
 def start_viewer(session_id: str, st: State, body: ViewerIn | None = None) -> dict:
-    """Serve a recording in a local rerun web viewer on 127.0.0.1 (replaces a running one)."""
+    """Serve a recording in a local rerun web viewer on 127.0.0.1 (replaces a running one); answers
+    its status with ``url`` (the viewer's own port) and ``app_viewer`` / ``app_rrd`` (through this
+    app, offline)."""
     sid = st.canonical_id(session_id)
     path = st.workspace.recording_path(sid, (body or ViewerIn()).file)
     try:
-        return st.workspace.rerun_viewer.start(path, session_id=sid)
+        return _viewer_url(sid, st.workspace.rerun_viewer.start(path, session_id=sid))
     except FileNotFoundError as exc:
         raise HTTPException(503, str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(502, str(exc)) from None
 
 
+# The rerun web viewer's page links web fonts, an analytics script and GitHub: through the app it is
+# served without them and under a Content-Security-Policy that allows only the app's own origin, so
+# the page makes no outside request (tests/test_e2e_ux.py checks it in Chromium).
+VIEWER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; style-src 'self' 'unsafe-inline'; "
+              "img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self'; worker-src 'self' blob:; "
+              "frame-ancestors 'self'; form-action 'self'; base-uri 'self'")
+_OUTSIDE = re.compile(r'<link[^>]+href="https?://[^"]*"[^>]*>|<script[^>]+src="https?://[^"]*"[^>]*>\s*</script>', re.I)
+
+
+@router.get("/rerun-viewer/{path:path}", include_in_schema=False)
+async def viewer_assets(path: str, st: State):
+    """The running rerun web viewer's files, through the app (CSP: only this origin)."""
+    import httpx
+
+    status = st.workspace.rerun_viewer.status()
+    if not status.get("running"):
+        raise HTTPException(404, "rerun viewer: none running (POST /api/sessions/{id}/rerun/viewer first)")
+    if ".." in path.split("/"):
+        raise HTTPException(400, "path: '..' is not allowed")
+    async with httpx.AsyncClient(timeout=30.0) as client:
+        r = await client.get(f"http://127.0.0.1:{status['web_port']}/{path}", headers={"Accept-Encoding": "identity"})
+    body, ctype = r.content, r.headers.get("content-type", "application/octet-stream")
+    if ctype.startswith("text/html"):
+        body = _OUTSIDE.sub("", r.text).encode()
+    return Response(body, status_code=r.status_code, media_type=ctype.split(";")[0],
+                    headers={"Content-Security-Policy": VIEWER_CSP, "Cache-Control": "no-cache"})
+
+
 @router.get("/api/rerun/viewer")
 def viewer_status(st: State) -> dict:
-    return st.workspace.rerun_viewer.status()
+    status = st.workspace.rerun_viewer.status()
+    return _viewer_url(status["session_id"], status) if status.get("running") and status.get("session_id") else status
 
 
 @router.delete("/api/rerun/viewer")
