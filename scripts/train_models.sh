@@ -14,7 +14,8 @@
 #                -> models/rigid_r_kkt (r+kkt from rigid_r, doc 000: the same pre-training)
 #                -> WORK/pose_regressor (g_omega on rigid_r's maps, eq. 5-6)
 #                -> models/rigid_r_p (r+p from rigid_r with the frozen g_omega)
-#      flexible: WORK/flexible_r (r with the visual features) -> WORK/soft_r_kkt_stage1 (soft r+kkt,
+#      flexible: models/flexible_r (r with the visual features: Table II's r, trained on the same
+#                runs) -> WORK/soft_r_kkt_stage1 (soft r+kkt,
 #                lr 1e-3: its rigid sub-network h_r starts from flexible_r) -> models/soft_r_kkt
 #                (the same at lr 1e-4); checkpoints picked on the validation loss
 #    validation: the last simulated run of each world (whole-session split, learn.splits).
@@ -76,6 +77,7 @@ flexible_chain() {
   log "flexible: simulated"
   have "$WORK/flexible_r" || $TS train support --method r --features --data "$DATA/flexible" --out "$WORK/flexible_r" \
     --lr 1e-3 --time-limit "$(cap 480)" "${common[@]}"
+  rm -rf "$MODELS/flexible_r" && cp -r "$WORK/flexible_r" "$MODELS/flexible_r"  # Table II's r (same data)
   log "flexible: flexible_r"
   soft=(--method r+kkt --soft --data "$DATA/flexible" --w-kkt 10 --w-l2 0.1)
   $TS train support "${soft[@]}" --init "$WORK/flexible_r" --out "$WORK/soft_r_kkt_stage1" --lr 1e-3 \
