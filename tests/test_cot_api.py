@@ -101,3 +101,22 @@ def test_viser_layer(viser_server):
     s = show_cot_layer(viser_server.scene, d)
     assert s["nodes"] == ["/cot/map", "/cot/measured"] and s["strides"] == 2
     remove_cot_layer(viser_server.scene)
+
+
+def test_cli_errors_and_cot_map(data, tmp_path):
+    from typer.testing import CliRunner
+
+    from terrainstudio.cli import app
+
+    run = CliRunner().invoke
+    r = run(app, ["train", "cot", "--data", str(data / "nopower"), "--out", str(tmp_path / "m")])
+    assert r.exit_code == 2 and "needs the power and the velocity" in r.output
+    shutil.copytree(data / "terrain_patches", tmp_path / "run")
+    r = run(app, ["evaluate", "cot", str(MODEL), "--data", str(tmp_path / "run")])
+    assert r.exit_code == 2 and "expected its aerial scan" in r.output
+    if (MODEL / "card.json").is_file():
+        r = run(app, ["cot-map", str(tmp_path / "run"), "--aerial", str(data / "terrain_patches_aerial.laz"), "--model", str(MODEL),
+                      "--resolution", "1.0", "--learner", "tree/Lab-M/Set"])
+        assert r.exit_code == 0, r.output
+        assert "30 x 30 cells of 1.0 m, learner tree/Lab-M/Set" in r.output
+        assert (tmp_path / "run" / "derived" / "cot" / "map.npz").is_file()
