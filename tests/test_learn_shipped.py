@@ -7,11 +7,12 @@ the test checks that no checkpoint's training data has the same content hash):
 
 * Table I (``indoor_obstacles``, rigid): heightmap RMS ``li > r >= r+kkt`` and r+kkt's roll, pitch,
   z RMS no worse than r's;
-* Table II (``outdoor_flexible``, flexible, against the true support): what the shipped soft r+kkt
-  model reaches against r, with slack (z halved, pitch -25 %, support error -5 %). Issue 13's target
-  (roll, pitch and z each -50 %, support -20 %) is not reached (roll gets worse on this run): that
-  shortfall is recorded in the README and docs/LEARN.md, not here
-  (r: an r checkpoint trained on ``outdoor_flexible`` runs when there is one, else the rigid r).
+* Table II (``outdoor_flexible``, flexible, against the true support): the shipped soft r+kkt
+  model against r trained on the same flexible runs (``flexible_r``; the rigid r when there is
+  none). Issue 13's target (roll, pitch and z each -50 %, support error -20 %) is measured on four
+  60 s held-out runs in the README / docs/LEARN.md; this 20 s run (10 keyframes) is too short for
+  roll (measured: roll -15 %, pitch -57 %, z -78 %, support -50 %), so it asserts, with slack:
+  z halved, pitch cut by 40 %, the support error by the target's 20 %, and roll no worse than r.
 
 Margins: a strict ordering must hold by :data:`STRICT_MARGIN` (li at least 5 % above r); a "no
 worse" one within :data:`NO_WORSE_TOL` (a tie in expectation, so the tolerance absorbs the noise of
@@ -35,9 +36,9 @@ DURATION_S = 20
 KEYFRAMES = 10  # evenly spaced keyframes per run (of 20)
 STRICT_MARGIN = 0.05
 NO_WORSE_TOL = {"heightmap": 0.05, "roll": 0.10, "pitch": 0.10, "z": 0.10}
-FLEX_POSE_CUT = 0.50
-FLEX_PITCH_REACHED = 0.25  # what the shipped model reaches (with slack), below the issue's target
-FLEX_HM_REACHED = 0.05
+FLEX_POSE_CUT = 0.50  # z
+FLEX_PITCH_REACHED = 0.40  # measured -57 % on this run
+FLEX_HM_REACHED = 0.20  # the issue's target; measured -50 % on this run
 
 
 def _support_checkpoints() -> list[Path]:
@@ -135,10 +136,11 @@ def _table_ii(result):
 
 
 def test_table_ii_soft_model_lowers_z_pitch_and_support_error(result):
-    """What the shipped soft r+kkt model does reach on the held-out flexible run (measured at seed 7:
-    z -74 %, pitch -46 %, support error -10 % against r), asserted with slack: z at least halved,
-    pitch cut by a quarter, the error against the true support lower by 5 %."""
+    """The shipped soft r+kkt model on the held-out flexible run against r (measured at seed 7, 20 s:
+    roll -15 %, pitch -57 %, z -78 %, support error -50 %), asserted with slack: z at least halved,
+    pitch cut by 40 %, the error against the true support by 20 %, roll no worse."""
     a, r, soft = _table_ii(result)
+    assert a["roll"][soft] <= a["roll"][r], a["roll"]
     assert a["z"][soft] <= (1 - FLEX_POSE_CUT) * a["z"][r], a["z"]
     assert a["pitch"][soft] <= (1 - FLEX_PITCH_REACHED) * a["pitch"][r], a["pitch"]
     assert a["heightmap"][soft] <= (1 - FLEX_HM_REACHED) * a["heightmap"][r], a["heightmap"]

@@ -166,7 +166,8 @@ def test_sparse_input_holds_no_measurement_after_t(runs, name):
 
 def test_features_are_cell_means_of_past_returns(runs):
     """Feature channel 0 (lidar intensity) of keyframe k: the mean intensity per world cell of the
-    returns of frames <= k (ceiling removed), cropped like the heights; NaN where the sparse input is."""
+    returns of frames <= k (ceiling removed), cropped like the heights; NaN where the sparse input is;
+    the last channel (lidar_height_spread) the per-cell max minus mean of those returns' heights."""
     res = runs["indoor"]
     r = SessionReader(res.path)
     pose = r.poses
@@ -195,6 +196,16 @@ def test_features_are_cell_means_of_past_returns(runs):
         colours = np.stack([sparse.layers[c] for c in ("red", "green", "blue")])
         fin = np.isfinite(colours)
         assert np.array_equal(fin.all(0), np.isfinite(sparse.elevation)) and colours[fin].min() >= 0 and colours[fin].max() <= 1
+        # lidar_height_spread: max minus mean of the past return heights per world cell (build_dem
+        # as the independent reference; the crop is linear, so crop(max) - crop(mean))
+        pz, at = pts[past][:, :3], np.r_[pose[k, :2], 0.0, 0.0, 0.0, pose[k, 5]]
+        want = _world_dem_crop(pz, None, at, None, "max") - _world_dem_crop(pz, None, at, None, "mean")
+        want[np.isnan(sparse.elevation)] = np.nan
+        got = sparse.layers["lidar_height_spread"]
+        both = np.isfinite(got) & np.isfinite(want)
+        assert both.sum() > 1000 and (np.isnan(got) != np.isnan(want)).mean() < 5e-4
+        assert np.quantile(np.abs(got[both] - want[both]), 0.999) < 1e-3, f"keyframe {kf}: height spreads differ"
+        assert got[both].min() >= -1e-4
 
 
 @pytest.mark.parametrize("name", ["indoor", "outdoor", "patches", "wall"])

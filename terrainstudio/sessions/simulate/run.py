@@ -45,7 +45,11 @@ from .worlds import World, make_world
 
 __all__ = ["SimConfig", "SimResult", "simulate", "true_poses", "keyframe_maps", "FEATURE_NAMES"]
 
-FEATURE_NAMES = ["lidar_intensity", "red", "green", "blue"]
+FEATURE_NAMES = ["lidar_intensity", "red", "green", "blue", "lidar_height_spread"]
+"""Visual / lidar feature channels of the keyframes (``--features``): the per-cell mean of each
+return's intensity and surface colour, and ``lidar_height_spread``, the per-cell max minus mean of
+the return heights (returns from inside vegetation spread below its top, doc 000's flexible
+terrain; rigid surfaces: the range noise only)."""
 _COT = np.array([m.cot for m in MATERIALS])
 _STIFF = np.array([m.stiffness for m in MATERIALS])
 
@@ -206,8 +210,9 @@ def keyframe_maps(
     bilinear (NaN-aware) in the world DEM, NaN where the world cell under the cell centre is empty.
 
     The feature channels (``values``) are per-world-cell means of the returns up to ``t`` (grown
-    the same way, one :class:`~terrainstudio.sessions.importers.maps.WorldGrid` per channel) cropped
-    with the same sampler, NaN where the sparse input is unknown.
+    the same way, one :class:`~terrainstudio.sessions.importers.maps.WorldGrid` per channel), then
+    one more channel, the per-cell max minus mean of the return heights (:data:`FEATURE_NAMES`),
+    cropped with the same sampler, NaN where the sparse input is unknown.
 
     Args:
         scans_world: N arrays ``(P_k, 3)`` float64: the returns of frame k registered with the
@@ -247,6 +252,8 @@ def keyframe_maps(
             g = WorldGrid(cfg.resolution, offset, moments=True, keep_tiles=keep)
             g.zref = 0.0  # plain sums of the values
             grids.append((g, np.concatenate([xy, vals[:, c:c + 1]], 1)))
+        gz = WorldGrid(cfg.resolution, offset, moments=True, keep_tiles=keep)  # the return heights
+        grids.append((gz, pts[keep_pt]))
         upto = np.searchsorted(frame_of, keyframes, side="right")  # kept returns of frames <= k
         feats = []
         done = 0
@@ -257,9 +264,10 @@ def keyframe_maps(
                 done = int(upto[n])
             x, y, _, _, _, yaw = (float(v) for v in pose[k])
             cells = window_cells(grids[0][0], x, y, radius)
-            wins = [g.window(*cells, "mean") for g, _ in grids]
+            wins = [g.window(*cells, "mean") for g, _ in grids[:-1]]
+            spread = gz.window(*cells, "max").elevation - gz.window(*cells, "mean").elevation
             sampler = CropSampler(wins[0], x, y, 0.0, yaw, cfg.shape, cfg.resolution)
-            feats.append(sampler.bilinear(np.stack([w.elevation for w in wins]), np.float32))
+            feats.append(sampler.bilinear(np.stack([w.elevation for w in wins] + [spread]), np.float32))
     out = []
     for n, (k, sp, gt) in enumerate(import_keyframe_maps(acc, t_ns, pose, keyframes, cfg)):
         fe = None
