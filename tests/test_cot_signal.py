@@ -52,3 +52,19 @@ def test_session_without_power_gets_a_clear_message(tmp_path):
     r = SessionReader(tmp_path / "nopower")
     with pytest.raises(CotSignalError, match=r"needs the power and the velocity.*no power \(frames/power.npy\) and no velocity"):
         cot_per_stride(r)
+
+
+def test_signals_route_plots_the_cot_per_stride(copy_session):
+    """The CoT per stride is a series of GET /signals (plotted under the timeline), held over each stride."""
+    from fastapi.testclient import TestClient
+
+    from terrainstudio.server import create_app
+
+    path = copy_session(SAMPLE)
+    c = TestClient(create_app(path.parent, start_viser=False))
+    s = c.get("/api/sessions/terrain_patches/signals").json()
+    sig = cot_per_stride(SessionReader(path))
+    assert len(s["cot"]) == len(s["t_s"])
+    for k in (0, sig.start[0], sig.start[3] + 1, sig.end[-1] - 1):
+        st = np.flatnonzero((sig.start <= k) & (k < sig.end))
+        assert (s["cot"][k] is None) if len(st) == 0 else s["cot"][k] == pytest.approx(sig.cot[st[0]])

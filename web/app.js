@@ -378,6 +378,7 @@ async function initSession() {
       { name: "speed [m/s]", lines: [{ values: sig.speed, color: "#c678dd" }] },
     ];
     if (sig.power) plotSeries.push({ name: "power [W]", lines: [{ values: sig.power, color: "#ff7b72" }] });
+    if (sig.cot) plotSeries.push({ name: "CoT per stride", lines: [{ values: sig.cot, color: "#d9822b" }] });
     plot.set(sig.t_s, plotSeries);
   }
 

@@ -159,7 +159,7 @@ def _list(a) -> list:
 @router.get("/api/sessions/{session_id}/signals")
 def signals(session_id: str, st: State) -> dict:
     """Per-frame series for the plots: time (s), roll, pitch, yaw (rad), x, y, z (m), speed (m/s),
-    power (W, null when not recorded)."""
+    power (W, null when not recorded), cot (doc 003 CoT per stride, null without power / velocity)."""
     r = st.reader(session_id)
     ts = np.asarray(r.timestamps, np.int64)
     p = np.asarray(r.poses, float)
@@ -169,7 +169,21 @@ def signals(session_id: str, st: State) -> dict:
         "roll": _list(p[:, 3]), "pitch": _list(p[:, 4]), "yaw": _list(p[:, 5]),
         "speed": _list(_speed(r)),
         "power": _list(r.power) if r.power is not None else None,
+        "cot": _cot_per_frame(r),
     }
+
+
+def _cot_per_frame(r) -> list | None:
+    """Doc 003's CoT per stride (docs/COT.md) held over each stride's frames; None without power / velocity."""
+    from terrainstudio.learn.cot.signal import CotSignalError, cot_per_stride
+
+    try:
+        sig = cot_per_stride(r)
+    except CotSignalError:
+        return None
+    out = np.full(int(r.n_frames), np.nan)
+    out[sig.start[0]:sig.end[-1]] = np.repeat(sig.cot, sig.end - sig.start)  # strides are consecutive windows
+    return _list(out)
 
 
 @router.get("/api/sessions/{session_id}/frames/{frame}")
