@@ -194,10 +194,10 @@ def submit_app_training(ws, session_ids: list[str], name: str | None = None, max
 
 
 def _run_train(ws, ctx: JobContext, params: dict) -> dict:
-    from terrainstudio.infer.registry import Cancelled
     from terrainstudio.learn.terrain.dataset import prepare_weak_labels
     from terrainstudio.learn.terrain.train import TerrainTask
-    from terrainstudio.learn.trainer import train
+
+    from .training import train_in_job
 
     sessions, options, config, task, prepare = ctx.job.payload
     if prepare:
@@ -206,14 +206,7 @@ def _run_train(ws, ctx: JobContext, params: dict) -> dict:
             ctx.check_cancelled()
             ctx.progress(f"labels of {sid}", i, len(prepare))
             prepare_weak_labels(path, ws.label_store.state(sid).transitions, class_names=names)
-    task = task or TerrainTask(sessions, options, seed=config.seed)
-    res = train(task, config, on_progress=ctx.progress, should_stop=ctx.cancel_event.is_set)
-    result = {"out": str(res.best_dir), "stopped": res.stopped, "metrics": res.card.metrics,
-              "n_parameters": res.card.n_parameters, "train_time_s": res.card.train_time_s, "method": res.card.method}
-    if res.stopped == "cancelled":
-        ctx.job.result = result
-        raise Cancelled()
-    return result
+    return train_in_job(ctx, task or TerrainTask(sessions, options, seed=config.seed), config)
 
 
 # ---------------------------------------------------------------- ground reaction score

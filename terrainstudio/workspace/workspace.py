@@ -410,19 +410,12 @@ class Workspace:
                                 title=f"train support {options.method}{' soft' if options.soft else ''} -> {out.name}")
 
     def _run_train(self, ctx: JobContext, params: dict) -> dict:
-        from terrainstudio.infer.registry import Cancelled
         from terrainstudio.learn.support.train import SupportTask
-        from terrainstudio.learn.trainer import train
+
+        from .training import train_in_job
 
         sessions, options, config, task = ctx.job.payload
-        task = task or SupportTask(sessions, options, seed=config.seed)
-        res = train(task, config, on_progress=ctx.progress, should_stop=ctx.cancel_event.is_set)
-        result = {"out": str(res.best_dir), "stopped": res.stopped, "metrics": res.card.metrics,
-                  "n_parameters": res.card.n_parameters, "train_time_s": res.card.train_time_s, "method": res.card.method}
-        if res.stopped == "cancelled":
-            ctx.job.result = result
-            raise Cancelled()
-        return result
+        return train_in_job(ctx, task or SupportTask(sessions, options, seed=config.seed), config)
 
     # ---------------------------------------------------------------- kinds
     def _job_kinds(self) -> list[JobKind]:
