@@ -258,6 +258,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     sc = _wait_scene(base, tab, lambda s: s["scene"]["frame"] == 37 and "predicted:li" in s["scene"]["maps"])
     page.wait_for_function("[...document.querySelectorAll('#robot-map option')].some(o => o.value === 'predicted:li')", polling=100)
     page.evaluate("window.TS.showTab('view')")
+    page.check("#show_solver")  # the solver's robot is a toggle (one robot by default)
     page.select_option("#robot-map", "predicted:li")
     sc = _wait_scene(base, tab, lambda s: s["scene"]["robot"]["map"] == "predicted:li"
                      and (s["scene"]["solver"] or {}).get("status") == "shown", timeout=300)
@@ -266,6 +267,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     _wait_scene(base, tab, lambda s: s["scene"]["maps"]["predicted:li"].get("color_mode") == "error")
     if SHOTS:
         time.sleep(2.0)  # let the software renderer draw the new colours before the picture
+    page.evaluate("window.TS.showTab('infer')")  # Table I and the error plots in the picture
     _shot(page, "session_results.png")
     assert not errors, errors
     _SHARED[base] = (page, errors)  # the next tests go on in this page (its tab keeps its own state)
@@ -324,6 +326,7 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     _wait_scene(base, tab, lambda s: s["scene"]["labels"]["visible"] is True)
     if SHOTS:
         time.sleep(2.0)
+    page.evaluate("window.TS.showTab('labels')")
     _shot(page, "session_labels.png")
     assert not errors, errors
 

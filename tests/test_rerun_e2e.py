@@ -35,7 +35,7 @@ def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
         try:
             page = browser.new_page()
             page.add_init_script("window.__opened = []; window.open = (u) => { window.__opened.push(String(u)); return null; };")
-            page.goto(f"{base}/session/run_e2e")
+            page.goto(f"{base}/session/run_e2e?tab=rerun")  # the side panel's rerun tab
             page.wait_for_selector("#actions #rerun-write", timeout=90_000)
             page.fill("#rerun-frames", "5:30")
             page.click("#rerun-write")
@@ -47,7 +47,7 @@ def test_write_and_open_viewer_from_the_session_page(server, chromium_path):
             # window.open is recorded instead of loading the viewer's WASM under software rendering
             page.wait_for_function("window.__opened.length > 0", timeout=90_000)
             url = page.evaluate("window.__opened[0]")
-            assert url.startswith("http://127.0.0.1:")
+            assert url.startswith(f"{base}/rerun-viewer/?url=")  # through the app (CSP: no outside request)
             import httpx
 
             assert httpx.get(url, timeout=30).status_code == 200  # the rerun web viewer answers

@@ -158,9 +158,9 @@ def test_pose_at_frame_k_equals_session(recording, reader):
         R = Rotation.from_quat(r["Transform3D:quaternion"][0]).as_matrix()  # scipy: xyzw, like rerun
         np.testing.assert_allclose(R, rpy_to_matrix(*poses[k, 3:]), atol=1e-6)
     # the time timeline is the duration since the session's first frame (issue 19: no 1970 dates)
-    t = np.array([r["time"] for r in rows], np.int64)  # ns
+    t = np.array([np.timedelta64(r["time"], "ns").astype(np.int64) for r in rows], np.int64)  # read back as timedelta (µs)
     ts = np.asarray(reader.timestamps)
-    np.testing.assert_array_equal(t, ts[RANGE[0] : RANGE[1]] - ts[0])
+    np.testing.assert_allclose(t, ts[RANGE[0] : RANGE[1]] - ts[0], rtol=0, atol=1000)
 
 
 def test_number_of_images_equals_camera_frames_in_range(recording, reader):
