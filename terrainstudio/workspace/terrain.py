@@ -41,37 +41,29 @@ __all__ = [
     "terrain_status",
 ]
 
-APP_MODELS_DIR = "models"
 _MODEL_CACHE: dict = {}
 _LOCK = threading.Lock()
 
 
 # ---------------------------------------------------------------- models
-def _shipped_models_dir() -> Path:
-    return Path(__file__).resolve().parents[2] / "models"
-
-
 def terrain_models(ws) -> list[dict]:
     """Terrain checkpoints: the shipped ones (``models/``) and those trained in this data folder."""
     from terrainstudio.learn.checkpoint import read_card
 
+    from .training import checkpoint_dirs
+
     out = []
-    for root, origin in ((_shipped_models_dir(), "shipped"), (ws.data_dir / APP_MODELS_DIR, "data")):
-        if not root.is_dir():
+    for d, origin in checkpoint_dirs(ws):
+        try:
+            card = read_card(d)
+        except ValueError:
             continue
-        for d in sorted(root.iterdir()):
-            if not (d / "card.json").is_file():
-                continue
-            try:
-                card = read_card(d)
-            except ValueError:
-                continue
-            if card.task != "terrain":
-                continue
-            out.append({"id": f"{origin}:{d.name}", "name": d.name, "origin": origin, "path": str(d),
-                        "method": card.method, "classes": card.extra.get("class_names", []),
-                        "metrics": {k: v for k, v in card.metrics.items() if k.startswith("val_")},
-                        "label_version": card.extra.get("label_version"), "created": card.created})
+        if card.task != "terrain":
+            continue
+        out.append({"id": f"{origin}:{d.name}", "name": d.name, "origin": origin, "path": str(d),
+                    "method": card.method, "classes": card.extra.get("class_names", []),
+                    "metrics": {k: v for k, v in card.metrics.items() if k.startswith("val_")},
+                    "label_version": card.extra.get("label_version"), "created": card.created})
     return out
 
 
@@ -187,6 +179,8 @@ def submit_app_training(ws, session_ids: list[str], name: str | None = None, max
     val = [str(ws.reader(ws.canonical_id(val_session)).path)] if val_session else None
     opts = TerrainOptions(class_ids=[c.id for c in vocab], class_names=[c.name for c in vocab], val_sessions=val,
                           label_version={sid: store.state(sid).version for sid in sids})
+    from .training import APP_MODELS_DIR
+
     cfg = TrainConfig(out_dir=ws.data_dir / APP_MODELS_DIR / name, epochs=1000, max_steps=max_steps, batch_size=8, lr=2e-3,
                       threads=1, progress=False, keep_last=False,
                       select_metric="val_mean_acc" if val else "train_loss", select_mode="max" if val else "min")

@@ -3,9 +3,24 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from .jobs import JobContext
 
-__all__ = ["train_in_job"]
+__all__ = ["train_in_job", "checkpoint_dirs", "APP_MODELS_DIR"]
+
+#: Models trained from the app go to ``<data folder>/models/<name>``.
+APP_MODELS_DIR = "models"
+
+
+def checkpoint_dirs(ws) -> list[tuple[Path, str]]:
+    """``(folder, origin)`` of every checkpoint folder (one with a ``card.json``): the shipped ones in
+    the checkout's ``models/`` (origin ``"shipped"``), then those trained in the data folder (``"data"``)."""
+    out = []
+    for root, origin in ((Path(__file__).resolve().parents[2] / "models", "shipped"), (ws.data_dir / APP_MODELS_DIR, "data")):
+        if root.is_dir():
+            out.extend((d, origin) for d in sorted(root.iterdir()) if (d / "card.json").is_file())
+    return out
 
 
 def train_in_job(ctx: JobContext, task, config) -> dict:
