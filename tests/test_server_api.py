@@ -248,7 +248,7 @@ def test_app_state_is_typed_and_every_body_has_a_schema(client):
     assert isinstance(st, ServerState) and isinstance(st.workspace, Workspace)
     assert st.jobs is st.workspace.jobs and set(st.jobs.kinds()) >= {"infer", "propagate", "rerun", "import"}
     h = client.get("/api/health").json()
-    assert set(h["routers"]) == {"sessions", "jobs", "labels", "holds", "rerun", "viewer"}
+    assert {"sessions", "jobs", "labels", "holds", "rerun", "viewer"} <= set(h["routers"])  # areas add theirs
     spec = client.get("/openapi.json").json()
     for path, ops in spec["paths"].items():
         for verb, op in ops.items():
