@@ -34,3 +34,30 @@ def test_recordings_have_their_own_ids_and_a_duration_timeline(tmp_path):
             np.testing.assert_array_equal(t, ts[np.asarray(rb.column("frame").to_pylist())] - ts[0])
             return
     raise AssertionError("no /world/robot chunk")
+
+
+def test_terrain_meshes_have_normals(tmp_path):
+    from terrainstudio.viz.rerun_log import heightmap_mesh, vertex_normals
+
+    # a tilted plane z = 0.3 x - 0.2 y: every normal is (-0.3, 0.2, 1) / |.| (analytic)
+    H, W, res = 20, 16, 0.1
+    from terrainstudio.core.grid import axis_centers
+
+    X, Y = np.meshgrid(axis_centers(H, res, 0.0), axis_centers(W, res, 0.0), indexing="ij")
+    verts, tris, _ = heightmap_mesh((0.3 * X - 0.2 * Y).astype(np.float32), res, (0.0, 0.0), stride=1)
+    n = vertex_normals(verts, tris)
+    want = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
+    np.testing.assert_allclose(n, np.broadcast_to(want, n.shape), atol=1e-5)
+    # the recording's terrain meshes carry them (rerun draws them lit)
+    s = write_rerun_test_session(tmp_path, n_frames=20)
+    log_session(s, tmp_path / "a.rrd", RerunLogConfig(max_meshes=2, depth="none"))
+    found = 0
+    for chunk in RrdReader(tmp_path / "a.rrd").stream():
+        if chunk.entity_path.startswith("/world/terrain/") and not chunk.is_static:
+            rb = chunk.to_record_batch()
+            names = rb.schema.names
+            assert "Mesh3D:vertex_normals" in names, names
+            nn = np.asarray(rb.column("Mesh3D:vertex_normals").to_pylist()[0], float)
+            assert nn.shape[1] == 3 and np.allclose(np.linalg.norm(nn, axis=1), 1.0, atol=1e-5) and (nn[:, 2] > 0).all()
+            found += 1
+    assert found

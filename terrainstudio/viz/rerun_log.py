@@ -232,6 +232,23 @@ def heightmap_mesh(heights: np.ndarray, resolution: float, center=(0.0, 0.0), st
     return verts, grid_triangles(Hs, Ws), known.reshape(-1)
 
 
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit vertex normals ``(V, 3)`` float32 of a triangle mesh: the area-weighted sum of the normals
+    of the faces around each vertex, turned to point up (+z) for a terrain (rerun lights a mesh
+    with normals; without them it is drawn unlit). A vertex of no face gets (0, 0, 1)."""
+    v = np.asarray(vertices, np.float64)
+    t = np.asarray(triangles, np.int64)
+    n = np.zeros_like(v)
+    if len(t):
+        fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # |fn| = 2 * area
+        for k in range(3):
+            np.add.at(n, t[:, k], fn)
+    n[n[:, 2] < 0] *= -1.0
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(ln > 1e-12, n / np.maximum(ln, 1e-12), np.array([0.0, 0.0, 1.0]))
+    return n.astype(np.float32)
+
+
 def grid_triangles(Hs: int, Ws: int) -> np.ndarray:
     """Two triangles per grid quad of an ``(Hs, Ws)`` vertex grid (row-major vertex ids): ``(T, 3)`` uint32."""
     v = np.arange(Hs * Ws, dtype=np.uint32).reshape(Hs, Ws)
@@ -279,7 +296,10 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
             plots.append(rrb.TimeSeriesView(origin="plots/error", contents=contents, name=title))
     elif has_predictions:
         plots.append(rrb.TimeSeriesView(origin="plots/error", name="errors"))
-    plots.append(rrb.TimeSeriesView(origin="plots/energy", name="power, speed, CoT"))
+    # speed, power and CoT apart: three units, three plots
+    plots += [rrb.TimeSeriesView(origin="plots/energy/speed", name="speed [m/s]"),
+              rrb.TimeSeriesView(origin="plots/energy/power", name="power [W]"),
+              rrb.TimeSeriesView(origin="plots/energy/cot", name="cost of transport [-]")]
     right_parts = []
     if image_views:
         right_parts.append(rrb.Tabs(*image_views, name="images"))
@@ -628,7 +648,8 @@ def _log_truth_world(rec, rr, reader, cfg: RerunLogConfig) -> None:
     lo, hi = robust_range(verts[known, 2]) if known.any() else (-1.0, 1.0)
     cols = colorize(verts[:, 2], lo, hi, colormap_lut("turbo"))
     cols[~known] = (90, 90, 90)
-    rec.log("world/truth_terrain", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=cols), static=True)
+    rec.log("world/truth_terrain", rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=cols,
+                                             vertex_normals=vertex_normals(verts, tris)), static=True)
 
 
 def _layer_getters(reader, predictions: Predictions | None):
@@ -742,13 +763,13 @@ def _log_keyframes(rec, rr, reader, kf_frames_all, kf_sel, idx, cfg, predictions
             for m in mesh_layers:
                 h = el.get(m)
                 if h is None:  # an empty mesh: nothing stale shown at this keyframe's pose
-                    out["mesh"][m] = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), None)
+                    out["mesh"][m] = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), None, np.zeros((0, 3), np.float32))
                     continue
                 hm = maps[m]
                 verts, tris, known = heightmap_mesh(h, float(getattr(hm, "resolution", 0.1)), tuple(getattr(hm, "center", (0.0, 0.0))), cfg.mesh_stride)
                 cols = colorize(verts[:, 2], lo, hi, turbo)
                 cols[~known] = (90, 90, 90)
-                out["mesh"][m] = (verts, cols, tris)
+                out["mesh"][m] = (verts, cols, tris, vertex_normals(verts, tris))
         return out
 
     for start in range(0, len(kf_sel), cfg.batch):
@@ -791,10 +812,11 @@ def _send_keyframe_chunk(rec, rr, results, fr, idx, layers, mesh_layers, poses, 
                 continue
             V = np.concatenate([r[1] for r in rows])
             C = np.concatenate([r[2] for r in rows])
+            Nn = np.concatenate([r[4] for r in rows])
             rec.send_columns(
                 f"world/terrain/{m}",
                 indexes=idx(np.asarray([r[0] for r in rows], np.int64)),
-                columns=rr.Mesh3D.columns(vertex_positions=V, vertex_colors=C).partition([len(r[1]) for r in rows]),
+                columns=rr.Mesh3D.columns(vertex_positions=V, vertex_colors=C, vertex_normals=Nn).partition([len(r[1]) for r in rows]),
             )
             summary.n_meshes += sum(len(r[1]) > 0 for r in rows)
 
