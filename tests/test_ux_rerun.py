@@ -61,3 +61,30 @@ def test_terrain_meshes_have_normals(tmp_path):
             assert nn.shape[1] == 3 and np.allclose(np.linalg.norm(nn, axis=1), 1.0, atol=1e-5) and (nn[:, 2] > 0).all()
             found += 1
     assert found
+
+
+def test_sensors_and_the_true_trajectory_are_logged(tmp_path):
+    s = write_rerun_test_session(tmp_path, n_frames=20)
+    reader = SessionReader(s)
+    log_session(s, tmp_path / "a.rrd", RerunLogConfig(max_meshes=1, depth="none"))
+    got: dict = {}
+    for chunk in RrdReader(tmp_path / "a.rrd").stream():
+        rb = chunk.to_record_batch()
+        if "Scalars:scalars" in rb.schema.names and not chunk.is_static:
+            vals = [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
+            got.setdefault(chunk.entity_path, {}).update(dict(zip(rb.column("frame").to_pylist(), vals)))
+        if chunk.entity_path == "/world/trajectory/truth" and "LineStrips3D:strips" in rb.schema.names:
+            got["truth"] = np.asarray(rb.column("LineStrips3D:strips").to_pylist()[0][0], float)
+    frames = sorted(got["/plots/z/ground_truth"])
+    if reader.imu is not None:
+        imu = np.asarray(reader.imu)
+        np.testing.assert_allclose([got["/plots/imu/accel/z"][k] for k in frames], imu[frames, 2], rtol=1e-6)
+        np.testing.assert_allclose([got["/plots/imu/gyro/x"][k] for k in frames], imu[frames, 3], rtol=1e-6)
+    if reader.joints is not None:
+        path = next(p for p in got if p.startswith("/plots/joints/"))
+        assert len(got[path]) == len(frames)
+    if reader.foot_force is not None:
+        assert "/plots/foot_force/0" in got
+    assert reader.imu is not None or reader.joints is not None or reader.foot_force is not None
+    if reader.truth_poses is not None:
+        np.testing.assert_allclose(got["truth"], np.asarray(reader.truth_poses)[:, :3], atol=1e-5)

@@ -269,7 +269,8 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
     Args:
         cameras: camera names; map_layers: entity names under ``maps/`` (``predicted/<m>`` and
             ``error/<m>`` included: the errors get a grid of their own).
-        has_predictions: an ``errors`` view of all of ``plots/error`` (when no ``pose_sources``).
+        has_predictions: kept for the callers; without ``pose_sources`` there is no errors plot (it
+            would be empty: the map errors are pictures).
         pose_sources: the pose sources of ``plots/error/<source>``: one error view per quantity
             (roll, pitch, z, magnitude) comparing the sources.
     """
@@ -294,9 +295,10 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
         for q, title in (("magnitude", "error magnitude [deg]"), ("roll", "roll error [deg]"), ("pitch", "pitch error [deg]"), ("z", "z error [m]")):
             contents = [f"+ /plots/error/{_slug(src)}/{q}" for src in pose_sources]
             plots.append(rrb.TimeSeriesView(origin="plots/error", contents=contents, name=title))
-    elif has_predictions:
-        plots.append(rrb.TimeSeriesView(origin="plots/error", name="errors"))
-    # speed, power and CoT apart: three units, three plots
+    # no pose predictions: no (empty) errors view; map errors are pictures of the maps grid
+    # speed, power and CoT apart: three units, three plots; the recorded sensors
+    plots += [rrb.TimeSeriesView(origin="plots/imu", name="IMU"), rrb.TimeSeriesView(origin="plots/joints", name="joints [deg]"),
+              rrb.TimeSeriesView(origin="plots/foot_force", name="foot forces [N]")]
     plots += [rrb.TimeSeriesView(origin="plots/energy/speed", name="speed [m/s]"),
               rrb.TimeSeriesView(origin="plots/energy/power", name="power [W]"),
               rrb.TimeSeriesView(origin="plots/energy/cot", name="cost of transport [-]")]
@@ -538,6 +540,41 @@ def _log_robot_and_series(rec, rr, reader, frames, idx, predictions: Predictions
             cot = cost_of_transport(P, float(robot.total_mass), v)
             rec.log("plots/energy/cot", rr.SeriesLines(colors=[[148, 103, 189]], names=["cost of transport P/(m g v)"]), static=True)
             rec.send_columns("plots/energy/cot", indexes=ix, columns=rr.Scalars.columns(scalars=cot))
+    _log_sensors(rec, rr, reader, frames, ix)
+
+
+def _log_sensors(rec, rr, reader, frames, ix) -> None:
+    """The recorded sensors as time series (``plots/imu/{accel,gyro}/<axis>``, ``plots/joints/<name>``
+    [deg], ``plots/foot_force/<i>`` [N]) and the simulator's true trajectory
+    (``world/trajectory/truth``, noise-free; the recorded one is the estimate)."""
+    def series(path, values, name, color):
+        rec.log(path, rr.SeriesLines(colors=[color], names=[name]), static=True)
+        rec.send_columns(path, indexes=ix, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
+
+    palette = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127]]
+    imu = getattr(reader, "imu", None)
+    if imu is not None:
+        a = np.asarray(imu, np.float64)[frames]
+        for i, ax in enumerate("xyz"):
+            series(f"plots/imu/accel/{ax}", a[:, i], f"a{ax} [m/s²]", palette[i])
+            series(f"plots/imu/gyro/{ax}", a[:, 3 + i], f"ω{ax} [rad/s]", palette[i])
+    joints = getattr(reader, "joints", None)
+    if joints is not None:
+        J = np.asarray(joints, np.float64)[frames]
+        names = list(getattr(reader, "joint_names", None) or [f"joint_{i}" for i in range(J.shape[1])])
+        for i, name in enumerate(names[: J.shape[1]]):
+            series(f"plots/joints/{_slug(name)}", np.degrees(J[:, i]), f"{name} [deg]", palette[i % len(palette)])
+    ff = getattr(reader, "foot_force", None)
+    if ff is not None:
+        F = np.asarray(ff, np.float64)[frames]
+        F = F.reshape(len(frames), -1) if F.ndim > 1 else F[:, None]
+        for i in range(F.shape[1]):
+            series(f"plots/foot_force/{i}", F[:, i], f"foot {i} [N]", palette[i % len(palette)])
+    truth = getattr(reader, "truth_poses", None)
+    if truth is not None:
+        tp = np.asarray(truth, np.float64)[frames]
+        rec.log("world/trajectory/truth", rr.LineStrips3D([tp[:, :3]], colors=[[255, 255, 255]], radii=[0.012], labels=["true (simulator)"]),
+                static=True)
 
 
 #: Colours of the prediction sources (series and trajectories), in the order they are logged.
