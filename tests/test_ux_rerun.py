@@ -88,3 +88,17 @@ def test_sensors_and_the_true_trajectory_are_logged(tmp_path):
     assert reader.imu is not None or reader.joints is not None or reader.foot_force is not None
     if reader.truth_poses is not None:
         np.testing.assert_allclose(got["truth"], np.asarray(reader.truth_poses)[:, :3], atol=1e-5)
+
+
+def test_no_copy_of_the_recorded_trajectory_labelled_predicted(tmp_path):
+    from terrainstudio.viz.rerun_sources import PosePrediction, Predictions
+
+    s = write_rerun_test_session(tmp_path, n_frames=20)
+    poses = np.asarray(SessionReader(s).poses)
+    same = PosePrediction(source="same", method="pose", version="1", map="ground_truth", roll=poses[:, 3], pitch=poses[:, 4], z=poses[:, 2], xy=None)
+    lower = PosePrediction(source="lower", method="pose", version="1", map="li", roll=poses[:, 3], pitch=poses[:, 4], z=poses[:, 2] - 0.05, xy=None)
+    log_session(s, tmp_path / "a.rrd", RerunLogConfig(max_meshes=0, depth="none", with_derived=True),
+                predictions=Predictions(poses=[same, lower]))
+    paths = {c.entity_path for c in RrdReader(tmp_path / "a.rrd").stream()}
+    assert "/world/trajectory/predicted/lower" in paths
+    assert "/world/trajectory/predicted/same" not in paths  # it would be the recorded trajectory again

@@ -619,8 +619,12 @@ def _log_pose_predictions(rec, rr, poses: np.ndarray, frames: np.ndarray, ix, pr
             rec.send_columns(path, indexes=ix, columns=rr.Scalars.columns(scalars=vals))
         xyp = np.asarray(pp.xy, np.float64)[frames] if pp.xy is not None else poses[:, :2]
         traj = np.column_stack([xyp, pz])
-        traj = traj[np.isfinite(traj).all(axis=1)]
-        if len(traj) > 1:
+        ok = np.isfinite(traj).all(axis=1)
+        # a trajectory of its own only where it differs from the recorded one (else it is a copy
+        # of it labelled "predicted")
+        differs = bool(ok.any()) and float(np.abs(traj[ok] - poses[ok, :3]).max()) > 1e-3
+        traj = traj[ok]
+        if len(traj) > 1 and differs:
             label = f"predicted ({pp.method} v{pp.version}{f' on {pp.map}' if pp.map else ''})"
             rec.log(f"world/trajectory/predicted/{src}", rr.LineStrips3D([traj], colors=col, radii=[0.015], labels=[label]), static=True)
 
