@@ -552,3 +552,29 @@ def test_rerun_web_viewer_through_the_app_makes_no_outside_request(browser, serv
             ctx.close()
     finally:
         httpx.delete(f"{server}/api/rerun/viewer")
+
+
+def test_timeline_zoom(browser, server):
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        page = _open(browser, f"{server}/session/demo_run?frame=30", context=ctx)
+        _labels_ready(page)
+        page.click("#zoom-in")
+        z = page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]")
+        assert z[0] <= 30 <= z[1] and z[1] - z[0] <= (N - 1) // 2 + 1
+        # the label bands use the same window: a boundary at the window's start sits at the left edge
+        page.evaluate(f"() => window.TS.seek({z[0]})")
+        page.evaluate("() => document.activeElement && document.activeElement.blur()")
+        page.keyboard.press("1")
+        page.wait_for_selector(f'#timeline-bands .lb-handle[data-frame="{z[0]}"]')
+        track = page.locator("#lb-track").bounding_box()
+        h = page.locator(f'#timeline-bands .lb-handle[data-frame="{z[0]}"]').bounding_box()
+        assert abs((h["x"] + h["width"] / 2) - track["x"]) < 3
+        # the playhead leaving the window pans it; "all" shows the whole run again
+        page.evaluate(f"() => window.TS.seek({N - 1})")
+        z2 = page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]")
+        assert z2[1] == N - 1 and z2[1] - z2[0] == z[1] - z[0]
+        page.click("#zoom-all")
+        assert page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]") == [0, N - 1]
+    finally:
+        ctx.close()

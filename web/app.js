@@ -92,12 +92,14 @@ class Plot {
     canvas.addEventListener("click", (ev) => {
       if (!this.t.length) return;
       const r = canvas.getBoundingClientRect(); const x = (ev.clientX - r.left) / r.width;
-      const t = this.t[0] + x * (this.t[this.t.length - 1] - this.t[0]);
+      const a = this.range ? this.range[0] : this.t[0], b = this.range ? this.range[1] : this.t[this.t.length - 1];
+      const t = a + x * (b - a);
       this.onSeek && this.onSeek(t);
     });
     new ResizeObserver(() => this.draw()).observe(canvas);
   }
   set(t, series) { this.t = t; this.series = series; this.draw(); }
+  setRange(range) { this.range = range; this.draw(); }  // [t0, t1] s shown (the timeline's zoom), or null
   setCursor(t) { this.cursor = t; this.draw(); }
   draw() {
     const c = this.c, dpr = window.devicePixelRatio || 1;
@@ -106,7 +108,7 @@ class Plot {
     const g = c.getContext("2d"); g.setTransform(dpr, 0, 0, dpr, 0, 0); g.clearRect(0, 0, W, H);
     const n = this.series.length; if (!n || !this.t.length) return;
     const AX = 14;  // the time axis below the strips
-    const t0 = this.t[0], t1 = this.t[this.t.length - 1] || 1, sh = (H - AX) / n, left = 44;
+    const t0 = this.range ? this.range[0] : this.t[0], t1 = this.range ? this.range[1] : (this.t[this.t.length - 1] || 1), sh = (H - AX) / n, left = 44;
     const X = (t) => left + (t - t0) / Math.max(t1 - t0, 1e-9) * (W - left - 4);
     // time axis: ticks at a 1-2-5 step, labelled in seconds
     const span = Math.max(t1 - t0, 1e-9), raw = span / Math.max(2, (W - left) / 70);
@@ -233,6 +235,8 @@ async function initSession() {
     k = Math.max(0, Math.min(info.n_frames - 1, Math.round(k)));
     if (!fromPlay) playT = tS[k];
     if (k === cur() && lastSent === k) return;
+    const z = page.get().zoom;  // a zoomed timeline follows the playhead out of its window
+    if (z && (k < z[0] || k > z[1])) { const w = z[1] - z[0], lo = Math.max(0, Math.min(info.n_frames - 1 - w, k - Math.round(w / 2))); setZoom([lo, lo + w]); }
     slider.value = k; frameInput.value = k;
     $("#time-label").textContent = `t = ${fmt(tS[k], 2)} s`;
     plot.setCursor(tS[k]); errPlot.setCursor(tS[k]); errStrip.cursor();
@@ -267,6 +271,24 @@ async function initSession() {
     toast(`bookmarked frame ${k} (t = ${fmt(tS[k], 2)} s)`);
   }
   $("#bookmark-add").addEventListener("click", addBookmark);
+  // timeline zoom: the slider, the label bands and the plots show frames [a, b] (page.zoom)
+  function setZoom(z) {
+    const n = info.n_frames - 1;
+    if (z && (z[0] <= 0 && z[1] >= n)) z = null;
+    page.set({ zoom: z });
+    slider.min = z ? z[0] : 0; slider.max = z ? z[1] : n; slider.value = cur();
+    const r = z ? [tS[z[0]], tS[z[1]]] : null;
+    plot.setRange(r); errPlot.setRange(r);
+    $("#zoom-label").textContent = z ? `${fmt(tS[z[0]], 1)}–${fmt(tS[z[1]], 1)} s` : "";
+  }
+  function zoomBy(f) {
+    const n = info.n_frames - 1, [a, b] = page.get().zoom || [0, n];
+    const w = Math.max(10, Math.round((b - a) * f)), lo = Math.max(0, Math.min(n - w, Math.round(cur() - w / 2)));
+    setZoom(w >= n ? null : [lo, Math.min(n, lo + w)]);
+  }
+  $("#zoom-in").addEventListener("click", () => zoomBy(0.5));
+  $("#zoom-out").addEventListener("click", () => zoomBy(2));
+  $("#zoom-all").addEventListener("click", () => setZoom(null));
   renderBookmarks();
   // before the first keyframe there is no heightmap to show: say so (the session opens at frame 0)
   function mapNote(k) {

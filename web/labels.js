@@ -201,25 +201,31 @@ async function pollLive() {
 // ------------------------------------------------------------------ rendering
 function classById(id) { return S.classes.find((c) => c.id === id) || { id, name: `class ${id}`, color: "#888888" }; }
 
+// the timeline's zoom (app.js sets page.zoom = [first, last] frame shown, or null: the whole run)
+function viewWindow() {
+  const z = page.get().zoom;
+  return z ? z : [0, Math.max(1, S.nFrames - 1)];
+}
+function xPct(f) { const [a, b] = viewWindow(); return 100 * (f - a) / Math.max(1, b - a); }
+
 function renderBands() {
   const host = $("#timeline-bands");
   if (!host) return;
   let track = $("#lb-track");
   if (!track) {
-    track = el("div", { id: "lb-track", style: "position:relative;height:18px;background:#2a2d33;border-radius:2px;cursor:pointer;user-select:none;touch-action:none" });
+    track = el("div", { id: "lb-track", style: "position:relative;height:18px;background:#2a2d33;border-radius:2px;cursor:pointer;user-select:none;touch-action:none;clip-path:inset(-6px 0 -6px 0)" });
     host.style.height = "auto";
     host.replaceChildren(track);
     track.addEventListener("pointerdown", onTrackDown);
   }
-  const n = Math.max(1, S.nFrames - 1);
-  const pct = (f) => (100 * f / n) + "%";
+  const pct = (f) => xPct(f) + "%";
   const kids = [];
   S.transitions.forEach((t, i) => {
     const end = i + 1 < S.transitions.length ? S.transitions[i + 1].frame : S.nFrames - 1;
     const c = classById(t.class_id);
     kids.push(el("div", {
       class: "lb-band", "data-frame": t.frame, "data-class": c.name, title: `${c.name}: frames ${t.frame}–${end}`,
-      style: `position:absolute;top:0;bottom:0;left:${pct(t.frame)};width:calc(${pct(end - t.frame)} + 1px);background:${c.color};opacity:0.85`,
+      style: `position:absolute;top:0;bottom:0;left:${pct(t.frame)};width:calc(${xPct(end) - xPct(t.frame)}% + 1px);background:${c.color};opacity:0.85`,
     }));
   });
   S.transitions.forEach((t) => {
@@ -236,7 +242,7 @@ function renderBands() {
 
 function updateCursor() {
   const c = $("#lb-cursor");
-  if (c) c.style.left = (100 * frameNow() / Math.max(1, S.nFrames - 1)) + "%";
+  if (c) c.style.left = xPct(frameNow()) + "%";
   const cur = $("#lb-current");
   if (cur) {
     const k = classAt(frameNow());
@@ -252,7 +258,8 @@ function classAt(frame) {
 
 function frameFromX(track, clientX) {
   const r = track.getBoundingClientRect();
-  return Math.round(Math.max(0, Math.min(1, (clientX - r.left) / r.width)) * (S.nFrames - 1));
+  const [a, b] = viewWindow();
+  return Math.round(a + Math.max(0, Math.min(1, (clientX - r.left) / r.width)) * (b - a));
 }
 
 function onTrackDown(e) {
@@ -276,7 +283,7 @@ function onTrackDown(e) {
   track.setPointerCapture(e.pointerId);
   const move = (ev) => {
     to = Math.max(lo + 1, Math.min(hi - 1, frameFromX(track, ev.clientX)));
-    if (handle) handle.style.left = (100 * to / Math.max(1, S.nFrames - 1)) + "%";
+    if (handle) handle.style.left = xPct(to) + "%";
   };
   const up = () => {
     track.removeEventListener("pointermove", move);
@@ -523,6 +530,7 @@ async function init(pg) {
   updateOverlay();
   document.addEventListener("keydown", onKey);
   page.watch("frame", () => { updateCursor(); updateOverlay(); });
+  page.watch("zoom", () => renderBands());
   const cs = $("#camera-select"); if (cs) cs.addEventListener("change", updateOverlay);
   const ck = $("#camera-kind"); if (ck) ck.addEventListener("change", updateOverlay);
   document.addEventListener("pointerdown", (e) => {

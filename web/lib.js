@@ -110,9 +110,10 @@ export function createStore(initial) {
 
 /** The session page's state. app.js sets sessionId, tabId, nFrames, timestamps (ns), frame, and last
  * `session` (GET /api/sessions/{id}: null until loaded, the panels mount on it); labels.js sets
- * labelClasses (the terrain-class vocabulary); activeTool ("labels" or null) says who gets ctrl+z. */
+ * labelClasses (the terrain-class vocabulary); activeTool ("labels" or null) says who gets ctrl+z;
+ * zoom: [first, last] frame the timeline shows (null: the whole run; app.js sets it). */
 export const page = createStore({
-  sessionId: null, tabId: null, session: null, nFrames: 0, timestamps: [], frame: 0, labelClasses: [], activeTool: null,
+  sessionId: null, tabId: null, session: null, nFrames: 0, timestamps: [], frame: 0, labelClasses: [], activeTool: null, zoom: null,
 });
 /** Show frame k (clamped): the timeline, camera, plots, 3D view and panels follow. Set by app.js. */
 page.seek = () => {};
