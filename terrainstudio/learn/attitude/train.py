@@ -44,19 +44,19 @@ __all__ = ["AttitudeTrainOptions", "train_attitude", "training_samples", "fit_at
 class AttitudeTrainOptions:
     """Settings of :func:`train_attitude` (defaults: doc 002 and the CPU budget above)."""
 
-    linear_features: int = 28
-    pwc_features_pitch: int = 60
-    pwc_features_roll: int = 15
-    patience: int = 6
-    eps: float = 1e-3
-    gp_features: int = 16
-    gp_subset: int = 800
-    gp_restarts: int = 0
-    gp_noise_floor: float = 0.05
-    selection_samples: int | None = None
-    val_fraction: float = 0.2
-    seed: int = 0
-    methods: tuple[str, ...] = ("linear", "pwc", "gp")
+    linear_features: int = 28  # most Haar features Alg. 1 selects for the linear model
+    pwc_features_pitch: int = 60  # ... for the piecewise-constant pitch model
+    pwc_features_roll: int = 15  # ... for the piecewise-constant roll model
+    patience: int = 6  # Alg. 1 stops after this many additions without a lower validation error
+    eps: float = 1e-3  # ridge term of eq. 3.5 / 3.9 (times 1 / var(y))
+    gp_features: int = 16  # selected Haar features the GP's ARD kernel sees (plus the two flipper angles)
+    gp_subset: int = 800  # training samples of the exact GP (a seeded random subset)
+    gp_restarts: int = 0  # extra random restarts of the GP's hyper-parameter fit
+    gp_noise_floor: float = 0.05  # lower bound of the GP's noise level, fraction of var(y)
+    selection_samples: int | None = None  # Alg. 1 scores candidates on this many samples (None: all)
+    val_fraction: float = 0.2  # share of the samples (time blocks) that validate Alg. 1
+    seed: int = 0  # validation split, subsets and GP restarts
+    methods: tuple[str, ...] = ("linear", "pwc", "gp")  # which regressors to fit
 
     def __post_init__(self) -> None:
         bad = set(self.methods) - {"linear", "pwc", "gp"}

@@ -13,6 +13,7 @@ pixels equal to ``unknown_value`` (default 0 for images) or with alpha 0 become 
 
 from __future__ import annotations
 
+import inspect
 import re
 from pathlib import Path
 
@@ -133,21 +134,15 @@ def read_raster(
     return Heightmap({"elevation": np.ascontiguousarray(layer, np.float32)}, float(resolution), (0.0, 0.0), "map", {"source": str(p)})
 
 
-def import_dem(
-    path,
-    out_dir,
-    resolution: float | None = None,
-    height_range: float | None = None,
-    min_height: float = 0.0,
-    unknown_value: float | None = None,
-    z_scale: float = 1.0,
-    name: str | None = None,
-    robot: str = "tracked_flippers",
-    overwrite: bool = False,
-    progress=None,
-) -> Path:
-    """Import one raster as a one-frame session (see :func:`read_raster` for the arguments;
-    ``progress``: ``callable(stage, done, total)`` like the other importers).
+def import_dem(path, out_dir, name: str | None = None, robot: str = "tracked_flippers", overwrite: bool = False,
+               progress=None, **raster) -> Path:
+    """Import one raster as a one-frame session.
+
+    Args:
+        path, raster: the file and the keyword options of :func:`read_raster` (``resolution``,
+            ``height_range``, ``min_height``, ``unknown_value``, ``z_scale``).
+        out_dir, name, robot, overwrite: where the session goes (name default: the file's stem).
+        progress: ``callable(stage, done, total)`` like the other importers.
 
     Returns:
         the session folder; its keyframe 0 holds the raster as both sparse input and ground truth.
@@ -156,7 +151,8 @@ def import_dem(
 
     if progress is not None:
         progress("raster", 0, 2)
-    hm = read_raster(path, resolution, height_range, min_height, unknown_value, z_scale)
+    hm = read_raster(path, **raster)
+    opts = {k: raster.get(k, v.default) for k, v in inspect.signature(read_raster).parameters.items() if k != "path"}
     if progress is not None:
         progress("raster", 1, 2)
     if not np.isfinite(hm.elevation).any():
@@ -170,9 +166,9 @@ def import_dem(
             "importer": "dem",
             "path": str(p),
             "resolution": hm.resolution,
-            "height_range": height_range,
-            "min_height": min_height,
-            "unknown_value": unknown_value,
+            "height_range": opts["height_range"],
+            "min_height": opts["min_height"],
+            "unknown_value": opts["unknown_value"],
             "orientation": "image up = +y, image right = +x",
             "known_fraction": hm.known_fraction(),
         }
