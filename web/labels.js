@@ -29,7 +29,7 @@ function applyServer(lab) {
   S.version = lab.version;
   S.transitions = lab.transitions.map((t) => ({ frame: t.frame, t_ns: t.t_ns, class_id: t.class_id }));
   S.canUndo = lab.can_undo; S.canRedo = lab.can_redo;
-  if (lab.classes) S.classes = lab.classes;
+  if (lab.classes && JSON.stringify(lab.classes) !== JSON.stringify(S.classes)) S.classes = lab.classes;  // same vocabulary: same array (no re-render downstream)
   if (lab.classes_version !== undefined) S.classesVersion = lab.classes_version;
   if (S.selected !== null && !S.transitions.some((t) => t.frame === S.selected)) S.selected = null;
 }
