@@ -117,6 +117,22 @@ def test_overlay_cost_grid_and_a_planned_path(server, browser):
 
     r = SessionReader(data / "legged")
     k = 100
+
+    seen = []
+
+    def at_frame():  # the 3D view shows frame k (its keyframe map is what a click hits)
+        # a seek made before the tab's socket opened can be lost (the page then skips a seek to the
+        # frame it believes it sent): step off and back
+        page.evaluate(f"window.TS.seek({k - 1}); window.TS.seek({k})")
+        s = httpx.get(f"{base}/api/tabs/{tab}/scene", params={"wait": 2.0}, timeout=30).json()
+        seen[:] = [{key: s.get(key) for key in ("connected", "version", "applied_version", "error")} | {"frame": s["state"].get("frame")}]
+        return s["connected"] and s["state"]["frame"] == k and s["applied_version"] >= s["version"]
+
+    try:
+        _wait(at_frame, what=f"the 3D view at frame {k}")
+    except AssertionError as e:
+        raise AssertionError(f"{e}: {seen}") from None
+
     x, y = r.poses[k, :2]
     for dx in (1.0, 2.5):
         _wait(lambda: httpx.post(f"{base}/api/tabs/{tab}/pick", timeout=60,
