@@ -98,7 +98,8 @@ def test_side_panels_in_tabs_remembered(browser, server):
         # remembered: a reload (and another page of the browser) opens on the holds tab
         page.reload()
         page.wait_for_function("() => window.TS && window.TS.tabs && window.TS.tabs.current() === 'holds'")
-        assert page.locator("#paint-panel").is_visible() and not page.locator("#color-mode").is_visible()
+        page.wait_for_selector("#paint")  # the hold painter mounted and shown
+        assert not page.locator("#color-mode").is_visible()
         # ?tab= opens a tab without changing the remembered one
         other = _open(browser, f"{server}/session/demo_run?tab=rerun", context=ctx)
         assert other.evaluate("window.TS.tabs.current()") == "rerun"
@@ -567,9 +568,11 @@ def test_timeline_zoom(browser, server):
         page.evaluate("() => document.activeElement && document.activeElement.blur()")
         page.keyboard.press("1")
         page.wait_for_selector(f'#timeline-bands .lb-handle[data-frame="{z[0]}"]')
-        track = page.locator("#lb-track").bounding_box()
-        h = page.locator(f'#timeline-bands .lb-handle[data-frame="{z[0]}"]').bounding_box()
-        assert abs((h["x"] + h["width"] / 2) - track["x"]) < 3
+        # (one read of both boxes: the bands are redrawn when the server confirms the edit)
+        off = page.evaluate(f"""() => {{ const t = document.querySelector('#lb-track').getBoundingClientRect();
+            const h = document.querySelector('#timeline-bands .lb-handle[data-frame="{z[0]}"]').getBoundingClientRect();
+            return h.left + h.width / 2 - t.left; }}""")
+        assert abs(off) < 3, off
         # the playhead leaving the window pans it; "all" shows the whole run again
         page.evaluate(f"() => window.TS.seek({N - 1})")
         z2 = page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]")

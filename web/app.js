@@ -217,6 +217,7 @@ async function initSession() {
     ws.onclose = () => { wsReady = false; if (!viewerOff) setTimeout(connectWs, 1000); };
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
+      if (ev.type === "applied" && ev.color_range) { colorRange = ev.color_range; mapLegend($("#color-mode").value); }
       if (ev.type === "applied") { if (!layersLoaded || (ev.layers && ev.layers.join(",") !== shownLayers.join(","))) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") { showCell(ev.report); page.set({ lastClick: ev.report }); }
       else if (ev.type === "job") { refreshJobs(); refreshResults(); layersLoaded = false; }

@@ -367,7 +367,8 @@ class ViewerManager:
             if (summary.get("labels") or {}).get("available"):
                 layers.append("labels")
             self.push_event(t, {"type": "applied", "frame": state.frame, "version": version,
-                                "update_ms": summary.get("update_ms"), "error": t.error, "layers": layers})
+                                "update_ms": summary.get("update_ms"), "error": t.error, "layers": layers,
+                                "color_range": summary.get("color_range")})  # the page's height legend follows it
 
     def _idle_work(self, t: Tab, version: int, state, scene, reader, robot) -> None:
         time.sleep(0.4)
