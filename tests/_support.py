@@ -20,6 +20,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def open_session_page(browser, base: str, sid: str, viewport=(1200, 800), timeout_ms: int = 120000, frames: str = "> 0"):
+    """A new page of ``browser`` on ``{base}/session/{sid}``, waited until the session is loaded
+    (``window.TS.nFrames {frames}``); returns ``(page, errors)``, the page's uncaught errors
+    collected into the list as they happen."""
+    errors: list = []
+    page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+    page.set_default_timeout(timeout_ms)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{base}/session/{sid}")
+    page.wait_for_function(f"window.TS && window.TS.nFrames {frames}", polling=100)
+    return page, errors
+
+
 @contextmanager
 def serve(app, timeout_s: float = 60.0, **config):
     """Run ``app`` under uvicorn in a daemon thread on a free 127.0.0.1 port; yields its base URL.

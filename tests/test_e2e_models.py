@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from terrainstudio.testing.synthetic import make_synthetic_session
-from _support import serve
+from _support import open_session_page, serve
 
 pytestmark = pytest.mark.e2e
 
@@ -71,12 +71,7 @@ def _viewer_pixels(page) -> np.ndarray:
 
 def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser):
     base, app, data = server
-    errors: list = []
-    page = browser.new_page(viewport={"width": 1100, "height": 720})
-    page.set_default_timeout(180000)
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(f"{base}/session/run")
-    page.wait_for_function("window.TS && window.TS.nFrames === 40", polling=100)
+    page, errors = open_session_page(browser, base, "run", viewport=(1100, 720), timeout_ms=180000, frames="=== 40")
     tab = page.evaluate("window.TS.tabId")
     _scene(base, tab, lambda s: "ground_truth" in s["scene"]["maps"])
     # the inference panel offers the model (and the pose on its map)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from _support import serve
+from _support import open_session_page, serve
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -66,12 +66,7 @@ def _wait(fn, timeout=120.0, what="condition"):
 
 
 def _open(browser, base, sid):
-    errors: list = []
-    page = browser.new_page(viewport={"width": 1200, "height": 800})
-    page.set_default_timeout(120000)
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(f"{base}/session/{sid}")
-    page.wait_for_function("window.TS && window.TS.nFrames > 0", polling=100)
+    page, errors = open_session_page(browser, base, sid)
     page.evaluate("window.TS.showTab && window.TS.showTab('terrain')")
     page.wait_for_selector("#terrain-panel[data-ready='1']", state="attached")
     return page, errors

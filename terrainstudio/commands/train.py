@@ -24,19 +24,9 @@ train_app = typer.Typer(name="train", help="Train learned models (doc 000 suppor
 
 def _sessions(data: List[Path]) -> list[Path]:
     """Session folders: each DIR is a session (has manifest.json) or a folder of sessions."""
-    out = []
-    for d in data:
-        d = Path(d)
-        if (d / "manifest.json").is_file():
-            out.append(d)
-        elif d.is_dir():
-            found = sorted(p for p in d.iterdir() if (p / "manifest.json").is_file())
-            if not found:
-                raise ValueError(f"--data {d}: neither a session nor a folder of sessions")
-            out.extend(found)
-        else:
-            raise ValueError(f"--data {d}: no such folder")
-    return out
+    from terrainstudio.core.folders import expand_folders
+
+    return expand_folders(data, "manifest.json", "session", option="--data ")
 
 
 def _config(out: Path, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress,

@@ -61,19 +61,9 @@ def physics_attitude(reader, vox, s: AttitudeSamples, cfg: AttitudeDataConfig = 
 def find_models(paths) -> list[Path]:
     """Checkpoint folders: a path with a ``card.json`` is one; a folder (e.g. ``models/``) gives its
     attitude checkpoints."""
-    from ..checkpoint import read_card
     from ..support.evaluate import expand_models
 
-    out = []
-    for p in map(Path, paths):
-        if (p / "card.json").is_file() or not p.is_dir():
-            out.append(p)  # the loader reports a missing or foreign checkpoint
-            continue
-        found = [q for q in expand_models([p]) if read_card(q).task == "attitude"]
-        if not found:
-            raise ValueError(f"{p}: neither an attitude checkpoint nor a folder holding one")
-        out.extend(found)
-    return out
+    return expand_models(paths, task="attitude")  # the loader reports a missing or foreign checkpoint
 
 
 def evaluate_attitude(models, sessions, shifts=(0, 1, 2, 3, 4), physics: bool = True,

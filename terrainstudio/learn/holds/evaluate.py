@@ -22,27 +22,11 @@ __all__ = ["evaluate_holds", "format_text", "model_dirs", "json_safe"]
 
 def model_dirs(paths) -> list[Path]:
     """Checkpoint folders: each path is one (has card.json) or a folder of them (only hold models)."""
-    import json
+    from terrainstudio.core.folders import expand_folders
 
-    out = []
-    for p in paths:
-        p = Path(p)
-        if (p / "card.json").is_file():
-            out.append(p)
-        elif p.is_dir():
-            found = []
-            for q in sorted(p.iterdir()):
-                try:
-                    if json.loads((q / "card.json").read_text()).get("task") == "holds":
-                        found.append(q)
-                except (OSError, ValueError):
-                    continue
-            if not found:
-                raise ValueError(f"{p}: neither a hold checkpoint nor a folder of them")
-            out += found
-        else:
-            raise ValueError(f"{p}: no such checkpoint folder")
-    return out
+    from ..support.evaluate import _card_task
+
+    return expand_folders(paths, "card.json", "hold checkpoint", keep=lambda q: _card_task(q) == "holds")
 
 
 def evaluate_holds(models, sessions, threshold: float = 0.5, source: str = "truth", hold_store=None,

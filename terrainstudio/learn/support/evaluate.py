@@ -184,34 +184,32 @@ def model_column(path, device: str = "cpu", name: str | None = None) -> Column:
     return Column(name or path.name, method, _is_soft(card), predict, info, robot=card.robot)
 
 
-def expand_models(paths) -> list[Path]:
+def expand_models(paths, task: str | None = None) -> list[Path]:
     """Checkpoint folders from ``paths``: a folder with a ``card.json`` is one, another folder
-    contributes its sub-folders that have one (e.g. ``models/``)."""
-    out = []
-    for p in map(Path, paths):
-        if (p / "card.json").is_file() or not p.is_dir():
-            out.append(p)  # a missing path is reported by the loader
-            continue
-        subs = sorted(q for q in p.iterdir() if (q / "card.json").is_file())
-        if not subs:
-            raise ValueError(f"{p}: neither a checkpoint (no card.json) nor a folder of checkpoints")
-        out.extend(subs)
-    return out
+    contributes its sub-folders that have one (e.g. ``models/``; with ``task`` only that task's);
+    a missing path is passed on (the loader reports it)."""
+    from terrainstudio.core.folders import expand_folders
+
+    keep = None if task is None else (lambda q: _card_task(q) == task)
+    return expand_folders(paths, "card.json", "checkpoint" if task is None else f"{task} checkpoint", keep=keep, missing_ok=True)
+
+
+def _card_task(folder: Path) -> str | None:
+    """The ``task`` of a checkpoint folder's card (None when it is unreadable)."""
+    import json
+
+    try:
+        return json.loads((Path(folder) / "card.json").read_text()).get("task")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def expand_sessions(paths) -> list[Path]:
     """Session folders from ``paths``: a folder with a ``manifest.json`` is one, another folder
     contributes its sub-folders that have one."""
-    out = []
-    for p in map(Path, paths):
-        if (p / "manifest.json").is_file():
-            out.append(p)
-            continue
-        subs = sorted(q for q in p.iterdir() if (q / "manifest.json").is_file()) if p.is_dir() else []
-        if not subs:
-            raise ValueError(f"{p}: neither a session (no manifest.json) nor a folder of sessions")
-        out.extend(subs)
-    return out
+    from terrainstudio.core.folders import expand_folders
+
+    return expand_folders(paths, "manifest.json", "session")
 
 
 def select_keyframes(K: int, keyframes="all") -> np.ndarray:
