@@ -101,6 +101,7 @@ def test_predict_accept_undo_reload(server, browser):
     page.reload()
     page.wait_for_function("window.TS && window.TS.paint && window.TS.paint.loaded && window.TS.paint.version === %d" % v2, timeout=60_000)
     assert np.array_equal(_local(page), painted)  # the painted mask is intact after the reload
+    page.wait_for_function("[...document.querySelector('#paint-image').options].every(o => o.dataset.status)", timeout=30_000)
     status = page.evaluate("[...document.querySelector('#paint-image').options].map(o => o.dataset.status)")
     assert status == ["painted", "untouched"]
     # the route button answers (found or with its reason) and draws nothing broken

@@ -152,5 +152,8 @@ def attitude_advice(ws, session_id: str, frame: int, model: str | None = None, d
     path, m = _model(model)
     if isinstance(frame, bool) or not isinstance(frame, int) or not 0 <= frame < reader.n_frames:
         raise InvalidRequest(f"frame: expected 0..{reader.n_frames - 1}, found {frame!r}")
-    out = advise_modes(m, reader, frame, D, limits_deg=lim, physics=physics)
+    try:
+        out = advise_modes(m, reader, frame, D, limits_deg=lim, physics=physics)
+    except ValueError as e:  # e.g. no DEM under the robot ahead of this frame (the pose solver's column)
+        raise InvalidRequest(f"frame {frame}: no advice: {e}") from None
     return {"session": session_id, "model": path.name, **out}
