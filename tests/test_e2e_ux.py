@@ -414,16 +414,24 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
         tab = page.evaluate("window.TS.tabId")
         assert not page.is_checked("#show_solver")
         import time
+        # the legend shows the colour range of the scene as applied: wait until the server has applied
+        # the newest state (frame 13; the seek to 30 may still be in flight on a slow machine) and the
+        # page's legend agrees with that scene's range (a later re-apply may move it: read it again)
         t0 = time.time()
         while True:
             sc = httpx.get(f"{server}/api/tabs/{tab}/scene", params={"wait": 2.0}, timeout=30).json()
-            if sc.get("scene") and sc["scene"].get("color_range"):
-                break
-            assert time.time() - t0 < 90
+            settled = (sc.get("scene") and sc["scene"].get("color_range") and sc["state"]["frame"] == 13
+                       and sc["applied_version"] >= sc["version"])
+            if settled:
+                lo, hi = sc["scene"]["color_range"]
+                shown = (page.text_content("#legend-lo"), page.text_content("#legend-hi"))
+                if shown == (f"{lo:.2f}", f"{hi:.2f} m"):
+                    break
+            assert time.time() - t0 < 90, (sc.get("state"), sc.get("scene", {}) and sc["scene"].get("color_range"),
+                                           page.text_content("#legend-hi"))
+            time.sleep(0.3)
         assert sc["state"]["show_solver"] is False
-        lo, hi = sc["scene"]["color_range"]
-        page.wait_for_function(f"() => document.querySelector('#legend-hi').textContent === '{hi:.2f} m'", polling=200)
-        assert page.text_content("#legend-lo") == f"{lo:.2f}" and "[m]" in page.text_content("#legend-map-title")
+        assert "[m]" in page.text_content("#legend-map-title")
         page.select_option("#color-mode", "error")
         assert page.text_content("#legend-hi") == "+0.30 m" and "too low" in page.text_content("#legend-map-title")
         assert "in collision" in page.text_content("#legend-robot") and page.locator("#legend-robot .swatch").count() == 4
