@@ -60,6 +60,18 @@ def _scene(base, tab, pred, timeout=120.0):
     raise AssertionError(f"scene did not reach the expected state: {str(last)[:600]}")
 
 
+def _settled_pixels(page, timeout=60.0) -> np.ndarray:
+    """The 3D view's pixels once two pictures 0.5 s apart agree (the renderer has caught up)."""
+    prev, t0 = _viewer_pixels(page), time.time()
+    while time.time() - t0 < timeout:
+        time.sleep(0.5)
+        cur = _viewer_pixels(page)
+        if float((np.abs(cur - prev).sum(axis=2) > 30).mean()) < 1e-4:
+            return cur
+        prev = cur
+    return prev
+
+
 def _viewer_pixels(page) -> np.ndarray:
     import io
 
@@ -100,13 +112,12 @@ def test_predict_a_run_show_the_layer_and_read_the_models_column(server, browser
             page.uncheck(f'input[data-layer="{other}"]')
     page.uncheck(f'input[data-layer="{layer}"]')
     _scene(base, tab, lambda s: not s["scene"]["maps"][layer]["visible"] and not s["scene"]["maps"]["ground_truth"]["visible"])
-    time.sleep(1.5)  # software WebGL: let the frame be drawn
-    hidden = _viewer_pixels(page)
+    hidden = _settled_pixels(page)  # software WebGL: the frame without the layer, once drawn
     page.check(f'input[data-layer="{layer}"]')
     sc = _scene(base, tab, lambda s: s["scene"]["maps"][layer]["visible"])
     assert sc["scene"]["maps"][layer]["n_vertices_known"] > 0
-    changed = 0.0
-    for _ in range(20):  # until the renderer has drawn the mesh
+    changed, t0 = 0.0, time.time()
+    while time.time() - t0 < 90:  # until the (software) renderer has drawn the mesh; slow under load
         time.sleep(0.5)
         changed = float((np.abs(_viewer_pixels(page) - hidden).sum(axis=2) > 30).mean())
         if changed > 0.01:
