@@ -75,6 +75,13 @@ def _smallest_eigvec(a00, a01, a02, a11, a12, a22, lam):
     return vx * s, vy * s, vz * s, True
 
 
+@nb.njit(cache=True, inline="always")
+def _add_moments(sxx, sxy, sxz, syy, syz, szz, dx, dy, dz):
+    """The six second moments plus the outer product of ``(dx, dy, dz)`` (upper triangle)."""
+    return (sxx + dx * dx, sxy + dx * dy, sxz + dx * dz,
+            syy + dy * dy, syz + dy * dz, szz + dz * dz)
+
+
 @nb.njit(cache=True, parallel=True)
 def neighbourhood_features(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, r_col, r_geo, k, normal, own, out, counts):
     """Fill ``out (M, 23)`` and ``counts (M,)`` (see features.compute_features for the columns).
@@ -130,12 +137,7 @@ def _one_query(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, rc2, rg2, k, n
                 sx += dx
                 sy += dy
                 sz += dz
-                sxx += dx * dx
-                sxy += dx * dy
-                sxz += dx * dz
-                syy += dy * dy
-                syz += dy * dz
-                szz += dz * dz
+                sxx, sxy, sxz, syy, syz, szz = _add_moments(sxx, sxy, sxz, syy, syz, szz, dx, dy, dz)
                 h = H[p]
                 sh += h
                 shh += h * h
@@ -204,15 +206,8 @@ def _one_query(P, C, LAB, H, Q, HQ, starts, x0, y0, nx, ny, cell, rc2, rg2, k, n
         a00 = a01 = a02 = a11 = a12 = a22 = 0.0
         for s in range(k):
             if ki[s] >= 0:
-                ex = P[ki[s], 0] - mx
-                ey = P[ki[s], 1] - my
-                ez = P[ki[s], 2] - mz
-                a00 += ex * ex
-                a01 += ex * ey
-                a02 += ex * ez
-                a11 += ey * ey
-                a12 += ey * ez
-                a22 += ez * ez
+                a00, a01, a02, a11, a12, a22 = _add_moments(a00, a01, a02, a11, a12, a22,
+                                                             P[ki[s], 0] - mx, P[ki[s], 1] - my, P[ki[s], 2] - mz)
         l1, l2, l3 = _eigvals_sym3(a00, a01, a02, a11, a12, a22)
         vx, vy, vz, ok = _smallest_eigvec(a00, a01, a02, a11, a12, a22, l3)
     if ok:

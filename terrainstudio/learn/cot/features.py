@@ -21,12 +21,12 @@ Where a neighbourhood has too few points for a statistic (fewer than 3 for the s
 3 of the 5 neighbours within 0.3 m for the normal), the value is 0 (shape) or the global normal
 (orientation); the count is returned so that callers can drop such points.
 
-Every neighbourhood comes from one KD-tree (``scipy.spatial.cKDTree``): all pairs within 0.3 m
-as arrays (``query_pairs`` / ``sparse_distance_matrix``), the 0.2 m pairs filtered from them; the
-per-point sums (counts, first and second moments, colour sums) are one sparse-matrix product
-over the pairs, and the eigen-decompositions are batched ``numpy.linalg.eigh`` over (M, 3, 3)
-stacks: no Python loop touches a point. (open3d's tensor NNS was 5-7x slower on this CPU for
-the same radius search, see docs/COT.md.)
+Every neighbourhood comes from one compiled pass per query (numba, :mod:`._kernels`) over a 2D
+cell list of ``r_geom`` cells: the moments of the ``r_geom`` sphere, the colour sums of the
+``r_colour`` sphere, the height extremes and the ``k`` nearest neighbours, then closed-form 3 x 3
+symmetric eigen-decompositions; a KD-tree (``scipy.spatial.cKDTree``) only finds a query's own
+nearest point. (open3d's tensor NNS was 5-7x slower on this CPU for the same radius search, see
+docs/COT.md.)
 """
 
 from __future__ import annotations
@@ -48,20 +48,19 @@ FEATURE_COLUMNS: list[str] = (
      "normal_x", "normal_y", "normal_z"]
 )
 _COL = {c: i for i, c in enumerate(FEATURE_COLUMNS)}
-COLOUR_SETS: dict[str, list[str]] = {
-    "None": [],
-    "RGB-P": FEATURE_COLUMNS[0:3],
-    "Lab-P": FEATURE_COLUMNS[3:6],
-    "RGB-M": FEATURE_COLUMNS[6:9],
-    "Lab-M": FEATURE_COLUMNS[9:12],
-}
-GEOM_SETS: dict[str, list[str]] = {
-    "None": [],
-    "Height": FEATURE_COLUMNS[12:16],
-    "Shape": FEATURE_COLUMNS[16:20],
-    "Ori": FEATURE_COLUMNS[20:23],
-    "Set": FEATURE_COLUMNS[12:23],
-}
+#: The feature sets of Table I: ``(family, name, first column, end column)`` into FEATURE_COLUMNS.
+_SETS = (
+    ("colour", "RGB-P", 0, 3), ("colour", "Lab-P", 3, 6), ("colour", "RGB-M", 6, 9), ("colour", "Lab-M", 9, 12),
+    ("geometry", "Height", 12, 16), ("geometry", "Shape", 16, 20), ("geometry", "Ori", 20, 23), ("geometry", "Set", 12, 23),
+)
+
+
+def _family(family: str) -> dict[str, list[str]]:
+    return {"None": [], **{name: FEATURE_COLUMNS[a:b] for fam, name, a, b in _SETS if fam == family}}
+
+
+COLOUR_SETS: dict[str, list[str]] = _family("colour")
+GEOM_SETS: dict[str, list[str]] = _family("geometry")
 
 
 def feature_set_names() -> list[tuple[str, str]]:
