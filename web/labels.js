@@ -11,7 +11,7 @@
 // Reads the session page's store (lib.js `page`: session, frame, seek) and publishes the class
 // vocabulary to it; renders into #labels-panel and #timeline-bands.
 
-import { $, api, apiRaw, el, page, sidPath, testHandle, toast, withToken } from "./lib.js";
+import { $, api, apiRaw, cameraOverlay, el, page, sidPath, testHandle, toast, withToken } from "./lib.js";
 
 const S = {
   ready: false, sid: null, base: null, version: 0, transitions: [], classes: [], nFrames: 0, ts: [],
@@ -438,37 +438,9 @@ function downloadLinks() {
     .flatMap(([path, file, text], i) => [i ? " " : "", el("a", { class: "lb-download", href: withToken(`${S.base}/labels/${path}`), download: file, "data-format": text }, text)]);
 }
 
-function imageIndexAt(frames, k) {
-  let lo = 0, hi = frames.length - 1, m = -1;
-  while (lo <= hi) { const mid = (lo + hi) >> 1; if (frames[mid] <= k) { m = mid; lo = mid + 1; } else hi = mid - 1; }
-  return m;
-}
-
 function updateOverlay() {
-  const img = $("#camera-img");
-  if (!img) return;
-  let ov = $("#lb-mask-overlay");
-  if (!ov) {
-    ov = el("img", { id: "lb-mask-overlay", alt: "", style: "position:absolute;pointer-events:none;display:none" });
-    ov.addEventListener("error", () => { ov.style.display = "none"; });
-    ov.addEventListener("load", () => { placeOverlay(); ov.style.display = S.overlay ? "block" : "none"; });
-    img.after(ov);
-    new ResizeObserver(placeOverlay).observe(img);
-  }
-  const camName = ($("#camera-select") || {}).value;
-  const cam = S.cameras.find((c) => c.name === camName);
-  if (!S.overlay || !S.maskVersion || !cam || ($("#camera-kind") || {}).value === "depth") { ov.style.display = "none"; return; }
-  const m = imageIndexAt(cam.frames, frameNow());
-  if (m < 0) { ov.style.display = "none"; return; }
-  const url = `${S.base}/labels/masks/${encodeURIComponent(cam.name)}/${m}?style=overlay&v=${S.maskVersion}`;
-  if (ov.dataset.url !== url) { ov.dataset.url = url; ov.src = withToken(url); }
-}
-
-function placeOverlay() {
-  const img = $("#camera-img"), ov = $("#lb-mask-overlay");
-  if (!img || !ov) return;
-  ov.style.left = img.offsetLeft + "px"; ov.style.top = img.offsetTop + "px";
-  ov.style.width = img.offsetWidth + "px"; ov.style.height = img.offsetHeight + "px";
+  cameraOverlay("lb-mask-overlay", S.cameras, frameNow(), S.overlay && !!S.maskVersion,
+    (cam, m) => `${S.base}/labels/masks/${encodeURIComponent(cam.name)}/${m}?style=overlay&v=${S.maskVersion}`);
 }
 
 // ------------------------------------------------------------------ keys

@@ -1,8 +1,9 @@
 // TerrainStudio front-end library (plain ES module, no build step), imported by the page modules
-// app.js, labels.js, paint.js and rerun.js:
+// app.js, labels.js, paint.js, rerun.js, cot.js, attitude.js and terrain.js:
 // * the API: api() (JSON in and out) and apiRaw() (the Response, for binary bodies), both with the
 //   token and one error form; withToken() for URLs the browser fetches itself (img, a, iframe);
-// * element helpers: $(), el(), fmt(), sidPath();
+// * element helpers: $(), el(), fmt(), sidPath(), toast(); followJob() (a job to its end);
+//   cameraOverlay() (an image laid over the camera image, as the label masks and terrain predictions);
 // * createStore(): a tiny store with subscribe; `page` is the session page's (app.js writes it, the
 //   panels read it, subscribe to it and mount when the session is loaded, in any module order).
 
@@ -128,3 +129,55 @@ export const testHandle = (window.TS = Object.defineProperties({}, {
   session: { get: () => page.get().session },
   seek: { value: (k) => page.seek(k) },
 }));
+
+/** Poll the job `id` (GET /api/jobs/{id}) until it finished, calling onUpdate(job) on every answer;
+ * resolves with the job when it is done, throws Error(`${label}: status — error`) when it failed or
+ * was cancelled (docs/HTTP_API.md "Jobs"). */
+export async function followJob(id, label = "job", onUpdate = () => {}, everyMs = 500) {
+  for (;;) {
+    const j = await api(`/api/jobs/${encodeURIComponent(id)}`);
+    onUpdate(j);
+    if (["done", "failed", "cancelled"].includes(j.status)) {
+      if (j.status !== "done") throw new Error(`${label}: ${j.status}${j.error ? " — " + j.error : ""}`);
+      return j;
+    }
+    await new Promise((r) => setTimeout(r, everyMs));
+  }
+}
+
+/** Index of the last of the sorted frame indices `frames` at or before frame k (-1: none). */
+export function imageIndexAt(frames, k) {
+  let lo = 0, hi = frames.length - 1, m = -1;
+  while (lo <= hi) { const mid = (lo + hi) >> 1; if (frames[mid] <= k) { m = mid; lo = mid + 1; } else hi = mid - 1; }
+  return m;
+}
+
+/** An image (<img id=`id`>, created on first use) laid over the session page's colour camera image
+ * (#camera-img), kept on it as it resizes. It shows image m of the camera chosen in #camera-select
+ * (m: the camera's last image at or before `frame`; `cameras`: [{name, frames}]) from urlOf(cam, m),
+ * while `enabled` and not in the depth view; hidden otherwise. dataset.url: the URL asked for,
+ * dataset.loaded: the last one that loaded. Returns the element (null without a camera image). */
+export function cameraOverlay(id, cameras, frame, enabled, urlOf) {
+  const img = $("#camera-img");
+  if (!img) return null;
+  let ov = document.getElementById(id);
+  if (!ov) {
+    ov = el("img", { id, alt: "", style: "position:absolute;pointer-events:none;display:none" });
+    const place = () => {
+      ov.style.left = img.offsetLeft + "px"; ov.style.top = img.offsetTop + "px";
+      ov.style.width = img.offsetWidth + "px"; ov.style.height = img.offsetHeight + "px";
+    };
+    ov.addEventListener("error", () => { ov.style.display = "none"; ov.dataset.loaded = ""; });
+    ov.addEventListener("load", () => { place(); ov.style.display = ov.dataset.on ? "block" : "none"; ov.dataset.loaded = ov.dataset.url; });
+    img.after(ov);
+    new ResizeObserver(place).observe(img);
+  }
+  const cam = cameras.find((c) => c.name === ($("#camera-select") || {}).value);
+  const m = enabled && cam && ($("#camera-kind") || {}).value !== "depth" ? imageIndexAt(cam.frames || [], frame) : -1;
+  ov.dataset.on = m >= 0 ? "1" : "";
+  if (m < 0) { ov.style.display = "none"; return ov; }
+  const url = urlOf(cam, m);
+  if (ov.dataset.url !== url) { ov.dataset.url = url; ov.src = withToken(url); }
+  else if (ov.dataset.loaded === url) ov.style.display = "block";
+  return ov;
+}

@@ -7,65 +7,26 @@
 // * "train terrain model": the chosen sessions' current transitions -> propagate -> train (a job);
 //   the new model appears in the model list.
 // Sessions without camera images / without foot forces get a message instead of empty controls.
-import { $, api, el, fmt, page, sidPath, withToken } from "./lib.js";
+import { $, api, cameraOverlay, el, fmt, followJob as libFollowJob, page, sidPath } from "./lib.js";
 
 const S = { base: "", status: null, overlay: false, kind: "class", opacity: 0.6, model: "", planning: null, start: null,
             cameras: [], lastClickSeen: null };
 
 function frameNow() { return page.get().frame || 0; }
 
-function imageIndexAt(frames, k) {
-  let lo = 0, hi = frames.length - 1, m = -1;
-  while (lo <= hi) { const mid = (lo + hi) >> 1; if (frames[mid] <= k) { m = mid; lo = mid + 1; } else hi = mid - 1; }
-  return m;
-}
-
 function say(msg, err = false) {
   const s = $("#tr-status");
   if (s) { s.textContent = msg; s.classList.toggle("error", !!err); }
 }
 
-async function followJob(id, label) {
-  for (;;) {
-    const j = await api(`/api/jobs/${id}`);
-    const p = j.progress !== undefined && j.progress !== null ? ` ${Math.round(100 * j.progress)} %` : "";
-    say(`${label}: ${j.status}${p}`);
-    if (["done", "failed", "cancelled"].includes(j.status)) {
-      if (j.status !== "done") throw new Error(`${label}: ${j.status}${j.error ? " — " + j.error : ""}`);
-      return j;
-    }
-    await new Promise((r) => setTimeout(r, 500));
-  }
+function followJob(id, label) {
+  return libFollowJob(id, label, (j) => say(`${label}: ${j.status}${j.progress !== undefined && j.progress !== null ? ` ${Math.round(100 * j.progress)} %` : ""}`));
 }
 
 // ------------------------------------------------------------------ overlay on the camera image
 function updateOverlay() {
-  const img = $("#camera-img");
-  if (!img) return;
-  let ov = $("#tr-overlay");
-  if (!ov) {
-    ov = el("img", { id: "tr-overlay", alt: "", style: "position:absolute;pointer-events:none;display:none" });
-    ov.addEventListener("error", () => { ov.style.display = "none"; ov.dataset.loaded = ""; });
-    ov.addEventListener("load", () => { place(); ov.style.display = S.overlay ? "block" : "none"; ov.dataset.loaded = ov.dataset.url; });
-    img.after(ov);
-    new ResizeObserver(place).observe(img);
-  }
-  const camName = ($("#camera-select") || {}).value;
-  const cam = S.cameras.find((c) => c.name === camName);
-  if (!S.overlay || !S.model || !cam || ($("#camera-kind") || {}).value === "depth") { ov.style.display = "none"; return; }
-  const m = imageIndexAt(cam.frames || [], frameNow());
-  if (m < 0) { ov.style.display = "none"; return; }
-  const q = new URLSearchParams({ kind: S.kind, model: S.model, opacity: String(S.opacity) });
-  const url = `${S.base}/terrain/overlay/${encodeURIComponent(cam.name)}/${m}.png?${q}`;
-  if (ov.dataset.url !== url) { ov.dataset.url = url; ov.src = withToken(url); }
-  else ov.style.display = "block";
-}
-
-function place() {
-  const img = $("#camera-img"), ov = $("#tr-overlay");
-  if (!img || !ov) return;
-  ov.style.left = img.offsetLeft + "px"; ov.style.top = img.offsetTop + "px";
-  ov.style.width = img.offsetWidth + "px"; ov.style.height = img.offsetHeight + "px";
+  cameraOverlay("tr-overlay", S.cameras, frameNow(), S.overlay && !!S.model, (cam, m) =>
+    `${S.base}/terrain/overlay/${encodeURIComponent(cam.name)}/${m}.png?${new URLSearchParams({ kind: S.kind, model: S.model, opacity: String(S.opacity) })}`);
 }
 
 // ------------------------------------------------------------------ ground reaction score signal
