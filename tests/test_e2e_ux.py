@@ -8,6 +8,8 @@ session with 64 x 64 maps keeps software WebGL cheap. Every wait is on a conditi
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import pytest
 
 from terrainstudio.testing.synthetic import make_synthetic_session
@@ -65,15 +67,22 @@ def _open(browser, url, viewport=VIEWPORT, context=None, viser=False):
     return page
 
 
+@contextmanager
+def _session_page(browser, url, viewport=VIEWPORT, viser=False, **context_args):
+    """:func:`_open` in a fresh browser context (its own storage; ``context_args`` go to
+    ``new_context``); the context closes with every page of it at the end (``page.context``: more pages)."""
+    with browser.new_context(viewport=viewport, **context_args) as ctx:
+        yield _open(browser, url, context=ctx, viser=viser)
+
+
 def _visible_ids(page, ids):
     return [i for i in ids if page.locator(f"#{i}").is_visible()]
 
 
 # ---------------------------------------------------------------------- point 8: layout
 def test_side_panels_in_tabs_remembered(browser, server):
-    ctx = browser.new_context(viewport=VIEWPORT)
-    try:
-        page = _open(browser, f"{server}/session/demo_run", context=ctx)
+    with _session_page(browser, f"{server}/session/demo_run") as page:
+        ctx = page.context
         page.wait_for_selector("#lb-root", state="attached")
         page.wait_for_selector("#rerun-panel", state="attached")
         tabs = page.eval_on_selector_all("#side-tabs [data-tab-button]", "bs => bs.map(b => b.dataset.tabButton)")
@@ -113,14 +122,10 @@ def test_side_panels_in_tabs_remembered(browser, server):
         assert not page.locator("#ux-demo-panel").is_visible()
         page.click('#side-tabs [data-tab-button="uxdemo"]')
         assert page.locator("#ux-demo-panel").is_visible() and not page.locator("#paint-panel").is_visible()
-    finally:
-        ctx.close()
 
 
 def test_viser_developer_panel_hidden_by_default(browser, server):
-    ctx = browser.new_context(viewport={"width": 1100, "height": 720})
-    try:
-        page = _open(browser, f"{server}/session/demo_run", context=ctx, viser=True)
+    with _session_page(browser, f"{server}/session/demo_run", viewport={"width": 1100, "height": 720}, viser=True) as page:
         page.wait_for_function("() => document.querySelector('#viewer').dataset.viserPanel === 'hidden'", polling=200)
         ctl = "[aria-expanded][aria-label='Minimize panel'], [aria-expanded][aria-label='Expand column'], [data-dock-region-collapse]"
         frame = page.frame_locator("#viewer")
@@ -139,8 +144,6 @@ def test_viser_developer_panel_hidden_by_default(browser, server):
                                arg=ctl, polling=200)
         assert page.evaluate("localStorage.getItem('ts.viserPanel')") == "1"
         assert iw > 0
-    finally:
-        ctx.close()
 
 
 # ---------------------------------------------------------------------- helpers: labels through the API
@@ -178,8 +181,7 @@ def test_camera_image_visible_under_the_label_overlay(browser, server):
     import httpx
     import numpy as np
 
-    ctx = browser.new_context(viewport=VIEWPORT)
-    try:
+    with browser.new_context(viewport=VIEWPORT) as ctx:
         # a session page before any propagation asks no mask (no 404 on every page)
         bad: list = []
         page = ctx.new_page()
@@ -219,8 +221,6 @@ def test_camera_image_visible_under_the_label_overlay(browser, server):
         alpha = ov[..., 3]
         assert set(np.unique(alpha[labelled]).tolist()) == {120} and not alpha[~labelled].any()
         assert with_overlay.mean() > 0.5 * without.mean()
-    finally:
-        ctx.close()
 
 
 # ---------------------------------------------------------------------- point 3: the job list
@@ -334,9 +334,7 @@ def _toasts(page):
 
 
 def test_keys_say_what_they_did_and_the_help_overlay(browser, server):
-    ctx = browser.new_context(viewport=VIEWPORT)
-    try:
-        page = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
+    with _session_page(browser, f"{server}/session/demo_run?tab=labels") as page:
         _labels_ready(page)
         page.evaluate("() => { window.TS.seek(7); document.activeElement && document.activeElement.blur(); }")
         # ? opens the help with the rules of every context; Esc closes it
@@ -373,18 +371,14 @@ def test_keys_say_what_they_did_and_the_help_overlay(browser, server):
         assert page.evaluate("() => document.activeElement === document.body")
         page.keyboard.press("ArrowRight")
         page.wait_for_function("() => window.TS.frame === 8")
-    finally:
-        ctx.close()
 
 
 # ---------------------------------------------------------------------- points 6, 7, 9: legends, Table I, replay
 def test_legends_one_robot_table_by_method_and_replay(browser, server):
     import httpx
 
-    ctx = browser.new_context(viewport={"width": 1100, "height": 720})
-    try:
+    with _session_page(browser, f"{server}/session/demo_run?frame=12", viewport={"width": 1100, "height": 720}, viser=True) as page:
         # point 9: a link to frame K opens at K, and the URL follows the frame
-        page = _open(browser, f"{server}/session/demo_run?frame=12", context=ctx, viser=True)
         assert page.evaluate("window.TS.frame") == 12
         page.evaluate("() => document.activeElement && document.activeElement.blur()")
         page.keyboard.press("ArrowRight")
@@ -457,16 +451,13 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
         assert "first principle" in head
         assert page.text_content('tr[data-row="all.heightmap"] td[data-col="ground_truth"]') == "ref."
         page.wait_for_selector("#error-legend .swatch")
-    finally:
-        ctx.close()
 
 
 # ---------------------------------------------------------------------- point 10: downloads, /docs, pages
 def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server):
     import httpx
 
-    ctx = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-    try:
+    with browser.new_context(viewport=VIEWPORT, accept_downloads=True) as ctx:
         outside: list = []
         ctx.on("request", lambda r: outside.append(r.url) if not r.url.startswith(server) and not r.url.startswith("data:") else None)
         # the session browser: counts, painted progress, a thumbnail, search and sort
@@ -512,8 +503,6 @@ def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server)
             page.click('#lb-downloads a[data-format=".npy"]')
         assert dl.value.suggested_filename == "demo_run_frame_class.npy"
         assert not outside, outside
-    finally:
-        ctx.close()
 
 
 # ---------------------------------------------------------------------- point 11: the rerun web viewer, offline
@@ -564,9 +553,7 @@ def test_rerun_web_viewer_through_the_app_makes_no_outside_request(browser, serv
 
 
 def test_timeline_zoom(browser, server):
-    ctx = browser.new_context(viewport=VIEWPORT)
-    try:
-        page = _open(browser, f"{server}/session/demo_run?frame=30", context=ctx)
+    with _session_page(browser, f"{server}/session/demo_run?frame=30") as page:
         _labels_ready(page)
         page.click("#zoom-in")
         z = page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]")
@@ -587,5 +574,3 @@ def test_timeline_zoom(browser, server):
         assert z2[1] == N - 1 and z2[1] - z2[0] == z[1] - z[0]
         page.click("#zoom-all")
         assert page.evaluate("() => [+document.querySelector('#frame-slider').min, +document.querySelector('#frame-slider').max]") == [0, N - 1]
-    finally:
-        ctx.close()
