@@ -16,7 +16,14 @@ def client(tmp_path_factory):
     from terrainstudio.server import create_app
 
     with attitude_workspace(tmp_path_factory.mktemp("att_api")) as (ws, data), TestClient(create_app(ws, start_viser=False)) as c:
+        c.ws = ws
         yield c, data
+
+
+def _wait_job(c, job_id: str) -> dict:
+    """The job once the server reports it finished (the service's own wait, then its JSON)."""
+    c.ws.jobs.wait(job_id, timeout=300)
+    return c.get(f"/api/jobs/{job_id}").json()
 
 
 def test_series_has_measured_and_predicted_curves_and_danger_bands(client):
@@ -43,6 +50,55 @@ def test_series_has_measured_and_predicted_curves_and_danger_bands(client):
     assert flagged and all(any(a <= k <= b for a, b in tight["danger"]) for k in flagged)
     cached = list((data / "indoor_obstacles" / "derived" / "attitude").glob("attitude_small-*/d3.json"))
     assert len(cached) == 1 and json.loads(cached[0].read_text())["frame"] == s["frame"]
+
+
+def test_prediction_over_the_run_is_a_job_whose_result_is_cached_and_served(client):
+    c, data = client
+    r = c.post("/api/sessions/indoor_obstacles/attitude/predict", json={"model": "attitude_small", "distance_cm": 20})
+    assert r.status_code == 202, r.text
+    job = _wait_job(c, r.json()["job_id"])
+    assert job["kind"] == "predict_attitude" and job["status"] == "done", job
+    assert job["stage"] == "predict" and job["done"] == job["total"] == job["result"]["frames"] > 100
+    assert job["result"]["cached"] is False and job["result"]["distance_cm"] == 20
+    cache = data / "indoor_obstacles" / job["result"]["cache"]
+    assert cache.is_file() and cache.name == "d2.json"
+    listed = c.get("/api/jobs", params={"session_id": "indoor_obstacles", "kind": "predict_attitude"}).json()["jobs"]
+    assert job["id"] in [j["id"] for j in listed]
+    # the series is served from the job's cache (no second job, the file untouched)
+    stamp = cache.stat().st_mtime_ns
+    s = c.get("/api/sessions/indoor_obstacles/attitude", params={"model": "attitude_small", "distance_cm": 20}).json()
+    assert s["frame"] == json.loads(cache.read_text())["frame"] and len(s["frame"]) == job["result"]["frames"]
+    assert cache.stat().st_mtime_ns == stamp
+    assert len(c.get("/api/jobs", params={"session_id": "indoor_obstacles", "kind": "predict_attitude"}).json()["jobs"]) == len(listed)
+    # the same request again: a job that finds the cache
+    again = _wait_job(c, c.post("/api/sessions/indoor_obstacles/attitude/predict", json={"model": "attitude_small", "distance_cm": 20}).json()["job_id"])
+    assert again["status"] == "done" and again["result"]["cached"] is True
+    # bad requests fail before a job is queued
+    assert c.post("/api/sessions/terrain_patches/attitude/predict", json={}).status_code == 422
+    assert c.post("/api/sessions/indoor_obstacles/attitude/predict", json={"distance_cm": 25}).status_code == 422
+    assert c.post("/api/sessions/indoor_obstacles/attitude/predict", json={"model": "nope"}).status_code == 404
+
+
+def test_a_cancelled_prediction_job_stops_and_writes_no_cache(client):
+    from terrainstudio.workspace.attitude import _run_predict
+    from terrainstudio.workspace.jobs import Cancelled, Job, JobContext
+
+    c, data = client
+    job = Job(id="jx", kind="predict_attitude", session_id="indoor_obstacles", params={"model": "attitude_small", "distance_cm": 70})
+    seen = []
+    ctx = JobContext(job)
+    real = ctx.progress
+
+    def progress(stage, done, total):  # cancel as soon as the job reports its first stage
+        seen.append(stage)
+        real(stage, done, total)
+        job.cancel_event.set()
+
+    ctx.progress = progress
+    with pytest.raises(Cancelled):
+        _run_predict(c.ws, ctx, job.params)
+    assert seen and "predict" not in seen[1:]
+    assert not list((data / "indoor_obstacles" / "derived" / "attitude").glob("attitude_small-*/d7.json"))
 
 
 def test_advisor_gives_five_modes_and_marks_the_safest(client):

@@ -24,7 +24,7 @@ def server(tmp_path_factory):
     from terrainstudio.server import create_app
 
     with attitude_workspace(tmp_path_factory.mktemp("e2e_att")) as (ws, _), serve(create_app(ws), ws="websockets-sansio") as base:
-        yield base
+        yield base, ws
 
 
 def _open(browser, base, sid, n):
@@ -41,12 +41,19 @@ def _open(browser, base, sid, n):
 
 
 def test_predicted_curves_danger_band_and_mode_advisor(server, browser):
-    page, errors = _open(browser, server, "indoor_obstacles", 300)
+    base, ws = server
+    page, errors = _open(browser, base, "indoor_obstacles", 300)
     page.fill("#attitude-pitch-limit", "10")  # tight limits, so the sample run has danger intervals
     page.click("#attitude-predict")
+    # "Predict" is a predict_attitude job of the server's job service: wait for that job, then for
+    # the page to have drawn its result
+    page.wait_for_function("document.querySelector('#attitude-status').dataset.job", polling=100)
+    job = ws.jobs.wait(page.evaluate("document.querySelector('#attitude-status').dataset.job"), timeout=300)
+    assert job.kind == "predict_attitude" and job.status == "done" and job.result["distance_cm"] == 30, job
     page.wait_for_function("document.querySelector('#attitude-status').textContent.includes('frames predicted')", polling=100)
     status = page.inner_text("#attitude-status")
     assert "30 cm ahead" in status and "0 danger" not in status
+    assert f"{job.result['frames']} frames predicted" in status
     for canvas in ("attitude-pitch-plot", "attitude-roll-plot"):
         assert page.evaluate(COUNT_COLOUR, [canvas, list(GP_RGB)]) > 20, canvas  # the GP curve is drawn
         assert page.evaluate(COUNT_COLOUR, [canvas, [0xC9, 0xD1, 0xD9]]) > 20, canvas  # the measured one too
@@ -65,7 +72,7 @@ def test_predicted_curves_danger_band_and_mode_advisor(server, browser):
 
 
 def test_another_robot_gets_a_clear_message(server, browser):
-    page, errors = _open(browser, server, "terrain_patches", 480)
+    page, errors = _open(browser, server[0], "terrain_patches", 480)
     page.click("#attitude-predict")
     page.wait_for_function("document.querySelector('#attitude-status').className === 'error'", polling=100)
     msg = page.inner_text("#attitude-status")

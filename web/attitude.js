@@ -1,6 +1,7 @@
 // Attitude ahead of the robot (doc 002, docs/ATTITUDE.md): renders into #attitude-panel (its own
-// tab). "Predict" asks GET /api/sessions/{id}/attitude for the roll / pitch each method predicts
-// D ahead, drawn at the frame where the robot gets there beside the measured attitude (so a late or
+// tab). "Predict" submits a predict_attitude job (POST /api/sessions/{id}/attitude/predict; the
+// status line follows its progress, "cancel" stops it), then GET /api/sessions/{id}/attitude serves
+// the cached roll / pitch each method predicts D ahead, drawn at the frame where the robot gets there beside the measured attitude (so a late or
 // wrong prediction shows), with the danger band (predicted attitude past the overturning limits,
 // doc 002: pitch 45, roll 35 deg; configurable) in the plots and on the timeline. The mode advisor
 // (GET .../attitude/advice) shows, for the DEM D ahead of the current frame, the attitude predicted
@@ -8,6 +9,17 @@
 // robot gets the server's message.
 
 import { $, api, el, fmt, page, sidPath } from "./lib.js";
+
+// the job to its end (GET /api/jobs/{id}); a failed or cancelled job throws with its reason
+async function waitJob(id, onUpdate) {
+  for (;;) {
+    const j = await api(`/api/jobs/${encodeURIComponent(id)}`);
+    onUpdate(j);
+    if (j.status === "done") return j;
+    if (j.status === "failed" || j.status === "cancelled") throw new Error(`attitude prediction: ${j.status}${j.error ? " — " + j.error : ""}`);
+    await new Promise((r) => setTimeout(r, 250));
+  }
+}
 
 const COLORS = { measured: "#c9d1d9", linear: "#f0883e", pwc: "#a371f7", gp: "#3fb950" };
 
@@ -58,13 +70,14 @@ function mount(pg) {
   const pitchLim = el("input", { id: "attitude-pitch-limit", type: "number", value: "45", min: "1", max: "90", size: "3", title: "pitch limit [deg]" });
   const rollLim = el("input", { id: "attitude-roll-limit", type: "number", value: "35", min: "1", max: "90", size: "3", title: "roll limit [deg]" });
   const go = el("button", { id: "attitude-predict", class: "primary" }, "Predict");
+  const stop = el("button", { id: "attitude-cancel", style: "display:none", title: "cancel the prediction job" }, "cancel");
   const status = el("div", { id: "attitude-status", class: "muted" });
   const legend = el("div", { class: "muted", id: "attitude-legend" });
   const cPitch = el("canvas", { id: "attitude-pitch-plot", class: "attitude-plot", style: "width:100%;height:120px" });
   const cRoll = el("canvas", { id: "attitude-roll-plot", class: "attitude-plot", style: "width:100%;height:120px" });
   const advisor = el("div", { id: "attitude-advisor" });
   host.append(el("h3", {}, "attitude ahead (doc 002)"),
-    el("div", { class: "row" }, "D ", dist, " pitch ≤ ", pitchLim, "° roll ≤ ", rollLim, "° ", go),
+    el("div", { class: "row" }, "D ", dist, " pitch ≤ ", pitchLim, "° roll ≤ ", rollLim, "° ", go, " ", stop),
     status, legend, cPitch, cRoll, el("h3", {}, "mode advisor"), advisor);
   // the danger band on the timeline, under the label bands
   const band = el("div", { id: "attitude-danger-band", title: "predicted attitude past the limits (doc 002)", style: "position:relative;height:8px;margin-top:2px" });
@@ -105,9 +118,20 @@ function mount(pg) {
     } catch (e) { advisor.replaceChildren(el("div", { class: "error", id: "attitude-advisor-error" }, e.message)); }
   }
 
+  let jobId = null;
+  stop.addEventListener("click", async () => {
+    if (jobId) try { await api(`/api/jobs/${encodeURIComponent(jobId)}`, { method: "DELETE" }); } catch (e) { status.textContent = e.message; }
+  });
   go.addEventListener("click", async () => {
     status.className = "muted"; status.textContent = "predicting…";
     try {
+      const sub = await api(`${base}/predict`, { method: "POST", body: { distance_cm: Number(dist.value) } });
+      jobId = sub.job_id; status.dataset.job = jobId; stop.style.display = "";
+      try {
+        await waitJob(jobId, (j) => {
+          status.textContent = `predicting… ${j.stage || j.status}${j.total ? ` ${Math.round(100 * j.progress)} %` : ""}`;
+        });
+      } finally { stop.style.display = "none"; }
       data = await api(`${base}?${q()}`);
       const n = data.frame.length;
       status.textContent = `${data.model}: ${n} frames predicted ${data.distance_cm} cm ahead; ${data.danger.length} danger interval(s)`;

@@ -3,11 +3,14 @@
 Both front doors call these functions with the :class:`~terrainstudio.workspace.Workspace`:
 
 * :func:`attitude_models`: the attitude checkpoints of ``models/`` (and ``TERRAINSTUDIO_MODELS``);
+* :func:`submit_attitude_prediction`: "predict attitude over the run" as a job of the one job
+  service (kind ``predict_attitude``, lane ``compute``: progress per stage and chunk of frames,
+  cancel between them), written to ``<session>/derived/attitude/<model>-<weights hash>/d<D>.json``
+  (the raw recording is never modified);
 * :func:`attitude_series`: per frame the measured roll / pitch and every method's prediction
-  ``D`` ahead placed at the frame where the robot gets there, with the danger intervals where the
-  advising method's prediction passes the limits; cached as
-  ``<session>/derived/attitude/<model>-<weights hash>/d<D>.json`` (the raw recording is never
-  modified; the limits are applied to the cached predictions on each call);
+  ``D`` ahead (from that cache; without one it submits the job and waits for it) placed at the
+  frame where the robot gets there, with the danger intervals where the advising method's
+  prediction passes the limits (applied to the cached predictions on each call);
 * :func:`attitude_advice`: the five-mode advisor for one frame.
 
 A session of another robot (or without flipper modes) raises :class:`InvalidRequest` with the reason
@@ -24,7 +27,7 @@ import numpy as np
 
 from .errors import InvalidRequest, NotFound
 
-__all__ = ["attitude_models", "attitude_series", "attitude_advice", "DERIVED"]
+__all__ = ["attitude_models", "attitude_series", "attitude_advice", "submit_attitude_prediction", "attitude_job_kinds", "DERIVED"]
 
 DERIVED = "attitude"
 _lock = threading.Lock()
@@ -106,34 +109,82 @@ def _deg(a) -> list:
     return [None if not np.isfinite(v) else round(float(v), 3) for v in np.degrees(np.asarray(a, np.float64))]
 
 
-def attitude_series(ws, session_id: str, model: str | None = None, distance_cm: int = 30,
-                    pitch_limit_deg: float = 45.0, roll_limit_deg: float = 35.0) -> dict:
-    """Measured and predicted attitude of a session, with danger intervals (degrees, JSON-able)."""
-    from terrainstudio.learn.attitude.predict import danger_intervals, predict_run
+def _cache_path(reader, path: Path, D: int) -> Path:
     from terrainstudio.learn.checkpoint import checkpoint_hash
 
-    reader = _reader(ws, session_id)
+    return Path(reader.derived_dir) / DERIVED / f"{path.name}-{checkpoint_hash(path)}" / f"d{D}.json"
+
+
+def submit_attitude_prediction(ws, session_id: str, model: str | None = None, distance_cm: int = 30):
+    """Queue "predict attitude over the run" as a ``predict_attitude`` job (progress, cancel; the
+    result cached as ``derived/attitude/<model>-<hash>/d<D>.json``, which
+    :func:`attitude_series` then serves). The request is checked before it is queued: another
+    robot's session, a bad distance or an unknown model fail here with the reason."""
+    sid = ws.canonical_id(session_id)
+    _reader(ws, sid)
     D = _shift(distance_cm)
-    lim = _limits(pitch_limit_deg, roll_limit_deg)
-    path, m = _model(model)
-    cache = Path(reader.derived_dir) / DERIVED / f"{path.name}-{checkpoint_hash(path)}" / f"d{D}.json"
-    if cache.is_file():
-        pred = json.loads(cache.read_text())
-    else:
-        out = predict_run(m, reader, D)
+    path, _ = _model(model)
+    return ws.jobs.submit("predict_attitude", sid, {"model": path.name, "distance_cm": D * 10},
+                          title=f"predict attitude {D * 10} cm ahead ({path.name})")
+
+
+def _run_predict(ws, ctx, params: dict) -> dict:
+    """The ``predict_attitude`` job: every frame's prediction ``distance_cm`` ahead, written to the cache."""
+    import time
+
+    from terrainstudio.learn.attitude.predict import predict_run
+
+    t0 = time.perf_counter()
+    reader = _reader(ws, ctx.job.session_id)
+    D = _shift(int(params["distance_cm"]))
+    path, m = _model(params.get("model"))
+    cache = _cache_path(reader, path, D)
+    ctx.check_cancelled()
+    cached = cache.is_file()
+    if not cached:
+        out = predict_run(m, reader, D, progress=ctx.progress, check_cancelled=ctx.check_cancelled)
         pred = {"frame": out["frame"].tolist(), "arrival_frame": out["arrival_frame"].tolist(), "mode": out["mode"].tolist(),
                 "predicted": {meth: {k: _deg(v) for k, v in d.items()} for meth, d in out["predicted"].items()}}
         cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_suffix(".tmp")
+        tmp = cache.with_name(f".{cache.name}.{ctx.job.id}.tmp")
         tmp.write_text(json.dumps(pred))
         tmp.replace(cache)
+        n = len(pred["frame"])
+    else:
+        n = len(json.loads(cache.read_text())["frame"])
+    return {"model": path.name, "distance_cm": D * 10, "frames": n, "cached": cached,
+            "cache": str(cache.relative_to(reader.path)), "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def attitude_series(ws, session_id: str, model: str | None = None, distance_cm: int = 30,
+                    pitch_limit_deg: float = 45.0, roll_limit_deg: float = 35.0) -> dict:
+    """Measured and predicted attitude of a session, with danger intervals (degrees, JSON-able).
+
+    The predictions come from the cache that a ``predict_attitude`` job wrote; when there is none
+    yet, one such job is submitted and waited for (the same job service, so it shows in the job
+    list and queues behind the other compute jobs)."""
+    from terrainstudio.learn.attitude.predict import danger_intervals
+
+    from .errors import Conflict
+
+    sid = ws.canonical_id(session_id)
+    reader = _reader(ws, sid)
+    D = _shift(distance_cm)
+    lim = _limits(pitch_limit_deg, roll_limit_deg)
+    path, m = _model(model)
+    cache = _cache_path(reader, path, D)
+    if not cache.is_file():
+        job = ws.jobs.wait(submit_attitude_prediction(ws, sid, path.name, D * 10).id)
+        if job.status != "done":
+            raise Conflict(f"attitude prediction job {job.id}: {job.status}{': ' + job.error if job.error else ''}")
+    pred = json.loads(cache.read_text())
     method = "gp" if "gp" in pred["predicted"] else next(iter(pred["predicted"]))
     bands = danger_intervals(np.asarray(pred["frame"], np.int64),
                              np.radians(np.asarray(pred["predicted"][method]["roll"], float)),
                              np.radians(np.asarray(pred["predicted"][method]["pitch"], float)), lim)
     poses = np.asarray(reader.poses, np.float64)
     return {
-        "session": session_id, "model": path.name, "methods": list(pred["predicted"]), "method": method,
+        "session": sid, "model": path.name, "methods": list(pred["predicted"]), "method": method,
         "distance_cm": D * 10, "limits_deg": lim,
         "t_s": [round(float(t), 4) for t in (np.asarray(reader.timestamps, np.int64) - int(reader.timestamps[0])) * 1e-9],
         "measured": {"roll": _deg(poses[:, 3]), "pitch": _deg(poses[:, 4])},
@@ -157,3 +208,11 @@ def attitude_advice(ws, session_id: str, frame: int, model: str | None = None, d
     except ValueError as e:  # e.g. no DEM under the robot ahead of this frame (the pose solver's column)
         raise InvalidRequest(f"frame {frame}: no advice: {e}") from None
     return {"session": session_id, "model": path.name, **out}
+
+
+def attitude_job_kinds(ws) -> list:
+    """The job kinds of this module (one line in ``Workspace._job_kinds``): ``predict_attitude``."""
+    from .jobs import JobKind
+
+    return [JobKind("predict_attitude", lambda ctx, p: _run_predict(ws, ctx, p), lane="compute",
+                    title=lambda p: f"predict attitude {p.get('distance_cm')} cm ahead ({p.get('model')})")]

@@ -31,15 +31,38 @@ __all__ = ["predict_run", "danger_intervals", "advise_modes", "DEFAULT_LIMITS_DE
 DEFAULT_LIMITS_DEG = {"pitch": 45.0, "roll": 35.0}
 
 
-def predict_run(model, reader, shift_dm: int, vox=None) -> dict:
+def predict_run(model, reader, shift_dm: int, vox=None, progress=None, check_cancelled=None, chunk: int = 500) -> dict:
     """Predictions ``D = shift_dm`` decimetres ahead for the frames of a run.
+
+    Args:
+        progress: ``progress(stage, done, total)`` after the voxels, the ROIs and each chunk of
+            ``chunk`` predicted frames (the ``predict_attitude`` job's progress).
+        check_cancelled: called between those steps; raises to stop (the job's cancel).
 
     Returns:
         ``{"frame": (M,), "arrival_frame": (M,) (-1: past the end), "mode": (M,),
         "predicted": {method: {"roll", "pitch"[, "roll_std", "pitch_std"]}}}`` (rad).
     """
+    report = progress or (lambda stage, done, total: None)
+    stop = check_cancelled or (lambda: None)
+    if vox is None:
+        report("voxels", 0, 1)
+        vox = world_voxels(reader, model.data_config)
+        stop()
+    report("regions of interest", 0, 1)
     s = attitude_samples(reader, int(shift_dm), model.data_config, vox, require_future=False)
-    pred = model.predict_samples(s, with_std=True) if len(s) else {m: {"roll": np.zeros(0), "pitch": np.zeros(0)} for m in model.methods}
+    stop()
+    M = len(s)
+    parts = []
+    for a in range(0, M, chunk):
+        report("predict", a, M)
+        parts.append(model.predict_samples(s.take(np.arange(a, min(a + chunk, M))), with_std=True))
+        stop()
+    report("predict", M, M)
+    if parts:
+        pred = {m: {k: np.concatenate([p[m][k] for p in parts]) for k in parts[0][m]} for m in parts[0]}
+    else:
+        pred = {m: {"roll": np.zeros(0), "pitch": np.zeros(0)} for m in model.methods}
     return {"frame": s.frame, "arrival_frame": s.target_frame, "mode": s.mode, "predicted": pred}
 
 

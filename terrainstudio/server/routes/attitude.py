@@ -1,6 +1,11 @@
 """Attitude ahead of the robot (doc 002, docs/ATTITUDE.md): predicted roll / pitch, danger bands,
 flipper-mode advisor. A session of another robot answers 422 with the reason; no attitude model
 (or an unknown one) 404.
+
+* ``POST /api/sessions/{id}/attitude/predict``   predict over the run (202, job ``predict_attitude``)
+* ``GET  /api/sessions/{id}/attitude``           the cached predictions with the measured attitude and
+  the danger bands (without a cache: the same job, waited for)
+* ``GET  /api/sessions/{id}/attitude/advice``    the five-mode advisor for one frame
 """
 
 from __future__ import annotations
@@ -8,6 +13,7 @@ from __future__ import annotations
 from typing import Optional
 
 from fastapi import APIRouter, Query
+from pydantic import BaseModel, ConfigDict, Field
 
 from ..deps import State
 
@@ -20,6 +26,24 @@ def attitude_models(st: State) -> dict:
     from terrainstudio.workspace.attitude import attitude_models as _models
 
     return {"models": _models(st.workspace)}
+
+
+class PredictIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"distance_cm": 30}]})
+
+    model: Optional[str] = Field(None, max_length=128, description="attitude checkpoint name (default: the first found)")
+    distance_cm: int = Field(30, description="prediction distance (multiple of 10, 0..70)")
+
+
+@router.post("/api/sessions/{session_id}/attitude/predict", status_code=202)
+def attitude_predict(session_id: str, body: PredictIn, st: State) -> dict:
+    """Predict roll / pitch ``distance_cm`` ahead over the whole run as a ``predict_attitude`` job
+    (``GET /api/jobs/{id}``: progress, ``DELETE``: cancel); its result is cached and served by
+    ``GET .../attitude``."""
+    from terrainstudio.workspace.attitude import submit_attitude_prediction
+
+    job = submit_attitude_prediction(st.workspace, st.canonical_id(session_id), body.model, body.distance_cm)
+    return {"job_id": job.id, "status": job.status}
 
 
 @router.get("/api/sessions/{session_id}/attitude")
