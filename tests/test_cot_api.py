@@ -53,22 +53,90 @@ def test_session_without_power_gets_a_clear_message(client):
     assert r.status_code == 422 and "power" in r.json()["detail"]
 
 
+def _map_job(client, body) -> dict:
+    """POST the map (a ``cot_map`` job: 202 with its id), wait for the job on the server, return it."""
+    r = client.post(BASE + "/map", json=body)
+    assert r.status_code == 202, r.text
+    jid = r.json()["job_id"]
+    client.app.state.ts.workspace.jobs.wait(jid, timeout=600)
+    return client.get(f"/api/jobs/{jid}").json()
+
+
 @pytest.mark.skipif(not (MODEL / "card.json").is_file(), reason="models/cot not trained")
 def test_cot_map_and_layers(client, data):
-    assert client.get(BASE + "/map").status_code == 404
-    r = client.post(BASE + "/map", json={"resolution": 0.5})
-    assert r.status_code == 200, r.text
-    assert r.json()["shape"] == [60, 60]
+    # before the map exists: a 404 that says what makes one, and a status that says there is none
+    r = client.get(BASE + "/map")
+    assert r.status_code == 404 and "no CoT map yet" in r.json()["detail"] and "POST" in r.json()["detail"]
+    assert client.get(BASE + "/map/status").json() == {"available": False, "job": None}
+    job = _map_job(client, {"resolution": 0.5})
+    assert job["kind"] == "cot_map" and job["status"] == "done", job
+    assert job["stage"] == "predicting" and job["done"] == job["total"] and job["progress"] == 1.0
+    res = job["result"]
+    assert res["shape"] == [60, 60] and res["cached"] is False and res["path"] == "derived/cot/map.npz"
+    st = client.get(BASE + "/map/status").json()
+    assert st["available"] and st["shape"] == [60, 60] and st["job"]["id"] == job["id"]
     m = client.get(BASE + "/map").json()
     cot = np.array([np.nan if c is None else c for c in m["cot"]]).reshape(m["shape"])
     assert np.isfinite(cot).mean() > 0.99 and 0.5 < np.nanmedian(cot) < 2.0
     assert m["path_mean_abs_error"] is not None and len(m["path"]["measured"]) == len(client.get(BASE).json()["cot"])
     # the raw recording is untouched: the map is under derived/
-    assert (data / "terrain_patches" / "derived" / "cot" / "map.npz").is_file()
+    stored = data / "terrain_patches" / "derived" / "cot" / "map.npz"
+    assert stored.is_file()
+    # the stored map is the cache: the same request finds it and predicts nothing
+    before = stored.stat().st_mtime_ns
+    again = _map_job(client, {"resolution": 0.5})
+    assert again["status"] == "done" and again["result"]["cached"] is True and again["result"]["shape"] == [60, 60]
+    assert stored.stat().st_mtime_ns == before
     r = client.post(BASE + "/rerun")
     assert r.status_code == 200 and r.json()["bytes"] > 10_000
     assert client.post(BASE + "/map", json={"aerial": "../../etc/passwd"}).status_code == 400
     assert client.post(BASE + "/layer", json={"tab_id": "t" * 12}).status_code == 503  # no viser in this app
+
+
+@pytest.mark.skipif(not (MODEL / "card.json").is_file(), reason="models/cot not trained")
+def test_cot_map_job_cancelled_while_queued(client):
+    """A cot_map job waiting in the compute lane (behind a job that holds it) is cancelled before it
+    runs; the job list keeps it, with the one status vocabulary."""
+    import threading
+
+    from terrainstudio.workspace.jobs import JobKind
+
+    ws = client.app.state.ts.workspace
+    release = threading.Event()
+    ws.jobs.register_kind(JobKind("hold_compute_lane", lambda ctx, p: release.wait(60), lane="compute"), replace=True)
+    blocker = ws.jobs.submit("hold_compute_lane")
+    try:
+        r = client.post(BASE + "/map", json={"resolution": 2.0})
+        assert r.status_code == 202 and r.json()["status"] == "queued"
+        jid = r.json()["job_id"]
+        assert client.delete(f"/api/jobs/{jid}").json()["status"] == "cancelled"
+    finally:
+        release.set()
+    ws.jobs.wait(blocker.id, timeout=60)
+    ws.jobs.wait(jid, timeout=60)
+    assert client.get(f"/api/jobs/{jid}").json()["status"] == "cancelled"
+    assert any(j["id"] == jid for j in client.get("/api/jobs", params={"kind": "cot_map"}).json()["jobs"])
+
+
+@pytest.mark.skipif(not (MODEL / "card.json").is_file(), reason="models/cot not trained")
+def test_cot_map_stops_at_a_stage_when_cancelled(data, tmp_path):
+    """The job's progress callback raising (what a cancel does at the next stage) stops the map
+    before it is written; the stages come in order."""
+    from terrainstudio.workspace.cot import compute_cot_map
+    from terrainstudio.workspace.jobs import Cancelled
+
+    shutil.copytree(data / "terrain_patches", tmp_path / "run", ignore=shutil.ignore_patterns("cot"))  # no stored map
+    seen = []
+
+    def progress(stage, done, total):
+        seen.append(stage)
+        if stage == "predicting":
+            raise Cancelled()
+
+    with pytest.raises(Cancelled):
+        compute_cot_map(tmp_path / "run", aerial=data / "terrain_patches_aerial.laz", model=MODEL, resolution=2.0, progress=progress)
+    assert not (tmp_path / "run" / "derived" / "cot" / "map.npz").exists()
+    assert list(dict.fromkeys(seen)) == ["CoT per stride", "reading the scan", "features", "predicting"]
 
 
 @pytest.mark.skipif(not (MODEL / "card.json").is_file(), reason="models/cot not trained")
@@ -77,9 +145,9 @@ def test_cot_map_of_an_imported_survey(client, data):
     out = subprocess.run([sys.executable, "-m", "terrainstudio.cli", "import", "clouds", str(data / "terrain_patches_aerial.laz"),
                           "--out", str(data), "--ceiling", "0"], capture_output=True, text=True, cwd=data)
     assert out.returncode == 0, out.stderr
-    r = client.post(BASE + "/map", json={"aerial": "terrain_patches_aerial", "resolution": 1.0})
-    assert r.status_code == 200, r.text
-    assert r.json()["shape"] == [30, 30]
+    job = _map_job(client, {"aerial": "terrain_patches_aerial", "resolution": 1.0})
+    assert job["status"] == "done", job
+    assert job["result"]["shape"] == [30, 30] and job["result"]["cached"] is False
 
 
 def _synthetic_map():

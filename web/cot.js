@@ -1,7 +1,7 @@
 // Cost of transport (doc 003, docs/COT.md): the CoT per stride under the timeline's frame, the aerial
 // CoT map with the robot's measured CoT along its path, and the map as a 3D layer (viser) / rerun file.
 // Renders into <div id="cot-panel">; talks only to /api/sessions/{id}/cot*.
-import { api, el, fmt, page, sidPath } from "./lib.js";
+import { api, el, fmt, followJob, page, sidPath } from "./lib.js";
 
 const TURBO = [[48, 18, 59], [70, 107, 227], [40, 187, 236], [49, 242, 153], [162, 252, 60], [237, 208, 58], [251, 128, 34], [208, 47, 6], [122, 4, 3]];
 function turbo(t) {
@@ -75,15 +75,20 @@ function mount(state) {
     map.dataset.cells = String(m.cot.filter((c) => c !== null).length);
   }
 
-  async function loadMap() {
-    try { drawMap(await api(`/api/sessions/${sid}/cot/map`)); layerBtn.disabled = rrBtn.disabled = false; } catch (e) { if (e.status !== 404) info.textContent = e.message; }
+  // the map is a job (docs/HTTP_API.md "CoT"): follow it, then show the stored map
+  const follow = (id) => followJob(id, "CoT map", (j) => { info.textContent = `predicting the CoT map… ${Math.round(100 * (j.progress || 0))} % ${j.stage || ""}`; });
+  async function run(job) {
+    mapBtn.disabled = true; info.classList.remove("error");
+    try { await follow(await job); await loadMap(); } catch (e) { info.textContent = e.message; info.classList.add("error"); }
+    mapBtn.disabled = false;
+  }
+  async function loadMap() {  // asks the status first: no GET of a map that is not there (a 404)
+    const st = await api(`/api/sessions/${sid}/cot/map/status`);
+    if (st.job && (st.job.status === "queued" || st.job.status === "running")) return run(st.job.id);
+    if (st.available) { drawMap(await api(`/api/sessions/${sid}/cot/map`)); layerBtn.disabled = rrBtn.disabled = false; }
   }
 
-  mapBtn.onclick = async () => {
-    mapBtn.disabled = true; info.textContent = "predicting the CoT map…";
-    try { await api(`/api/sessions/${sid}/cot/map`, { method: "POST", body: {} }); await loadMap(); } catch (e) { info.textContent = e.message; info.classList.add("error"); }
-    mapBtn.disabled = false;
-  };
+  mapBtn.onclick = () => run(api(`/api/sessions/${sid}/cot/map`, { method: "POST", body: {} }).then((r) => r.job_id));
   let shown = false;
   layerBtn.onclick = async () => {
     try {
@@ -95,7 +100,7 @@ function mount(state) {
     try { const r = await api(`/api/sessions/${sid}/cot/rerun`, { method: "POST" }); info.textContent = `wrote ${r.path} (${r.bytes} bytes)`; } catch (e) { info.textContent = e.message; }
   };
 
-  api(`/api/sessions/${sid}/cot`).then((s) => { sig = s; drawPlot(); loadMap(); }).catch((e) => {
+  api(`/api/sessions/${sid}/cot`).then((s) => { sig = s; drawPlot(); loadMap().catch((e) => { info.textContent = e.message; }); }).catch((e) => {
     status.textContent = e.message.replace(/^\d+: /, ""); status.classList.add("error"); mapBtn.disabled = true;
   });
   page.watch("frame", drawPlot);

@@ -82,14 +82,22 @@ def register(app: typer.Typer) -> None:
         learner: Optional[str] = typer.Option(None, "--learner", help="LEARNER/COLOUR/GEOMETRY (default: the model's best on held-out runs)"),
         resolution: float = typer.Option(0.5, "--resolution", help="map cell size (m)"),
     ) -> None:
-        """Predict a CoT map of the whole aerial scan; writes <session>/derived/cot/map.npz."""
-        from terrainstudio.learn.cot.signal import CotSignalError
-        from terrainstudio.workspace.cot import compute_cot_map
+        """Predict a CoT map of the whole aerial scan; writes <session>/derived/cot/map.npz (a
+        ``cot_map`` job of the workspace, its progress as a bar; a stored map of the same inputs is reused)."""
+        from terrainstudio.workspace.cot import submit_cot_map
+        from terrainstudio.workspace.errors import WorkspaceError
 
+        from ._common import fail, open_workspace
+
+        ws, sid = open_workspace(session)
         try:
-            res = compute_cot_map(session, aerial=aerial, model=model, learner=learner, resolution=resolution)
-        except (CotSignalError, ValueError, FileNotFoundError) as e:
-            typer.echo(f"error: {e}", err=True)
-            raise typer.Exit(2)
-        typer.echo(f"wrote {res['path']} ({res['shape'][0]} x {res['shape'][1]} cells of {res['resolution']} m, "
-                   f"learner {res['learner']}, {res['seconds']:.1f} s)")
+            job = ws.jobs.follow(submit_cot_map(ws, sid, aerial=aerial, model=model, learner=learner, resolution=resolution))
+        except WorkspaceError as e:
+            fail(e)
+        finally:
+            ws.close()
+        if job.status != "done":
+            fail(job.error or job.status)
+        res = job.result
+        typer.echo(f"wrote {Path(session) / res['path']} ({res['shape'][0]} x {res['shape'][1]} cells of {res['resolution']} m, "
+                   f"learner {res['learner']}, {res['seconds']:.1f} s{', stored map reused' if res['cached'] else ''})")

@@ -25,6 +25,7 @@ from .catalogue import SessionCatalogue, session_id_for
 from .errors import InvalidRequest, NotFound, Unavailable
 from .jobs import Job, JobContext, JobKind, JobService
 from .attitude import attitude_job_kinds
+from .cot import cot_job_kinds
 from .holds_model import holds_job_kinds
 from .terrain import terrain_job_kinds
 
@@ -432,6 +433,7 @@ class Workspace:
             JobKind("train", self._run_train, lane="compute"),
             *holds_job_kinds(self),
             *terrain_job_kinds(self),
+            *cot_job_kinds(self),
             *attitude_job_kinds(self),
         ]
 

@@ -52,14 +52,17 @@ class CotMap:
         return out
 
 
-def cot_map(xyz, rgb, model, key=None, resolution: float = 0.5, chunk: int = 200_000) -> CotMap:
+def cot_map(xyz, rgb, model, key=None, resolution: float = 0.5, chunk: int = 200_000, progress=None) -> CotMap:
     """Predict the CoT map of a scan.
 
     Args:
         xyz: ``(N, 3)`` map-frame points; rgb: ``(N, 3)`` colours in 0..1.
         model: a :class:`~.model.CotModel`; key: ``(learner, colour, geometry)`` (None: ``model.best()``).
         resolution: cell size (m).
+        progress: ``progress(stage, done, total)`` after each step (``"features"`` 0 / 1, then
+            ``"predicting"`` per ``chunk`` cells); it may raise to stop the map (a cancelled job).
     """
+    progress = progress or (lambda stage, done, total: None)
     xyz = np.asarray(xyz, np.float64)
     if len(xyz) == 0:
         raise ValueError("aerial scan: expected points, found none")
@@ -78,8 +81,15 @@ def cot_map(xyz, rgb, model, key=None, resolution: float = 0.5, chunk: int = 200
     cnt = np.bincount(cell, minlength=H * W)
     zsum = np.bincount(cell, weights=xyz[:, 2], minlength=H * W)
     elev = np.where(cnt > 0, zsum / np.maximum(cnt, 1), np.nan).reshape(H, W).astype(np.float32)
+    progress("features", 0, 1)
     F, _ = compute_features(xyz, rgb, queries=xyz[first], plane=MAP_PLANE)
-    pred = np.concatenate([model.predict(key, F[a:a + chunk]) for a in range(0, len(F), chunk)])
+    progress("features", 1, 1)
+    starts = range(0, len(F), chunk)
+    pred = []
+    for n, a in enumerate(starts):
+        pred.append(model.predict(key, F[a:a + chunk]))
+        progress("predicting", n + 1, len(starts))
+    pred = np.concatenate(pred)
     cot = np.full(H * W, np.nan, np.float32)
     cot[cell[first]] = pred
     return CotMap(cot.reshape(H, W), elev, (float(lo[0]), float(lo[1])), float(resolution), "/".join(key))

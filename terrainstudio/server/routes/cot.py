@@ -2,10 +2,12 @@
 
 * ``GET  /api/sessions/{session_id}/cot``            CoT per stride (422 naming what is missing
   for a run without power or velocity)
-* ``POST /api/sessions/{session_id}/cot/map``        predict the map of an aerial scan (a path
-  inside the data folder; default ``<session>_aerial.laz`` beside the session)
+* ``POST /api/sessions/{session_id}/cot/map``        start a ``cot_map`` job predicting the map of an
+  aerial scan (a path inside the data folder; default ``<session>_aerial.laz`` beside the
+  session); 202 with the job (``/api/jobs/{id}``: progress, cancel, result)
+* ``GET  /api/sessions/{session_id}/cot/map/status`` whether a map is stored, and the latest job
 * ``GET  /api/sessions/{session_id}/cot/map``        the stored map and the path (measured and
-  predicted CoT)
+  predicted CoT); 404 with a message before one exists
 * ``POST /api/sessions/{session_id}/cot/layer``      show / hide the map in a tab's viser view
 * ``POST /api/sessions/{session_id}/cot/rerun``      write ``derived/cot/cot.rrd`` (rerun layer)
 """
@@ -54,19 +56,29 @@ def get_cot(session_id: str, st: State) -> dict:
     return cot_signal_json(st.reader(session_id))
 
 
-@router.post(PREFIX + "/map")
+@router.post(PREFIX + "/map", status_code=202)
 def post_cot_map(session_id: str, body: CotMapIn, st: State) -> dict:
-    from terrainstudio.workspace.cot import compute_cot_map
+    """Start the map as a ``cot_map`` job (202: ``{job_id, status}``); 422 at once for a run
+    without power or velocity or a missing aerial scan, 404 without a CoT model."""
+    from terrainstudio.workspace.cot import submit_cot_map
 
-    reader = st.reader(session_id)
     aerial = _inside(Path(st.workspace.data_dir), body.aerial) if body.aerial else None
-    res = compute_cot_map(reader, aerial=aerial, learner=body.learner, resolution=body.resolution)
-    res["path"] = str(Path(res["path"]).relative_to(Path(reader.path)))
-    return res
+    job = submit_cot_map(st.workspace, session_id, aerial=aerial, learner=body.learner, resolution=body.resolution)
+    return {"job_id": job.id, "status": job.status}
+
+
+@router.get(PREFIX + "/map/status")
+def get_cot_map_status(session_id: str, st: State) -> dict:
+    """``{available, job, learner?, resolution?, shape?}``: whether a map is stored and the latest
+    ``cot_map`` job of the session (null when none ran in this server)."""
+    from terrainstudio.workspace.cot import cot_map_status
+
+    return cot_map_status(st.workspace, session_id)
 
 
 @router.get(PREFIX + "/map")
 def get_cot_map(session_id: str, st: State) -> dict:
+    """The stored map; 404 ``no CoT map yet`` before a job made one."""
     from terrainstudio.workspace.cot import cot_map_json
 
     return cot_map_json(st.reader(session_id))
