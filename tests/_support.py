@@ -93,3 +93,43 @@ def kill_hard(proc) -> None:
 
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
+
+
+class LiveEventGate:
+    """Forward the tab event WebSockets (``/api/tabs/{tab}/events``) of a Playwright browser context
+    and hold back the pushed events of chosen types for chosen tabs: a tab made to miss another
+    tab's live change (to test what a stale tab does). Install it before the pages open."""
+
+    def __init__(self, context):
+        import re
+
+        self.held: dict[str, set] = {}  # tab id -> event types not delivered
+        self.dropped: list[dict] = []
+        self.delivered: list[tuple[str, dict]] = []  # (tab id, event) of the types watched
+        self._re = re.compile(r"/api/tabs/([^/?]+)/events")
+        context.route_web_socket(re.compile(r".*/api/tabs/[^/?]+/events.*"), self._route)
+
+    def hold(self, tab_id: str, *types: str) -> None:
+        self.held.setdefault(tab_id, set()).update(types)
+
+    def _route(self, ws) -> None:
+        import json
+
+        m = self._re.search(ws.url)
+        tab = m.group(1) if m else ""
+        server = ws.connect_to_server()
+
+        def down(msg):
+            try:
+                ev = json.loads(msg) if isinstance(msg, str) else None
+            except ValueError:
+                ev = None
+            kind = ev.get("type") if isinstance(ev, dict) else None
+            if kind is not None and kind in self.held.get(tab, ()):
+                self.dropped.append(ev)
+                return
+            if kind in ("labels_changed", "holds_changed"):
+                self.delivered.append((tab, ev))
+            ws.send(msg)
+
+        server.on_message(down)

@@ -141,14 +141,19 @@ def test_stale_tab_gets_conflict_and_reloads(server, chromium_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium_path, headless=True, args=ARGS)
         try:
+            from _support import LiveEventGate
+
             ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+            gate = LiveEventGate(ctx)
             a, b = ctx.new_page(), ctx.new_page()
             for pg in (a, b):
                 pg.goto(f"{server}/session/walk")
                 pg.wait_for_function("() => window.TS && window.TS.labels && window.TS.labels.ready", timeout=60_000)
             v0, _ = _server_labels(server)
-            # tab a misses b's change: its live polls of the labels are held back (else it would show it)
+            # tab a misses b's change: its live polls of the labels and the pushed events are held back
+            # (else it would show it)
             import re
+            gate.hold(a.evaluate("window.TS.tabId"), "labels_changed")
             a.route(re.compile(r".*/api/sessions/walk/labels$"), lambda route: route.abort() if route.request.method == "GET" else route.continue_())
             # tab b edits first
             b.evaluate("() => window.TS.seek(300)")

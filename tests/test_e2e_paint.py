@@ -196,7 +196,7 @@ def test_two_tabs_and_sigkill_after_acknowledged_stroke(server, browser):
     b = _open(browser, port)
     _stroke(a, [(100, 100), (200, 100)])
     _settle(a)
-    a.evaluate("window.TS.paint.poll = () => {}")  # A does not look at the server until it acts
+    a.evaluate("window.TS.paint.poll = () => {}; window.TS.paint.onLive = () => {}")  # A neither looks at the server nor takes its events until it acts
     b.click("#paint-class-hand")
     _stroke(b, [(150, 80), (150, 130)])  # crosses A's stroke
     _settle(b)

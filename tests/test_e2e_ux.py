@@ -32,10 +32,15 @@ def data_dir(tmp_path_factory):
     return d
 
 
+BARE_KEYFRAME = 12  # the bare run's only map comes at frame 12 (t = 1.2 s): the page opens before it
+
+
 def _bare_session(out, name, n):
-    """Frames only (like a bag import without images or point clouds): a second row for the browser."""
+    """Frames and one late keyframe (like a bag import without images or point clouds, whose first
+    map comes after the start): a second row for the browser."""
     import numpy as np
 
+    from terrainstudio.core import Heightmap
     from terrainstudio.sessions import SessionWriter
 
     with SessionWriter(out, name, "tracked_flippers") as w:
@@ -43,6 +48,8 @@ def _bare_session(out, name, n):
         pose = np.zeros((n, 6))
         pose[:, 0] = np.linspace(0.0, 3.0, n)
         w.set_frames(t, pose, odom=pose.copy())
+        flat = Heightmap.zeros((16, 16), 0.1, (0.0, 0.0), "base_link")
+        w.add_keyframe(BARE_KEYFRAME, flat, flat)
 
 
 @pytest.fixture(scope="module")
@@ -293,21 +300,32 @@ def test_refused_edit_kept_reapplied_and_labels_live_in_every_tab(browser, serve
 
     import httpx
 
+    from _support import LiveEventGate
+
     ctx = browser.new_context(viewport=VIEWPORT)
     try:
+        gate = LiveEventGate(ctx)  # forwards the tab event sockets (and can hold events back for a tab)
         a = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
         b = _open(browser, f"{server}/session/demo_run?tab=labels", context=ctx)
         for pg in (a, b):
             _labels_ready(pg)
-        # live: an edit in tab b appears in tab a without a reload
+            pg.wait_for_function("() => window.TS.labels.ready", polling=100)
+        tab_a = a.evaluate("window.TS.tabId")
+        # neither tab can poll the labels from here on: what reaches them comes as a pushed event
+        for pg in (a, b):
+            pg.route(re.compile(r".*/api/sessions/demo_run/labels$"), lambda route: route.abort() if route.request.method == "GET" else route.continue_())
+        # live: an edit in tab b appears in tab a without a reload, by the event the server pushed
         b.evaluate("() => { window.TS.seek(10); document.activeElement && document.activeElement.blur(); }")
         b.keyboard.press("4")
         a.wait_for_function("() => window.TS.labels.transitions.some(t => t.frame === 10 && t.class_id === 4)", polling=100)
-        # tab a misses the next change (its polls are held back): its edit is refused, but kept
-        a.route(re.compile(r".*/api/sessions/demo_run/labels$"), lambda route: route.abort() if route.request.method == "GET" else route.continue_())
-        v = httpx.get(f"{server}/api/sessions/demo_run/labels").json()["version"]
+        v10 = httpx.get(f"{server}/api/sessions/demo_run/labels").json()["version"]
+        assert a.evaluate("window.TS.labels.live") == {"by": "event", "version": v10}
+        assert any(t == tab_a and ev["type"] == "labels_changed" and ev["labels"]["version"] == v10 for t, ev in gate.delivered)
+        assert "changed in another tab" in a.text_content("#labels-msg")
+        # tab a misses the next change (its events are held back): its edit is refused, but kept
+        gate.hold(tab_a, "labels_changed")
         r = httpx.post(f"{server}/api/sessions/demo_run/labels/edits",
-                       json={"op": "insert", "frame": 40, "class_id": 5, "base_version": v, "client_id": "another"})
+                       json={"op": "insert", "frame": 40, "class_id": 5, "base_version": v10, "client_id": "another"})
         assert r.status_code == 200
         a.evaluate("() => { window.TS.seek(20); document.activeElement && document.activeElement.blur(); }")
         a.keyboard.press("2")
@@ -316,14 +334,58 @@ def test_refused_edit_kept_reapplied_and_labels_live_in_every_tab(browser, serve
         assert "another tab" in msg and "conflict: conflict" not in msg and msg.count("conflict") == 1, msg
         assert (40, 5) in _tr(a) and (20, 2) not in _tr(a)  # the other change is shown, the refused edit listed
         assert "from frame 20" in a.text_content("#lb-rejected")
+        gate.held.clear()
         a.click("#lb-reapply")
         a.wait_for_function("() => !document.querySelector('#lb-reapply') && window.TS.labels.pending === 0", polling=100)
         server_tr = [(t["frame"], t["class_id"]) for t in httpx.get(f"{server}/api/sessions/demo_run/labels").json()["transitions"]]
         assert (20, 2) in server_tr and (40, 5) in server_tr and (10, 4) in server_tr
         assert _tr(a) == server_tr
-        # and tab b follows without a reload
+        # and tab b follows without a reload (by event: its GETs are blocked)
         b.wait_for_function("() => window.TS.labels.transitions.some(t => t.frame === 20 && t.class_id === 2)", polling=100)
-        assert _tr(b) == server_tr
+        assert _tr(b) == server_tr and b.evaluate("window.TS.labels.live.by") == "event"
+    finally:
+        ctx.close()
+
+
+def test_hold_strokes_reach_the_other_tab_by_event(browser, server):
+    import re
+
+    import httpx
+
+    from _support import LiveEventGate
+
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        gate = LiveEventGate(ctx)
+        a = _open(browser, f"{server}/session/demo_run?tab=holds", context=ctx)
+        b = _open(browser, f"{server}/session/demo_run?tab=holds", context=ctx)
+        for pg in (a, b):
+            pg.wait_for_function("() => window.TS.paint && window.TS.paint.loaded && window.TS.paint.cam", polling=100)
+            pg.wait_for_function("() => window.TS.paint.queued === 0 && !window.TS.paint.reloading", polling=100)
+        cam, m = a.evaluate("[window.TS.paint.cam, window.TS.paint.m]")
+        assert b.evaluate("[window.TS.paint.cam, window.TS.paint.m]") == [cam, m]
+        v0 = a.evaluate("window.TS.paint.version")
+        # tab a cannot poll the image's state any more: what it learns comes by the pushed event
+        a.route(re.compile(r".*/api/sessions/demo_run/holds/[^/]+/\d+/state$"), lambda route: route.abort())
+        b.click("#paint-expand")
+        b.evaluate("window.TS.paint.fit()")
+        box = b.locator("#paint-overlay").bounding_box()
+        W, H = b.evaluate("[window.TS.paint.W, window.TS.paint.H]")
+        to = lambda x, y: (box["x"] + x * box["width"] / W, box["y"] + y * box["height"] / H)  # noqa: E731
+        b.mouse.move(*to(W * 0.3, H * 0.5))
+        b.mouse.down()
+        b.mouse.move(*to(W * 0.7, H * 0.5), steps=6)
+        b.mouse.up()
+        b.wait_for_function(f"() => window.TS.paint.queued === 0 && window.TS.paint.version > {v0}", polling=100)
+        vb = b.evaluate("window.TS.paint.version")
+        a.wait_for_function(f"() => window.TS.paint.live && window.TS.paint.live.version === {vb}", polling=100)
+        assert a.evaluate("window.TS.paint.live.by") == "event"
+        r = httpx.get(f"{server}/api/sessions/demo_run/holds/{cam}/{m}/mask")
+        assert int(r.headers["X-Hold-Version"]) == vb
+        server_mask = list(r.content)
+        local = a.evaluate("Array.from(window.TS.paint.mask)")
+        assert local == server_mask and sum(1 for v in local if v) > 10
+        assert any(ev["type"] == "holds_changed" and ev["camera"] == cam and ev["m"] == m for _, ev in gate.delivered)
     finally:
         ctx.close()
 
@@ -426,6 +488,33 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
             time.sleep(0.3)
         assert sc["state"]["show_solver"] is False
         assert "[m]" in page.text_content("#legend-map-title")
+        # units in the cell report: a click (a pick straight down next to the robot) shows every
+        # layer of every map with its unit; heights in m (core HEIGHT_LAYERS)
+        from terrainstudio.core import HEIGHT_LAYERS
+
+        x, y = _APPS[server].state.ts.workspace.reader("demo_run").poses[13][:2]
+        rep = httpx.post(f"{server}/api/tabs/{tab}/pick", json={"origin": [float(x) + 0.5, float(y) + 0.3, 50.0],
+                                                               "direction": [0, 0, -1]}, timeout=120).json()
+        inside = {n: m for n, m in rep["maps"].items() if m["inside"]}
+        assert inside, rep
+        page.wait_for_function("(n) => document.querySelector('#cell-report').textContent.includes(n + ' [')",
+                               arg=next(iter(inside)), polling=100)
+        report = page.text_content("#cell-report")
+        n_height = 0
+        for name, m in inside.items():
+            line = next(ln for ln in report.splitlines() if ln.startswith(f"{name} ["))
+            for k, v in m["layers"].items():
+                if v is None:
+                    assert f"{k}=unknown" in line
+                    continue
+                unit = m["units"][k]
+                assert unit, (name, k)
+                shown = f"{k}={v:.3f} {unit}" if unit in ("m", "m²", "rad") else f"{k}={v:.3f} ({unit})"
+                assert shown in line, (shown, line)
+                if k in HEIGHT_LAYERS:
+                    assert unit == "m"
+                    n_height += 1
+        assert n_height >= 1
         page.select_option("#color-mode", "error")
         assert page.text_content("#legend-hi") == "+0.30 m" and "too low" in page.text_content("#legend-map-title")
         assert "in collision" in page.text_content("#legend-robot") and page.locator("#legend-robot .swatch").count() == 4
@@ -453,6 +542,76 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
         page.wait_for_selector("#error-legend .swatch")
 
 
+# ---------------------------------------------------------------------- point 9: follow camera, frame 0
+def _settled_scene(server, tab, frame, cond=lambda sc: True):
+    """The tab's scene once the server applied its newest state at ``frame`` and ``cond`` holds."""
+    import time
+
+    import httpx
+
+    t0 = time.time()
+    while True:
+        sc = httpx.get(f"{server}/api/tabs/{tab}/scene", params={"wait": 2.0}, timeout=30).json()
+        if sc["state"]["frame"] == frame and sc["applied_version"] >= sc["version"] and sc.get("scene") and cond(sc):
+            return sc
+        assert time.time() - t0 < 120, (sc["state"], sc.get("scene", {}).get("camera"))
+        time.sleep(0.2)
+
+
+def test_follow_robot_camera_and_the_first_map_note(browser, server):
+    import numpy as np
+
+    ctx = browser.new_context(viewport=VIEWPORT)
+    try:
+        reader = _APPS[server].state.ts.workspace.reader("demo_run")
+        page = _open(browser, f"{server}/session/demo_run?frame=5", context=ctx, viser=True)
+        tab = page.evaluate("window.TS.tabId")
+        assert not page.is_checked("#follow_camera")  # off by default: the user's camera stays put
+        _settled_scene(server, tab, 5)
+        page.check("#follow_camera")
+        robot = lambda k: np.asarray(reader.poses[k][:3], float)  # noqa: E731
+        sc = _settled_scene(server, tab, 5, lambda sc: sc["state"]["follow_camera"] and sc["scene"].get("camera"))
+        cam5 = sc["scene"]["camera"]
+        assert np.allclose(cam5["look_at"], robot(5), atol=1e-6)
+        off5 = np.subtract(cam5["position"], cam5["look_at"])
+        viser_cam = _APPS[server].state.ts.viz.tab(tab).client.camera  # the viser client's camera, as the server has it
+        page.evaluate("() => { window.TS.seek(40); document.activeElement && document.activeElement.blur(); }")
+        sc = _settled_scene(server, tab, 40, lambda sc: sc["scene"].get("camera") and np.allclose(sc["scene"]["camera"]["look_at"], robot(40), atol=1e-6))
+        cam40 = sc["scene"]["camera"]
+        assert np.linalg.norm(robot(40) - robot(5)) > 1.0  # the robot moved: so did the camera, with it
+        assert np.allclose(np.subtract(cam40["position"], cam40["look_at"]), off5, atol=1e-3)  # same angle and distance
+        assert np.allclose(viser_cam.look_at, robot(40), atol=1e-3)
+        # off again: the camera stays where it is when the robot moves on
+        page.uncheck("#follow_camera")
+        _settled_scene(server, tab, 40, lambda sc: sc["state"]["follow_camera"] is False)
+        page.evaluate("window.TS.seek(50)")
+        sc = _settled_scene(server, tab, 50)
+        assert "camera" not in sc["scene"] and np.allclose(viser_cam.look_at, robot(40), atol=1e-3)
+
+        # a session whose first map comes later opens at frame 0 with a note saying when, not at the keyframe
+        info = _APPS[server].state.ts.workspace.reader("zz_bare")
+        t_first = (info.timestamps[BARE_KEYFRAME] - info.timestamps[0]) / 1e9
+        bare = _open_bare(browser, f"{server}/session/zz_bare", ctx)
+        assert bare.evaluate("window.TS.frame") == 0
+        bare.wait_for_selector("#map-note:not([hidden])")
+        note = bare.text_content("#map-note")
+        assert f"no map before t = {t_first:.2f} s (frame {BARE_KEYFRAME}" in note, note
+        bare.click("#go-first-map")
+        bare.wait_for_function(f"() => window.TS.frame === {BARE_KEYFRAME} && document.querySelector('#map-note').hidden", polling=100)
+        bare.wait_for_function(f"() => new URL(location.href).searchParams.get('frame') === '{BARE_KEYFRAME}'", polling=100)
+    finally:
+        ctx.close()
+
+
+def _open_bare(browser, url, ctx):
+    page = ctx.new_page()
+    page.set_default_timeout(90_000)
+    page.route("**/viser/**", lambda route: route.abort())
+    page.goto(url)
+    page.wait_for_function("() => window.TS && window.TS.session && window.TS.nFrames === 30", polling=100)
+    return page
+
+
 # ---------------------------------------------------------------------- point 10: downloads, /docs, pages
 def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server):
     import httpx
@@ -465,7 +624,9 @@ def test_downloads_offline_docs_unknown_session_and_the_browser(browser, server)
         page.goto(server + "/")
         page.wait_for_selector('tr[data-session="demo_run"]')
         row = 'tr[data-session="demo_run"]'
-        assert page.text_content(f'{row} td[data-col="painted"]').strip().endswith("(0/4)")
+        s_demo = next(x for x in httpx.get(f"{server}/api/sessions").json()["sessions"] if x["id"] == "demo_run")
+        # the painted images as the server counts them (another test of this module may have painted one)
+        assert page.text_content(f'{row} td[data-col="painted"]').strip().endswith(f"({s_demo['n_painted_images']}/4)")
         page.wait_for_function(f"() => {{ const i = document.querySelector('{row} img.thumb'); return i && i.complete && i.naturalWidth > 0; }}")
         assert page.locator('tr[data-session="zz_bare"] img.thumb').count() == 0
         page.fill("#session-search", "bare")
@@ -550,6 +711,55 @@ def test_rerun_web_viewer_through_the_app_makes_no_outside_request(browser, serv
             ctx.close()
     finally:
         httpx.delete(f"{server}/api/rerun/viewer")
+
+
+def test_rerun_web_viewer_through_the_app_with_a_token(browser, data_dir):
+    """The app run with a token: the session page's viewer link opens the viewer through the app and
+    the viewer loads the recording (it fetches the .rrd without the page's cookie: the link's
+    recording URL carries the token); no request of that page is refused."""
+    import time
+
+    import httpx
+
+    from terrainstudio.server import create_app
+
+    token = "s3cret-token"
+    H = {"Authorization": f"Bearer {token}"}
+    app = create_app(data_dir, token=token, start_viser=False)
+    with serve(app, ws="websockets-sansio") as base:
+        assert httpx.get(f"{base}/api/sessions/demo_run/rerun").status_code == 401
+        r = httpx.post(f"{base}/api/sessions/demo_run/rerun", json={"frames": "0:12", "max_meshes": 1}, headers=H)
+        assert r.status_code == 202, r.text
+        t0 = time.time()
+        while (st := httpx.get(f"{base}/api/sessions/demo_run/rerun", headers=H).json())["recording"]["status"] in ("queued", "running"):
+            assert time.time() - t0 < 120
+            time.sleep(0.3)
+        assert st["recording"]["status"] == "done", st
+        v = httpx.post(f"{base}/api/sessions/demo_run/rerun/viewer", json={"file": st["recording"]["result"]["file"]}, headers=H, timeout=60)
+        if v.status_code == 503:
+            pytest.skip(v.json()["detail"])
+        ctx = browser.new_context(viewport={"width": 900, "height": 600})
+        try:
+            page = ctx.new_page()
+            page.goto(f"{base}/session/demo_run?tab=rerun&token={token}")
+            page.wait_for_selector("#rerun-viewer-link:not([hidden])", timeout=60_000)
+            href = page.get_attribute("#rerun-viewer-link", "href")
+            assert href.startswith(f"{base}/rerun-viewer/")
+            answers: list = []
+            viewer = ctx.new_page()
+            viewer.on("response", lambda q: answers.append((q.status, q.url)))
+            viewer.goto(href)
+            viewer.wait_for_selector("canvas", timeout=90_000)
+            t0 = time.time()
+            while not any("/rerun/files/" in u for _, u in answers):
+                assert time.time() - t0 < 60, answers
+                viewer.wait_for_timeout(200)
+            rrd = [(s, u) for s, u in answers if "/rerun/files/" in u]
+            assert all(s == 200 for s, _ in rrd), rrd
+            assert not [a for a in answers if a[0] >= 400], answers
+        finally:
+            ctx.close()
+            httpx.delete(f"{base}/api/rerun/viewer", headers=H)
 
 
 def test_timeline_zoom(browser, server):

@@ -225,6 +225,38 @@ def test_painted_holds_are_segmentation_images(recording, reader, data_dir):
     assert colors == {1: (0, 0, 255), 2: (0, 255, 0), 3: (255, 0, 0)}  # doc 004: foot blue, hand green, both red
 
 
+def test_map_labels_are_the_propagated_label_map_on_each_keyframe_grid(recording, reader, data_dir):
+    """``maps/labels`` (docs/RERUN.md): per keyframe, the class of the world label map
+    (``derived/labels/label_map.npz``) under each robot-centric cell, seen from above like the other
+    map pictures, decimated by the segmentation stride (2)."""
+    from terrainstudio.core import rpy_to_matrix
+    from terrainstudio.core.grid import axis_centers
+
+    z = np.load(data_dir / SESSION_ID / "derived" / "labels" / "label_map.npz")
+    lab, res, centre = np.asarray(z["label"]), float(z["resolution"]), np.asarray(z["center"], float)
+    origin = centre - np.asarray(lab.shape) * res / 2.0
+    g = reader.keyframe_grid
+    X, Y = np.meshgrid(axis_centers(g["shape"][0], g["resolution"], g["center"][0]),
+                       axis_centers(g["shape"][1], g["resolution"], g["center"][1]), indexing="ij")
+    kfi = np.asarray(reader.keyframe_indices)
+    in_range = [kf for kf, f in enumerate(kfi) if RANGE[0] <= f < RANGE[1]]
+    rows = _temporal(recording.rows, "/maps/labels", "SegmentationImage:buffer")
+    assert [r["frame"] for r in rows] == [int(kfi[kf]) for kf in in_range]
+    n_labelled = 0
+    for kf, row in zip(in_range, rows):
+        p = np.asarray(reader.poses[int(kfi[kf])], float)
+        w = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], -1) @ rpy_to_matrix(0.0, 0.0, p[5]).T + [p[0], p[1], 0.0]
+        ij = np.floor((w[:, :2] - origin) / res).astype(int)
+        ok = (ij >= 0).all(1) & (ij[:, 0] < lab.shape[0]) & (ij[:, 1] < lab.shape[1])
+        want = np.zeros(X.size, np.uint8)
+        want[ok] = lab[ij[ok, 0], ij[ok, 1]]
+        ref = map_picture_view(want.reshape(X.shape))[::2, ::2]
+        got = np.asarray(row["SegmentationImage:buffer"][0], np.uint8).reshape(ref.shape)
+        np.testing.assert_array_equal(got, ref)
+        n_labelled += int((got > 0).sum())
+    assert n_labelled > 50  # the propagated labels are there, not an empty mask
+
+
 def test_labelled_footholds_are_class_points(recording, data_dir):
     z = np.load(data_dir / SESSION_ID / "derived" / "labels" / "footholds.npz")
     rows = [r for r in recording.rows["/world/labels/footholds"] if r.get("Points3D:positions")]

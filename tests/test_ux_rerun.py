@@ -102,3 +102,46 @@ def test_no_copy_of_the_recorded_trajectory_labelled_predicted(tmp_path):
     paths = {c.entity_path for c in RrdReader(tmp_path / "a.rrd").stream()}
     assert "/world/trajectory/predicted/lower" in paths
     assert "/world/trajectory/predicted/same" not in paths  # it would be the recorded trajectory again
+
+
+def test_a_legged_run_logs_foot_forces_contacts_and_the_feet(tmp_path):
+    """Foot forces (magnitude per foot, N), contacts (1 stance / 0 swing) and the feet in the world
+    (positions per frame, green in stance, grey in swing) of a legged run, read back exactly."""
+    from terrainstudio.testing.synthetic import make_synthetic_session
+
+    s = make_synthetic_session(tmp_path, "legs", n_frames=24, n_keyframes=2, robot="quadruped", grid_shape=(32, 32),
+                               n_images=0, with_camera=False, lidar_points=16)
+    reader = SessionReader(s)
+    assert reader.foot_force is not None and reader.foot_contact is not None and reader.foot_positions is not None
+    rr.set_strict_mode(True)
+    try:
+        log_session(s, tmp_path / "legs.rrd", RerunLogConfig(max_meshes=0, depth="none"))
+    finally:
+        rr.set_strict_mode(False)
+    scal: dict = {}
+    feet: dict = {}
+    for chunk in RrdReader(tmp_path / "legs.rrd").stream():
+        if chunk.is_static:
+            continue
+        rb = chunk.to_record_batch()
+        fr = rb.column("frame").to_pylist()
+        if "Scalars:scalars" in rb.schema.names:
+            scal.setdefault(chunk.entity_path, {}).update({f: v[0] for f, v in zip(fr, rb.column("Scalars:scalars").to_pylist())})
+        if chunk.entity_path == "/world/feet" and "Points3D:positions" in rb.schema.names:
+            cols = rb.column("Points3D:colors").to_pylist()
+            for f, p, c in zip(fr, rb.column("Points3D:positions").to_pylist(), cols):
+                feet[f] = (np.asarray(p, float), [((u >> 24) & 255, (u >> 16) & 255, (u >> 8) & 255) for u in c])
+    F = np.linalg.norm(np.asarray(reader.foot_force, float), axis=-1)
+    C = np.asarray(reader.foot_contact, bool)
+    P = np.asarray(reader.foot_positions, float)
+    frames = sorted(scal["/plots/z/ground_truth"])
+    assert frames == list(range(reader.n_frames))
+    for i in range(F.shape[1]):
+        np.testing.assert_allclose([scal[f"/plots/foot_force/{i}"][k] for k in frames], F[frames, i], rtol=1e-9)
+        assert [scal[f"/plots/foot_contact/{i}"][k] for k in frames] == C[frames, i].astype(float).tolist()
+    assert C.any() and (~C).any()  # both stance and swing occur
+    assert sorted(feet) == frames
+    for k in frames:
+        pos, col = feet[k]
+        np.testing.assert_allclose(pos, P[k], atol=1e-5)  # float32 positions
+        assert col == [(40, 220, 80) if c else (150, 150, 160) for c in C[k]]

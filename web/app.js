@@ -213,10 +213,13 @@ async function initSession() {
   function connectWs() {
     if (viewerOff) return;
     ws = new WebSocket(wsUrl);
-    ws.onopen = () => { wsReady = true; };
-    ws.onclose = () => { wsReady = false; if (!viewerOff) setTimeout(connectWs, 1000); };
+    ws.onopen = () => { wsReady = true; page.set({ liveEvents: true }); };
+    ws.onclose = () => { wsReady = false; page.set({ liveEvents: false }); if (!viewerOff) setTimeout(connectWs, 1000); };
     ws.onmessage = (m) => {
       const ev = JSON.parse(m.data);
+      // session-wide events (a label or hold edit in another tab of this session) go to the panels
+      // through the store: page.liveEvent (labels.js, paint.js watch it)
+      if (ev.type === "labels_changed" || ev.type === "holds_changed" || ev.type === "holds" || ev.type === "labels") page.set({ liveEvent: ev });
       if (ev.type === "applied" && ev.color_range) { colorRange = ev.color_range; mapLegend($("#color-mode").value); }
       if (ev.type === "applied") { if (!layersLoaded || (ev.layers && ev.layers.join(",") !== shownLayers.join(","))) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") { showCell(ev.report); page.set({ lastClick: ev.report }); }
@@ -470,21 +473,22 @@ async function initSession() {
     $("#legend-classes").replaceChildren(...(classes.length ? ["terrain classes: "] : []),
       ...classes.flatMap((c, i) => [i ? " · " : "", el("span", { class: "swatch", style: `background:${c.color}`, "data-class": c.name }), c.name]));
   });
-  for (const k of ["show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera"]) {
+  for (const k of ["show_robot", "show_solver", "show_trajectories", "show_lidar", "show_camera", "follow_camera"]) {
     const cb = $("#" + k); cb.addEventListener("change", () => sendState({ [k]: cb.checked }));
   }
 
   // ---- clicked cell
   function showCell(rep) {
     const lines = [`x = ${fmt(rep.x)} m  y = ${fmt(rep.y)} m  (frame ${rep.frame}, keyframe ${rep.keyframe}, hit ${rep.hit ? rep.hit.map : ""})`];
-    const unit = (layer) => /elevation|support|height|z$|error|uncertainty|std/.test(layer) ? " m" : "";
+    // every value with its unit (the server names it: m, m², points, class id, 0/1, rad, 1)
+    const withUnit = (m, k, v) => { const u = (m.units || {})[k]; return fmt(v) + (u === "m" || u === "m²" || u === "rad" ? " " + u : u ? ` (${u})` : ""); };
     if (rep.label) {
       const cls = page.get().labelClasses.find((c) => c.id === rep.label.class_id);
       lines.push(`label: ${rep.label.class_id === 0 ? "unlabelled" : (cls ? cls.name : "class " + rep.label.class_id)}`);
     }
     for (const [name, m] of Object.entries(rep.maps)) {
       if (!m.inside) { lines.push(`${name}: outside`); continue; }
-      const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : fmt(v) + unit(k)}`).join("  ");
+      const vals = Object.entries(m.layers).map(([k, v]) => `${k}=${v === null ? "unknown" : withUnit(m, k, v)}`).join("  ");
       lines.push(`${name} [${m.i}, ${m.j}]: ${vals}`);
     }
     $("#cell-report").textContent = lines.join("\n");
@@ -652,7 +656,7 @@ async function initSession() {
   // ---- 3D view (one viser client per tab, proxied through this app)
   async function startViewer() {
     try {
-      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: cur(), show_solver: $("#show_solver").checked, ...(pending || {}) } });
+      await api(`/api/tabs/${tabId}`, { method: "PUT", body: { session_id: sid, frame: cur(), show_solver: $("#show_solver").checked, follow_camera: $("#follow_camera").checked, ...(pending || {}) } });
     } catch (e) {
       viewerOff = true;
       $("#viewer").replaceWith(el("div", { id: "viewer-off", class: "muted viewer-off" }, "3D view unavailable: " + e.message));

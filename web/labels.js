@@ -6,7 +6,10 @@
 // Every edit is sent with the version it was made against; the "saved" mark appears only after
 // the server confirmed the commit. A 409 (another tab changed the labels) shows the other tab's
 // labels and keeps the refused edits: "re-apply" sends them again on top, "discard" drops them.
-// Changes made elsewhere (another tab, the CLI) appear live: the panel polls the labels' version.
+// Changes made in another tab appear live: the server pushes each committed edit to every tab of
+// the session over the tab's event WebSocket (page.liveEvent "labels_changed", with the labels);
+// the CLI's changes (another process) by a poll of the version (every 10 s while the socket is up,
+// 1.5 s without it).
 //
 // Reads the session page's store (lib.js `page`: session, frame, seek) and publishes the class
 // vocabulary to it; renders into #labels-panel and #timeline-bands.
@@ -19,7 +22,7 @@ const S = {
   clientId: "tab-" + Math.random().toString(36).slice(2, 10), overlay: true, maskVersion: null, classesVersion: 0, cameras: [],
   rejected: [],  // edits refused by a 409 (and those queued behind them): [{ path, makeBody, what }]
 };
-const POLL_MS = 1500;  // live labels: how often the panel asks the labels' version
+const POLL_MS = 1500, POLL_LIVE_MS = 10000;  // how often the panel asks the labels' version (without / with the event socket)
 testHandle.labels = S; // for the tests (read-only by convention)
 const frameNow = () => page.get().frame || 0;
 const useLabels = () => page.set({ activeTool: "labels" });
@@ -183,19 +186,29 @@ function reapply() {
   return S.queue.then(() => { if (!S.rejected.length) setMsg(`re-applied ${items.length} edit(s)`); });
 }
 
-// another tab's (or the CLI's) changes: poll the version while idle, take the newer labels
+// another tab's (or the CLI's) labels, while no edit of this tab is under way; S.live: how the
+// latest one came ({by: "event" | "poll", version}, for the tests)
+function takeLive(lab, by) {
+  if (S.pending !== 0 || lab.version === S.version) return;
+  const had = S.version;
+  applyServer(lab); render(); setSaved("saved");
+  S.live = { by, version: lab.version };
+  if (lab.version > had) setMsg(`updated: labels changed in another tab (v${had} → v${lab.version})`);
+}
+
+function onLiveEvent(ev) {
+  if (!ev || ev.session_id !== S.sid) return;
+  if (ev.type === "labels_changed" && ev.labels && ev.labels.version > S.version) takeLive(ev.labels, "event");
+  else if (ev.type === "labels") {  // a propagation / export (a job) wrote new masks: show them
+    api(`${S.base}/labels/masks`).then((r) => { if (r.available) { S.maskVersion = Date.now(); updateOverlay(); } }).catch(() => {});
+  }
+}
+
 async function pollLive() {
   try {
-    if (S.pending === 0) {
-      const lab = await api(`${S.base}/labels`);
-      if (S.pending === 0 && lab.version !== S.version) {
-        const had = S.version;
-        applyServer(lab); render(); setSaved("saved");
-        if (lab.version > had) setMsg(`updated: labels changed elsewhere (v${had} → v${lab.version})`);
-      }
-    }
+    if (S.pending === 0) takeLive(await api(`${S.base}/labels`), "poll");
   } catch (_) { /* offline for a moment: the next poll tries again */ }
-  setTimeout(pollLive, POLL_MS);
+  setTimeout(pollLive, page.get().liveEvents ? POLL_LIVE_MS : POLL_MS);
 }
 
 // ------------------------------------------------------------------ rendering
@@ -502,6 +515,7 @@ async function init(pg) {
   updateOverlay();
   document.addEventListener("keydown", onKey);
   page.watch("frame", () => { updateCursor(); updateOverlay(); });
+  page.watch("liveEvent", onLiveEvent);
   page.watch("zoom", () => renderBands());
   const cs = $("#camera-select"); if (cs) cs.addEventListener("change", updateOverlay);
   const ck = $("#camera-kind"); if (ck) ck.addEventListener("change", updateOverlay);

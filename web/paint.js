@@ -9,7 +9,10 @@
 //   the server through a serial queue: saving never blocks painting; failed saves are retried with
 //   the same client_stroke_id (idempotent). Undo / redo go through the same queue with the image's
 //   version; a 409 (another tab changed the image) reloads and tells the painter.
-// * Another tab's strokes are picked up from each answer's prev_version and by polling the version.
+// * Another tab's strokes are picked up live: the server pushes each committed hold edit to every
+//   tab of the session over the tab's event WebSocket (page.liveEvent "holds_changed"), and the
+//   panel reloads the mask of the image it shows; also from each answer's prev_version, and by
+//   polling the version (every 3 s without the event socket, 10 s with it: the CLI's changes).
 //
 // Keys (while the pointer is over the panel): 1 / 2 / 3 foot / hand / both, b brush, e eraser,
 // [ and ] brush size, ctrl+z undo, ctrl+shift+z or ctrl+y redo, 0 reset zoom. Wheel zooms at the
@@ -189,6 +192,19 @@ class PaintPanel {
     page.watch("frame", (k) => this.onFrame(k));
     new ResizeObserver(() => { if (!this.userZoomed) this.fit(); }).observe(v);
     setInterval(() => this.poll(), 3000);
+    page.watch("liveEvent", (ev) => this.onLive(ev));
+  }
+
+  /** Another tab's hold edit (pushed by the server): reload the mask when it is this image's. this.live:
+   * how the latest change of another tab came ({by: "event" | "poll", version}, for the tests). */
+  async onLive(ev) {
+    if (!ev || ev.session_id !== this.sid || !this.cam) return;
+    if (ev.type === "holds") { this.refreshState(); return; }  // accepted predictions (a job)
+    if (ev.type !== "holds_changed" || ev.camera !== this.cam || ev.m !== this.m || ev.client_id === this.clientId || ev.version === this.version) return;
+    if (this.queued > 0 || this.stroke || this.reloading) return;  // this tab's own edit answers with prev_version
+    this.reloading = true;
+    try { await this.reloadMask(); } finally { this.reloading = false; }
+    if (this.version === ev.version) this.live = { by: "event", version: ev.version };
   }
 
   status(text, bad = false) { this.$status.textContent = text; this.$status.className = "pp-status" + (bad ? " bad" : ""); }
@@ -416,7 +432,10 @@ class PaintPanel {
     try {
       const st = await api(this.url(`/${encodeURIComponent(this.cam)}/${this.m}/state`));
       this.nActive = st.n_active; this.$undo.disabled = !st.can_undo; this.$redo.disabled = !st.can_redo;
-      if (this.queued === 0 && st.version !== this.version && !this.reloading) { this.reloading = true; await this.reloadMask(); this.reloading = false; return; }
+      if (this.queued === 0 && st.version !== this.version && !this.reloading) {
+        this.reloading = true; await this.reloadMask(); this.reloading = false;
+        this.live = { by: "poll", version: st.version }; return;
+      }
       this.saveStatus();
     } catch (e) { /* transient */ }
     const key = `${this.cam}/${this.m}/${this.version}`;
@@ -424,7 +443,11 @@ class PaintPanel {
     if (this.$grid.checked && this._gridKey !== key) { this._gridKey = key; this.refreshGrid(); }
   }
 
-  poll() { if (this.cam && this.queued === 0 && !this.stroke && document.visibilityState !== "hidden") this.refreshState(); }
+  poll() {
+    if (page.get().liveEvents && performance.now() - (this.polledAt || 0) < 9500) return;  // edits come as events
+    this.polledAt = performance.now();
+    if (this.cam && this.queued === 0 && !this.stroke && document.visibilityState !== "hidden") this.refreshState();
+  }
 
   // ------------------------------------------------------------------ drawing
   redrawAll() {

@@ -6,8 +6,9 @@
 import { api, el, page, sidPath, withToken } from "./lib.js";
 
 // The viewer through the app (no outside request: CSP of /rerun-viewer/), reading the recording from
-// the app; the viewer's own port (v.url) only when the server is older.
-const viewerUrl = (v) => v.app_viewer ? withToken(`${location.origin}${v.app_viewer}?url=${encodeURIComponent(location.origin + v.app_rrd)}`) : v.url;
+// the app; the viewer's own port (v.url) only when the server is older. With a token the recording's
+// URL carries it too: the viewer fetches the .rrd without the page's cookie.
+const viewerUrl = (v) => v.app_viewer ? withToken(`${location.origin}${v.app_viewer}?url=${encodeURIComponent(withToken(location.origin + v.app_rrd))}`) : v.url;
 
 function mount(pg) {
   const host = document.getElementById("actions");

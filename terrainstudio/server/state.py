@@ -49,3 +49,8 @@ class ServerState:
 
     def canonical_id(self, session_id: str) -> str:
         return self.workspace.canonical_id(session_id)
+
+    def broadcast(self, session_id: str, event: dict) -> int:
+        """Push ``event`` to every tab open on ``session_id`` over its event WebSocket (label and hold
+        edits reach the other tabs live); 0 without the 3D viewer (the pages then poll)."""
+        return self.viz.broadcast(session_id, event) if self.viz is not None else 0

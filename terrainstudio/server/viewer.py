@@ -67,6 +67,7 @@ class Tab:
     timings_ms: list = field(default_factory=list)
     last_seen: float = field(default_factory=time.time)
     camera_session: str | None = None
+    follow_at: Any = None  # the robot position the follow camera last moved to (None: not following)
     owner: str = ""  # the client address that made the tab (tabs per client are bounded)
 
 
@@ -193,6 +194,20 @@ class ViewerManager:
             t.events.append((t.seq, ev))
             del t.events[:-50]
             t.cond.notify_all()
+
+    def broadcast(self, session_id: str, ev: dict) -> int:
+        """Push ``ev`` to every tab showing ``session_id`` (session-wide: a label or hold edit made
+        in one tab reaches the others over their event WebSocket). Returns the number of tabs."""
+        try:
+            sid = self.sessions.canonical_id(session_id)
+        except Exception:
+            sid = session_id
+        n = 0
+        for t in self.tabs():
+            if t.state.session_id == sid and not t.closed:
+                self.push_event(t, ev)
+                n += 1
+        return n
 
     # ---------------------------------------------------------------- viser clients
     def _client_tab(self, client) -> str | None:
@@ -352,6 +367,11 @@ class ViewerManager:
                 if t.camera_session != state.session_id and t.client is not None:
                     self._frame_camera(t.client, np.asarray(reader.poses[state.frame], float))
                     t.camera_session = state.session_id
+                    t.follow_at = None
+                if state.follow_camera and t.client is not None:
+                    summary["camera"] = self._follow_camera(t, np.asarray(reader.poses[state.frame], float))
+                else:
+                    t.follow_at = None
                 self._idle.submit(self._idle_work, t, version, state, scene, reader, robot)
             except Exception as exc:
                 log.error("tab %s: scene update failed:\n%s", t.id, traceback.format_exc())
@@ -394,6 +414,27 @@ class ViewerManager:
                     t.cond.notify_all()
         except Exception:
             log.error("tab %s: idle work failed:\n%s", t.id, traceback.format_exc())
+
+    def _follow_camera(self, t: Tab, pose: np.ndarray) -> dict | None:
+        """Move the tab's camera with the robot (the follow option): the camera and its look-at point
+        shift by the robot's displacement since the last frame, then look at the robot, so the
+        user's view angle and distance are kept; when following starts, frame the robot from behind.
+        Returns the camera set (world: position, look_at) or None when viser has no camera yet."""
+        p = np.asarray(pose[:3], float)
+        cam = t.client.camera
+        try:
+            if t.follow_at is None:
+                self._frame_camera(t.client, pose)
+            else:
+                d = p - np.asarray(t.follow_at, float)
+                if np.any(d != 0.0):
+                    cam.position = np.asarray(cam.position, float) + d  # viser moves look_at along
+                cam.look_at = tuple(p)
+            t.follow_at = p
+            return {"follow": True, "position": [float(v) for v in cam.position], "look_at": [float(v) for v in cam.look_at]}
+        except (AssertionError, ValueError, AttributeError):  # the client has not sent its camera yet
+            t.follow_at = None
+            return None
 
     @staticmethod
     def _frame_camera(client, pose: np.ndarray) -> None:
@@ -449,6 +490,8 @@ class TabPatchIn(BaseModel):
     show_trajectories: StrictBool | None = None
     show_lidar: StrictBool | None = None
     show_camera: StrictBool | None = None
+    follow_camera: StrictBool | None = Field(None, description="the 3D view's camera follows the robot frame by frame "
+                                                                "(keeps the user's view angle and distance)")
 
     def patch(self) -> dict:
         return self.model_dump(exclude_none=True)

@@ -545,7 +545,8 @@ def _log_robot_and_series(rec, rr, reader, frames, idx, predictions: Predictions
 
 def _log_sensors(rec, rr, reader, frames, ix) -> None:
     """The recorded sensors as time series (``plots/imu/{accel,gyro}/<axis>``, ``plots/joints/<name>``
-    [deg], ``plots/foot_force/<i>`` [N]) and the simulator's true trajectory
+    [deg], ``plots/foot_force/<i>`` [N, magnitude], ``plots/foot_contact/<i>`` [0/1]), the feet
+    (``world/feet``: positions per frame coloured by contact) and the simulator's true trajectory
     (``world/trajectory/truth``, noise-free; the recorded one is the estimate)."""
     def series(path, values, name, color):
         rec.log(path, rr.SeriesLines(colors=[color], names=[name]), static=True)
@@ -565,11 +566,26 @@ def _log_sensors(rec, rr, reader, frames, ix) -> None:
         for i, name in enumerate(names[: J.shape[1]]):
             series(f"plots/joints/{_slug(name)}", np.degrees(J[:, i]), f"{name} [deg]", palette[i % len(palette)])
     ff = getattr(reader, "foot_force", None)
-    if ff is not None:
+    if ff is not None:  # (N, F, 3) force per foot: its magnitude per foot
         F = np.asarray(ff, np.float64)[frames]
-        F = F.reshape(len(frames), -1) if F.ndim > 1 else F[:, None]
+        F = np.linalg.norm(F, axis=-1) if F.ndim == 3 else (F if F.ndim == 2 else F[:, None])
         for i in range(F.shape[1]):
-            series(f"plots/foot_force/{i}", F[:, i], f"foot {i} [N]", palette[i % len(palette)])
+            series(f"plots/foot_force/{i}", F[:, i], f"foot {i} |F| [N]", palette[i % len(palette)])
+    fc = getattr(reader, "foot_contact", None)
+    if fc is not None:  # (N, F) stance: 1, swing: 0
+        C = np.asarray(fc, bool)[frames]
+        C = C if C.ndim == 2 else C[:, None]
+        for i in range(C.shape[1]):
+            series(f"plots/foot_contact/{i}", C[:, i].astype(np.float64), f"foot {i} in stance", palette[i % len(palette)])
+        fp = getattr(reader, "foot_positions", None)
+        if fp is not None:  # (N, F, 3) in the map (world) frame: the feet, green in stance, grey in swing
+            P = np.asarray(fp, np.float64)[frames]
+            if P.ndim == 3 and P.shape[1] == C.shape[1]:
+                ok = np.isfinite(P).all(-1)
+                cols = np.where(C[..., None], np.array([40, 220, 80], np.uint8), np.array([150, 150, 160], np.uint8))
+                lens = ok.sum(1)
+                rec.send_columns("world/feet", indexes=ix, columns=rr.Points3D.columns(
+                    positions=P[ok].astype(np.float32), colors=cols[ok], radii=np.full(int(lens.sum()), 0.04, np.float32)).partition(lens.tolist()))
     truth = getattr(reader, "truth_poses", None)
     if truth is not None:
         tp = np.asarray(truth, np.float64)[frames]

@@ -203,6 +203,7 @@ def load_labels(label_store, session_id: str, reader=None) -> LabelData | None:
         folders = sorted({p.parent.parent.parent for p in derived.glob("**/masks/*/*.png")}) if derived.is_dir() else []
         if folders:
             data.image_mask = _mask_reader(folders)
+        data.map_mask = _map_mask_reader(reader)
         fh = derived / "labels" / "footholds.npz"
         if fh.is_file():
             with np.load(fh, allow_pickle=False) as z:
@@ -212,6 +213,35 @@ def load_labels(label_store, session_id: str, reader=None) -> LabelData | None:
                 raise ValueError(f"{fh}: expected center (F, 3) and class_id (F,), found {centers.shape} and {cls.shape}")
             data.footholds = (centers, cls)
     return data
+
+
+def _map_mask_reader(reader) -> Callable[[int], np.ndarray | None] | None:
+    """``kf -> (H, W) uint8`` the propagated world label map (``derived/labels/label_map.npz`` of
+    ``labels.propagate``) on keyframe ``kf``'s robot-centric grid: each cell's class is that of the
+    label-map cell under its centre in the world (the keyframe's base_link x, y and yaw; maps are
+    yaw- and gravity-aligned), 0 = unlabelled or outside. None before any propagation."""
+    from terrainstudio.core import Heightmap
+    from terrainstudio.viz.scene_labels import load_label_overlay
+
+    ov = load_label_overlay(reader.path)
+    grid = getattr(reader, "keyframe_grid", None)
+    kfi = np.asarray(reader.keyframe_indices)
+    if ov is None or not grid or not len(kfi):
+        return None
+    BX, BY = Heightmap.zeros(tuple(grid["shape"]), float(grid["resolution"]), tuple(grid["center"]), grid["frame"]).cell_centers()
+    poses = reader.poses
+    world_frame = grid["frame"] == "map"
+
+    def mask(kf: int) -> np.ndarray:
+        if world_frame:
+            xy = np.stack([BX, BY], -1)
+        else:
+            p = np.asarray(poses[int(kfi[int(kf)])], float)
+            c, s_ = np.cos(p[5]), np.sin(p[5])
+            xy = np.stack([p[0] + c * BX - s_ * BY, p[1] + s_ * BX + c * BY], -1)
+        return ov.class_at(xy)
+
+    return mask
 
 
 def _cached_results(derived: Path) -> list[tuple[float, str, Path, dict]]:

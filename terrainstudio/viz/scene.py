@@ -73,6 +73,7 @@ class ViewState:
     show_trajectories: bool = True
     show_lidar: bool = True
     show_camera: bool = True
+    follow_camera: bool = False  # the 3D view's camera follows the robot (per tab, viewer.py)
 
     def style(self, name: str) -> LayerStyle:
         if name not in self.layers:

@@ -25,6 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from terrainstudio.core import HEIGHT_LAYERS, Heightmap, rpy_to_matrix
+from terrainstudio.core.heightmap import CATEGORICAL_LAYERS
 from terrainstudio.core import relative_pose  # noqa: F401  re-exported: tests/test_server_viewer.py imports it from here
 from terrainstudio.core import sample_bilinear_np as sample_bilinear_points  # the one numpy rule (also re-exported)
 
@@ -140,8 +141,30 @@ class PlacedMap:
             else:
                 layers[name] = v
         out.update({"i": i, "j": j, "cell_center": [float(centre[0]), float(centre[1])], "layers": layers,
+                    "units": {name: layer_unit(name) for name in layers},
                     "height_reference_z": float(self.position[2])})
         return out
+
+
+def layer_unit(name: str) -> str:
+    """The unit a heightmap layer's values are in, as the cell report shows it: ``"m"`` for heights
+    (world z) and height spreads, ``"m²"`` for variances, ``"points"`` for counts, ``"class id"`` for
+    categorical layers, ``"0/1"`` for masks, ``"1"`` for other dimensionless ratios."""
+    n = name.lower()
+    if n in CATEGORICAL_LAYERS and n != "count":
+        return "class id"
+    if n == "count" or n.endswith("_count") or n.startswith("n_"):
+        return "points"
+    if "var" in n and "std" not in n:
+        return "m²"
+    if n in HEIGHT_LAYERS or any(w in n for w in ("height", "elev", "std", "sigma", "uncert", "error", "rms", "depth",
+                                                   "clearance", "step", "roughness")) or n.endswith("_z"):
+        return "m"
+    if any(w in n for w in ("mask", "measured", "valid", "known", "occupied")):
+        return "0/1"
+    if "slope" in n or "incline" in n:
+        return "rad"
+    return "1"
 
 
 def robot_points_world(points_body, pose) -> np.ndarray:

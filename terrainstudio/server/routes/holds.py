@@ -83,6 +83,16 @@ def _label_errors(fn):
         raise HTTPException(400, str(exc)) from None
 
 
+def _tell_tabs(st: State, sid: str, camera: str, m: int, client_id: str, answer: dict) -> dict:
+    """A committed hold edit goes to every tab of the session: event ``{"type": "holds_changed",
+    session_id, camera, m, version, client_id}`` on the tabs' event WebSocket (their painters reload
+    that image's mask when they show it). Returns ``answer``."""
+    if isinstance(answer, dict) and "version" in answer:
+        st.broadcast(sid, {"type": "holds_changed", "session_id": sid, "camera": camera, "m": int(m),
+                           "version": int(answer["version"]), "client_id": client_id})
+    return answer
+
+
 def _truth(reader, camera: str, m: int) -> np.ndarray | None:
     t = reader.truth_holds(camera, m)
     return None if t is None else np.asarray(t, dtype=np.uint8)
@@ -210,7 +220,7 @@ async def import_hold_mask(session_id: str, camera: str, m: int, st: State, requ
 
     def run():
         v = hs.import_mask(sid, camera, m, mask, base_version=base_version, client_id=client_id)
-        return {"version": v}
+        return _tell_tabs(st, sid, camera, m, client_id, {"version": v})
 
     return _label_errors(run)
 
@@ -247,7 +257,8 @@ def add_hold_stroke(session_id: str, camera: str, m: int, body: StrokeIn, st: St
         r = hs.add_stroke(sid, camera, m, (H, W), tool=body.tool, class_id=body.class_id, radius=body.radius,
                           points=body.points or None, bbox=bbox, bits=bits, client_id=body.client_id,
                           client_stroke_id=body.client_stroke_id)
-        return {"stroke_id": r.stroke_id, "version": r.version, "prev_version": r.prev_version, "duplicate": r.duplicate}
+        out = {"stroke_id": r.stroke_id, "version": r.version, "prev_version": r.prev_version, "duplicate": r.duplicate}
+        return out if r.duplicate else _tell_tabs(st, sid, camera, m, body.client_id, out)
 
     return _label_errors(run)
 
@@ -275,7 +286,8 @@ def _undo_redo(session_id: str, camera: str, m: int, body: VersionIn, st: State,
     hs = _hold_store(st)
     sid = _sid(st, session_id)
     fn = hs.undo if direction == "undo" else hs.redo
-    return _label_errors(lambda: fn(sid, camera, m, body.base_version, body.client_id).to_dict())
+    return _label_errors(lambda: _tell_tabs(st, sid, camera, m, body.client_id,
+                                            fn(sid, camera, m, body.base_version, body.client_id).to_dict()))
 
 
 @router.post(PREFIX + "/{camera}/{m}/undo")

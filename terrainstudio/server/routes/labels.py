@@ -113,8 +113,10 @@ def _labels(store, sid: str, reader) -> dict:
     }
 
 
-def _run_store(fn, store, sid, reader):
-    """Run a store call; map its errors to 409 (conflict) / 400 (bad edit)."""
+def _run_store(fn, store, sid, reader, st: State | None = None, client_id: str = ""):
+    """Run a store call; map its errors to 409 (conflict) / 400 (bad edit). A committed change goes
+    to every tab of the session (with ``st``): event ``{"type": "labels_changed", session_id,
+    client_id, labels}`` on the tabs' event WebSocket, ``labels`` as ``GET .../labels`` answers."""
     from terrainstudio.labels.store import ConflictError, LabelError
 
     try:
@@ -127,7 +129,10 @@ def _run_store(fn, store, sid, reader):
         )
     except LabelError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=400)
-    return _labels(store, sid, reader)
+    out = _labels(store, sid, reader)
+    if st is not None:
+        st.broadcast(sid, {"type": "labels_changed", "session_id": sid, "client_id": client_id, "labels": out})
+    return out
 
 
 def _frame(reader, frame: int, name: str) -> int:
@@ -221,7 +226,7 @@ def post_edit(session_id: str, body: EditIn, st: State):
         if body.class_id is None:
             raise HTTPException(400, "class_id: expected a class id for op 'set_class', found none")
         fn = lambda: store.set_transition_class(sid, frame, body.class_id, body.base_version, body.client_id)  # noqa: E731
-    return _run_store(fn, store, sid, reader)
+    return _run_store(fn, store, sid, reader, st, body.client_id)
 
 
 @router.post("/api/sessions/{session_id}/labels/undo", response_model=LabelsOut)
@@ -229,7 +234,7 @@ def post_undo(session_id: str, body: UndoIn, st: State):
     """Undo the latest transitions edit (ctrl+z); works across reloads and restarts."""
     reader = st.reader(session_id)
     store, sid = _store(st), _sid(st, session_id)
-    return _run_store(lambda: store.undo(sid, body.base_version, body.client_id), store, sid, reader)
+    return _run_store(lambda: store.undo(sid, body.base_version, body.client_id), store, sid, reader, st, body.client_id)
 
 
 @router.post("/api/sessions/{session_id}/labels/redo", response_model=LabelsOut)
@@ -237,7 +242,7 @@ def post_redo(session_id: str, body: UndoIn, st: State):
     """Redo the most recently undone edit (ctrl+shift+z)."""
     reader = st.reader(session_id)
     store, sid = _store(st), _sid(st, session_id)
-    return _run_store(lambda: store.redo(sid, body.base_version, body.client_id), store, sid, reader)
+    return _run_store(lambda: store.redo(sid, body.base_version, body.client_id), store, sid, reader, st, body.client_id)
 
 
 @router.get("/api/sessions/{session_id}/labels/history")
@@ -332,7 +337,7 @@ def import_csv(session_id: str, st: State, text: str = Body(..., media_type="tex
         refuse_empty(tr, replace_with_empty, "CSV")
     except LabelError as exc:
         return JSONResponse({"detail": str(exc)}, status_code=400)
-    return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader)
+    return _run_store(lambda: store.replace_transitions(sid, tr, base_version, client_id, op="import"), store, sid, reader, st, client_id)
 
 
 # ---------------------------------------------------------------- propagation: a job of the workspace's job service

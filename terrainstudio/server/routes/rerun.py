@@ -79,8 +79,10 @@ def recording_status(session_id: str, st: State) -> dict:
     the viewer's status."""
     sid = st.canonical_id(session_id)
     job = st.jobs.latest("rerun", sid)
-    return {"recording": job.to_json() if job else None, "recordings": st.workspace.recordings(sid),
-            "viewer": st.workspace.rerun_viewer.status()}
+    v = st.workspace.rerun_viewer.status()
+    if v.get("running") and v.get("session_id"):
+        v = _viewer_url(v["session_id"], v)  # the page's viewer link goes through the app too
+    return {"recording": job.to_json() if job else None, "recordings": st.workspace.recordings(sid), "viewer": v}
 
 
 @router.get("/api/sessions/{session_id}/rerun/file")
