@@ -466,6 +466,45 @@ def test_blueprint_is_written(recording):
         assert [f"+ /plots/error/li/{q}", f"+ /plots/error/{TINY}/{q}"] in queries, q
 
 
+def test_every_logged_entity_is_in_a_view_of_the_blueprint(recording, tmp_path):
+    """A recording's blueprint replaces the viewer's automatic layout, so an entity outside every
+    view would not be seen: each entity that carries data lies under a view's origin (the 3-D view,
+    the map grids and legend, the camera views, the time series, the transitions log)."""
+    def origins_of(path):
+        out = set()
+        bp = RrdReader(path).blueprints()[0]
+        for c in RrdReader(path).stream(store=bp):
+            rb = c.to_record_batch()
+            if "ViewBlueprint:space_origin" in rb.schema.names:
+                out.update("/" + v.strip("/") for row in rb.column("ViewBlueprint:space_origin").to_pylist() if row for v in row)
+        return out
+
+    def data_paths(path):
+        out = set()
+        for c in RrdReader(path).stream():
+            names = c.to_record_batch().schema.names
+            if any(n.split(":")[0] not in ("AnnotationContext", "ViewCoordinates", "SeriesLines", "SeriesPoints") and ":" in n
+                   for n in names):
+                out.add(c.entity_path)
+        return out
+
+    from terrainstudio.testing.synthetic import make_synthetic_session
+
+    legs = make_synthetic_session(tmp_path, "legs", n_frames=20, n_keyframes=2, robot="quadruped", grid_shape=(32, 32),
+                                  n_images=2, image_size=(64, 48), lidar_points=16)
+    rr.set_strict_mode(True)
+    try:
+        log_session(legs, tmp_path / "legs.rrd", RerunLogConfig(max_meshes=1, depth="none"))
+    finally:
+        rr.set_strict_mode(False)
+    for path in (recording.path, tmp_path / "legs.rrd"):
+        origins = origins_of(path)
+        paths = {p for p in data_paths(path) - {"/"} if not p.startswith("/__")}  # rerun's own (recording properties)
+        assert "/maps/labels" in paths or path != recording.path
+        lost = sorted(p for p in paths if not any(p == o or p.startswith(o.rstrip("/") + "/") for o in origins))
+        assert not lost, (path.name, lost, sorted(origins))
+
+
 def test_progress_reaches_the_total(recording):
     assert recording.stages[-1][1] == recording.stages[-1][2]
     dones = [d for _, d, _ in recording.stages]

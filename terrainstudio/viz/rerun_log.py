@@ -262,7 +262,8 @@ def _slug(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in str(name)) or "_"
 
 
-def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: bool = False, pose_sources: list[str] = ()):
+def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: bool = False, pose_sources: list[str] = (),
+                    class_maps: list[str] = ()):
     """The default layout: 3-D view and terrain transitions on the left; camera images and map
     pictures (tabs) and time series (tabs) on the right; the time panel on the ``frame`` timeline.
 
@@ -273,6 +274,8 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
             would be empty: the map errors are pictures).
         pose_sources: the pose sources of ``plots/error/<source>``: one error view per quantity
             (roll, pitch, z, magnitude) comparing the sources.
+        class_maps: the class maps logged under ``maps/`` (``truth_class``, ``labels``): views in the
+            keyframe maps grid (the map legend has a view of its own there).
     """
     import rerun.blueprint as rrb
 
@@ -283,10 +286,12 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
     )
     image_views = [rrb.Spatial2DView(origin=f"world/robot/{_slug(c)}", name=c) for c in cameras]
     errors = [m for m in map_layers if m.startswith("error/")]
-    heights = [m for m in map_layers if m not in errors]
+    heights = [m for m in map_layers if m not in errors] + [m for m in class_maps if m not in map_layers]
     for name, group in (("keyframe maps", heights), ("map errors (pred - truth)", errors)):
         if group:
             image_views.append(rrb.Grid(*[rrb.Spatial2DView(origin=f"maps/{m}", name=m) for m in group], name=name))
+    if map_layers:
+        image_views.append(rrb.TextDocumentView(origin="maps/legend", name="map legend"))
     plots = [
         rrb.TimeSeriesView(origin="plots/attitude", name="roll, pitch [deg]"),
         rrb.TimeSeriesView(origin="plots/z", name="z [m]"),
@@ -298,7 +303,8 @@ def build_blueprint(cameras: list[str], map_layers: list[str], has_predictions: 
     # no pose predictions: no (empty) errors view; map errors are pictures of the maps grid
     # speed, power and CoT apart: three units, three plots; the recorded sensors
     plots += [rrb.TimeSeriesView(origin="plots/imu", name="IMU"), rrb.TimeSeriesView(origin="plots/joints", name="joints [deg]"),
-              rrb.TimeSeriesView(origin="plots/foot_force", name="foot forces [N]")]
+              rrb.TimeSeriesView(origin="plots/foot_force", name="foot forces [N]"),
+              rrb.TimeSeriesView(origin="plots/foot_contact", name="foot contacts [1 stance]")]
     plots += [rrb.TimeSeriesView(origin="plots/energy/speed", name="speed [m/s]"),
               rrb.TimeSeriesView(origin="plots/energy/power", name="power [W]"),
               rrb.TimeSeriesView(origin="plots/energy/cot", name="cost of transport [-]")]
@@ -393,7 +399,12 @@ def log_session(
     if predictions is not None:
         summary.map_methods = [mp.method for mp in predictions.maps]
     present_layers = _present_map_layers(reader, kf_sel, cfg, predictions)
-    blueprint = build_blueprint([c for c in cameras], present_layers, bool(pose_preds), [p.source for p in pose_preds])
+    class_maps = []
+    if len(kf_sel) and hasattr(reader, "keyframe_truth_class") and truth_classes(reader):
+        class_maps.append("truth_class")
+    if len(kf_sel) and labels is not None and labels.map_mask is not None:
+        class_maps.append("labels")
+    blueprint = build_blueprint([c for c in cameras], present_layers, bool(pose_preds), [p.source for p in pose_preds], class_maps)
 
     tmp = out.with_name(out.name + ".partial")
     # a recording id of its own per recording (two recordings of one session do not merge in the viewer)
