@@ -11,6 +11,7 @@ from typing import List, Optional
 
 import typer
 
+from terrainstudio.commands._common import AsJson, DataFolders, ModelFolders, run_evaluation
 from terrainstudio.commands.train import _sessions, train_app
 from terrainstudio.learn.cli_eval import evaluate_app
 
@@ -48,27 +49,24 @@ def train_cot_cmd(
 
 @evaluate_app.command("cot")
 def evaluate_cot_cmd(
-    models: List[Path] = typer.Argument(..., help="CoT checkpoint folders"),
-    data: List[Path] = typer.Option(..., "--data", help="held-out session folder or folder of sessions (each with <name>_aerial.laz beside it)"),
-    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    models: ModelFolders,
+    data: DataFolders,
+    as_json: AsJson = False,
     max_pairs: int = typer.Option(10, "--max-pairs", help="aerial features per stride"),
     write_card: bool = typer.Option(False, "--write-card", help="store each model's table in its card (the CoT map's default learner is the best)"),
 ) -> None:
-    """Doc 003 Table I: mean and variance of |CoT error| per learner and feature set, from the aerial scan."""
-    import json
-
+    """Doc 003 Table I: mean and variance of |CoT error| per learner and feature set, from the aerial
+    scan beside each held-out session (<name>_aerial.laz)."""
     from terrainstudio.learn.cot.evaluate import evaluate_cot, format_table, record_table
     from terrainstudio.learn.cot.signal import CotSignalError
 
-    try:
-        res = evaluate_cot(models, _sessions(data), max_pairs=max_pairs, progress=lambda m: typer.echo(f"  {m}", err=True))
+    def record(res, sessions):
         if write_card:
             for mp, r in zip(models, res["models"]):
                 record_table(mp, r, res["sessions"])
-    except (CotSignalError, ValueError, FileNotFoundError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2)
-    typer.echo(json.dumps(res, indent=1) if as_json else format_table(res), nl=not as_json)
+
+    run_evaluation(lambda sessions: evaluate_cot(models, sessions, max_pairs=max_pairs, progress=lambda m: typer.echo(f"  {m}", err=True)),
+                   data, as_json, format_table, record=record, errors=(CotSignalError, ValueError, FileNotFoundError))
 
 
 def register(app: typer.Typer) -> None:

@@ -15,7 +15,7 @@ from typing import List, Optional
 
 import typer
 
-from terrainstudio.commands._common import DATA_DIR_HELP, open_workspace
+from terrainstudio.commands._common import DATA_DIR_HELP, AsJson, DataFolders, ModelFolders, open_workspace, run_evaluation
 from terrainstudio.commands.train import _sessions, train_app
 from terrainstudio.learn.cli_eval import evaluate_app
 
@@ -92,43 +92,41 @@ def train_holds_cmd(
 
 @evaluate_app.command("holds")
 def evaluate_holds_cmd(
-    models: List[Path] = typer.Argument(..., help="hold checkpoint folders, or folders of them (e.g. models/)"),
-    data: List[Path] = typer.Option(..., "--data", help="session folder or folder of sessions (repeatable)"),
-    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    models: ModelFolders,
+    data: DataFolders,
+    as_json: AsJson = False,
     threshold: float = typer.Option(0.5, "--threshold", help="probability at which a patch counts as a hold"),
     source: str = typer.Option("truth", "--source", help="truth | painted"),
     write_card: bool = typer.Option(False, "--write-card", help="store each model's Table I / II scores in its model card (metrics.eval)"),
 ) -> None:
     """Doc 004 Table I (per terrain / session) and Table II (per model): classification error (c),
     regression error in patch px (r), precision, recall, F1 and balanced error for foot and hand."""
-    import json
-
     from terrainstudio.learn.holds.evaluate import evaluate_holds, format_text, json_safe
 
-    try:
+    def evaluate(sessions):
         if not 0.0 < threshold < 1.0:
             raise ValueError(f"--threshold: expected a probability in (0, 1), found {threshold}")
-        sessions = _sessions(data)
         kw = {}
         if source == "painted":
             from terrainstudio.workspace import Workspace
 
             kw["hold_store"] = Workspace(Path(sessions[0]).resolve().parent).hold_store
-        res = evaluate_holds(models, sessions, threshold=threshold, source=source, **kw)
-        if write_card:
-            from terrainstudio.learn.checkpoint import read_card
-            from terrainstudio.learn.checkpoint import write_card as _write
+        return evaluate_holds(models, sessions, threshold=threshold, source=source, **kw)
 
-            for m in res["models"]:
-                card = read_card(m["path"])
-                card.metrics["eval"] = json_safe({"sessions": [Path(p).name for p in sessions], "threshold": threshold,
-                                                  "table_ii": res["table_ii"][m["name"]], "table_i": res["table_i"][m["name"]],
-                                                  "data": res["data"]})
-                _write(m["path"], card)
-    except (ValueError, FileNotFoundError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(1)
-    typer.echo(json.dumps(json_safe(res), indent=1, allow_nan=False) if as_json else format_text(res), nl=as_json)
+    def record(res, sessions):
+        if not write_card:
+            return
+        from terrainstudio.learn.checkpoint import read_card
+        from terrainstudio.learn.checkpoint import write_card as _write
+
+        for m in res["models"]:
+            card = read_card(m["path"])
+            card.metrics["eval"] = json_safe({"sessions": [Path(p).name for p in sessions], "threshold": threshold,
+                                              "table_ii": res["table_ii"][m["name"]], "table_i": res["table_i"][m["name"]],
+                                              "data": res["data"]})
+            _write(m["path"], card)
+
+    run_evaluation(evaluate, data, as_json, format_text, record=record, to_json=json_safe, code=1)
 
 
 def register(app: typer.Typer) -> None:

@@ -19,6 +19,7 @@ from typing import List, Optional
 
 import typer
 
+from terrainstudio.commands._common import AsJson, DataFolders, ModelFolders, run_evaluation
 from terrainstudio.commands._common import fail as _fail
 from terrainstudio.commands.train import _sessions, train_app
 from terrainstudio.learn.cli_eval import evaluate_app
@@ -109,26 +110,20 @@ def format_text(results: list[dict]) -> str:
 
 @evaluate_app.command("terrain")
 def evaluate_terrain_cmd(
-    models: List[Path] = typer.Argument(..., help="terrain checkpoint folders"),
-    data: List[Path] = typer.Option(..., "--data", help="simulated session folder or folder of them (repeatable)"),
-    as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    models: ModelFolders,
+    data: DataFolders,
+    as_json: AsJson = False,
     threads: Optional[int] = typer.Option(1, "--threads"),
 ) -> None:
     """Doc 001 Table I on simulated runs: per-class and mean per-class accuracy against the true
     class images, confusion matrix, and the ground reaction score's error."""
-    import json
-
     import torch
 
     from terrainstudio.learn.terrain.evaluate import evaluate_terrain
 
     if threads:
         torch.set_num_threads(threads)
-    try:
-        res = evaluate_terrain(models, _sessions(data))
-    except (ValueError, FileNotFoundError) as e:
-        _fail(e)
-    typer.echo(json.dumps(res, indent=1) if as_json else format_text(res), nl=not as_json or True)
+    run_evaluation(lambda sessions: evaluate_terrain(models, sessions), data, as_json, format_text)
 
 
 def register(app: typer.Typer) -> None:

@@ -13,10 +13,18 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
+from typing_extensions import Annotated
 
 __all__ = ["register"]
 
 import_app = typer.Typer(help="Import recordings (ROS1/ROS2 bags, MCAP, point-cloud files, RGB-D image folders, elevation rasters) as sessions.", no_args_is_help=True)
+
+# the options every importer takes, defined once
+OutFolder = Annotated[Path, typer.Option("--out", help="folder the session is written into")]
+SessionName = Annotated[Optional[str], typer.Option("--name", help="session name (default: the input's name)")]
+RobotModel = Annotated[str, typer.Option("--robot", help="robot model: tracked_flippers | jackal | husky | ...")]
+Overwrite = Annotated[bool, typer.Option("--overwrite", help="replace an existing session of that name")]
+NoProgress = Annotated[bool, typer.Option("--no-progress", help="no progress bar")]
 
 
 @contextmanager
@@ -86,9 +94,9 @@ def _map_config(resolution, size, ceiling, statistic, keyframe_spacing, fill):
 @import_app.command("bag")
 def bag_cmd(
     path: Path = typer.Argument(..., help="ROS1 .bag, ROS2 bag folder, or .mcap / .db3 file"),
-    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    out: OutFolder = ...,
     config: Optional[Path] = typer.Option(None, "--config", help="topics.yaml (see docs/IMPORT.md); options below override it"),
-    name: Optional[str] = typer.Option(None, "--name", help="session name (default: the bag's name)"),
+    name: SessionName = None,
     robot: Optional[str] = typer.Option(None, "--robot", help="robot model: tracked_flippers | jackal | husky | ... (default: husky / jackal when a topic names one, else tracked_flippers)"),
     cloud_topic: Optional[List[str]] = typer.Option(None, "--cloud-topic", help="sensor_msgs/PointCloud2 topic (repeatable)"),
     odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="nav_msgs/Odometry topic"),
@@ -105,8 +113,8 @@ def bag_cmd(
     imu_mount: Optional[str] = typer.Option(None, "--imu-mount", help="'auto': without --imu-mount-rpy and tf, estimate the IMU mounting from gravity and the robot's accelerations (see import inspect); 'tf' (default): else identity"),
     frame_rate: Optional[float] = typer.Option(None, "--frame-rate", help="thin frames to at most this rate [Hz]"),
     keyframe_spacing: Optional[float] = typer.Option(None, "--keyframe-spacing", help="metres of path between keyframes"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing session of that name"),
-    no_progress: bool = typer.Option(False, "--no-progress", help="no progress bar"),
+    overwrite: Overwrite = False,
+    no_progress: NoProgress = False,
 ) -> None:
     """Import a ROS1 / ROS2 bag or an MCAP file (clouds, odometry fused with the IMU, tf, GPS, images, joints)."""
     from .bag import BagImportConfig
@@ -143,15 +151,15 @@ def bag_cmd(
 @import_app.command("clouds")
 def clouds_cmd(
     folder: Path = typer.Argument(..., help="folder of .pcd / .ply / .las / .laz / .bin (KITTI) files, or one file"),
-    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    out: OutFolder = ...,
     poses: Optional[Path] = typer.Option(None, "--poses", help="poses CSV (file,t,x,y,z,roll,pitch,yaw | ...,qx,qy,qz,qw), a trajectory file (TUM, KITTI poses.txt, Open3D trajectory.log, 4x4 per line / block) or a folder of per-scan <stem>.txt; none = one scan at the origin (.bin / .pcd) or a map-frame survey"),
     pose_format: str = typer.Option("auto", "--pose-format", help="auto | csv | tum | xyzq | kitti | matrix_line | log | matrix_block"),
     up: str = typer.Option("z", "--up", help="up axis of the pose file's world: z | y | -y (KITTI / Open3D camera worlds: -y)"),
     sensor_axes: str = typer.Option("flu", "--sensor-axes", help="the clouds' sensor frame: flu (lidar: x forward, z up) | rdf (camera optical: x right, y down, z forward)"),
     frame_period: float = typer.Option(0.1, "--frame-period", help="seconds between frames when the poses have no times"),
     georef_from: Optional[Path] = typer.Option(None, "--georef-from", help="a session imported with GPS: place this survey (UTM metres of its zone, e.g. an aerial LAS / LAZ) in that run's map frame"),
-    name: Optional[str] = typer.Option(None, "--name"),
-    robot: str = typer.Option("tracked_flippers", "--robot"),
+    name: SessionName = None,
+    robot: RobotModel = "tracked_flippers",
     extrinsics: Optional[str] = typer.Option(None, "--extrinsics", help="sensor pose in base_link 'x,y,z,roll,pitch,yaw'"),
     world_frame: bool = typer.Option(False, "--world-frame", help="clouds are already in the map frame"),
     classes: Optional[List[int]] = typer.Option(None, "--class", help="LAS classification codes to keep (repeatable; 2 = ground)"),
@@ -161,8 +169,8 @@ def clouds_cmd(
     statistic: str = typer.Option("max", "--statistic", help="DEM cell value: max | mean | upper"),
     keyframe_spacing: float = typer.Option(1.0, "--keyframe-spacing"),
     fill: Optional[str] = typer.Option(None, "--fill", help="fill small ground-truth holes: linear | plane"),
-    overwrite: bool = typer.Option(False, "--overwrite"),
-    no_progress: bool = typer.Option(False, "--no-progress"),
+    overwrite: Overwrite = False,
+    no_progress: NoProgress = False,
 ) -> None:
     """Import point-cloud files with poses (CSV, TUM, KITTI, Open3D log, 4x4), one scan, or a map-frame survey such as LAS."""
     from .clouds import import_clouds
@@ -203,16 +211,16 @@ def _georef_of(session: Path) -> dict:
 @import_app.command("dem")
 def dem_cmd(
     file: Path = typer.Argument(..., help="GeoTIFF / TIFF, or an 8/16-bit elevation image"),
-    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    out: OutFolder = ...,
     resolution: Optional[float] = typer.Option(None, "--resolution", help="cell size [m] (GeoTIFF: from its tags)"),
     height_range: Optional[float] = typer.Option(None, "--height-range", help="metres spanned by the pixel range (images; else from a _<N>cm file name)"),
     min_height: float = typer.Option(0.0, "--min-height", help="height of pixel value 0 [m]"),
     unknown_value: Optional[float] = typer.Option(None, "--unknown-value", help="pixel value meaning unknown (images: 0)"),
     z_scale: float = typer.Option(1.0, "--z-scale", help="multiply heights (e.g. 0.3048 for feet)"),
-    name: Optional[str] = typer.Option(None, "--name"),
-    robot: str = typer.Option("tracked_flippers", "--robot"),
-    overwrite: bool = typer.Option(False, "--overwrite"),
-    no_progress: bool = typer.Option(False, "--no-progress", help="no progress bar"),
+    name: SessionName = None,
+    robot: RobotModel = "tracked_flippers",
+    overwrite: Overwrite = False,
+    no_progress: NoProgress = False,
 ) -> None:
     """Import one elevation raster as a one-frame session (to view and label its map)."""
     from .raster import import_dem
@@ -224,7 +232,7 @@ def dem_cmd(
 @import_app.command("rgbd")
 def rgbd_cmd(
     folder: Path = typer.Argument(..., help="RGB-D folder: rgb/ + depth/ (or color/, colour/, image/), TUM (rgb.txt, depth.txt), or with --associations"),
-    out: Path = typer.Option(..., "--out", help="folder the session is written into"),
+    out: OutFolder = ...,
     colour_dir: Optional[str] = typer.Option(None, "--colour-dir", help="colour image sub-folder (default: rgb / color / colour / image)"),
     depth_dir: Optional[str] = typer.Option(None, "--depth-dir", help="depth image sub-folder (default: depth)"),
     associations: Optional[Path] = typer.Option(None, "--associations", help="association file: t_rgb rgb/x.png t_depth depth/x.png a line (TUM associate.py)"),
@@ -240,10 +248,10 @@ def rgbd_cmd(
     up: str = typer.Option("z", "--up", help="up axis of the poses' world: z | y | -y"),
     tilt: Optional[float] = typer.Option(None, "--tilt", help="camera tilt [deg] for all images when there are no poses (with poses it is derived)"),
     every: int = typer.Option(1, "--every", help="keep every n-th image pair"),
-    name: Optional[str] = typer.Option(None, "--name"),
-    robot: str = typer.Option("tracked_flippers", "--robot"),
-    overwrite: bool = typer.Option(False, "--overwrite"),
-    no_progress: bool = typer.Option(False, "--no-progress"),
+    name: SessionName = None,
+    robot: RobotModel = "tracked_flippers",
+    overwrite: Overwrite = False,
+    no_progress: NoProgress = False,
 ) -> None:
     """Import colour + depth image pairs (TUM, Kinect millimetres, SUN RGB-D, NYU) as a one-camera session."""
     from .rgbd import import_rgbd
