@@ -542,6 +542,32 @@ def test_legends_one_robot_table_by_method_and_replay(browser, server):
         page.wait_for_selector("#error-legend .swatch")
 
 
+# ---------------------------------------------------------------------- no console error on a fresh page
+SIDE_TABS = ["view", "infer", "labels", "holds", "rerun", "cot", "attitude", "terrain"]
+
+
+def test_no_console_error_on_a_fresh_session_page_with_any_tab(browser, server):
+    """A fresh session page (nothing computed yet: no CoT map, no masks, no predictions) opened on
+    each side tab logs no console error and throws nothing (a 404 of a probe would show here)."""
+    for name in SIDE_TABS:
+        ctx = browser.new_context(viewport=VIEWPORT)
+        try:
+            page = ctx.new_page()
+            page.set_default_timeout(90_000)
+            errors: list = []
+            page.on("console", lambda m: errors.append(f"console {m.type}: {m.text} {m.location}") if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
+            # the 3D view's page answered blank (its software WebGL is not under test; an aborted load would log)
+            page.route("**/viser/**", lambda route: route.fulfill(status=200, content_type="text/html", body="<!doctype html><title>3D</title>"))
+            page.goto(f"{server}/session/demo_run?tab={name}")
+            page.wait_for_function(f"() => window.TS && window.TS.session && window.TS.tabs && window.TS.tabs.current() === '{name}'", polling=100)
+            page.wait_for_function("() => window.TS.labels && window.TS.labels.ready && window.TS.paint && window.TS.paint.loaded", polling=100)
+            page.wait_for_load_state("networkidle")
+            assert not errors, (name, errors)
+        finally:
+            ctx.close()
+
+
 # ---------------------------------------------------------------------- point 9: follow camera, frame 0
 def _settled_scene(server, tab, frame, cond=lambda sc: True):
     """The tab's scene once the server applied its newest state at ``frame`` and ``cond`` holds."""
