@@ -2,12 +2,15 @@
 patches: region proposal + network), the sec. IV route plan, and training throughput.
 
 Targets (issue 15): prediction under 200 ms per image on this 2-core CPU (doc 004: about 2 s on a
-4-core i7), a route plan under 1 s (doc 004: 30 s). Baseline measured in the same run: the same
-network on the same patches one patch at a time (batch 1), the way an unbatched implementation runs
-it. Uses the shipped ``models/holds_cnn`` when present (else an untrained network of the same
-architecture) on an image of ``sample_data/climbing_wall``.
+4-core i7), a route plan under 1 s (doc 004: 30 s). Baselines measured in the same run, on the same
+image and weights: the previous path (one channels-last pass over all 266 patches under
+``torch.no_grad``, the layers in their written order: ReLU before pooling) and the same network one
+patch at a time (batch 1), the way an unbatched implementation runs it. The split of the time
+(region proposal, patch extraction, network) is printed too, and the load average before and after
+(the machine is shared). Uses the shipped ``models/holds_cnn`` when present (else an untrained
+network of the same architecture) on an image of ``sample_data/climbing_wall``.
 
-    python benchmarks/bench_holds_model.py [--threads N] [--repeat 5]
+    python benchmarks/bench_holds_model.py [--threads N] [--repeat 5] [--image M]
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--image", type=int, default=5, help="image of the arm camera (5: all 266 patches see the wall; "
+                    "0: 207 do, the network skips the rest)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from terrainstudio.labels.patches import PatchConfig, extract_patches, propose_regions, side_channels
@@ -66,12 +71,41 @@ def main() -> None:
 
     r = SessionReader(ROOT / "sample_data" / "climbing_wall")
     cam = "arm"
-    m = 0
+    m = a.image
     rgb, depth, tilt = r.image(cam, m), r.depth(cam, m), float(r.camera_tilt(cam)[m])
     model, card, name = _model()
-    print(f"model: {name}; torch threads {a.threads}; image {rgb.shape[1]} x {rgb.shape[0]}")
+    import os
+
+    load0 = os.getloadavg()
+    print(f"model: {name}; torch threads {a.threads}; image {cam}/{m}, {rgb.shape[1]} x {rgb.shape[0]}; "
+          f"load average {load0[0]:.1f} / {load0[1]:.1f} / {load0[2]:.1f} on {os.cpu_count()} CPUs")
+    from terrainstudio.learn.holds.predict import predict_patches
+
+    cfg = PatchConfig()
+
+    def previous():  # the path before: one channels-last pass of all patches, ReLU before pooling
+        prop = propose_regions(depth, cfg)
+        patches = extract_patches(rgb, depth, prop, cfg)
+        side = np.tile(side_channels(tilt), (len(prop), 1))
+        with torch.no_grad():
+            x = torch.from_numpy(patches).contiguous(memory_format=torch.channels_last)
+            f = torch.flatten(model.features(x[:, model.index]), 1)
+            out = model.fc(torch.cat([f, torch.from_numpy(side.astype(np.float32))], 1) if model.use_side else f)
+        return np.where(prop.depth_valid[:, None], 1 / (1 + np.exp(-out[:, :2].double().numpy())), 0.0)
+
     predict_image(model, card, rgb, depth, tilt)  # warm-up
+    previous()
+    t_prev, p_prev = _best(previous, a.repeat, 'prev')
     t_pred, pred = _best(lambda: predict_image(model, card, rgb, depth, tilt), a.repeat, 'pred')
+    t_prop, prop = _best(lambda: propose_regions(depth, cfg), a.repeat)
+    t_ext, patches = _best(lambda: extract_patches(rgb, depth, prop, cfg), a.repeat)
+    side_all = np.tile(side_channels(tilt), (len(prop), 1))
+    t_net, _ = _best(lambda: predict_patches(model, card, patches, side_all), a.repeat)
+    print(f"prediction per image ({len(prop)} patches, {int(prop.depth_valid.sum())} with depth): {1000 * t_pred:.0f} ms (CPU {1000 * CPU['pred']:.0f} ms) = "
+          f"proposal {1000 * t_prop:.1f} + patches {1000 * t_ext:.1f} + network {1000 * t_net:.0f} ms; "
+          f"target < 200 ms: {'met' if t_pred < 0.2 else 'NOT met'}")
+    print(f"previous path (one pass, ReLU before pooling): {1000 * t_prev:.0f} ms (CPU {1000 * CPU['prev']:.0f} ms); "
+          f"ratio {t_prev / t_pred:.2f}x; largest probability difference {np.abs(pred['prob'] - p_prev).max():.1e}")
 
     def per_patch():
         cfg = PatchConfig()
@@ -79,15 +113,13 @@ def main() -> None:
         patches = extract_patches(rgb, depth, prop, cfg)
         side = torch.from_numpy(side_channels(tilt)[None])
         with torch.no_grad():
-            return [model(torch.from_numpy(patches[i:i + 1]), side) for i in range(len(prop))]
+            return [model(torch.from_numpy(patches[i:i + 1]).contiguous(memory_format=torch.channels_last), side)
+                    for i in range(len(prop))]
 
     t_base, _ = _best(per_patch, max(1, a.repeat // 2), 'base')
-    print(f"prediction per image (266 patches): {1000 * t_pred:.0f} ms batched; {1000 * t_base:.0f} ms one patch at a time "
-          f"(baseline); ratio {t_base / t_pred:.1f}x; CPU time {1000 * CPU['pred']:.0f} / {1000 * CPU['base']:.0f} ms; "
-          f"target < 200 ms: {'met' if t_pred < 0.2 else 'NOT met'}")
-    import os
-
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"one patch at a time (baseline): {1000 * t_base:.0f} ms (CPU {1000 * CPU['base']:.0f} ms); "
+          f"ratio {t_base / t_pred:.1f}x")
+    print(f"load average after: {os.getloadavg()[0]:.1f}")
     thr = 0.5 if (pred["prob"] >= 0.5).sum() >= 4 else float(np.sort(pred["prob"].ravel())[-40])
     t_route, route = _best(lambda: plan_route(pred, depth, np.asarray(r.camera(cam).K), tilt, threshold=thr), a.repeat, 'route')
     print(f"route plan: {1000 * t_route:.0f} ms ({route['n_holds']} holds, found {route['found']}); "
@@ -97,14 +129,14 @@ def main() -> None:
     from terrainstudio.learn.holds.networks import HoldNet
 
     torch.manual_seed(0)
-    net = HoldNet()
+    net = HoldNet().to(memory_format=torch.channels_last)  # as HoldsTask trains it
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     x, s = torch.randn(32, 2, 60, 60), torch.randn(32, 3)
     lab, tg = (torch.rand(32, 2) < 0.2).float(), torch.rand(32, 4)
 
     def step():
         opt.zero_grad()
-        loss, _ = multitask_loss(net(x, s), lab, tg)
+        loss, _ = multitask_loss(net(x.contiguous(memory_format=torch.channels_last), s), lab, tg)
         loss.backward()
         opt.step()
 

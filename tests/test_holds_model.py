@@ -298,3 +298,101 @@ def test_float16_checkpoint_loads_as_float32_with_the_same_outputs(tmp_path):
     x, s = torch.randn(8, 2, 60, 60), torch.randn(8, 3)
     with torch.no_grad():
         np.testing.assert_allclose(m1(x, s).numpy(), m0(x, s).numpy(), atol=1e-3)
+
+
+# ----------------------------------------------------------------------------- fast prediction path
+def _reference_outputs(net, images, side, dtype):
+    """The network as written (conv, ReLU, then pooling: ``net.features`` in order), NCHW, one pass
+    over all patches, in ``dtype``: the path predict_patches took before the fast one."""
+    import copy
+
+    ref = copy.deepcopy(net).to(dtype).to(memory_format=torch.contiguous_format).eval()
+    with torch.no_grad():
+        x = torch.from_numpy(np.asarray(images)).to(dtype)
+        f = torch.flatten(ref.features(x[:, ref.index]), 1)
+        if ref.use_side:
+            f = torch.cat([f, torch.from_numpy(np.asarray(side)).to(dtype)], 1)
+        return ref.fc(f).double().numpy()
+
+
+@pytest.mark.parametrize("which", ["random", "shipped"])
+def test_fast_prediction_is_the_reference_forward_on_a_fixed_image(which, repo_root):
+    from terrainstudio.labels.patches import PatchConfig, extract_patches, propose_regions, side_channels
+    from terrainstudio.learn.holds.predict import is_linear, load_hold_model, network_outputs, predict_image
+    from terrainstudio.sessions import SessionReader
+
+    if which == "shipped":
+        if not (repo_root / "models" / "holds_cnn" / "card.json").is_file():
+            pytest.skip("models/holds_cnn not shipped")
+        net, card = load_hold_model(repo_root / "models" / "holds_cnn")
+    else:
+        from types import SimpleNamespace
+
+        torch.manual_seed(3)
+        net, card = HoldNet().eval(), SimpleNamespace(architecture={"name": "holds_cnn_v1"})
+        with torch.no_grad():  # larger weights than the initial ones, so that the outputs vary between patches
+            for p in net.parameters():
+                p.mul_(2.0 if p.dim() > 1 else 1.0)
+            net.fc[-1].weight.mul_(30.0)
+    assert not is_linear(card)
+    r = SessionReader(repo_root / "sample_data" / "climbing_wall")
+    rgb, depth, tilt = r.image("arm", 0), r.depth("arm", 0), float(r.camera_tilt("arm")[0])
+    cfg = PatchConfig()
+    prop = propose_regions(depth, cfg)
+    patches = extract_patches(rgb, depth, prop, cfg)
+    side = np.tile(side_channels(tilt), (len(prop), 1))
+    assert len(prop) == 266 and 100 < prop.depth_valid.sum() < 266  # wall and some sky
+    o32 = _reference_outputs(net, patches, side, torch.float32)
+    o64 = _reference_outputs(net, patches, side, torch.float64)
+    pred = predict_image(net, card, rgb, depth, tilt)
+    p_ref = np.where(prop.depth_valid[:, None], 1 / (1 + np.exp(-o32[:, :2])), 0.0)
+    np.testing.assert_allclose(pred["prob"], p_ref, atol=2e-6, rtol=0)
+    p64 = np.where(prop.depth_valid[:, None], 1 / (1 + np.exp(-o64[:, :2])), 0.0)
+    np.testing.assert_allclose(pred["prob"], p64, atol=2e-6, rtol=0)
+    clear = np.abs(p_ref - 0.5) > 1e-5  # the same holds above the threshold
+    assert np.array_equal((pred["prob"] >= 0.5)[clear], (p_ref >= 0.5)[clear])
+    s = prop.size[:, None].astype(np.float64)
+    v = prop.depth_valid  # the patches the network runs on; the others (sky) sit at their centre
+    np.testing.assert_allclose(pred["foot_xy"][v], (prop.origin + o32[:, 2:4] * s)[v], atol=1e-3, rtol=0)
+    np.testing.assert_allclose(pred["hand_xy"][v], (prop.origin + o32[:, 4:6] * s)[v], atol=1e-3, rtol=0)
+    np.testing.assert_allclose(pred["foot_xy"][~v], (prop.origin + 0.5 * s)[~v])
+    if which == "random":
+        assert (p_ref[prop.depth_valid].std(0) > 1e-3).all()  # outputs that vary: the comparison means something
+    # each patch's outputs do not depend on the chunk it is computed in
+    full = network_outputs(net, patches, side, chunk=266).numpy()
+    for chunk in (1, 7, 32):
+        np.testing.assert_allclose(network_outputs(net, patches, side, chunk=chunk).numpy(), full, atol=1e-5, rtol=0)
+
+
+def test_pooling_before_relu_is_exact_in_training_too():
+    """HoldNet runs max-pooling before the ReLU that precedes it (they commute): outputs and
+    gradients equal those of the layers in their written order."""
+    import copy
+
+    torch.manual_seed(0)
+    net = HoldNet().double()
+    assert net._order[:3] == [0, 2, 1] and sorted(net._order) == list(range(len(net.features)))
+    ref = copy.deepcopy(net)
+    x, s = torch.randn(4, 2, 60, 60, dtype=torch.float64), torch.randn(4, 3, dtype=torch.float64)
+    out = net(x, s)
+    f = torch.cat([torch.flatten(ref.features(x), 1), s], 1)
+    out_ref = ref.fc(f)
+    torch.testing.assert_close(out, out_ref, rtol=0, atol=1e-12)
+    out.square().sum().backward()
+    out_ref.square().sum().backward()
+    for (n, a), b in zip(net.named_parameters(), ref.parameters()):
+        torch.testing.assert_close(a.grad, b.grad, rtol=0, atol=1e-10, msg=n)
+
+
+def test_nhwc_pooling_is_max_pool2d():
+    from terrainstudio.learn.holds.networks import _max_pool2_nhwc, _nhwc_even
+
+    torch.manual_seed(0)
+    pool = torch.nn.MaxPool2d(2)
+    for shape in ((3, 30, 60, 60), (2, 5, 4, 6), (1, 60, 14, 14)):
+        x = torch.randn(*shape).contiguous(memory_format=torch.channels_last)
+        x[0, 0, 0, :2] = 7.0  # a tie
+        assert _nhwc_even(x, pool)
+        assert torch.equal(_max_pool2_nhwc(x), torch.nn.functional.max_pool2d(x, 2))
+    assert not _nhwc_even(torch.randn(1, 60, 15, 15).contiguous(memory_format=torch.channels_last), pool)  # odd: F.max_pool2d
+    assert not _nhwc_even(torch.randn(1, 3, 4, 4), pool)  # NCHW memory

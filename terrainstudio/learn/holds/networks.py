@@ -57,14 +57,43 @@ class HoldNet(nn.Module):
             nn.Linear(hidden, hidden), nn.ReLU(inplace=True),
             nn.Linear(hidden, 6),
         )
+        # the order the feature layers run in: a ReLU followed by a max-pooling runs after it, on a
+        # quarter of the values (max and ReLU commute exactly: relu(max(a, b)) = max(relu(a), relu(b)))
+        mods = list(self.features)
+        order = list(range(len(mods)))
+        for i in range(len(mods) - 1):
+            if isinstance(mods[i], nn.ReLU) and isinstance(mods[i + 1], nn.MaxPool2d):
+                order[i], order[i + 1] = order[i + 1], order[i]
+        self._order = order
 
     def forward(self, images: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
         """images: (B, 2, P, P) both channels (the unused one is dropped here); side: (B, 3)."""
         x = images[:, self.index] if images.shape[1] != len(self.index) else images
-        f = torch.flatten(self.features(x), 1)
+        fast = not torch.is_grad_enabled()
+        for i in self._order:
+            m = self.features[i]
+            x = _max_pool2_nhwc(x) if fast and isinstance(m, nn.MaxPool2d) and _nhwc_even(x, m) else m(x)
+        f = torch.flatten(x, 1)
         if self.use_side:
             f = torch.cat([f, side.to(f.dtype)], 1)
         return self.fc(f)
+
+
+def _nhwc_even(x: torch.Tensor, m: nn.MaxPool2d) -> bool:
+    """Whether ``m`` is a 2 x 2 / stride 2 pooling of a channels-last ``x`` with even height and width."""
+    return (m.kernel_size in (2, (2, 2)) and m.stride in (2, (2, 2)) and m.padding in (0, (0, 0))
+            and m.dilation in (1, (1, 1)) and not m.ceil_mode and x.dim() == 4 and x.shape[2] % 2 == 0
+            and x.shape[3] % 2 == 0 and x.is_contiguous(memory_format=torch.channels_last))
+
+
+def _max_pool2_nhwc(x: torch.Tensor) -> torch.Tensor:
+    """2 x 2 max-pooling of a channels-last (B, C, H, W) tensor with even H, W as two elementwise
+    maxima over views of its memory: exactly ``F.max_pool2d(x, 2)`` (a maximum is exact), about 2x
+    faster on this CPU at inference (no gradient through it: the trainer uses ``nn.MaxPool2d``)."""
+    b, c, h, w = x.shape
+    v = x.permute(0, 2, 3, 1).reshape(b, h // 2, 2, w // 2, 2 * c)  # (row pair, column pair x channels)
+    r = torch.maximum(v[:, :, 0], v[:, :, 1])
+    return torch.maximum(r[..., :c], r[..., c:]).permute(0, 3, 1, 2)
 
 
 class LinearHoldModel(nn.Module):

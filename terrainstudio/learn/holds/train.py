@@ -128,11 +128,16 @@ class HoldsTask(BaseTrainTask):
     def architecture(self) -> dict:
         return self.opts.architecture()
 
+    def build_model(self):
+        """The registered network in channels-last (NHWC) memory: the same weights and outputs, 1.4x
+        the training throughput of NCHW on this CPU (``benchmarks/bench_holds_model.py``)."""
+        return super().build_model().to(memory_format=torch.channels_last)
+
     def set_epoch(self, epoch: int) -> None:
         self._train.set_epoch(epoch)
 
     def training_step(self, model, batch, device):
-        out = model(batch["image"].to(device), batch["side"].to(device))
+        out = model(batch["image"].to(device).contiguous(memory_format=torch.channels_last), batch["side"].to(device))
         loss, m = multitask_loss(out, batch["label"].to(device), batch["target"].to(device), self.opts.lam,
                                  self.pos_weight.to(device))
         return loss, m
@@ -157,15 +162,21 @@ class HoldsTask(BaseTrainTask):
                           self.store_versions, self.pos_weight.tolist())
 
 
-def _outputs(net, d: HoldImages, device, chunk: int = 512) -> torch.Tensor:
+def _outputs(net, d: HoldImages, device) -> torch.Tensor:
     """(N, 6) outputs of ``net`` on the patches of ``d`` in eval mode (its mode restored after)."""
-    mode = net.training
-    net.eval()
-    try:
-        return torch.cat([net(torch.from_numpy(d.images[a:a + chunk].astype(np.float32)).to(device),
-                              torch.from_numpy(d.side[a:a + chunk]).to(device)).cpu() for a in range(0, len(d), chunk)])
-    finally:
-        net.train(mode)
+    from .predict import network_outputs
+
+    if device is not None and torch.device(device).type != "cpu":
+        mode = net.training
+        net.eval()
+        try:
+            with torch.inference_mode():
+                return torch.cat([net(torch.from_numpy(d.images[a:a + 512].astype(np.float32)).to(device),
+                                      torch.from_numpy(d.side[a:a + 512]).to(device)).cpu()
+                                  for a in range(0, len(d), 512)])
+        finally:
+            net.train(mode)
+    return network_outputs(net, d.images, d.side)
 
 
 def _card_info(o: HoldsOptions, sessions, val_sessions, train_data, val_data, store_versions, pos_weight) -> dict:
