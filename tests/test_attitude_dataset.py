@@ -106,6 +106,38 @@ def reader():
     return SessionReader(SAMPLE)
 
 
+def test_world_voxels_hold_nothing_from_later_frames(reader):
+    """Each voxel's centroid is the mean of the returns of the first frame that saw it (a loop over
+    frames in time order), so the DEM of frame i uses no return recorded after frame i."""
+    from terrainstudio.core.rotations import rpy_to_matrix
+    from terrainstudio.sessions import format as F
+
+    cfg = ds.AttitudeDataConfig()
+    vox = ds.world_voxels(reader, cfg)
+    poses = np.asarray(reader.poses, np.float64)
+    off = np.asarray(reader._arr(F.LIDAR_ARRAYS["offsets"].path), np.int64)
+    pts = np.asarray(reader._arr(F.LIDAR_ARRAYS["points"].path)[: off[-1], :3], np.float64)
+    first: dict = {}
+    for k, f in enumerate(np.asarray(reader.lidar_frames, np.int64)):  # frames in time order
+        P = poses[f]
+        w = pts[off[k] : off[k + 1]] @ rpy_to_matrix(P[3], P[4], P[5]).T + P[:3]
+        w = w[w[:, 2] <= P[2] + cfg.ceiling]
+        uk, inv = np.unique(np.floor(w / cfg.voxel).astype(np.int64), axis=0, return_inverse=True)
+        inv = inv.ravel()
+        n = np.bincount(inv, minlength=len(uk))
+        mean = np.stack([np.bincount(inv, weights=w[:, a], minlength=len(uk)) for a in range(3)], 1) / n[:, None]
+        for key, c in zip(map(tuple, uk), mean):
+            if key not in first:
+                first[key] = (int(f), c)
+    assert len(first) == len(vox.xyz)
+    got = {tuple(np.floor(c / cfg.voxel).astype(np.int64)): (int(f), c) for c, f in zip(vox.xyz, vox.first_frame)}
+    rng = np.random.default_rng(0)
+    for key in [list(first)[i] for i in rng.choice(len(first), 300, replace=False)]:
+        f, c = got[key]
+        assert f == first[key][0]
+        np.testing.assert_allclose(c, first[key][1], atol=1e-9)
+
+
 def test_samples_match_a_loop_over_frames(reader):
     cfg = ds.AttitudeDataConfig()
     vox = ds.world_voxels(reader, cfg)

@@ -89,6 +89,31 @@ def test_greedy_linear_selection_is_alg_1_by_brute_force():
     assert curve[2] < 0.1 and len(curve) == 5
 
 
+def test_greedy_pwc_selection_scores_each_candidate_by_its_ridge_fit_to_the_residual():
+    """Alg. 1 for PWC: each step takes the feature whose B region constants, fitted to the residual
+    with the ridge of eq. 3.9 (lam = eps / var(y)), leave the least squared residual (brute force:
+    one ridge solve per candidate), then refits all chosen features and updates the residual."""
+    rng = np.random.default_rng(6)
+    X = rng.standard_t(2, size=(200, 30))  # heavy tails: sparse outer regions
+    y = np.tanh(X[:, 4]) + 0.5 * (X[:, 9] > 1) + rng.normal(0, 0.05, 200)
+    val = np.zeros(200, bool)
+    eps = 0.2
+    sel, _ = rg.greedy_select("pwc", X, y, val, max_features=3, patience=None, eps=eps)
+    lam = eps / np.var(y)
+    Z = (X - X.mean(0)) / X.std(0)
+    chosen: list[int] = []
+    r = y - y.mean()
+    for _ in range(3):
+        def left(k):
+            C = np.eye(len(rg.PWC_EDGES) + 1)[rg.pwc_indicators(Z[:, k])]
+            theta = np.linalg.solve(C.T @ C + lam * np.eye(C.shape[1]), C.T @ r)
+            return np.sum((r - C @ theta) ** 2)
+        chosen.append(min((k for k in range(30) if k not in chosen), key=left))
+        r = y - rg.PWCRegressor(eps).fit_selected(X, y, chosen).predict(X)
+    assert list(sel) == chosen
+    assert {4, 9} <= set(chosen)
+
+
 def test_greedy_stops_on_the_validation_error():
     rng = np.random.default_rng(5)
     X = rng.normal(size=(300, 40))
@@ -140,6 +165,20 @@ def test_model_round_trip_gives_identical_predictions(small_model, tmp_path):
     assert b"pickle" not in (out / "model.safetensors").read_bytes()[:200]
 
 
+def test_gp_inputs_are_alg_1s_linear_picks_then_its_pwc_picks(small_model):
+    regs = small_model.regressors
+    n_haar = small_model.pool.n_haar
+
+    def interleave(a, b):
+        return [int(v) for pair in zip(a, b) for v in pair] + [int(v) for v in list(a) + list(b)]
+
+    order = interleave(regs["linear"]["pitch"].selected, regs["linear"]["roll"].selected)
+    order += interleave(regs["pwc"]["pitch"].selected, regs["pwc"]["roll"].selected)
+    want = list(dict.fromkeys(v for v in order if v < n_haar))[:6] + [n_haar, n_haar + 1]
+    for angle in ("pitch", "roll"):
+        assert regs["gp"][angle].selected.tolist() == want
+
+
 def test_load_refuses_changed_weights_and_other_checkpoints(small_model, tmp_path):
     out = small_model.save(tmp_path / "att")
     w = out / "model.safetensors"
@@ -167,8 +206,14 @@ def test_train_and_evaluate_commands(tmp_path):
     table = json.loads(res.stdout[res.stdout.index("{"):])
     assert table["columns"] == ["att/linear", "att/pwc", "physics"] and [r["distance_cm"] for r in table["rows"]] == [0, 20]
     assert all(0 < r["pitch"]["physics"] < 20 and r["n"] > 100 for r in table["rows"])
-    text = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "10", "--no-physics"])
+    text = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "10", "--no-physics",
+                            "--write-card"])
     assert "Table 5.1" in text.stdout and "linear" in text.stdout
+    card = json.loads((out / "card.json").read_text())
+    row = card["metrics"]["table_5_1"]["rows"][0]
+    readme = (out / "README.md").read_text()
+    assert "## Table 5.1 (doc 002), as measured" in readme
+    assert f"| 10 | {row['n']} | {row['pitch']['att/linear']:.2f} | {row['pitch']['att/pwc']:.2f} |" in readme
     bad = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/terrain_patches"])
     assert bad.exit_code == 2 and "tracked robot with flipper modes" in bad.output
     assert run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "35"]).exit_code == 2

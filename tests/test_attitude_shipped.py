@@ -12,9 +12,10 @@ import pytest
 MODEL = Path("models/attitude")
 RUN = "sample_data/indoor_obstacles"
 
-# measured when shipped (D = 0, 20, 40 cm): GP 3.07, 2.89, 2.93 deg, linear 3.39, 3.18, 3.19 deg (mean
-# difference 0.29 deg); asserted with half of it
-MARGIN_DEG = 0.15
+# measured when shipped (D = 0, 20, 40 cm; docs/ATTITUDE.md): pitch RMS GP 2.96, 2.19, 2.45 deg, PWC
+# 2.80, 2.30, 2.58 deg, linear 3.40, 3.05, 3.03 deg: GP below linear by 0.63 deg on their mean, PWC by
+# 0.60 deg; each asserted with half of it (and both below linear at every distance)
+MARGIN_DEG = {"gp": 0.30, "pwc": 0.30}
 
 pytestmark = pytest.mark.skipif(not (MODEL / "card.json").is_file(), reason="models/attitude is not shipped in this checkout")
 
@@ -35,9 +36,13 @@ def test_shipped_model_loads_and_is_small():
     assert (MODEL / "README.md").is_file()
 
 
-def test_gp_pitch_error_below_linear_with_a_margin(table):
-    gp = np.mean([row["pitch"]["attitude/gp"] for row in table["rows"]])
-    lin = np.mean([row["pitch"]["attitude/linear"] for row in table["rows"]])
-    assert gp < lin - MARGIN_DEG, (gp, lin)
+def _mean_pitch(table, method: str) -> float:
+    return float(np.mean([row["pitch"][f"attitude/{method}"] for row in table["rows"]]))
+
+
+@pytest.mark.parametrize("method", ["gp", "pwc"])
+def test_pitch_error_below_linear_with_a_margin(table, method):
+    ours, lin = _mean_pitch(table, method), _mean_pitch(table, "linear")
+    assert ours < lin - MARGIN_DEG[method], (method, ours, lin)
     for row in table["rows"]:  # and at every distance
-        assert row["pitch"]["attitude/gp"] < row["pitch"]["attitude/linear"], row
+        assert row["pitch"][f"attitude/{method}"] < row["pitch"]["attitude/linear"], (method, row)

@@ -31,9 +31,10 @@ def train_attitude_cmd(
     pwc_pitch: int = typer.Option(60, "--pwc-features-pitch", help="most features for PWC pitch (doc 002: 60)"),
     pwc_roll: int = typer.Option(15, "--pwc-features-roll", help="most features for PWC roll (doc 002: 15)"),
     gp_features: int = typer.Option(16, "--gp-features", help="Haar inputs of the GP (the linear selections' first ones)"),
-    gp_subset: int = typer.Option(800, "--gp-subset", help="training samples of the GP (a random subset)"),
+    gp_subset: int = typer.Option(400, "--gp-subset", help="training samples of the exact GP (a seeded random subset; docs/ATTITUDE.md)"),
     gp_restarts: int = typer.Option(0, "--gp-restarts", help="extra L-BFGS restarts of the GP's likelihood"),
-    selection_samples: Optional[int] = typer.Option(None, "--selection-samples", help="Alg. 1 scores on a random subset of this many samples (default: all)"),
+    selection_samples: int = typer.Option(3000, "--selection-samples", help="Alg. 1 scores candidates on a seeded random subset of this many samples (0: all)"),
+    pwc_eps: float = typer.Option(1.0, "--pwc-eps", help="ridge term of the PWC's eq. 3.9 (times 1 / var(y)), in its fit and in Alg. 1's scoring"),
     seed: int = typer.Option(0, "--seed"),
     threads: Optional[int] = typer.Option(None, "--threads", help="BLAS / torch threads"),
 ) -> None:
@@ -58,7 +59,7 @@ def train_attitude_cmd(
         sessions = _sessions(data)
         opts = AttitudeTrainOptions(linear_features=linear_features, pwc_features_pitch=pwc_pitch, pwc_features_roll=pwc_roll,
                                     gp_features=gp_features, gp_subset=gp_subset, gp_restarts=gp_restarts, seed=seed,
-                                    selection_samples=selection_samples,
+                                    selection_samples=selection_samples or None, pwc_eps=pwc_eps,
                                     methods=tuple(m.strip() for m in methods.split(",") if m.strip()))
         model = train_attitude(sessions, opts, progress=lambda m: typer.echo(f"  {m}", err=True))
     except ValueError as e:
@@ -96,7 +97,7 @@ def evaluate_attitude_cmd(
         _fail(str(e))
     typer.echo(json.dumps(res, indent=1) if as_json else format_table(res), nl=as_json)
     if write_card:
-        from terrainstudio.learn.attitude.evaluate import find_models
+        from terrainstudio.learn.attitude.evaluate import find_models, table_markdown
         from terrainstudio.learn.checkpoint import read_card
         from terrainstudio.learn.checkpoint import write_card as _write
 
@@ -104,6 +105,8 @@ def evaluate_attitude_cmd(
             card = read_card(p)
             card.metrics["table_5_1"] = res
             _write(p, card)
+            readme = p / "README.md"  # the card's README also shows the table
+            readme.write_text(readme.read_text().rstrip("\n") + "\n\n## Table 5.1 (doc 002), as measured\n\n" + table_markdown(res))
 
 
 def log_attitude_cmd(

@@ -5,7 +5,8 @@ For every frame ``i`` of a tracked-robot run:
 * **DEM** (doc 002 sec. 3.1): the lidar returns of frames ``<= i`` (registered with the recorded
   poses, returns more than ``ceiling`` above the base_link of their own scan dropped) are first
   reduced to voxel centroids (``voxel`` m, the octomap of doc 002 sec. 2.3.2 "of one order higher
-  resolution" than the DEM; a voxel exists from the first frame that saw it), then binned into
+  resolution" than the DEM; a voxel exists from the first frame that saw it and its centroid is
+  that of the returns of that frame, so nothing recorded after frame ``i`` enters), then binned into
   cells of 0.1 m of a yaw-aligned, gravity-aligned grid at base_link of frame ``i`` (heights
   relative to base_link z). Per cell: ``elevation = mean + 2 std`` of the centroid heights and
   ``variance`` (the issue's reading of doc 002's "mean elevation of all points inside plus two
@@ -255,10 +256,14 @@ def world_voxels(reader, cfg: AttitudeDataConfig = AttitudeDataConfig()) -> Worl
     dims = v.max(0) + 1
     key = (v[:, 0] * dims[1] + v[:, 1]) * dims[2] + v[:, 2]
     uniq, inv = np.unique(key, return_inverse=True)
-    n = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
-    cen = np.stack([np.bincount(inv, weights=world[:, k], minlength=len(uniq)) for k in range(3)], 1) / n[:, None]
     first = np.full(len(uniq), np.iinfo(np.int64).max)
     np.minimum.at(first, inv, fr)
+    # the centroid of the returns of the first frame that saw the voxel: a DEM of frame i then holds
+    # nothing recorded after frame i (the centroid of all the run's returns would move a voxel seen
+    # at frame i by the returns of later frames, when the robot is nearer)
+    w = (fr == first[inv]).astype(np.float64)
+    n = np.bincount(inv, weights=w, minlength=len(uniq))
+    cen = np.stack([np.bincount(inv, weights=w * world[:, k], minlength=len(uniq)) for k in range(3)], 1) / n[:, None]
     return WorldVoxels.build(cen, first)
 
 

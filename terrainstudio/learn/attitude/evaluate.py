@@ -23,7 +23,7 @@ from .dataset import AttitudeDataConfig, AttitudeSamples, attitude_samples, fill
 from .models import AttitudeModel
 from .regression import rms
 
-__all__ = ["evaluate_attitude", "format_table", "physics_attitude", "PHYSICS_DEM_SHAPE", "find_models"]
+__all__ = ["evaluate_attitude", "format_table", "table_markdown", "physics_attitude", "PHYSICS_DEM_SHAPE", "find_models"]
 
 PHYSICS_DEM_SHAPE = (26, 8)
 
@@ -138,3 +138,21 @@ def format_table(res: dict) -> str:
         lines.append(f"{row['distance_cm']:>14} {row['n']:>6} " + "".join(f(row["pitch"][c]) for c in cols) + " | "
                      + "".join(f(row["roll"][c]) for c in cols))
     return "\n".join(lines) + "\n"
+
+
+def table_markdown(res: dict) -> str:
+    """Table 5.1 as a Markdown table (the model card's README): pitch then roll, one row per distance,
+    each method's margin to linear on pitch (negative: below linear)."""
+    cols = res["columns"]
+    short = [c.split("/", 1)[1] if "/" in c else c for c in cols]
+    lin = next((c for c in cols if c.endswith("/linear")), None)
+    others = [c for c in cols if c != lin and c != "physics"] if lin else []
+    head = (["distance [cm]", "n"] + [f"pitch {c}" for c in short] + [f"roll {c}" for c in short]
+            + [f"pitch {c.split('/', 1)[1]} - linear" for c in others])
+    f = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in res["rows"]:
+        cells = [str(row["distance_cm"]), str(row["n"])] + [f(row["pitch"][c]) for c in cols] + [f(row["roll"][c]) for c in cols]
+        cells += [f(None if row["pitch"][c] is None or row["pitch"][lin] is None else row["pitch"][c] - row["pitch"][lin]) for c in others]
+        lines.append("| " + " | ".join(cells) + " |")
+    return f"Held-out runs: {', '.join(res['sessions'])}. RMS error in degrees (eq. 3.22).\n\n" + "\n".join(lines) + "\n"

@@ -79,7 +79,7 @@ class _SelectedFeatureRegressor:
     def fit_selected(self, X: np.ndarray, y: np.ndarray, selected):
         """Fit on the columns ``selected`` of the full feature matrix ``X`` ``(m, F)``."""
         self.selected = np.asarray(selected, np.int64)
-        Xs = np.asarray(X, np.float64)[:, self.selected]
+        Xs = np.asarray(X)[:, self.selected].astype(np.float64)
         self.mu, self.sd = _standardise_params(Xs)
         self.theta = _ridge(self._design((Xs - self.mu) / self.sd), np.asarray(y, np.float64), self.eps)
         return self
@@ -162,7 +162,8 @@ def greedy_select(
     y = np.asarray(y, np.float64)
     tr = ~np.asarray(val, bool)
     cand = np.arange(X.shape[1]) if candidates is None else np.asarray(candidates, np.int64)
-    Xt = X[tr][:, cand]
+    Xt = X[tr][:, cand]  # copied once; each step then refits and predicts on the chosen columns only
+    Xv = X[~tr][:, cand] if (~tr).any() else None
     mu, sd = _standardise_params(Xt)
     Zt = ((Xt - mu) / sd).astype(np.float32)
     yt = y[tr]
@@ -185,6 +186,7 @@ def greedy_select(
         ).T.tocsr()  # (B F, m): region indicators of every candidate
         del bins
         nb = np.asarray(onehot.sum(1)).ravel().astype(np.float64)
+        lam = eps / (float(np.var(yt)) or 1.0)
     for _ in range(min(max_features, len(cand))):
         if kind == "linear":
             num = (Zp.T @ r.astype(np.float32)).astype(np.float64)
@@ -192,20 +194,24 @@ def greedy_select(
             score = np.where((den > 1e-6 * m) & avail, num * num / np.maximum(den, 1e-30), -np.inf)
         else:
             S = onehot @ r
-            red = np.where(nb > 0, S * S / np.maximum(nb, 1.0), 0.0).reshape(len(cand), B).sum(1)
+            # the candidate's B region constants fitted to the residual with the ridge of eq. 3.9
+            # (theta_b = S_b / (n_b + lam)): the squared residual falls by S_b^2 / (n_b + lam) * (1 + lam / (n_b + lam));
+            # with lam = 0 that is S_b^2 / n_b, and a region of a few samples cannot win on them alone
+            den = nb + lam
+            red = np.where(nb > 0, S * S / den * (1.0 + lam / den), 0.0).reshape(len(cand), B).sum(1)
             score = np.where(avail, red, -np.inf)
         k = int(np.argmax(score))
         if not np.isfinite(score[k]):
             break
         avail[k] = False
         chosen.append(k)
-        model.fit_selected(X[tr], y[tr], cand[chosen])
-        r = yt - model.predict(X[tr])
+        model.fit_selected(Xt, yt, chosen)
+        r = yt - model.predict(Xt)
         if kind == "linear":
             q = Zp[:, k].astype(np.float64)
             q = (q / np.linalg.norm(q)).astype(np.float32)
             Zp -= np.outer(q, q @ Zp)
-        v = rms(model.predict(X[~tr]), y[~tr]) if (~tr).any() else rms(model.predict(X[tr]), yt)
+        v = rms(model.predict(Xv), y[~tr]) if Xv is not None else rms(model.predict(Xt), yt)
         curve.append(v)
         if v < best - 1e-12:
             best, best_n = v, len(chosen)
@@ -246,7 +252,7 @@ class GPRegressor:
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
         self.selected = np.asarray(selected, np.int64)
-        Xs = np.asarray(X, np.float64)[:, self.selected]
+        Xs = np.asarray(X)[:, self.selected].astype(np.float64)
         self.mu, self.sd = _standardise_params(Xs)
         Z = (Xs - self.mu) / self.sd
         d = Z.shape[1]

@@ -48,17 +48,21 @@ class AttitudeTrainOptions:
     pwc_features_pitch: int = 60  # ... for the piecewise-constant pitch model
     pwc_features_roll: int = 15  # ... for the piecewise-constant roll model
     patience: int = 6  # Alg. 1 stops after this many additions without a lower validation error
-    eps: float = 1e-3  # ridge term of eq. 3.5 / 3.9 (times 1 / var(y))
+    eps: float = 1e-3  # ridge term of eq. 3.5 (linear; times 1 / var(y))
+    pwc_eps: float = 1.0  # ridge term of eq. 3.9 (PWC; times 1 / var(y)), also in Alg. 1's scoring of its candidates
     gp_features: int = 16  # selected Haar features the GP's ARD kernel sees (plus the two flipper angles)
-    gp_subset: int = 800  # training samples of the exact GP (a seeded random subset)
+    gp_pool: str = "linear+pwc"  # where they come from: Alg. 1's linear picks, then its PWC picks ("linear": those only)
+    gp_subset: int = 400  # training samples of the exact GP (a seeded random subset)
     gp_restarts: int = 0  # extra random restarts of the GP's hyper-parameter fit
     gp_noise_floor: float = 0.05  # lower bound of the GP's noise level, fraction of var(y)
-    selection_samples: int | None = None  # Alg. 1 scores candidates on this many samples (None: all)
+    selection_samples: int | None = 3000  # Alg. 1 scores candidates on this many samples (None: all)
     val_fraction: float = 0.2  # share of the samples (time blocks) that validate Alg. 1
     seed: int = 0  # validation split, subsets and GP restarts
     methods: tuple[str, ...] = ("linear", "pwc", "gp")  # which regressors to fit
 
     def __post_init__(self) -> None:
+        if self.gp_pool not in ("linear", "linear+pwc"):
+            raise ValueError(f"gp_pool: expected 'linear' or 'linear+pwc', found {self.gp_pool!r}")
         bad = set(self.methods) - {"linear", "pwc", "gp"}
         if bad or not self.methods:
             raise ValueError(f"methods: expected some of linear, pwc, gp, found {list(self.methods)}")
@@ -95,7 +99,6 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
     _, val_idx = split_by_time_blocks(np.arange(m), opts.val_fraction, block_len=40, gap=10, seed=opts.seed)
     val = np.zeros(m, bool)
     val[val_idx] = True
-    Xd = X.astype(np.float64)
     targets = {"roll": samples.roll, "pitch": samples.pitch}
     rows = np.arange(m)  # the samples Alg. 1 scores candidates on (all, or a seeded subset)
     if opts.selection_samples and m > opts.selection_samples:
@@ -104,26 +107,32 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
     regs: dict = {}
     curves: dict = {}
     order: dict = {}
+    order_p: dict = {}
     for angle in ANGLES:
         y = targets[angle]
         sel, curve = greedy_select("linear", Xs, y[rows], vs, opts.linear_features, opts.patience, opts.eps)
         order[angle] = sel
         if "linear" in opts.methods:
-            regs.setdefault("linear", {})[angle] = LinearRegressor(opts.eps).fit_selected(Xd, y, sel)
+            regs.setdefault("linear", {})[angle] = LinearRegressor(opts.eps).fit_selected(X, y, sel)
             curves[f"linear.{angle}"] = curve
         if progress:
             progress(f"linear {angle}: {len(sel)} features, val RMS {np.degrees(min(curve)):.2f} deg")
         if "pwc" in opts.methods:
             k = opts.pwc_features_pitch if angle == "pitch" else opts.pwc_features_roll
-            sel_p, curve_p = greedy_select("pwc", Xs, y[rows], vs, k, opts.patience, opts.eps)
-            regs.setdefault("pwc", {})[angle] = PWCRegressor(opts.eps).fit_selected(Xd, y, sel_p)
+            sel_p, curve_p = greedy_select("pwc", Xs, y[rows], vs, k, opts.patience, opts.pwc_eps)
+            order_p[angle] = sel_p
+            regs.setdefault("pwc", {})[angle] = PWCRegressor(opts.pwc_eps).fit_selected(X, y, sel_p)
             curves[f"pwc.{angle}"] = curve_p
             if progress:
                 progress(f"pwc {angle}: {len(sel_p)} features, val RMS {np.degrees(min(curve_p)):.2f} deg")
     gp_info = {}
     if "gp" in opts.methods:
-        inter = [int(v) for pair in zip(order["pitch"], order["roll"]) for v in pair]
-        inter += [int(v) for v in list(order["pitch"]) + list(order["roll"])]
+        def interleave(a, b):
+            return [int(v) for pair in zip(a, b) for v in pair] + [int(v) for v in list(a) + list(b)]
+
+        inter = interleave(order["pitch"], order["roll"])
+        if opts.gp_pool == "linear+pwc" and order_p:  # then the PWC's picks, when the linear ones are fewer
+            inter += interleave(order_p["pitch"], order_p["roll"])
         feats: list[int] = []
         for v in inter:
             if v not in feats and v < pool.n_haar:
@@ -133,13 +142,13 @@ def fit_attitude(samples: AttitudeSamples, opts: AttitudeTrainOptions = Attitude
         sub = np.sort(rng.choice(m, size=min(opts.gp_subset, m), replace=False))
         regs["gp"] = {}
         for angle in ANGLES:
-            g = GPRegressor().fit_selected(Xd[sub], targets[angle][sub], feats, opts.gp_restarts, opts.seed, opts.gp_noise_floor)
+            g = GPRegressor().fit_selected(X[sub], targets[angle][sub], feats, opts.gp_restarts, opts.seed, opts.gp_noise_floor)
             regs["gp"][angle] = g
             gp_info[angle] = {"log_marginal_likelihood": g.log_marginal_likelihood, "length_scales": g.length.tolist(),
                               "signal_var": g.signal_var, "noise_var": g.noise_var}
             if progress:
                 progress(f"gp {angle}: {len(feats)} inputs, {len(sub)} samples, train RMS "
-                         f"{np.degrees(rms(g.predict(Xd[sub]), targets[angle][sub])):.2f} deg")
+                         f"{np.degrees(rms(g.predict(X[sub]), targets[angle][sub])):.2f} deg")
     fit_s = time.perf_counter() - t0
     info = {"config": {"train": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(opts).items()}},
             "n_samples": int(m), "n_val": int(val.sum()), "selection_val_rms_rad": curves, "gp": gp_info, "fit_time_s": fit_s}
