@@ -7,12 +7,13 @@ Prints, each with a baseline measured in the same run (ratio = baseline / ours):
   over the ROI's cells (no integral image) plus the same prediction;
 * the **ROI DEM** of one frame from the run's voxels (not in the issue's figure; shown for the
   whole per-frame cost);
-* **training on a 10,000-frame run** (target < 60 s of CPU time; wall time in brackets): the Alg. 2 samples of 10,000 frames (the
-  chain's training runs, or runs simulated here, stacked until 10,000 frames) and the fit of all six
-  regressors (Alg. 1 for linear and PWC, the GP on its 800-sample subset); baseline: Alg. 1 done
+* **training on a 10,000-frame run** (target < 60 s of CPU time; wall time in brackets): the Alg. 2
+  samples of 10,000 frames (the chain's training runs, or runs simulated here, stacked until 10,000
+  frames) and the fit of all six regressors with the default settings (Alg. 1 for linear and PWC
+  scoring its candidates on a seeded subset of 3,000 samples, the GP on 400); baselines in the same
+  run: the former defaults (the GP on 800 samples, Alg. 1 scoring on all samples) and Alg. 1 done
   literally (every candidate's model refitted from scratch at every step) for the linear model,
-  timed on 200 candidates and scaled to the pool; then again with the GP on 400 samples and Alg. 1
-  scoring on 3,000 samples (``--gp-subset 400 --selection-samples 3000``).
+  timed on 200 candidates and scaled to the pool.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_attitude.py [--runs DIR] [--frames 10000]
 """
@@ -89,10 +90,10 @@ def main() -> None:
     model = fit_attitude(samples, AttitudeTrainOptions())
     t_fit, c_fit = time.perf_counter() - t0, time.process_time() - c0
     total, ctotal = t_data + t_fit, c_data + c_fit
-    fast = AttitudeTrainOptions(gp_subset=400, selection_samples=3000)
+    former = AttitudeTrainOptions(gp_subset=800, selection_samples=None)  # the defaults before
     c0 = time.process_time()
-    fit_attitude(samples, fast)
-    c_fast = time.process_time() - c0
+    fit_attitude(samples, former)
+    c_former = time.process_time() - c0
 
     # baseline: Alg. 1 literally (refit each candidate's model at each step), 200 candidates, scaled
     pool = HaarPool()
@@ -106,12 +107,14 @@ def main() -> None:
         errs = [np.sum((LinearRegressor().fit_selected(X, y, chosen + [int(k)]).predict(X) - y) ** 2) for k in cand]
         chosen.append(int(cand[int(np.argmin(errs))]))
     naive = (time.process_time() - c0) / (3 * 200) * X.shape[1] * max(n_sel, 1)
-    print(f"training, {frames} frames ({len(samples)} samples of D = 0), CPU time (wall): samples {c_data:.1f} s ({t_data:.1f}) "
-          f"+ fit {c_fit:.1f} s ({t_fit:.1f}) = {ctotal:.1f} s ({total:.1f}) (target 60 s: ratio {ctotal / 60:.2f} CPU); "
+    d = AttitudeTrainOptions()
+    print(f"training, {frames} frames ({len(samples)} samples of D = 0), default settings (GP on {d.gp_subset} samples, Alg. 1 "
+          f"scoring on {d.selection_samples}), CPU time (wall): samples {c_data:.1f} s ({t_data:.1f}) + fit {c_fit:.1f} s "
+          f"({t_fit:.1f}) = {ctotal:.1f} s ({total:.1f}) (target 60 s: ratio {ctotal / 60:.2f} CPU)")
+    print(f"  baseline, the former defaults (GP on 800 samples, Alg. 1 scoring on all): samples {c_data:.1f} s + fit "
+          f"{c_former:.1f} s = {c_data + c_former:.1f} s CPU: x{(c_data + c_former) / ctotal:.2f} the defaults' time; "
           f"the literal Alg. 1 for linear pitch alone ({n_sel} steps x {X.shape[1]} candidates) ~{naive:.0f} s CPU: "
-          f"x{naive / max(c_fit, 1e-9):.1f} the whole fit")
-    print(f"  with --gp-subset 400 --selection-samples 3000: samples {c_data:.1f} s + fit {c_fast:.1f} s = "
-          f"{c_data + c_fast:.1f} s CPU (target 60 s: ratio {(c_data + c_fast) / 60:.2f}); default settings / these: x{ctotal / (c_data + c_fast):.1f}")
+          f"x{naive / max(c_fit, 1e-9):.1f} the default fit")
 
     # ---- per frame
     r = readers[0]
