@@ -11,8 +11,9 @@ features and attitude of the same frame, doc 002 sec. 4.1.1); the models are the
   and 15 (roll);
 * GP: ARD over the whole pool of 5522 features is out of reach on a CPU (one likelihood gradient
   costs ``n^2`` per length scale), so the GP's inputs are the first ``gp_features`` features that
-  Alg. 1 picked for the linear models of pitch and roll (interleaved, duplicates dropped) plus
-  the two flipper angles, and it is fitted on a random subset of ``gp_subset`` samples (seeded);
+  Alg. 1 picked for the linear models of pitch and roll (interleaved), then for the PWC models
+  (``gp_pool``; duplicates dropped), plus the two flipper angles, and it is fitted on a random
+  subset of ``gp_subset`` samples (seeded, 400 by default);
   its ARD length scales then weigh these inputs (doc 002 sec. 3.3.3). With ``selection_samples``
   Alg. 1 scores the candidates on a seeded random subset of that many samples (its cost grows with
   samples x 5522 candidates per step); the chosen features are still fitted on all samples. The noise variance may not
