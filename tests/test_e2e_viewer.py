@@ -5,8 +5,8 @@ One browser and one server (with viser) per module; small sessions (64 x 64 maps
 viewport keep SwiftShader's software WebGL cheap; every wait is on a condition (the tab's scene
 is read with ``?wait=`` so the server answers as soon as the state is applied), never a fixed sleep.
 
-Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the main views (taken at
-1600 x 1000; the test's own viewport is smaller).
+Set ``TS_SCREENSHOT_DIR`` (e.g. ``docs/img``) to keep the screenshots of the main views (JPEG, taken
+at 1600 x 1000; the test's own viewport is smaller); scripts/screenshots.py takes the learned-model one.
 """
 
 from __future__ import annotations
@@ -64,9 +64,13 @@ def server(data_dir):
 
 
 def _shot(page, name: str) -> None:
+    """Keep a screenshot ``name`` (a JPEG, small enough for the README) when TS_SCREENSHOT_DIR is set."""
     if SHOTS:
         Path(SHOTS).mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(Path(SHOTS) / name))
+        if page.query_selector("#viewer"):  # viser's own notices (e.g. "software WebGL") are not the app's
+            page.frame_locator("#viewer").locator("body").evaluate(
+                "b => b.ownerDocument.querySelectorAll('.mantine-Notification-root, .mantine-Notifications-notification').forEach((e) => e.remove())")
+        page.screenshot(path=str(Path(SHOTS) / name), type="jpeg", quality=80)
 
 
 def _scene(base: str, tab: str, wait: float = 0.0) -> dict:
@@ -187,7 +191,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     reader = SessionReader(data_dir / "demo_run")
     page, errors = _open_index(browser, base)
     assert "demo_run" in page.inner_text("#sessions")
-    _shot(page, "session_browser.png")
+    _shot(page, "session_browser.jpg")
     page.click('a.session-link[href$="/session/demo_run"]')
     page.wait_for_function("window.TS && window.TS.nFrames === 60", polling=100)
     _panels_mounted_once(page)
@@ -236,7 +240,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     assert rep["x"] == pytest.approx(x, abs=1e-6) and rep["y"] == pytest.approx(y, abs=1e-6)
     assert rep["maps"]["ground_truth"]["inside"] and "elevation" in rep["maps"]["ground_truth"]["layers"]
     page.wait_for_function("document.querySelector('#cell-report').textContent.includes('ground_truth [')", polling=100)
-    _shot(page, "session_view.png")
+    _shot(page, "session_view.jpg")
 
     # run li + pose (solve on the li map) for this frame; read the Table I cells
     page.evaluate("window.TS.showTab('infer')")  # the side panel's tabs (web/tabs.js)
@@ -268,7 +272,7 @@ def test_session_view_scrub_layers_and_jobs(server, browser, data_dir):
     if SHOTS:
         time.sleep(2.0)  # let the software renderer draw the new colours before the picture
     page.evaluate("window.TS.showTab('infer')")  # Table I and the error plots in the picture
-    _shot(page, "session_results.png")
+    _shot(page, "session_results.jpg")
     assert not errors, errors
     _SHARED[base] = (page, errors)  # the next tests go on in this page (its tab keeps its own state)
 
@@ -327,7 +331,7 @@ def test_labels_overlay_in_the_3d_view(server, browser, data_dir):
     if SHOTS:
         time.sleep(2.0)
     page.evaluate("window.TS.showTab('labels')")
-    _shot(page, "session_labels.png")
+    _shot(page, "session_labels.jpg")
     assert not errors, errors
 
 
