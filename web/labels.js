@@ -193,7 +193,7 @@ function takeLive(lab, by) {
   const had = S.version;
   applyServer(lab); render(); setSaved("saved");
   S.live = { by, version: lab.version };
-  if (lab.version > had) setMsg(`updated: labels changed in another tab (v${had} → v${lab.version})`);
+  if (lab.version > had) setMsg(`updated: labels changed ${by === "event" ? "in another tab" : "elsewhere"} (v${had} → v${lab.version})`);
 }
 
 function onLiveEvent(ev) {
