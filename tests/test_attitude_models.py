@@ -179,6 +179,24 @@ def test_gp_inputs_are_alg_1s_linear_picks_then_its_pwc_picks(small_model):
         assert regs["gp"][angle].selected.tolist() == want
 
 
+def test_table_on_the_same_frames_at_every_distance(small_model, tmp_path):
+    from terrainstudio.learn.attitude.dataset import attitude_samples
+    from terrainstudio.learn.attitude.evaluate import evaluate_attitude
+    from terrainstudio.sessions.reader import SessionReader
+
+    out = small_model.save(tmp_path / "att")
+    res = evaluate_attitude([out], ["sample_data/indoor_obstacles"], shifts=(0, 4), physics=False, common_frames=True)
+    pooled = evaluate_attitude([out], ["sample_data/indoor_obstacles"], shifts=(0, 4), physics=False)
+    r = SessionReader("sample_data/indoor_obstacles")
+    s0, s4 = attitude_samples(r, 0), attitude_samples(r, 4)
+    common = np.intersect1d(s0.frame, s4.frame)
+    assert res["common_frames"] and [row["n"] for row in res["rows"]] == [len(common)] * 2
+    assert [row["n"] for row in pooled["rows"]] == [len(s0), len(s4)] and len(common) < len(s0)
+    s4c = s4.take(np.flatnonzero(np.isin(s4.frame, common)))
+    want = np.degrees(rg.rms(small_model.predict_samples(s4c)["linear"]["pitch"], s4c.pitch))
+    assert res["rows"][1]["pitch"]["att/linear"] == pytest.approx(want, rel=1e-9)
+
+
 def test_load_refuses_changed_weights_and_other_checkpoints(small_model, tmp_path):
     out = small_model.save(tmp_path / "att")
     w = out / "model.safetensors"
@@ -211,8 +229,14 @@ def test_train_and_evaluate_commands(tmp_path):
     assert "Table 5.1" in text.stdout and "linear" in text.stdout
     card = json.loads((out / "card.json").read_text())
     row = card["metrics"]["table_5_1"]["rows"][0]
+    res = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/indoor_obstacles", "--distances", "0,10", "--no-physics",
+                           "--common-frames", "--write-card"])
+    assert res.exit_code == 0 and "the same frames at every distance" in res.stdout, res.output
+    card = json.loads((out / "card.json").read_text())
+    assert card["metrics"]["table_5_1"]["rows"][0] == row  # the other table stays
+    assert len({r["n"] for r in card["metrics"]["table_5_1_common_frames"]["rows"]}) == 1
     readme = (out / "README.md").read_text()
-    assert "## Table 5.1 (doc 002), as measured" in readme
+    assert "## Table 5.1 (doc 002), as measured" in readme and "## Table 5.1 on the same frames at every distance" in readme
     assert f"| 10 | {row['n']} | {row['pitch']['att/linear']:.2f} | {row['pitch']['att/pwc']:.2f} |" in readme
     bad = run.invoke(app, ["evaluate", "attitude", str(out), "--data", "sample_data/terrain_patches"])
     assert bad.exit_code == 2 and "tracked robot with flipper modes" in bad.output

@@ -75,7 +75,10 @@ def evaluate_attitude_cmd(
     distances: str = typer.Option("0,10,20,30,40", "--distances", help="prediction distances in cm (multiples of 10, at most 70)"),
     as_json: bool = typer.Option(False, "--json", help="print the result as JSON"),
     no_physics: bool = typer.Option(False, "--no-physics", help="leave out the pose-solver column"),
-    write_card: bool = typer.Option(False, "--write-card", help="store the table in each model's card (metrics.table_5_1)"),
+    write_card: bool = typer.Option(False, "--write-card", help="store the table in each model's card (metrics.table_5_1, or "
+                                    "table_5_1_common_frames with --common-frames) and its README"),
+    common_frames: bool = typer.Option(False, "--common-frames", help="score every distance on the same frames (those with a "
+                                       "sample at every distance) instead of each distance's own samples"),
 ) -> None:
     """Doc 002 Table 5.1: RMS pitch and roll errors [deg] per method and prediction distance, with the
     first-principle pose solver on the same DEM as the physics reference column."""
@@ -92,7 +95,7 @@ def evaluate_attitude_cmd(
     try:
         sessions = _sessions(data)
         res = evaluate_attitude(models or [], sessions, [v // 10 for v in cm], physics=not no_physics,
-                                progress=lambda m: typer.echo(f"  {m}", err=True))
+                                progress=lambda m: typer.echo(f"  {m}", err=True), common_frames=common_frames)
     except ValueError as e:
         _fail(str(e))
     typer.echo(json.dumps(res, indent=1) if as_json else format_table(res), nl=as_json)
@@ -103,10 +106,15 @@ def evaluate_attitude_cmd(
 
         for p in find_models(models or []):
             card = read_card(p)
-            card.metrics["table_5_1"] = res
+            card.metrics["table_5_1_common_frames" if common_frames else "table_5_1"] = res
             _write(p, card)
-            readme = p / "README.md"  # the card's README also shows the table
-            readme.write_text(readme.read_text().rstrip("\n") + "\n\n## Table 5.1 (doc 002), as measured\n\n" + table_markdown(res))
+            readme = p / "README.md"  # the card's README also shows the tables
+            text = readme.read_text().rstrip("\n")
+            for key, title in (("table_5_1", "Table 5.1 (doc 002), as measured"),
+                               ("table_5_1_common_frames", "Table 5.1 on the same frames at every distance, as measured")):
+                if isinstance(card.metrics.get(key), dict):
+                    text += f"\n\n## {title}\n\n" + table_markdown(card.metrics[key])
+            readme.write_text(text + "\n")
 
 
 def log_attitude_cmd(

@@ -67,8 +67,12 @@ def find_models(paths) -> list[Path]:
 
 
 def evaluate_attitude(models, sessions, shifts=(0, 1, 2, 3, 4), physics: bool = True,
-                      cfg: AttitudeDataConfig | None = None, progress=None) -> dict:
+                      cfg: AttitudeDataConfig | None = None, progress=None, common_frames: bool = False) -> dict:
     """Table 5.1 as a dict (RMS in degrees), pooled over ``sessions``.
+
+    Each distance pools its own Alg. 2 samples (doc 002: fewer at longer distances, and not the same
+    frames). With ``common_frames`` every distance is scored on the same frames: those of each run
+    that have a sample at every distance in ``shifts`` (so the rows differ only by the distance).
 
     Returns:
         ``{"sessions": [...], "models": [...], "columns": [...], "rows": [{"distance_cm", "n",
@@ -90,13 +94,24 @@ def evaluate_attitude(models, sessions, shifts=(0, 1, 2, 3, 4), physics: bool = 
     if not readers:
         raise ValueError("no session to evaluate on")
     columns = [f"{name}/{m}" for name, mdl in loaded for m in mdl.methods] + (["physics"] if physics else [])
+    keep_frames = None
+    if common_frames:  # per run, the frames with a sample at every distance
+        keep_frames = []
+        for r, vox in readers:
+            common = None
+            for D in shifts:
+                f = attitude_samples(r, int(D), cfg, vox=vox).frame
+                common = f if common is None else np.intersect1d(common, f)
+            keep_frames.append(common)
     rows = []
     for D in shifts:
         pred = {c: {"roll": [], "pitch": []} for c in columns}
         truth = {"roll": [], "pitch": []}
         n = 0
-        for r, vox in readers:
+        for k, (r, vox) in enumerate(readers):
             s = attitude_samples(r, int(D), cfg, vox=vox)
+            if keep_frames is not None:
+                s = s.take(np.flatnonzero(np.isin(s.frame, keep_frames[k])))
             n += len(s)
             truth["roll"].append(s.roll)
             truth["pitch"].append(s.pitch)
@@ -119,7 +134,8 @@ def evaluate_attitude(models, sessions, shifts=(0, 1, 2, 3, 4), physics: bool = 
         rows.append(row)
         if progress:
             progress(f"D = {int(D) * 10} cm: {n} samples")
-    return {"sessions": [r.name for r, _ in readers], "models": [n for n, _ in loaded], "columns": columns, "rows": rows}
+    return {"sessions": [r.name for r, _ in readers], "models": [n for n, _ in loaded], "columns": columns, "rows": rows,
+            "common_frames": bool(common_frames)}
 
 
 def format_table(res: dict) -> str:
@@ -129,7 +145,8 @@ def format_table(res: dict) -> str:
     w = max([8] + [len(c) + 1 for c in short])
     head1 = f"{'':>14} {'':>6} " + f"{'pitch RMS error [deg]':<{w * len(cols)}} | roll RMS error [deg]"
     head2 = f"{'distance [cm]':>14} {'n':>6} " + "".join(f"{c:>{w}}" for c in short) + " | " + "".join(f"{c:>{w}}" for c in short)
-    lines = [f"doc 002 Table 5.1 on {', '.join(res['sessions'])}", head1, head2]
+    lines = [f"doc 002 Table 5.1 on {', '.join(res['sessions'])}"
+             + (" (the same frames at every distance)" if res.get("common_frames") else ""), head1, head2]
 
     def f(v):
         return f"{'-':>{w}}" if v is None else f"{v:>{w}.2f}"
@@ -155,4 +172,5 @@ def table_markdown(res: dict) -> str:
         cells = [str(row["distance_cm"]), str(row["n"])] + [f(row["pitch"][c]) for c in cols] + [f(row["roll"][c]) for c in cols]
         cells += [f(None if row["pitch"][c] is None or row["pitch"][lin] is None else row["pitch"][c] - row["pitch"][lin]) for c in others]
         lines.append("| " + " | ".join(cells) + " |")
-    return f"Held-out runs: {', '.join(res['sessions'])}. RMS error in degrees (eq. 3.22).\n\n" + "\n".join(lines) + "\n"
+    scope = " Every distance on the same frames (those with a sample at every distance)." if res.get("common_frames") else ""
+    return f"Held-out runs: {', '.join(res['sessions'])}. RMS error in degrees (eq. 3.22).{scope}\n\n" + "\n".join(lines) + "\n"
