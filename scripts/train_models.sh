@@ -88,10 +88,14 @@ flexible_chain() {
 }
 
 holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; Tables I / II on seeds 0 (held out)
-  local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5)
+  # HOLDS_SPREAD_SEEDS="1,2": also trains the four CNNs at those seeds (WORK/holds_spread, beside the
+  # shipped seed 0, on the other core) and prints the seed-to-seed spread and the margins of Table II
+  local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5) spread_pid=""
+  local hold_train=(--threads 1 --no-progress --max-steps "${HOLDS_STEPS:-600}" --epoch-size 4800 --val-every 7 --batch 32 --lr 1e-3)
   mkdir -p "$d/train" "$d/eval"
+  times > "$WORK/logs/holds_times0"  # CPU time of the finished child processes (this shell's builtin)
   for w in holds_wall holds_floor holds_stairs; do
-    for s in ${SEEDS_HOLDS:-100 101}; do  # training runs: 1 image / s, tilt swept over -45..45 deg
+    for s in ${SEEDS_HOLDS:-100 101}; do  # training runs: 1 image / s, tilt swept with a period drawn per seed
       case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
       [ -f "$d/train/${w}_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed "$s" \
         --duration "${DURATION_HOLDS:-40}" "${lite[@]}" --out "$d/train" >/dev/null
@@ -100,11 +104,29 @@ holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; 
       --duration "${DURATION_HOLDS_EVAL:-40}" "${lite[@]}" --out "$d/eval" >/dev/null
   done
   log "holds: simulated"
-  OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$MODELS" --method cnn,no_angle,i_only,d_only,svm \
-    --threads 1 --no-progress --max-steps "${HOLDS_STEPS:-500}" --epoch-size 4800 --val-every 7 --batch 32 --lr 1e-3
+  if [ -n "${HOLDS_SPREAD_SEEDS:-}" ]; then
+    rm -rf "$WORK/holds_spread"
+    OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$WORK/holds_spread" --method cnn,no_angle,i_only,d_only \
+      --seeds "$HOLDS_SPREAD_SEEDS" "${hold_train[@]}" > "$WORK/logs/holds_spread_train.txt" &
+    spread_pid=$!
+  fi
+  OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$MODELS" --method cnn,no_angle,i_only,d_only,svm "${hold_train[@]}"
   log "holds: trained"
-  OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* --data "$d/eval" --write-card | tee "$WORK/logs/holds_tables.txt"
-  log "holds: evaluated"
+  if [ -n "$spread_pid" ]; then
+    wait "$spread_pid"
+    for m in "$WORK/holds_spread"/holds_*; do  # the first spread seed's folders get their seed's suffix too
+      case $m in *_s[0-9]*) ;; *) mv "$m" "${m}_s${HOLDS_SPREAD_SEEDS%%,*}";; esac
+    done
+    log "holds: spread seeds $HOLDS_SPREAD_SEEDS trained"
+    OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* "$WORK/holds_spread"/holds_* --data "$d/eval" --write-card --json \
+      > "$WORK/logs/holds_eval.json"
+    .venv/bin/python scripts/holds_spread.py "$WORK/logs/holds_eval.json" --write-card "$MODELS" | tee "$WORK/logs/holds_tables.txt"
+  else
+    OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* --data "$d/eval" --write-card | tee "$WORK/logs/holds_tables.txt"
+  fi
+  times > "$WORK/logs/holds_times1"
+  log "holds: evaluated; CPU $(cat "$WORK/logs/holds_times0" "$WORK/logs/holds_times1" | awk 'NR % 2 == 0 {
+    split($1, u, "m"); split($2, s, "m"); c[NR] = u[1] * 60 + u[2] + s[1] * 60 + s[2] } END { printf "%.1f", (c[4] - c[2]) / 60 }') min"
 }
 
 terrain_chain() {  # doc 001 (docs/TERRAIN.md): ERFNet + skip + Mean Teacher from weak labels; held-out seeds 0-1

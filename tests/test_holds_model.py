@@ -244,6 +244,26 @@ def test_hold_worlds_terrain_types():
     a, b = make_world("holds_wall", 1), make_world("holds_wall", 1)  # new holds every seed, deterministic
     assert np.array_equal(a.extra[0].vertices, b.extra[0].vertices)
     assert not np.array_equal(a.extra[0].vertices, wall.extra[0].vertices)
+    # variety: flat coloured marks (class 0, off the holds, no relief) and holds in the wall's colour
+    from terrainstudio.sessions.simulate.materials import MATERIALS, material_id
+
+    wall_rgb = np.array(MATERIALS[material_id("wall")].color) / 255.0
+    col, cls = east.color, east.hold
+    marks = np.isfinite(col[:, 0]) & (cls == 0)
+    assert 0.02 < marks.mean() < 0.5
+    relief = 3.0 - east.vertices[east.triangles[marks]][:, :, 0]  # protrusion of the marks' vertices
+    assert np.median(np.abs(relief)) < 1e-6 and np.abs(relief).max() <= 0.004 + 1e-6  # flat (a hold's < 4 mm skirt)
+    on_holds = cls > 0
+    plain = on_holds & np.all(np.isclose(col, wall_rgb, atol=1e-6), 1)
+    assert 0.1 < plain.sum() / on_holds.sum() < 0.6
+    # the tilt sweep's period differs between seeds (not a multiple of the 1 s image period)
+    periods = {make_world("holds_wall", s).camera["tilt_period_s"] for s in (0, 1, 100, 101)}
+    assert len(periods) == 4 and all(6.3 <= p <= 9.7 and p % 1 != 0 for p in periods)
+    assert floor.camera["xyz"][2] > 1.0 and floor.camera["tilt_range_deg"][1] < 0  # the rotated-down wall from afar
+    from terrainstudio.sessions.simulate.worlds import climbing_wall
+
+    cw = climbing_wall(0).extra[0]  # the sample climbing wall keeps its look: no marks
+    assert not (np.isfinite(cw.color[:, 0]) & (cw.hold == 0)).any()
 
 
 # ----------------------------------------------------------------------------- CLI on the sample wall

@@ -14,19 +14,26 @@ MODELS = ROOT / "models"
 NAMES = ["holds_cnn", "holds_no_angle", "holds_i_only", "holds_d_only", "holds_svm"]
 WORLDS = ["holds_wall", "holds_floor", "holds_stairs"]
 SEED = 1  # an evaluation seed (0-9 are never trained on)
-# Measured on this run (seed 1, 10 s per terrain: 30 images, 3,834 patches with depth) with the
-# shipped models, CNN minus baseline: foot F1 +0.051 / +0.012 / +0.250 / +0.342 and balanced error
-# -0.044 / -0.009 / -0.284 / -0.263 against no angle / I only / D only / SVM; hand F1 +0.401 /
-# +0.075 / +0.243 / +0.211, balanced error -0.184 / -0.013 / -0.051 / -0.036. Asserted: about half
-# of each (the run and the models are deterministic; the margins absorb small changes). Over three
-# training seeds on the seed 0 runs the hand row against I only is NOT beyond the seed spread
-# (docs/HOLDS.md), so this is the shipped checkpoint's ordering, not a general claim.
-MARGINS = {  # class: {baseline: (F1 margin, balanced error margin)}
-    "foot": {"holds_no_angle": (0.025, 0.02), "holds_i_only": (0.005, 0.004), "holds_d_only": (0.12, 0.14),
-             "holds_svm": (0.17, 0.13)},
-    "hand": {"holds_no_angle": (0.2, 0.09), "holds_i_only": (0.035, 0.006), "holds_d_only": (0.12, 0.025),
-             "holds_svm": (0.1, 0.018)},
+# CNN minus baseline on F1 and baseline minus CNN on balanced error, asserted only for the (class,
+# baseline, metric) comparisons that held beyond the seed-to-seed spread over three training seeds
+# on the seed 0 runs (docs/HOLDS.md "Shipped models"); each margin is about half of what the shipped
+# models reach on this run (deterministic; the margins absorb small changes). MEASURED_HERE: the
+# shipped models on this run, for the record.
+MARGINS = {  # {(class, baseline, metric): margin}; I only's balanced errors (foot, hand) were within the spread
+    ("foot", "holds_no_angle", "f1"): 0.025, ("foot", "holds_no_angle", "balanced_error"): 0.022,
+    ("hand", "holds_no_angle", "f1"): 0.12, ("hand", "holds_no_angle", "balanced_error"): 0.05,
+    ("foot", "holds_i_only", "f1"): 0.009, ("hand", "holds_i_only", "f1"): 0.03,
+    ("foot", "holds_d_only", "f1"): 0.15, ("foot", "holds_d_only", "balanced_error"): 0.13,
+    ("hand", "holds_d_only", "f1"): 0.06, ("hand", "holds_d_only", "balanced_error"): 0.015,
+    ("foot", "holds_svm", "f1"): 0.12, ("foot", "holds_svm", "balanced_error"): 0.11,
+    ("hand", "holds_svm", "f1"): 0.055, ("hand", "holds_svm", "balanced_error"): 0.013,
 }
+MEASURED_HERE = {  # seed 1, 10 s per terrain: 30 images, 5,233 patches with depth (foot 34.3 %, hand 7.2 % positive)
+    ("foot", "holds_no_angle"): (0.051, 0.044), ("hand", "holds_no_angle"): (0.255, 0.112),
+    ("foot", "holds_i_only"): (0.018, 0.014), ("hand", "holds_i_only"): (0.066, 0.024),
+    ("foot", "holds_d_only"): (0.315, 0.267), ("hand", "holds_d_only"): (0.129, 0.030),
+    ("foot", "holds_svm"): (0.251, 0.224), ("hand", "holds_svm"): (0.115, 0.027),
+}  # (F1, balanced error) margins of the CNN
 
 
 def _shipped() -> list[Path]:
@@ -60,8 +67,8 @@ def test_shipped_hold_models_reproduce_table_ii_shape(heldout):
     res = evaluate_holds(_shipped(), sorted(heldout.iterdir()))
     t = res["table_ii"]
     assert set(res["table_i"]["holds_cnn"]) == set(WORLDS)
-    for c, margin in MARGINS.items():
-        for base, (m_f1, m_ber) in margin.items():
-            ours, other = t["holds_cnn"][c], t[base][c]
-            assert ours["f1"] - other["f1"] >= m_f1, (c, base, ours["f1"], other["f1"])
-            assert other["balanced_error"] - ours["balanced_error"] >= m_ber, (c, base, ours["balanced_error"], other["balanced_error"])
+    assert MARGINS, "no comparison asserted"
+    for (c, base, metric), margin in MARGINS.items():
+        ours, other = t["holds_cnn"][c][metric], t[base][c][metric]
+        better = ours - other if metric == "f1" else other - ours
+        assert better >= margin, (c, base, metric, ours, other, margin)

@@ -14,6 +14,14 @@ Three worlds, each seen by the arm RGB-D camera of ``climbing_wall`` (640 x 480,
 
 Hold density: about 12 holds per m2 of wall (doc 004's painted gym walls), so that 10-20 % of the
 patches that see a wall are positive (``docs/HOLDS.md``).
+
+Variety (so that neither colour nor viewing distance gives a hold's class away and the tilt has to
+be used, doc 004 Fig. 2): every wall carries flat coloured marks in the holds' palette (half as
+many as holds, class 0) and 30 % of its holds are in the wall's own colour; the tilt sweep's period
+is drawn per seed in [6.3, 9.7] s (at one image a second an 8 s period gave the same five tilts in
+every run); the rotated-down wall is seen from a camera 1.8 m above the robot looking down 30-80 deg,
+at the distances the walls are seen from (doc 004's rotated-down wall is its wall images with an
+adjusted tilt), not from 0.6 m where its large near patches alone would tell it from a wall.
 """
 
 from __future__ import annotations
@@ -66,8 +74,18 @@ def _n_holds(width: float, height: float) -> int:
     return int(round(HOLDS_PER_M2 * width * height))
 
 
-def _world(name, grid, path, extra, description) -> World:
-    return World(name, grid, path, "quadruped", 0.3, extra, 10.0, camera=dict(_CAMERA), description=description,
+def _camera(seed: int, **kw) -> dict:
+    """The arm camera of a hold world: the tilt period drawn per seed (its own stream)."""
+    period = float(np.random.default_rng([int(seed), 4004]).uniform(6.3, 9.7))
+    return {**_CAMERA, "tilt_period_s": round(period, 3), **kw}
+
+
+def _holds_wall_mesh(rng, x_wall, y0, y1, height, n):
+    return _wall_mesh(rng, x_wall, y0, y1, height, n_holds=n, shapes=True, decals=n // 2, plain_holds=0.3)
+
+
+def _world(name, grid, path, extra, description, camera) -> World:
+    return World(name, grid, path, "quadruped", 0.3, extra, 10.0, camera=camera, description=description,
                  ceiling_m=None)
 
 
@@ -76,21 +94,23 @@ def holds_wall(seed: int) -> World:
     h = _wall_block(X, Y, h, mat, 3.0, 1.0)
     h = _wall_block(X, Y, h, mat, -3.0, -1.0)
     n = _n_holds(6.0, 3.5)
-    east, _ = _wall_mesh(rng, 3.0, -3.0, 3.0, 3.5, n_holds=n, shapes=True)
-    west, _ = _wall_mesh(rng, 3.0, -3.0, 3.0, 3.5, n_holds=n, shapes=True)
+    east, _ = _holds_wall_mesh(rng, 3.0, -3.0, 3.0, 3.5, n)
+    west, _ = _holds_wall_mesh(rng, 3.0, -3.0, 3.0, 3.5, n)
     path = np.array([[-1.2, -1.0], [1.2, -1.0], [1.2, 1.0], [-1.2, 1.0]], float)
     return _world("holds_wall", _finish(g, h, mat), path, [east, rotate_part_z(west, np.pi)],
-                  "climbing gym: two dense hold walls facing each other, holds of three shapes (doc 004)")
+                  "climbing gym: two dense hold walls facing each other, holds of three shapes (doc 004)",
+                  _camera(seed))
 
 
 def holds_floor(seed: int) -> World:
     rng, g, X, Y, h, mat = _flat_floor(seed, 41)
     n = _n_holds(5.0, 6.0)
-    wall, _ = _wall_mesh(rng, 4.0, -2.5, 2.5, 6.0, n_holds=n, shapes=True)
+    wall, _ = _holds_wall_mesh(rng, 4.0, -2.5, 2.5, 6.0, n)
     plate = lay_down(wall, 4.0, -3.0)
     path = np.array([[-4.5, -1.2], [4.5, -1.2], [4.5, 1.2], [-4.5, 1.2]], float)
     return _world("holds_floor", _finish(g, h, mat), path, [plate],
-                  "rotated-down climbing wall: a hold field on the floor, every hold a foothold (doc 004)")
+                  "rotated-down climbing wall: a hold field on the floor, every hold a foothold (doc 004)",
+                  _camera(seed, xyz=(0.3, 0.0, 1.8), tilt_range_deg=(-80.0, -30.0)))
 
 
 def holds_stairs(seed: int) -> World:
@@ -107,10 +127,11 @@ def holds_stairs(seed: int) -> World:
     edge_dn = (np.mod(-X + 1.2, 0.3) < 0.1) & (down > 0) & (down < 0.85)
     hold[area & (edge_up | edge_dn) & (st > 0.01)] = 1
     h = _wall_block(X, Y, h, mat, 5.0, 1.0)
-    wall, _ = _wall_mesh(rng, 5.0, -3.0, 3.0, 3.0, n_holds=_n_holds(6.0, 3.0), shapes=True)
+    wall, _ = _holds_wall_mesh(rng, 5.0, -3.0, 3.0, 3.0, _n_holds(6.0, 3.0))
     path = np.array([[-5.5, 0.0], [3.5, 0.0], [3.5, 2.5], [-5.5, 2.5]], float)
     return _world("holds_stairs", _finish(g, h, mat, hold=hold), path, [wall],
-                  "a staircase with foothold tread edges in front of a hold wall (doc 004)")
+                  "a staircase with foothold tread edges in front of a hold wall (doc 004)",
+                  _camera(seed))
 
 
 HOLD_WORLDS = {"holds_wall": holds_wall, "holds_floor": holds_floor, "holds_stairs": holds_stairs}

@@ -34,7 +34,7 @@ import numpy as np
 
 from terrainstudio.core import Heightmap
 
-from .materials import material_id
+from .materials import MATERIALS, material_id
 
 __all__ = ["World", "MeshPart", "WORLD_NAMES", "make_world", "WORLD_RESOLUTION"]
 
@@ -336,9 +336,14 @@ def terrain_classes_worn(seed: int) -> World:
 
 
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
-               n_holds: int = 60, shapes: bool = False) -> tuple[MeshPart, np.ndarray]:
+               n_holds: int = 60, shapes: bool = False, decals: int = 0,
+               plain_holds: float = 0.0) -> tuple[MeshPart, np.ndarray]:
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
     ``shapes``: also wide edges and tall pinches beside the round holds (doc 004's "new holds").
+    ``decals``: that many flat coloured marks (route tape, painted spots, chalk: ellipses of 4-15 cm
+    in the holds' palette, no relief, class 0) under the holds, so that a hold's colour does not
+    tell it from the wall; ``plain_holds``: the fraction of holds in the wall's own colour (seen only
+    by their shading and relief). Both draw from ``rng`` only when used (other worlds unchanged).
 
     The wall is a heightfield over ``(y, z)``: a vertex at ``(y, z)`` lies at ``x = x_wall - d(y, z)``
     where ``d`` is the protrusion of the holds. Hold classes: low large holds = foot (1), high small
@@ -383,9 +388,22 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
     # one colour per hold (route colours), from a fixed palette
     palette = np.array([[0.9, 0.5, 0.1], [0.9, 0.85, 0.1], [0.6, 0.2, 0.7], [0.1, 0.6, 0.8], [0.85, 0.2, 0.3], [0.2, 0.75, 0.3]])
     hold_color = palette[rng.integers(0, len(palette), n_holds)]
+    if plain_holds > 0:
+        hold_color[rng.random(n_holds) < plain_holds] = np.array(MATERIALS[material_id("wall")].color, float) / 255.0
     cell_hid = np.maximum.reduce([hid[:-1, :-1], hid[1:, :-1], hid[1:, 1:], hid[:-1, 1:]]).reshape(-1)
     tri_hid = np.concatenate([cell_hid, cell_hid])
     color = np.where((tri_hid >= 0)[:, None], hold_color[np.clip(tri_hid, 0, None)], np.nan)
+    if decals > 0:  # flat marks on the wall (not on holds): the holds' colours without their relief
+        mark = np.full(yy.shape, -1, np.int64)
+        for k in range(decals):
+            dz, dy = rng.uniform(0.05, height - 0.05), rng.uniform(y0 + 0.1, y1 - 0.1)
+            ry, rz = rng.uniform(0.04, 0.15, 2)
+            mark[((yy - dy) / ry) ** 2 + ((zz - dz) / rz) ** 2 <= 1.0] = k
+        mark_color = palette[rng.integers(0, len(palette), decals)]
+        cell_mark = np.maximum.reduce([mark[:-1, :-1], mark[1:, :-1], mark[1:, 1:], mark[:-1, 1:]]).reshape(-1)
+        tri_mark = np.concatenate([cell_mark, cell_mark])
+        flat = (tri_mark >= 0) & (tri_hid < 0)
+        color = np.where(flat[:, None], mark_color[np.clip(tri_mark, 0, None)], color)
     return MeshPart(verts, tri, mat, tri_cls, "climbing_wall", color), np.array(holds, float)
 
 
