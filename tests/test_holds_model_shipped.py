@@ -19,12 +19,12 @@ SEED = 1  # an evaluation seed (0-9 are never trained on)
 # on the seed 0 runs (docs/HOLDS.md "Shipped models"); each margin is about half of what the shipped
 # models reach on this run (deterministic; the margins absorb small changes). MEASURED_HERE: the
 # shipped models on this run, for the record.
-MARGINS = {  # {(class, baseline, metric): margin}; I only's balanced errors (foot, hand) were within the spread
+MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: everything
+    # against I only, no angle's hand F1, D only's hand balanced error
     ("foot", "holds_no_angle", "f1"): 0.025, ("foot", "holds_no_angle", "balanced_error"): 0.022,
-    ("hand", "holds_no_angle", "f1"): 0.12, ("hand", "holds_no_angle", "balanced_error"): 0.05,
-    ("foot", "holds_i_only", "f1"): 0.009, ("hand", "holds_i_only", "f1"): 0.03,
+    ("hand", "holds_no_angle", "balanced_error"): 0.05,
     ("foot", "holds_d_only", "f1"): 0.15, ("foot", "holds_d_only", "balanced_error"): 0.13,
-    ("hand", "holds_d_only", "f1"): 0.06, ("hand", "holds_d_only", "balanced_error"): 0.015,
+    ("hand", "holds_d_only", "f1"): 0.06,
     ("foot", "holds_svm", "f1"): 0.12, ("foot", "holds_svm", "balanced_error"): 0.11,
     ("hand", "holds_svm", "f1"): 0.055, ("hand", "holds_svm", "balanced_error"): 0.013,
 }
