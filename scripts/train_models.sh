@@ -186,6 +186,8 @@ attitude_chain() {  # doc 002 (docs/ATTITUDE.md): linear / PWC / GP of roll and 
   log "attitude: simulated"
   OMP_NUM_THREADS=1 $TS train attitude --data "$d/train" --out "$MODELS/attitude" --threads 1 --seed 0
   OMP_NUM_THREADS=1 $TS evaluate attitude "$MODELS/attitude" --data "$d/eval" --write-card | tee "$WORK/logs/attitude_table5_1.txt"
+  OMP_NUM_THREADS=1 $TS evaluate attitude "$MODELS/attitude" --data "$d/eval" --common-frames --write-card \
+    | tee "$WORK/logs/attitude_table5_1_common_frames.txt"  # the same frames at every distance
   log "attitude: attitude"
 }
 
