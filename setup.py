@@ -9,5 +9,5 @@ from setuptools import find_packages, setup
 setup(
     packages=find_packages(include=["terrainstudio*"]) + ["terrainstudio._web"],
     package_dir={"terrainstudio._web": "web"},
-    package_data={"terrainstudio.robots": ["data/*.yaml"], "terrainstudio._web": ["*.html", "*.js", "*.css"]},
+    package_data={"terrainstudio.robots": ["data/*.yaml"], "terrainstudio._web": ["*.html", "*.js", "*.css", "*.svg"]},
 )

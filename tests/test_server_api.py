@@ -285,3 +285,18 @@ def test_pages_served(client):
     assert all(f'"./{m}.js"' in app_js for m in ("labels", "paint", "rerun"))
     assert client.get("/session/..~x").status_code == 400
     assert client.get("/web/app.js").status_code == 200
+
+
+def test_pages_name_an_icon_that_is_served(client):
+    """Every HTML page links its icon and the browser's own /favicon.ico probe is answered: no
+    console 404 on the first page a browser opens."""
+    import re
+
+    for page in ("/", "/docs", "/session/demo"):
+        html = client.get(page).text
+        m = re.search(r'<link rel="icon" href="([^"]+)" type="image/svg\+xml">', html)
+        assert m, page
+        r = client.get(m.group(1))
+        assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg+xml") and b"<svg" in r.content
+    r = client.get("/favicon.ico")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg+xml") and b"<svg" in r.content

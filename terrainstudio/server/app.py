@@ -123,6 +123,10 @@ def create_app(
     def index_page():
         return FileResponse(WEB_DIR / "index.html")
 
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon():  # pages link /web/favicon.svg; this answers a browser's own probe (no console 404)
+        return FileResponse(WEB_DIR / "favicon.svg", media_type="image/svg+xml")
+
     @app.get("/docs", include_in_schema=False)
     def api_docs_page():
         return FileResponse(WEB_DIR / "apidocs.html")  # reads /openapi.json; no outside request
