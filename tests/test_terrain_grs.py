@@ -1,7 +1,8 @@
 """Issue 16 point 1: the ground reaction score (doc 001 sec. II-B2).
 
 The FFT wavelet engine against PyWavelets' complex Morlet path, the Morse wavelet against its
-analytic properties and the analytic CWT of a sinusoid, stance segmentation from forces against the
+analytic properties and the analytic CWT of a sinusoid, the Morse CWT against ssqueezepy's
+generalized Morse wavelet CWT, stance segmentation from forces against the
 simulator's contacts, and the score's separation of the materials of a simulated run.
 """
 
@@ -56,6 +57,68 @@ def test_morse_cwt_of_a_sinusoid_is_analytic():
         s = wp * periods[j] / (2 * np.pi)
         expect = A * G.morse_wavelet(np.array([s * 2 * np.pi / periods[k]]), 3.0, 20.0)[0] / 2
         np.testing.assert_allclose(np.abs(W[j, mid]).mean(), expect, rtol=5e-3)
+
+
+def _reference_signals(T: int) -> dict:
+    t = np.arange(T)
+    return {
+        "chirp": np.cos(2 * np.pi * (t / 40 + 0.5 * (1 / 3 - 1 / 40) * t**2 / T)),  # period 40 -> 3 samples
+        "sines": np.cos(2 * np.pi * t / 5 + 0.3) + 0.5 * np.cos(2 * np.pi * t / 17) + 0.25 * np.sin(2 * np.pi * t / 45),
+        "noise": np.random.default_rng(1).normal(size=T),
+    }
+
+
+def test_morse_cwt_matches_ssqueezepy_gmw():
+    """The project's Morse CWT against ssqueezepy's generalized Morse wavelet CWT (an independent
+    implementation, test-time only) at the project's 24 periods, gamma = 3, beta = 20.
+
+    Conventions: ssqueezepy samples ``psih(scale * w)`` with ``w`` in rad/sample
+    (``centered_scale=False``) and its ``norm="bandpass"`` (``l1_norm=True``) GMW has peak value 2:
+    the project's ``morse_wavelet`` and ``norm="l1"``, so the scales are passed as they are and no
+    constant per scale is fitted. ``dtype="float64"``: ssqueezepy's default is float32.
+    """
+    ssq = pytest.importorskip("ssqueezepy")
+    cfg = G.GroundReactionConfig()
+    periods = np.geomspace(cfg.min_period, cfg.length, cfg.n_scales)
+    scales = G.morse_peak_frequency(cfg.gamma, cfg.beta) * periods / (2 * np.pi)
+
+    def ref_cwt(x, padtype):
+        gmw = ("gmw", {"gamma": cfg.gamma, "beta": cfg.beta, "dtype": "float64"})
+        return np.asarray(ssq.cwt(x, wavelet=gmw, scales=scales.copy(), padtype=padtype)[0])
+
+    # 1. the segments' length (64 samples), both on the project's frame: x zero-padded to the
+    # FFT length of cwt_fft (256). The one difference is the Nyquist bin: numpy's fftfreq puts it
+    # at -pi, where the analytic wavelet is 0; ssqueezepy at +pi with half weight (jLab issue 13).
+    # It reaches |W| only at periods under 4 samples (Psi(s pi) = 0.3 at 2.5, < 1e-14 from 4).
+    # Measured: max ||W| - |W_ssq|| / max |W| = 3.0e-3 (noise), 5.1e-4 (chirp), 4.7e-4 (sines),
+    # all at period 2.5; with that half Nyquist term taken out of ssqueezepy's result the complex
+    # transforms agree to 2e-15. Tolerances: 1e-2 on |W|, 1e-10 on the corrected complex W.
+    T = cfg.length
+    n = 1 << int(np.ceil(np.log2(4 * T)))
+    for name, x in _reference_signals(T).items():
+        ours = G.morse_cwt(x, periods, cfg.gamma, cfg.beta)
+        xp = np.zeros(n)
+        xp[:T] = x
+        ref = ref_cwt(xp, None)[:, :T]
+        scale = np.abs(ours).max()
+        err = np.abs(np.abs(ours) - np.abs(ref)).max() / scale
+        assert err < 1e-2, (name, err)
+        nyq = np.fft.fft(xp)[n // 2] * G.morse_wavelet(scales * np.pi, cfg.gamma, cfg.beta) / (2 * n)
+        ref_full = ref - nyq[:, None] * (-1.0) ** np.arange(T)[None, :]
+        err = np.abs(ours - ref_full).max() / scale
+        assert err < 1e-10, (name, err)
+
+    # 2. ssqueezepy's own framing (512 samples zero-padded to 1024, centred) against the project's
+    # (appended zeros to 2048), in the middle half: measured max ||W| - |W_ssq|| / max |W| =
+    # 1.1e-3 (noise), 1.1e-4 (chirp), 7.4e-5 (sines), again the Nyquist bin at period 2.5. Tolerance 3e-3.
+    # (A reference with beta = 21 or gamma = 3.1 instead differs by 0.08-0.23 in both parts.)
+    T = 512
+    mid = slice(T // 4, 3 * T // 4)
+    for name, x in _reference_signals(T).items():
+        ours = np.abs(G.morse_cwt(x, periods, cfg.gamma, cfg.beta))[:, mid]
+        ref = np.abs(ref_cwt(x, "zero"))[:, mid]
+        err = np.abs(ours - ref).max() / ours.max()
+        assert err < 3e-3, (name, err)
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,10 @@ Pipeline (pure numpy functions; :func:`ground_reaction_score` runs them on a ses
 3. **continuous wavelet transform with the generalized Morse wavelet** (:func:`morse_cwt`),
    computed in numpy by FFT: ``W(s, t) = IFFT(X(w) conj(Psi(s w)))`` with the analytic Morse
    wavelet ``Psi(w) = 2 a w^beta exp(-w^gamma)`` (``w > 0``; ``a`` so that its peak is 2, at
-   ``w_p = (beta / gamma)^(1 / gamma)``). PyWavelets has no Morse wavelet and ssqueezepy is not
-   installed here; the FFT engine (:func:`cwt_fft`) is the one PyWavelets uses for its complex
-   Morlet with ``method="fft"``, and is tested against ``pywt.cwt`` with the complex Morlet and
-   against the analytic CWT of a sinusoid;
+   ``w_p = (beta / gamma)^(1 / gamma)``). PyWavelets has no Morse wavelet; the FFT engine
+   (:func:`cwt_fft`) is the one PyWavelets uses for its complex Morlet with ``method="fft"``, and is
+   tested against ``pywt.cwt`` with the complex Morlet, against the analytic CWT of a sinusoid, and
+   the Morse transform against ssqueezepy's generalized Morse wavelet CWT (a test-time reference);
 4. **PCA per leg and direction** (:func:`pca_scores`): the ``|W|`` features of each stance are
    split into ``2 F`` sets (leg x sign of the longitudinal velocity); in each set the first
    principal component, rescaled to zero mean and unit variance, is the score. Its sign is fixed
