@@ -466,6 +466,57 @@ def test_blueprint_is_written(recording):
         assert [f"+ /plots/error/li/{q}", f"+ /plots/error/{TINY}/{q}"] in queries, q
 
 
+def _blueprint_views(path: Path) -> dict[str, dict]:
+    """View entity -> {"class", "name", "origin", "query"} of the recording's blueprint; a view
+    without stored contents has the viewer's default ``$origin/**``."""
+    views: dict[str, dict] = {}
+    for c in RrdReader(path).stream(store=RrdReader(path).blueprints()[0]):
+        rb = c.to_record_batch()
+        for col, key in (("ViewBlueprint:class_identifier", "class"), ("ViewBlueprint:display_name", "name"),
+                         ("ViewBlueprint:space_origin", "origin")):
+            if col in rb.schema.names:
+                views.setdefault(c.entity_path, {})[key] = next(v for row in rb.column(col).to_pylist() if row for v in row)
+        if "ViewContents:query" in rb.schema.names and c.entity_path.endswith("/ViewContents"):
+            queries = [q for row in rb.column("ViewContents:query").to_pylist() if row for q in row]
+            views.setdefault(c.entity_path.rsplit("/", 1)[0], {})["query"] = queries
+    for v in views.values():
+        v.setdefault("query", ["$origin/**"])
+    return views
+
+
+def _view_shows(view: dict, entity: str) -> bool:
+    """Whether an entity path is in a view's contents (``+``/``-`` rules, ``/**`` subtrees; an
+    exclusion wins over an inclusion, as in the viewer)."""
+    origin = "/" + view["origin"].strip("/")
+    included = excluded = False
+    for rule in view["query"]:
+        sign, _, pat = rule.strip().rpartition(" ")
+        pat = "/" + pat.replace("$origin", origin).strip("/")
+        hit = entity == pat or (pat.endswith("/**") and (entity == pat[:-3] or entity.startswith(pat[:-3] + "/")))
+        if hit and sign == "-":
+            excluded = True
+        elif hit:
+            included = True
+    return included and not excluded
+
+
+def test_speed_power_and_cot_are_in_separate_views(recording):
+    """Issue 19 point 11: speed, power and cost of transport (three units) get a time-series view
+    each; none of the three views shows another of them."""
+    quantities = ("/plots/energy/speed", "/plots/energy/power", "/plots/energy/cot")
+    for q in quantities:
+        assert _temporal(recording.rows, q, "Scalars:scalars"), q  # logged, so the check is not vacuous
+    views = _blueprint_views(recording.path)
+    series = {k: v for k, v in views.items() if v.get("class") == "TimeSeries"}
+    shown = {q: [k for k, v in series.items() if _view_shows(v, q)] for q in quantities}
+    for q in quantities:
+        assert len(shown[q]) == 1, (q, [series[k]["name"] for k in shown[q]])
+    assert len({shown[q][0] for q in quantities}) == 3, {q: series[shown[q][0]]["name"] for q in quantities}
+    # the checker itself: the error views' explicit contents and the default ``$origin/**``
+    assert any(_view_shows(v, "/plots/error/li/roll") for v in series.values())
+    assert not _view_shows({"origin": "plots/energy", "query": ["$origin/**", "- /plots/energy/cot"]}, "/plots/energy/cot")
+
+
 def test_every_logged_entity_is_in_a_view_of_the_blueprint(recording, tmp_path):
     """A recording's blueprint replaces the viewer's automatic layout, so an entity outside every
     view would not be seen: each entity that carries data lies under a view's origin (the 3-D view,
