@@ -326,6 +326,10 @@ def test_cli_with_a_checkpoint_and_bad_input(tmp_path, repo_root):
     run = CliRunner().invoke
     data = str(repo_root / "sample_data" / "indoor_obstacles")
     good = _checkpoint(tmp_path / "models" / "tiny_r")
+    import shutil
+
+    # a folder of checkpoints like models/ holds other tasks' models too: they are left out
+    shutil.copytree(repo_root / "models" / "holds_svm", tmp_path / "models" / "holds_svm")
     res = run(_app(), ["evaluate", "support", str(tmp_path / "models"), "--data", data, "--keyframes", "1", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout[res.stdout.index("{"):])
@@ -339,9 +343,8 @@ def test_cli_with_a_checkpoint_and_bad_input(tmp_path, repo_root):
         assert match in res.output, res.output
 
     bad([str(_checkpoint(tmp_path / "quad", robot="quadruped"))], "trained for robot 'quadruped'")
+    bad([str(tmp_path / "models" / "holds_svm")], "is a 'holds' model, not 'support'")  # named: an error
     broken = tmp_path / "broken"
-    import shutil
-
     shutil.copytree(good, broken)
     (broken / "model.safetensors").write_bytes(b"\x00garbage" * 10)
     bad([str(broken)], "corrupted")

@@ -396,7 +396,7 @@ def evaluate_support(model_dirs, sessions, *, keyframes="all", include_li: bool 
         raise ValueError("sessions: expected at least one session folder")
     columns = [li_column()] if include_li else []
     names = {c.name for c in columns}
-    for p in expand_models(model_dirs):
+    for p in expand_models(model_dirs, task="support"):  # models/ holds other tasks' checkpoints too
         col = model_column(p, device)
         base, i = col.name, 2
         while col.name in names:
