@@ -504,13 +504,32 @@ async function initSession() {
   }
   $("#run-model-frame").addEventListener("click", () => runJob($("#model-select").value, "frame"));
   $("#run-model-all").addEventListener("click", () => runJob($("#model-select").value, "all"));
-  // the learned models (map methods of models/) and every map the pose can be solved on
+  // the learned models (map methods of models/) and every map the pose can be solved on. A model
+  // trained for another robot, or on visual feature channels this run does not have, would only
+  // fail as a job (the server's checks in infer/methods/learned.py, learn/support/evaluate.py): it
+  // is listed greyed out with the reason, and the first model that fits is chosen.
+  const sessionFeatures = ((info.manifest || {}).keyframes || {}).feature_names || [];
+  function unfit(m) {
+    const card = (m.info && m.info.card) || {};
+    if (card.robot && card.robot !== info.robot) return `trained for ${card.robot}, not ${info.robot}`;
+    const feats = (card.input_channels || []).slice(2);
+    if (feats.length && feats.join() !== sessionFeatures.join()) return `needs visual features (${feats.join(", ")}); this run has ${sessionFeatures.length ? sessionFeatures.join(", ") : "none"}`;
+    return "";
+  }
   async function loadMethods() {
     const { methods } = await api("/api/methods");
-    const learned = methods.filter((m) => m.kind === "map" && m.info && m.info.learned);
+    const all = methods.filter((m) => m.kind === "map" && m.info && m.info.learned);
+    const learned = all.filter((m) => !unfit(m));
     const msel = $("#model-select"); msel.innerHTML = "";
     for (const m of learned) msel.append(el("option", { value: m.name, title: m.title }, m.name));
+    for (const m of all.filter((x) => unfit(x))) msel.append(el("option", { value: m.name, disabled: true, title: m.title }, `${m.name} (${unfit(m)})`));
     $("#model-row").hidden = !learned.length; $("#no-models").hidden = !!learned.length;
+    if (all.length && !learned.length) {  // say why none of them is offered (grouped by reason)
+      const why = new Map();
+      for (const m of all) why.set(unfit(m), [...(why.get(unfit(m)) || []), m.name]);
+      $("#no-models").textContent = "no learned support-terrain model fits this run: " +
+        [...why].map(([reason, names]) => `${names.join(", ")} ${reason}`).join("; ") + " — train one on runs like it (scripts/train_models.sh), or serve --models DIR";
+    }
     const psel = $("#pose-map"); const keep = psel.value; psel.innerHTML = "";
     const maps = [["li", "li"], ...learned.map((m) => [m.name, m.name]), ["ground_truth", "ground truth"], ["input", "input"], ["truth_support", "true support"]];
     for (const [v, t] of maps) psel.append(el("option", { value: v }, t));
