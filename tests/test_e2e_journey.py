@@ -243,11 +243,10 @@ def test_new_user_labels_paints_predicts_exports_and_finds_it_all_again(browser,
         page.wait_for_selector(f'#sessions tr[data-session="{WALL}"]')
         labelled = page.text_content(f'#sessions tr[data-session="{WALL}"] td[data-col="labelled"]').strip()
         assert labelled == "100%", labelled  # asphalt from frame 0 on: every frame labelled
-        # the painted count as the server lists it (NOTE: GET /api/sessions memoizes it with the run's
-        # summary, so it stays at 0/16 after the stroke until the server restarts: reported, not fixed here)
+        # the painted count follows the label store while the server runs (one image painted: image 4)
         n_painted = next(s for s in httpx.get(f"{base}/api/sessions", timeout=30).json()["sessions"] if s["id"] == WALL)["n_painted_images"]
         painted = page.text_content(f'#sessions tr[data-session="{WALL}"] td[data-col="painted"]').strip()
-        assert painted.endswith(f"({n_painted}/16)"), painted
+        assert n_painted == 1 and painted.endswith("(1/16)"), (n_painted, painted)
         page.get_by_role("link", name=RUN, exact=True).click()
         page.wait_for_url(re.compile(rf"/session/{RUN}"))
         page.wait_for_selector("#labels-saved[data-state='saved']", state="attached")

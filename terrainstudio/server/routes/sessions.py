@@ -109,7 +109,9 @@ def list_sessions(st: State) -> dict:
     for sid, _path in valid:
         try:
             row = dict(st.sessions.memo(sid, "summary", lambda sid=sid: session_summary(st, sid, st.sessions.get(sid))))
-            row["label_progress"] = _label_progress(st.workspace.db_path, sid, int(row["n_frames"]))  # changes without the folder
+            # the label store changes without the folder: labels and painted images are read each time
+            row["label_progress"] = _label_progress(st.workspace.db_path, sid, int(row["n_frames"]))
+            row["n_painted_images"] = _painted_images(st.workspace.db_path, sid)
             rows.append(row)
         except Exception as exc:  # validated but failed to open: report, never crash
             bad.append({"id": sid, "problems": getattr(exc, "problems", []) or [{"message": str(exc)}]})
