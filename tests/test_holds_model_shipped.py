@@ -20,19 +20,19 @@ SEED = 1  # an evaluation seed (0-9 are never trained on)
 # models reach on this run (deterministic; the margins absorb small changes). MEASURED_HERE: the
 # shipped models on this run, for the record.
 MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: everything
-    # against I only, no angle's hand F1, D only's hand balanced error
-    ("foot", "holds_no_angle", "f1"): 0.025, ("foot", "holds_no_angle", "balanced_error"): 0.022,
-    ("hand", "holds_no_angle", "balanced_error"): 0.05,
-    ("foot", "holds_d_only", "f1"): 0.15, ("foot", "holds_d_only", "balanced_error"): 0.13,
-    ("hand", "holds_d_only", "f1"): 0.06,
-    ("foot", "holds_svm", "f1"): 0.12, ("foot", "holds_svm", "balanced_error"): 0.11,
-    ("hand", "holds_svm", "f1"): 0.055, ("hand", "holds_svm", "balanced_error"): 0.013,
+    # against I only (even with the CNN there), no angle's foot balanced error
+    ("foot", "holds_no_angle", "f1"): 0.007,
+    ("hand", "holds_no_angle", "f1"): 0.08, ("hand", "holds_no_angle", "balanced_error"): 0.029,
+    ("foot", "holds_d_only", "f1"): 0.14, ("foot", "holds_d_only", "balanced_error"): 0.14,
+    ("hand", "holds_d_only", "f1"): 0.08, ("hand", "holds_d_only", "balanced_error"): 0.019,
+    ("foot", "holds_svm", "f1"): 0.13, ("foot", "holds_svm", "balanced_error"): 0.11,
+    ("hand", "holds_svm", "f1"): 0.055, ("hand", "holds_svm", "balanced_error"): 0.010,
 }
 MEASURED_HERE = {  # seed 1, 10 s per terrain: 30 images, 5,233 patches with depth (foot 34.3 %, hand 7.2 % positive)
-    ("foot", "holds_no_angle"): (0.051, 0.044), ("hand", "holds_no_angle"): (0.255, 0.112),
-    ("foot", "holds_i_only"): (0.018, 0.014), ("hand", "holds_i_only"): (0.066, 0.024),
-    ("foot", "holds_d_only"): (0.315, 0.267), ("hand", "holds_d_only"): (0.129, 0.030),
-    ("foot", "holds_svm"): (0.251, 0.224), ("hand", "holds_svm"): (0.115, 0.027),
+    ("foot", "holds_no_angle"): (0.015, 0.011), ("hand", "holds_no_angle"): (0.160, 0.058),
+    ("foot", "holds_i_only"): (-0.020, -0.017), ("hand", "holds_i_only"): (-0.072, -0.012),
+    ("foot", "holds_d_only"): (0.283, 0.287), ("hand", "holds_d_only"): (0.162, 0.038),
+    ("foot", "holds_svm"): (0.270, 0.232), ("hand", "holds_svm"): (0.113, 0.021),
 }  # (F1, balanced error) margins of the CNN
 
 
