@@ -1,5 +1,8 @@
 #!/usr/bin/env bash
-# Train the shipped doc 000 support-terrain checkpoints of models/ from scratch on this CPU.
+# Train the shipped checkpoints of models/ from scratch on this CPU: the doc 000 support-terrain
+# models (chains rigid, flexible; this header's steps 1-2), doc 001 terrain (terrain), doc 002
+# attitude (attitude), doc 003 cost of transport (cot) and doc 004 holds (holds): each chain's
+# function below says what it simulates, trains and evaluates.
 #
 #   bash scripts/train_models.sh [WORK_DIR]      # default WORK_DIR: tmp/train_models (gitignored)
 #
@@ -20,8 +23,9 @@
 #                (the same at lr 1e-4); checkpoints picked on the validation loss
 #    validation: the last simulated run of each world (whole-session split, learn.splits).
 # Environment: BUDGET_SCALE (multiplies every cap, default 1.25: 31 min of caps per chain), DURATION, SEEDS_RIGID, SEEDS_FLEX,
-# MODELS (output folder, default models), TS (the terrainstudio command), CHAINS ("rigid flexible"
-# or one of them: only its checkpoints are replaced), THREADS (per chain, default 1), REUSE=1 (keep
+# MODELS (output folder, default models), TS (the terrainstudio command), CHAINS (default all six;
+# "rigid flexible": the doc 000 models alone, < 45 min; only the named chains' checkpoints are
+# replaced), LANES (below), THREADS (per chain, default 1), REUSE=1 (keep
 # the intermediate checkpoints of WORK that exist, e.g. flexible_r, to rerun a later stage).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -88,34 +92,42 @@ flexible_chain() {
 }
 
 holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; Tables I / II on seeds 0 (held out)
-  # HOLDS_SPREAD_SEEDS="1,2": also trains the four CNNs at those seeds (WORK/holds_spread, beside the
-  # shipped seed 0, on the other core) and prints the seed-to-seed spread and the margins of Table II
-  local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5) spread_pid=""
-  local hold_train=(--threads 1 --no-progress --max-steps "${HOLDS_STEPS:-600}" --epoch-size 4800 --val-every 7 --batch 32 --lr 1e-3)
-  mkdir -p "$d/train" "$d/eval"
+  # HOLDS_SPREAD_SEEDS="1,2": also trains the four CNNs at those seeds (WORK/holds_spread, one process
+  # per seed beside the shipped seed 0's) and prints the seed-to-seed spread and the margins of Table II
+  local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5) pids=() s w
+  local hold_train=(--threads 1 --no-progress --max-steps "${HOLDS_STEPS:-1200}" --epoch-size 9600 --batch 32 --lr 1e-3
+                    --val "$d/val")
+  mkdir -p "$d/train" "$d/val" "$d/eval"
   times > "$WORK/logs/holds_times0"  # CPU time of the finished child processes (this shell's builtin)
   for w in holds_wall holds_floor holds_stairs; do
-    for s in ${SEEDS_HOLDS:-100 101}; do  # training runs: 1 image / s, tilt swept with a period drawn per seed
-      case " 0 1 2 3 4 5 6 7 8 9 " in *" $s "*) echo "seed $s is an evaluation seed" >&2; exit 2;; esac
-      [ -f "$d/train/${w}_s$s/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed "$s" \
-        --duration "${DURATION_HOLDS:-40}" "${lite[@]}" --out "$d/train" >/dev/null
+    # training runs (1 image / s, the tilt swept with a period drawn per seed), a validation run of its
+    # own seed per terrain (checkpoint selection sees every terrain at every tilt), the held-out run
+    for s in ${SEEDS_HOLDS:-100 101} val:${SEED_HOLDS_VAL:-102} eval:0; do
+      local split=train seed=$s dur=${DURATION_HOLDS:-40}
+      case $s in val:*) split=val seed=${s#val:} dur=${DURATION_HOLDS_VAL:-20};;
+                 eval:*) split=eval seed=${s#eval:} dur=${DURATION_HOLDS_EVAL:-40};; esac
+      case "$split: 0 1 2 3 4 5 6 7 8 9 " in train:*" $seed "*|val:*" $seed "*) echo "seed $seed is an evaluation seed" >&2; exit 2;; esac
+      [ -f "$d/$split/${w}_s$seed/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed "$seed" \
+        --duration "$dur" "${lite[@]}" --out "$d/$split" >/dev/null &
+      pids+=($!)
     done
-    [ -f "$d/eval/${w}_s0/manifest.json" ] || OMP_NUM_THREADS=1 $TS simulate --world "$w" --seed 0 \
-      --duration "${DURATION_HOLDS_EVAL:-40}" "${lite[@]}" --out "$d/eval" >/dev/null
+    for p in "${pids[@]}"; do wait "$p"; done  # one terrain's four runs at a time
+    pids=()
   done
   log "holds: simulated"
-  if [ -n "${HOLDS_SPREAD_SEEDS:-}" ]; then
-    rm -rf "$WORK/holds_spread"
-    OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$WORK/holds_spread" --method cnn,no_angle,i_only,d_only \
-      --seeds "$HOLDS_SPREAD_SEEDS" "${hold_train[@]}" > "$WORK/logs/holds_spread_train.txt" &
-    spread_pid=$!
-  fi
+  rm -rf "$WORK/holds_spread" && mkdir -p "$WORK/holds_spread"
+  for s in ${HOLDS_SPREAD_SEEDS//,/ }; do  # one process per spread seed; the cores are shared with seed 0's
+    OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$WORK/holds_spread/s$s" --method cnn,no_angle,i_only,d_only \
+      --seeds "$s" "${hold_train[@]}" > "$WORK/logs/holds_spread_s$s.txt" &
+    pids+=($!)
+  done
   OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$MODELS" --method cnn,no_angle,i_only,d_only,svm "${hold_train[@]}"
   log "holds: trained"
-  if [ -n "$spread_pid" ]; then
-    wait "$spread_pid"
-    for m in "$WORK/holds_spread"/holds_*; do  # the first spread seed's folders get their seed's suffix too
-      case $m in *_s[0-9]*) ;; *) mv "$m" "${m}_s${HOLDS_SPREAD_SEEDS%%,*}";; esac
+  if [ -n "${HOLDS_SPREAD_SEEDS:-}" ]; then
+    for p in "${pids[@]}"; do wait "$p"; done
+    for s in ${HOLDS_SPREAD_SEEDS//,/ }; do  # holds_<method> of seed s -> holds_spread/holds_<method>_s<s>
+      for m in "$WORK/holds_spread/s$s"/holds_*; do mv "$m" "$WORK/holds_spread/$(basename "$m")_s$s"; done
+      rmdir "$WORK/holds_spread/s$s"
     done
     log "holds: spread seeds $HOLDS_SPREAD_SEEDS trained"
     OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* "$WORK/holds_spread"/holds_* --data "$d/eval" --write-card --json \
@@ -191,9 +203,25 @@ attitude_chain() {  # doc 002 (docs/ATTITUDE.md): linear / PWC / GP of roll and 
   log "attitude: attitude"
 }
 
-pids=()
+# The chains run in two lanes, one per core, each lane's chains one after the other: the support
+# chains' steps are wall-time capped, so sharing a core with more than one other chain would cut
+# their training short. LANES: the lanes (chain names joined by commas), CHAINS: which of them run.
+LANES=${LANES:-"rigid,terrain,attitude flexible,holds,cot"}
+lane() {  # chains of one lane, in order; the first failure ends the lane
+  local c
+  for c in ${1//,/ }; do
+    case " $CHAINS " in *" $c "*)
+      "${c}_chain" > "$WORK/logs/$c.log" 2>&1 &  # its own job: set -e stays in force inside the chain
+      wait $! || return $?;;
+    esac
+  done
+}
 for c in $CHAINS; do
-  "${c}_chain" > "$WORK/logs/$c.log" 2>&1 &
+  case ",${LANES// /,}," in *",$c,"*) ;; *) echo "chain $c is in no lane of LANES ($LANES)" >&2; exit 2;; esac
+done
+pids=()
+for l in $LANES; do
+  lane "$l" &
   pids+=($!)
 done
 status=0
