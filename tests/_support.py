@@ -13,6 +13,18 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-sync", "--no-first-run"]
 
 
+def wait_until(fn, what: str = "condition", timeout: float = 120.0, every: float = 0.2):
+    """``fn()``'s first truthy value, polled every ``every`` s (server state, never a fixed sleep);
+    fails after ``timeout`` s naming ``what`` and the last value seen."""
+    t0, last = time.monotonic(), None
+    while time.monotonic() - t0 < timeout:
+        last = fn()
+        if last:
+            return last
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what} (last: {str(last)[:400]})")
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on right now."""
     with socket.socket() as s:

@@ -38,7 +38,7 @@ import httpx
 import numpy as np
 import pytest
 
-from _support import CHROMIUM_ARGS, serve
+from _support import CHROMIUM_ARGS, serve, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 pytest.importorskip("playwright")
@@ -62,14 +62,7 @@ def server(tmp_path_factory):
 
 
 def _until(fn, what, timeout=WAIT_S):
-    """``fn()``'s first truthy value, polled (server state); fails after ``timeout`` s."""
-    t0, last = time.monotonic(), None
-    while time.monotonic() - t0 < timeout:
-        last = fn()
-        if last:
-            return last
-        time.sleep(0.2)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what} (last: {str(last)[:400]})")
+    return wait_until(fn, what, timeout)
 
 
 def _labels(base, sid=WALL):

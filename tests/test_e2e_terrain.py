@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from _support import open_session_page, serve
+from _support import open_session_page, serve, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -56,13 +56,7 @@ def server(tmp_path_factory):
 
 
 def _wait(fn, timeout=120.0, what="condition"):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        v = fn()
-        if v:
-            return v
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(fn, what, timeout)
 
 
 def _open(browser, base, sid):
