@@ -203,6 +203,7 @@ async function initSession() {
   // ---- tab event socket (state changes out, applied / click / job / labels events in). The 3D
   // view is optional: without viser (503) the rest of the page works and no state is sent.
   let ws = null, wsReady = false, viewerOff = false, tabReady = false, pending = null;
+  let appliedSeen = -1;  // the newest scene version an "applied" event announced (older reads must not undo it)
   const wsUrl = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + `/api/tabs/${tabId}/events` + (token ? "?token=" + encodeURIComponent(token) : "");
   const sendState = (patch) => {
     if (viewerOff) return;
@@ -220,6 +221,7 @@ async function initSession() {
       // session-wide events (a label or hold edit in another tab of this session) go to the panels
       // through the store: page.liveEvent (labels.js, paint.js watch it)
       if (ev.type === "labels_changed" || ev.type === "holds_changed" || ev.type === "holds" || ev.type === "labels") page.set({ liveEvent: ev });
+      if (ev.type === "applied" && typeof ev.version === "number") appliedSeen = Math.max(appliedSeen, ev.version);
       if (ev.type === "applied" && ev.color_range) { colorRange = ev.color_range; mapLegend($("#color-mode").value); }
       if (ev.type === "applied") { if (!layersLoaded || (ev.layers && ev.layers.join(",") !== shownLayers.join(","))) refreshLayers(); $("#applied").textContent = `scene: frame ${ev.frame}` + (ev.update_ms ? ` (${ev.update_ms.toFixed(0)} ms)` : "") + (ev.error ? " error: " + ev.error : ""); }
       else if (ev.type === "click") { showCell(ev.report); page.set({ lastClick: ev.report }); }
@@ -421,7 +423,9 @@ async function initSession() {
     finally { layersBusy = false; if (layersAgain) { layersAgain = false; setTimeout(refreshLayers, 0); } }
     const maps = (tab.scene && tab.scene.maps) || {};
     const names = Object.keys(maps);
-    if (tab.scene && tab.scene.color_range) { colorRange = tab.scene.color_range; mapLegend(tab.state.color_mode); }
+    // a read that started before the newest "applied" event may answer an older scene: its range
+    // would put back a frame's legend that is no longer shown
+    if (tab.scene && tab.scene.color_range && (tab.scene.version ?? -1) >= appliedSeen) { colorRange = tab.scene.color_range; mapLegend(tab.state.color_mode); }
     const labels = tab.scene && tab.scene.labels;
     if (!names.length && !(labels && labels.available)) return;
     layersLoaded = true;
