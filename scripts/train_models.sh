@@ -95,6 +95,7 @@ holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; 
   # HOLDS_SPREAD_SEEDS="1,2": also trains the four CNNs at those seeds (WORK/holds_spread, one process
   # per seed beside the shipped seed 0's) and prints the seed-to-seed spread and the margins of Table II
   local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5) pids=() s w
+  local spread=${HOLDS_SPREAD_SEEDS:-}
   local hold_train=(--threads 1 --no-progress --max-steps "${HOLDS_STEPS:-1200}" --epoch-size 9600 --batch 32 --lr 1e-3
                     --val "$d/val")
   mkdir -p "$d/train" "$d/val" "$d/eval"
@@ -116,20 +117,20 @@ holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; 
   done
   log "holds: simulated"
   rm -rf "$WORK/holds_spread" && mkdir -p "$WORK/holds_spread"
-  for s in ${HOLDS_SPREAD_SEEDS//,/ }; do  # one process per spread seed; the cores are shared with seed 0's
+  for s in ${spread//,/ }; do  # one process per spread seed; the cores are shared with seed 0's
     OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$WORK/holds_spread/s$s" --method cnn,no_angle,i_only,d_only \
       --seeds "$s" "${hold_train[@]}" > "$WORK/logs/holds_spread_s$s.txt" &
     pids+=($!)
   done
   OMP_NUM_THREADS=1 $TS train holds --data "$d/train" --out "$MODELS" --method cnn,no_angle,i_only,d_only,svm "${hold_train[@]}"
   log "holds: trained"
-  if [ -n "${HOLDS_SPREAD_SEEDS:-}" ]; then
+  if [ -n "$spread" ]; then
     for p in "${pids[@]}"; do wait "$p"; done
-    for s in ${HOLDS_SPREAD_SEEDS//,/ }; do  # holds_<method> of seed s -> holds_spread/holds_<method>_s<s>
+    for s in ${spread//,/ }; do  # holds_<method> of seed s -> holds_spread/holds_<method>_s<s>
       for m in "$WORK/holds_spread/s$s"/holds_*; do mv "$m" "$WORK/holds_spread/$(basename "$m")_s$s"; done
       rmdir "$WORK/holds_spread/s$s"
     done
-    log "holds: spread seeds $HOLDS_SPREAD_SEEDS trained"
+    log "holds: spread seeds $spread trained"
     OMP_NUM_THREADS=1 $TS evaluate holds "$MODELS"/holds_* "$WORK/holds_spread"/holds_* --data "$d/eval" --write-card --json \
       > "$WORK/logs/holds_eval.json"
     .venv/bin/python scripts/holds_spread.py "$WORK/logs/holds_eval.json" --write-card "$MODELS" | tee "$WORK/logs/holds_tables.txt"
