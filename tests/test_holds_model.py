@@ -326,6 +326,21 @@ def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
 
     text = format_text(out)  # what the command prints without --json
     assert "Table I" in text and "Table II" in text and "svm | climbing_wall" in text
+    # the CNN's input standardisation: 1 / each channel's std over the training patches, in the card
+    from terrainstudio.learn.holds.dataset import load_hold_images
+    from terrainstudio.learn.holds.predict import load_hold_model
+
+    cnn_card = json.loads((tmp_path / "m" / "cnn" / "card.json").read_text())
+    scale = cnn_card["architecture"]["kwargs"]["input_scale"]
+    from terrainstudio.learn.holds.train import split_images
+
+    all_patches = load_hold_images([str(data)], source="truth")
+    train_img = all_patches.images[split_images(all_patches, 5)[0]]  # the training split (every 5th image validates)
+    sd = [float(np.std(train_img[:, c].astype(np.float64))) for c in (0, 1)]  # all of them, not the 4,096 drawn
+    assert scale[0] == pytest.approx(1 / sd[0], rel=0.03) and scale[1] == pytest.approx(1 / sd[1], rel=0.03)
+    assert scale[1] > 10 * scale[0]  # the depth channel is the weak one before standardisation
+    net, _ = load_hold_model(tmp_path / "m" / "cnn")
+    assert net.input_scale == scale
     # a corrupted checkpoint is a clear error
     w = tmp_path / "m" / "cnn" / "model.safetensors"
     w.write_bytes(w.read_bytes()[:-10] + b"0123456789")
@@ -351,6 +366,30 @@ def test_float16_checkpoint_loads_as_float32_with_the_same_outputs(tmp_path):
     x, s = torch.randn(8, 2, 60, 60), torch.randn(8, 3)
     with torch.no_grad():
         np.testing.assert_allclose(m1(x, s).numpy(), m0(x, s).numpy(), atol=1e-3)
+
+
+def test_input_scale_multiplies_each_channel_first():
+    """HoldNet(input_scale=k) on x is the unscaled network on k * x, in training and at inference;
+    the factors are no weights (the state dict is the same) and bad factors are refused."""
+    from terrainstudio.learn.holds.networks import HoldNet
+
+    torch.manual_seed(0)
+    plain, scaled = HoldNet(), HoldNet(input_scale=[2.0, 150.0])
+    assert plain.state_dict().keys() == scaled.state_dict().keys()
+    scaled.load_state_dict(plain.state_dict())
+    x, s = torch.randn(4, 2, 60, 60), torch.randn(4, 3)
+    k = torch.tensor([2.0, 150.0]).view(1, 2, 1, 1)
+    np.testing.assert_allclose(scaled(x, s).detach().numpy(), plain(x * k, s).detach().numpy(), atol=1e-5)
+    with torch.no_grad():  # the inference path (channels-last pooling)
+        xc = x.contiguous(memory_format=torch.channels_last)
+        np.testing.assert_allclose(scaled(xc, s).numpy(), plain((x * k).contiguous(memory_format=torch.channels_last), s).numpy(), atol=1e-5)
+    d_only = HoldNet(channels=["depth"], input_scale=[150.0])
+    d_plain = HoldNet(channels=["depth"])
+    d_plain.load_state_dict(d_only.state_dict())
+    np.testing.assert_allclose(d_only(x, s).detach().numpy(), d_plain(x[:, 1:] * 150.0, s).detach().numpy(), atol=1e-5)
+    for bad in ([1.0], [1.0, 0.0], [1.0, -2.0]):
+        with pytest.raises(ValueError, match="input_scale"):
+            HoldNet(input_scale=bad)
 
 
 # ----------------------------------------------------------------------------- fast prediction path

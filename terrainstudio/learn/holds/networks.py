@@ -7,7 +7,10 @@ channel ``(cos θ, sin θ, θ / 90°)`` concatenated ("mixed in"); two fully con
 with ReLU; six outputs ``(l_f, l_h, x_f, y_f, x_h, y_h)``: ``l`` are logits (``p = sigmoid(l)``, the
 two-class NLL of eq. 1 is the binary cross-entropy of ``l``), ``x, y`` the hold position in the
 patch normalised to [0, 1]. ``channels`` picks the input channels (Table II "I only" / "D only"),
-``side=False`` removes the side channel ("no angle").
+``side=False`` removes the side channel ("no angle"). ``input_scale``: a constant factor per input
+channel applied first (the trainer's standardisation, ``HoldsOptions.standardize``; without it the
+depth channel, a few thousandths after doc 004's normalisation, is two orders of magnitude weaker
+than the intensity in [-1, 1]).
 
 Example:
     >>> import torch
@@ -35,13 +38,21 @@ class HoldNet(nn.Module):
     output ``(B, 6)``."""
 
     def __init__(self, channels: list[str] | tuple[str, ...] = CHANNELS, side: bool = True, kernel: int = 3,
-                 patch: int = 60, widths: tuple[int, ...] = (30, 30, 60, 60), hidden: int = 500):
+                 patch: int = 60, widths: tuple[int, ...] = (30, 30, 60, 60), hidden: int = 500,
+                 input_scale: list[float] | None = None):
         super().__init__()
         bad = [c for c in channels if c not in CHANNELS]
         if bad or not channels:
             raise ValueError(f"channels: expected a non-empty subset of {list(CHANNELS)}, found {list(channels)}")
         self.channels = list(channels)
         self.index = [CHANNELS.index(c) for c in channels]
+        if input_scale is not None and (len(input_scale) != len(channels) or not all(float(v) > 0 for v in input_scale)):
+            raise ValueError(f"input_scale: expected {len(channels)} positive factors (one per channel), found {input_scale!r}")
+        # a constant factor per input channel (the trainer's standardisation: 1 / the channel's std
+        # over the training patches; part of the architecture, not a weight; None: 1)
+        self.input_scale = None if input_scale is None else [float(v) for v in input_scale]
+        self.register_buffer("_scale", torch.tensor(self.input_scale or [1.0] * len(channels), dtype=torch.float32)
+                             .view(1, -1, 1, 1), persistent=False)
         self.use_side = bool(side)
         w1, w2, w3, w4 = widths
         p = kernel // 2
@@ -69,6 +80,8 @@ class HoldNet(nn.Module):
     def forward(self, images: torch.Tensor, side: torch.Tensor) -> torch.Tensor:
         """images: (B, 2, P, P) both channels (the unused one is dropped here); side: (B, 3)."""
         x = images[:, self.index] if images.shape[1] != len(self.index) else images
+        if self.input_scale is not None:
+            x = x * self._scale.to(x.dtype)
         fast = not torch.is_grad_enabled()
         for i in self._order:
             m = self.features[i]
@@ -119,8 +132,9 @@ class LinearHoldModel(nn.Module):
 
 
 @register_architecture(CNN_ARCH)
-def holds_cnn(channels: list[str] = list(CHANNELS), side: bool = True, kernel: int = 3) -> nn.Module:
-    return HoldNet(channels=channels, side=side, kernel=kernel)
+def holds_cnn(channels: list[str] = list(CHANNELS), side: bool = True, kernel: int = 3,
+              input_scale: list[float] | None = None) -> nn.Module:
+    return HoldNet(channels=channels, side=side, kernel=kernel, input_scale=input_scale)
 
 
 @register_architecture(LINEAR_ARCH)

@@ -28,7 +28,7 @@ from .dataset import HoldImages, HoldTrainDataset, load_hold_images
 from .losses import multitask_loss
 from .metrics import hold_scores
 
-__all__ = ["HoldsOptions", "HoldsTask", "train_holds", "fit_linear", "fit_linear_model", "load_split", "train_table_ii", "METHODS", "METHOD_TITLES", "split_images"]
+__all__ = ["HoldsOptions", "HoldsTask", "input_scale", "train_holds", "fit_linear", "fit_linear_model", "load_split", "train_table_ii", "METHODS", "METHOD_TITLES", "split_images"]
 
 METHODS = ("cnn", "no_angle", "i_only", "d_only", "svm")
 METHOD_TITLES = {"cnn": "Our method", "no_angle": "No angle", "i_only": "I Only", "d_only": "D Only", "svm": "SVM"}
@@ -52,6 +52,7 @@ class HoldsOptions:
     default_tilt: float | None = None
     svm_c: float = 0.1
     half: bool = True                # store a CNN's weights in float16
+    standardize: bool = True         # scale each input channel to unit std over the training patches
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -126,7 +127,12 @@ class HoldsTask(BaseTrainTask):
         self._val = HoldTrainDataset(self.val_data, variants=1) if len(self.val_data) else None
 
     def architecture(self) -> dict:
-        return self.opts.architecture()
+        a = self.opts.architecture()
+        if self.opts.standardize:
+            if getattr(self, "_input_scale", None) is None:  # once per task (a fixed sample of the patches)
+                self._input_scale = input_scale(self.train_data, a["kwargs"]["channels"])
+            a["kwargs"]["input_scale"] = list(self._input_scale)
+        return a
 
     def build_model(self):
         """The registered network in channels-last (NHWC) memory: the same weights and outputs, 1.4x
@@ -160,6 +166,26 @@ class HoldsTask(BaseTrainTask):
     def card_info(self) -> dict:
         return _card_info(self.opts, self.sessions, self.opts.val_sessions, self.train_data, self.val_data,
                           self.store_versions, self.pos_weight.tolist())
+
+
+def input_scale(data: HoldImages, channels: list[str], n: int = 4096) -> list[float]:
+    """1 / the standard deviation of each input channel over (up to ``n``, a fixed draw) training patches,
+    4 significant digits: doc 004's normalisation leaves the depth channel at a few thousandths
+    (relief of centimetres over a 7.6 m range) beside an intensity in [-1, 1]; with Adam's steps of
+    about lr per weight, 1,200 steps cannot grow the depth weights by the 100x that would balance them."""
+    from .networks import CHANNELS
+
+    if len(data) == 0:
+        raise ValueError("input_scale: no training patches")
+    pick = np.random.default_rng(4005).choice(len(data), min(int(n), len(data)), replace=False)
+    x = data.images[np.sort(pick)]
+    out = []
+    for c in channels:
+        sd = float(np.std(x[:, CHANNELS.index(c)], dtype=np.float64))
+        if not np.isfinite(sd) or sd <= 0:
+            raise ValueError(f"input_scale: the {c} channel of the training patches is constant")
+        out.append(float(f"{1.0 / sd:.4g}"))
+    return out
 
 
 def _outputs(net, d: HoldImages, device) -> torch.Tensor:
