@@ -267,39 +267,6 @@ def test_hold_worlds_terrain_types():
 
 
 # ----------------------------------------------------------------------------- CLI on the sample wall
-def test_gym_light_barely_shades_relief():
-    """The hold worlds' light is 90 % diffuse: moving the directional light changes a hold's
-    intensity a tenth as much as under the other worlds' light (so that depth is needed, docs/HOLDS.md)."""
-    from terrainstudio.core.poses import rigid_transform
-    from terrainstudio.core.rotations import rpy_to_matrix
-    from terrainstudio.sessions.simulate.holds_worlds import GYM_LIGHT
-    from terrainstudio.sessions.simulate.raycast import WorldScene
-    from terrainstudio.sessions.simulate.sensors import CameraConfig, render_cameras
-    from terrainstudio.sessions.simulate.worlds import make_world
-
-    world = make_world("holds_wall", 0)
-    assert world.appearance == GYM_LIGHT and GYM_LIGHT["diffuse"] == pytest.approx(0.9)
-    assert not make_world("indoor_obstacles", 0).appearance  # the other worlds keep their light
-    cfg = CameraConfig(width=160, height=120, fov_deg=60.0)
-    R_body_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    T = rigid_transform(rpy_to_matrix(0.0, 0.0, 0.0) @ R_body_opt, (0.5, 0.0, 1.5))[None]  # 2.5 m from the east wall
-    scene = WorldScene(world)
-
-    def render(light, app):
-        return render_cameras(scene, cfg, T, np.random.default_rng(3), light_dir=light,
-                              appearance={**app, "light_dir": light})
-
-    out = {}
-    for name, app in (("directional", {}), ("gym", GYM_LIGHT)):
-        a, b = render((0.4, 0.3, 0.85), app), render((-0.3, -0.8, 0.5), app)
-        hold = a["hold"][0] > 0
-        assert hold.mean() > 0.05  # the view sees holds
-        out[name] = np.abs(a["rgb"][0].astype(float) - b["rgb"][0].astype(float))[hold].mean()
-    # shade = 0.9 * 0.8 + 0.1 * directional: a tenth of the change (up to 8-bit rounding and clipping)
-    assert out["directional"] > 10.0, out
-    assert out["gym"] == pytest.approx(0.1 * out["directional"], rel=0.15)
-
-
 def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
     from typer.testing import CliRunner
 

@@ -15,15 +15,13 @@ Three worlds, each seen by the arm RGB-D camera of ``climbing_wall`` (640 x 480,
 Hold density: about 12 holds per m2 of wall (doc 004's painted gym walls), so that 10-20 % of the
 patches that see a wall are positive (``docs/HOLDS.md``).
 
-Variety (so that neither colour nor viewing distance gives a hold's class away, the tilt has to be
-used, doc 004 Fig. 2, and depth is needed, doc 004 Table II): a gym's diffuse light (90 % of it
-uniform, :data:`GYM_LIGHT`), so that relief barely shades the intensity image; every wall carries
-flat coloured marks in the holds' palette (half as many as holds, class 0) and 30 % of its holds are
-in the wall's own colour; the tilt sweep's period is drawn per seed in [6.3, 9.7] s (at one image a
-second an 8 s period gave the same five tilts in every run); the rotated-down wall is seen from a
-camera 1.8 m above the robot looking down 30-80 deg, at the distances the walls are seen from (doc
-004's rotated-down wall is its wall images with an adjusted tilt), not from 0.6 m where its large
-near patches alone would tell it from a wall.
+Variety (so that neither colour nor viewing distance gives a hold's class away and the tilt has to
+be used, doc 004 Fig. 2): every wall carries flat coloured marks in the holds' palette (half as
+many as holds, class 0) and 30 % of its holds are in the wall's own colour; the tilt sweep's period
+is drawn per seed in [6.3, 9.7] s (at one image a second an 8 s period gave the same five tilts in
+every run); the rotated-down wall is seen from a camera 1.8 m above the robot looking down 30-80 deg,
+at the distances the walls are seen from (doc 004's rotated-down wall is its wall images with an
+adjusted tilt), not from 0.6 m where its large near patches alone would tell it from a wall.
 """
 
 from __future__ import annotations
@@ -33,12 +31,9 @@ import numpy as np
 from .materials import material_id
 from .worlds import MeshPart, World, _box, _finish, _stairs, _start, _wall_mesh
 
-__all__ = ["HOLD_WORLDS", "GYM_LIGHT", "rotate_part_z", "lay_down"]
+__all__ = ["HOLD_WORLDS", "rotate_part_z", "lay_down"]
 
 HOLDS_PER_M2 = 12.0
-# A gym's light: 90 % of it diffuse (many ceiling lights, white walls), so that a hold's relief
-# shades its intensity only faintly; sensors.render_cameras ``appearance``
-GYM_LIGHT = {"diffuse": 0.9}
 _CAMERA = dict(width=640, height=480, fov_deg=60.0, rate_hz=1.0, xyz=(0.3, 0.0, 0.6), pitch_deg=0.0,
                tilt_range_deg=(-45.0, 45.0), tilt_period_s=8.0)
 
@@ -91,7 +86,7 @@ def _holds_wall_mesh(rng, x_wall, y0, y1, height, n):
 
 def _world(name, grid, path, extra, description, camera) -> World:
     return World(name, grid, path, "quadruped", 0.3, extra, 10.0, camera=camera, description=description,
-                 ceiling_m=None, appearance=dict(GYM_LIGHT))
+                 ceiling_m=None)
 
 
 def holds_wall(seed: int) -> World:

@@ -97,17 +97,9 @@ def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:
     return np.array([[f, 0.0, (cfg.width - 1) / 2], [0.0, f, (cfg.height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
-_DIFFUSE_SHADE = 0.8  # the brightness of fully diffuse light (directional light spans 0.35-1.0)
-
-
 def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.ndarray, shade: np.ndarray, L: np.ndarray):
-    """A world's own look: diffuse light, worn albedo patches, cast and cloud shadows, light gain / tint."""
+    """A harder look (held-out variants): worn albedo patches, cast and cloud shadows, light gain / tint."""
     xy = p[:, :2]
-    if app.get("diffuse"):
-        # that fraction of the light reaches every surface alike (a gym's many ceiling lights and
-        # white walls): relief shades only by the remaining directional part
-        d = float(app["diffuse"])
-        shade = d * np.float32(_DIFFUSE_SHADE) + (1.0 - d) * shade
     if app.get("worn"):
         # patches of worn, dusty surface (0.6 m and 2.5 m scales), blended towards a grey-brown
         n = 0.5 * _hash01(np.floor(xy / 0.6) @ np.eye(2, 3), (12.9898, 78.233, 0.0)) + \
@@ -256,7 +248,7 @@ def render_cameras(
     """Render M RGB-D images, ray-cast together (one ``cast_rays`` call per chunk of images).
 
     ``appearance`` (a world's, optional; see :func:`_appearance`): ``light_dir`` (a low sun),
-    ``diffuse`` (0..1: the fraction of uniform light, which shades no relief), ``gain`` (overall brightness), ``shadows`` (cast shadows: a second ray from each hit towards
+    ``gain`` (overall brightness), ``shadows`` (cast shadows: a second ray from each hit towards
     the light, plus drifting cloud shadows), ``worn`` (0..1: albedo blended with a worn, dusty
     tone in patches), ``tint`` (RGB multipliers of the light).
 
