@@ -204,9 +204,10 @@ def test_train_support_cli_smoke(tmp_path, indoor, flexible):
     assert res.exit_code == 0, res.output
     soft = tmp_path / "soft"
     res = run(app, ["train", "support", "--method", "r+kkt", "--soft", "--init", str(base), "--data", str(flexible),
-                    "--out", str(soft), *common])
+                    "--out", str(soft), "--w-kkt", "10", "--kkt-c", "5", *common])
     assert res.exit_code == 0, res.output
     model, card = load_checkpoint(soft, task="support")
+    assert card.extra["options"]["weights"]["kkt"] == 10.0 and card.extra["options"]["weights"]["C"] == 5.0
     assert card.extra["kind"] == "soft" and card.input_channels[2:] == SessionReader(flexible).feature_names
     assert json.loads((soft / "card.json").read_text())["method"] == "r+kkt soft"
     # bad input: one error line, exit code 2

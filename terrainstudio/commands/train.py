@@ -58,6 +58,7 @@ def support_cmd(
     envelopes: Optional[str] = typer.Option(None, "--envelopes", help="soft: lower-envelope windows in cells, e.g. 5,9,15 (default 5)"),
     max_poses: int = typer.Option(32, "--max-poses", help="ground-truth poses per sample"),
     w_kkt: float = typer.Option(1.0, "--w-kkt", help="weight of the KKT-loss"),
+    kkt_c: float = typer.Option(100.0, "--kkt-c", help="C of the KKT-loss: weight of its primal-feasibility term (doc 000: 100)"),
     w_l2: float = typer.Option(0.01, "--w-l2", help="soft: weight of mean((support - h_r)^2)"),
     w_p: float = typer.Option(1.0, "--w-p", help="r+p: weight of the pose-predicting loss"),
     asym: float = typer.Option(1.0, "--asym", help="asymmetry a of the reconstruction loss (1: L2)"),
@@ -81,7 +82,7 @@ def support_cmd(
             method=method, soft=soft, features=features, crop=crop or None, val_crop=val_crop or None,
             max_poses=max_poses, width=width, soft_width=soft_width, pose_source=pose_source,
             envelopes=[int(k) for k in envelopes.split(",")] if envelopes else None,
-            weights=LossWeights(a=asym, kkt=w_kkt, l2=w_l2, p=w_p), init=str(init) if init else None,
+            weights=LossWeights(a=asym, kkt=w_kkt, l2=w_l2, p=w_p, C=kkt_c), init=str(init) if init else None,
             regressor=str(regressor) if regressor else None,
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
         )
