@@ -9,8 +9,8 @@ two-class NLL of eq. 1 is the binary cross-entropy of ``l``), ``x, y`` the hold 
 patch normalised to [0, 1]. ``channels`` picks the input channels (Table II "I only" / "D only"),
 ``side=False`` removes the side channel ("no angle"). ``input_scale``: a constant factor per input
 channel applied first (the trainer's standardisation, ``HoldsOptions.standardize``; without it the
-depth channel, a few thousandths after doc 004's normalisation, is two orders of magnitude weaker
-than the intensity in [-1, 1]).
+depth channel, a few thousandths after doc 004's normalisation, is about 18 times weaker than the
+intensity: std 0.0085 against 0.15 on the sample wall).
 
 Example:
     >>> import torch

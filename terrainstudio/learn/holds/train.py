@@ -125,11 +125,12 @@ class HoldsTask(BaseTrainTask):
         self.pos_weight = torch.tensor(w, dtype=torch.float32)
         self._train = HoldTrainDataset(self.train_data, variants=o.variants, seed=self.seed, epoch_size=o.epoch_size)
         self._val = HoldTrainDataset(self.val_data, variants=1) if len(self.val_data) else None
+        self._input_scale: list[float] | None = None  # architecture(): the standardisation factors
 
     def architecture(self) -> dict:
         a = self.opts.architecture()
         if self.opts.standardize:
-            if getattr(self, "_input_scale", None) is None:  # once per task (a fixed sample of the patches)
+            if self._input_scale is None:  # once per task (a fixed sample of the patches)
                 self._input_scale = input_scale(self.train_data, a["kwargs"]["channels"])
             a["kwargs"]["input_scale"] = list(self._input_scale)
         return a
@@ -172,7 +173,8 @@ def input_scale(data: HoldImages, channels: list[str], n: int = 4096) -> list[fl
     """1 / the standard deviation of each input channel over (up to ``n``, a fixed draw) training patches,
     4 significant digits: doc 004's normalisation leaves the depth channel at a few thousandths
     (relief of centimetres over a 7.6 m range) beside an intensity in [-1, 1]; with Adam's steps of
-    about lr per weight, 1,200 steps cannot grow the depth weights by the 100x that would balance them."""
+    about lr per weight, 1,200 steps cannot grow the depth weights by the ~100x (the intensity's by
+    ~7x) that unit inputs would need."""
     from .networks import CHANNELS
 
     if len(data) == 0:
