@@ -275,7 +275,7 @@ def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
     data = repo_root / "sample_data" / "climbing_wall"
     r = CliRunner()
     res = r.invoke(app, ["train", "holds", "--data", str(data), "--out", str(tmp_path / "m" / "cnn"), "--max-steps", "3",
-                         "--epoch-size", "48", "--batch", "16", "--threads", "1", "--no-progress"])
+                         "--epoch-size", "48", "--batch", "16", "--threads", "1", "--no-progress", "--standardize"])
     assert res.exit_code == 0, res.output
     res = r.invoke(app, ["train", "holds", "--method", "svm", "--data", str(data), "--out", str(tmp_path / "m" / "svm")])
     assert res.exit_code == 0, res.output

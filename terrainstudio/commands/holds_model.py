@@ -37,7 +37,7 @@ def train_holds_cmd(
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate"),
     class_weight: bool = typer.Option(True, "--class-weight/--no-class-weight", help="weight positive labels by negatives / positives"),
     kernel: int = typer.Option(3, "--kernel", help="convolution kernel size"),
-    standardize: bool = typer.Option(True, "--standardize/--no-standardize", help="scale each input channel to unit std over the training patches (a constant of the checkpoint)"),
+    standardize: bool = typer.Option(False, "--standardize/--no-standardize", help="scale each input channel to unit std over the training patches (a constant of the checkpoint; off: the shipped models' recipe)"),
     svm_c: float = typer.Option(0.1, "--svm-c", help="svm: the LinearSVC's C"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch threads on the CPU"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="stop after this many optimiser steps"),

@@ -52,7 +52,7 @@ class HoldsOptions:
     default_tilt: float | None = None
     svm_c: float = 0.1
     half: bool = True                # store a CNN's weights in float16
-    standardize: bool = True         # scale each input channel to unit std over the training patches
+    standardize: bool = False        # scale each input channel to unit std over the training patches (off: the shipped recipe)
 
     def __post_init__(self):
         if self.method not in METHODS:
