@@ -198,14 +198,24 @@ def test_li_job_and_results_table(client, data_dir):
 
 
 def test_cancel_a_job(client):
+    import threading
+
+    from terrainstudio.workspace.jobs import JobKind
+
     st = client.app.state.ts
-    # occupy the worker with a pose job, queue a second one and cancel it before it starts
+    # hold the inference lane ("compute") with a job that waits for the test, so that the two pose
+    # jobs are surely queued behind it (a quick pose job could otherwise finish before the cancel)
+    gate = threading.Event()
+    st.jobs.register_kind(JobKind("hold_compute_lane", lambda ctx, params: gate.wait(60), lane="compute"))
+    blocker = st.jobs.submit("hold_compute_lane")
     first = client.post("/api/jobs", json={"session_id": "site~run_b", "method": "pose", "frames": "keyframes",
                                            "params": {"map": "ground_truth"}}).json()
     second = client.post("/api/jobs", json={"session_id": "site~run_b", "method": "pose", "frames": "all",
                                             "params": {"map": "input"}}).json()
     c = client.delete(f"/api/jobs/{second['id']}").json()
-    assert c["status"] in ("cancelled", "running")
+    assert c["status"] == "cancelled"  # queued: cancelled before it starts
+    gate.set()
+    assert st.jobs.wait(blocker.id, 60).status == "done"
     assert st.jobs.wait(second["id"], 300).status == "cancelled"
     assert st.jobs.wait(first["id"], 300).status == "done"
     listed = client.get("/api/jobs?session_id=site~run_b").json()["jobs"]
