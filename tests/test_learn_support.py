@@ -15,7 +15,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from terrainstudio.learn.support.dataset import SupportDataset, collate_support, joint_mirror_permutation, mirror_sample
+from terrainstudio.learn.support.dataset import (
+    SupportDataset, attitude_rates, collate_support, joint_mirror_permutation, mirror_sample, quasi_static_frames,
+)
 from terrainstudio.learn.support.losses import LossWeights, kkt_consistency_loss, method_loss, reconstruction_loss
 from terrainstudio.learn.support.networks import RigidTerrainNet, SoftTerrainNet, push_pull_fill
 from terrainstudio.sessions import SessionReader
@@ -59,6 +61,58 @@ def test_sample_matches_the_session_arrays(indoor):
     np.testing.assert_allclose(P[:, 3:5], tp[on, 3:5], atol=1e-6)
     np.testing.assert_allclose(s["joints"][s["pose_mask"]], np.asarray(r.joints)[on], atol=1e-6)
     np.testing.assert_array_equal(s["center"], [0.0, 0.0])
+
+
+def test_attitude_rates_of_an_analytic_motion():
+    # roll = 0.3 sin(2 t), pitch = 0.1 t^2 (rad), sampled unevenly: rates 0.6 cos(2 t) and 0.2 t rad/s
+    t = np.cumsum(np.r_[0.0, np.random.default_rng(0).uniform(0.004, 0.006, 2000)])
+    poses = np.zeros((len(t), 6))
+    poses[:, 3], poses[:, 4] = 0.3 * np.sin(2 * t), 0.1 * t ** 2
+    rate = attitude_rates(poses, (t * 1e9).astype(np.int64))
+    inner = slice(1, -1)  # central differences: second order inside, one-sided at the ends
+    np.testing.assert_allclose(rate[inner, 0], np.degrees(0.6 * np.cos(2 * t[inner])), atol=2e-3)
+    np.testing.assert_allclose(rate[inner, 1], np.degrees(0.2 * t[inner]), atol=2e-3)
+    # a roll that wraps through +-pi is unwrapped, not a 360 deg jump
+    poses[:, 3] = np.angle(np.exp(1j * (np.pi - 0.01 + 0.5 * t)))
+    assert np.abs(attitude_rates(poses, (t * 1e9).astype(np.int64))[:, 0] - np.degrees(0.5)).max() < 1e-4  # ns rounding
+    slow = np.zeros_like(poses)
+    slow[:, 4] = 0.1 * t ** 2  # pitch rate 0.2 t rad/s: 5 deg/s at t = 0.436 s
+    ok = quasi_static_frames(slow, (t * 1e9).astype(np.int64), 5.0)
+    exact = np.degrees(0.2 * t) <= 5.0
+    near = np.abs(np.degrees(0.2 * t) - 5.0) < 0.01  # the finite differences may decide these either way
+    np.testing.assert_array_equal(ok[~near], exact[~near])
+    assert ok.sum() > 50 and (~ok).sum() > 50
+    assert quasi_static_frames(poses, t, None).all()
+    with pytest.raises(ValueError, match="max_pose_rate"):
+        quasi_static_frames(poses, t, 0.0)
+    with pytest.raises(ValueError, match="increasing"):
+        attitude_rates(poses[:3], np.array([0, 2, 1]))
+
+
+def test_max_pose_rate_leaves_out_the_fast_frames(indoor):
+    r = SessionReader(indoor)
+    tp = np.asarray(r.truth_poses, float)
+    t = np.asarray(r.timestamps, np.float64) * 1e-9
+    # the rates by hand: a loop over the frames, central differences
+    rate = np.zeros(len(tp))
+    for i in range(len(tp)):
+        a, b = max(i - 1, 0), min(i + 1, len(tp) - 1)
+        rate[i] = np.degrees(np.abs((tp[b, 3:5] - tp[a, 3:5]) / (t[b] - t[a]))).max()
+    thr = float(np.percentile(rate, 80))  # a fifth of the frames are "fast"
+    kf = 2
+    full = SupportDataset([indoor], crop=None, max_poses=400)[kf]
+    slow = SupportDataset([indoor], crop=None, max_poses=400, max_pose_rate=thr)[kf]
+    P_all, P_slow = full["poses"][full["pose_mask"]], slow["poses"][slow["pose_mask"]]
+    ref = np.asarray(r.poses[r.keyframe_indices[kf]], float)
+    half = 12.8 - 0.8 - 0.05
+    dx, dy = tp[:, 0] - ref[0], tp[:, 1] - ref[1]
+    on = (np.abs(math.cos(ref[5]) * dx + math.sin(ref[5]) * dy) <= half) & (np.abs(-math.sin(ref[5]) * dx + math.cos(ref[5]) * dy) <= half)
+    keep = on & (rate <= thr)
+    assert len(P_all) == on.sum() and len(P_slow) == keep.sum() and 0 < keep.sum() < on.sum()
+    np.testing.assert_allclose(P_slow[:, 3:5], tp[keep, 3:5], atol=1e-6)
+    # the input and the targets do not change
+    np.testing.assert_array_equal(full["input"], slow["input"])
+    np.testing.assert_array_equal(full["target"], slow["target"])
 
 
 def test_crop_geometry_and_features(flexible):
@@ -210,6 +264,15 @@ def test_train_support_cli_smoke(tmp_path, indoor, flexible):
     assert card.extra["options"]["weights"]["kkt"] == 10.0 and card.extra["options"]["weights"]["C"] == 5.0
     assert card.extra["kind"] == "soft" and card.input_channels[2:] == SessionReader(flexible).feature_names
     assert json.loads((soft / "card.json").read_text())["method"] == "r+kkt soft"
+    assert card.extra["options"]["max_pose_rate"] is None
+    fast = tmp_path / "quasi_static"
+    res = run(app, ["train", "support", "--method", "r+kkt", "--data", str(indoor), "--out", str(fast),
+                    "--max-pose-rate", "10", *common])
+    assert res.exit_code == 0, res.output
+    assert load_checkpoint(fast, task="support")[1].extra["options"]["max_pose_rate"] == 10.0
+    res = run(app, ["train", "support", "--method", "r+kkt", "--data", str(indoor), "--out", str(tmp_path / "neg"),
+                    "--max-pose-rate", "-1", *common])
+    assert res.exit_code == 2 and "max_pose_rate" in res.output
     # bad input: one error line, exit code 2
     res = run(app, ["train", "support", "--method", "r+kkt", "--init", str(base), "--data", str(indoor), "--out",
                     str(tmp_path / "bad"), *common])

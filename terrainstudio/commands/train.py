@@ -63,6 +63,7 @@ def support_cmd(
     w_p: float = typer.Option(1.0, "--w-p", help="r+p: weight of the pose-predicting loss"),
     asym: float = typer.Option(1.0, "--asym", help="asymmetry a of the reconstruction loss (1: L2)"),
     pose_source: str = typer.Option("auto", "--pose-source", help="auto | truth | recorded"),
+    max_pose_rate: Optional[float] = typer.Option(None, "--max-pose-rate", help="deg/s: leave out training poses whose roll or pitch rate exceeds this (quasi-static poses only; default: all)"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch threads on the CPU"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="stop after this many optimiser steps"),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="stop after this many seconds"),
@@ -85,6 +86,7 @@ def support_cmd(
             weights=LossWeights(a=asym, kkt=w_kkt, l2=w_l2, p=w_p, C=kkt_c), init=str(init) if init else None,
             regressor=str(regressor) if regressor else None,
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
+            max_pose_rate=max_pose_rate,
         )
         cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, False, select)
         task = SupportTask(sessions, opts, seed=cfg.seed)  # bad input fails here, before a job starts

@@ -21,6 +21,13 @@ keyframe constrains the map as well as the keyframe's own frames do). ``pose_sou
 (``truth/frame_pose.npy``) of the frames, expressed relative to the *recorded* keyframe pose the
 map was cropped at; real recordings have only the recorded (SLAM) poses.
 
+Quasi-static poses (``max_pose_rate``): doc 000's first-principle model is a static equilibrium
+(eq. 5), so a frame whose roll or pitch changes faster than ``max_pose_rate`` (deg/s; central
+differences of the chosen poses over the session's timestamps) is no equilibrium of any terrain
+(the robot tips over an edge or falls off a step) and its pose is left out of the sample's poses
+(the KKT and pose-predicting losses); ``None`` keeps every frame (doc 000). The crops still follow
+every frame's path.
+
 Augmentation (``augment=True``): a random crop of ``crop`` cells centred near a random pose of the
 run on the map (so crops follow the robot's path), and a random mirror ``y -> -y`` that keeps the
 physics valid: heights flip along axis 1, the centre's and each pose's y, roll and yaw change
@@ -44,7 +51,34 @@ import torch
 
 from terrainstudio.core.poses import relative_pose
 
-__all__ = ["SupportDataset", "collate_support", "mirror_sample", "joint_mirror_permutation"]
+__all__ = ["SupportDataset", "collate_support", "mirror_sample", "joint_mirror_permutation", "quasi_static_frames",
+           "attitude_rates"]
+
+
+def attitude_rates(poses: np.ndarray, timestamps_ns: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` roll and pitch rates (deg/s) of ``poses (N, 6)`` at ``timestamps_ns (N,)``: central
+    differences (one-sided at the ends) of the unwrapped angles; 0 for a single frame."""
+    poses = np.asarray(poses, float).reshape(-1, 6)
+    t = np.asarray(timestamps_ns, np.float64).reshape(-1) * 1e-9
+    if len(t) != len(poses):
+        raise ValueError(f"timestamps: expected one per pose ({len(poses)}), found {len(t)}")
+    if len(t) < 2:
+        return np.zeros((len(t), 2))
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("timestamps: expected strictly increasing times")
+    ang = np.unwrap(poses[:, 3:5], axis=0)
+    return np.degrees(np.gradient(ang, t, axis=0))
+
+
+def quasi_static_frames(poses: np.ndarray, timestamps_ns: np.ndarray, max_rate: float | None) -> np.ndarray:
+    """``(N,)`` bool: the frames whose roll and pitch rates are both at most ``max_rate`` deg/s
+    (every frame when ``max_rate`` is None)."""
+    n = len(np.asarray(poses).reshape(-1, 6))
+    if max_rate is None:
+        return np.ones(n, bool)
+    if not float(max_rate) > 0:
+        raise ValueError(f"max_pose_rate: expected a positive rate in deg/s or None, found {max_rate!r}")
+    return np.all(np.abs(attitude_rates(poses, timestamps_ns)) <= float(max_rate), axis=1)
 
 
 def joint_mirror_permutation(joint_names: list[str]) -> np.ndarray | None:
@@ -84,7 +118,7 @@ def mirror_sample(sample: dict, joint_perm: np.ndarray) -> dict:
 class _SessionIndex:
     """What a dataset needs of one session, read once (small arrays); maps stay memory-mapped."""
 
-    def __init__(self, path: Path, pose_source: str):
+    def __init__(self, path: Path, pose_source: str, max_pose_rate: float | None = None):
         from terrainstudio.sessions import SessionReader
 
         self.path = Path(path)
@@ -106,6 +140,7 @@ class _SessionIndex:
         self.pose_source = pose_source
         self.kf_ref = recorded[self.kf_frames]  # the maps are cropped at the recorded keyframe poses
         self.frame_poses = np.asarray(truth if pose_source == "truth" else recorded, float)
+        self.pose_ok = quasi_static_frames(self.frame_poses, r.timestamps, max_pose_rate)
         j = r.joints
         self.joints = np.zeros((r.n_frames, 0), np.float32) if j is None else np.asarray(j, np.float32)
         self.joint_names = r.joint_names
@@ -128,6 +163,8 @@ class SupportDataset(torch.utils.data.Dataset):
         keyframes: optional ``{session_index: keyframe positions}``: only these (a session left out of
             the dict contributes none; splits).
         seed: base seed of the augmentation (``set_epoch`` reseeds per epoch).
+        max_pose_rate: leave out the poses of frames whose roll or pitch rate exceeds this (deg/s);
+            None: every frame (see the module docstring).
     """
 
     def __init__(
@@ -141,6 +178,7 @@ class SupportDataset(torch.utils.data.Dataset):
         pose_source: str = "auto",
         keyframes: dict | None = None,
         seed: int = 0,
+        max_pose_rate: float | None = None,
     ):
         if isinstance(sessions, (str, Path)):
             sessions = [sessions]
@@ -150,7 +188,8 @@ class SupportDataset(torch.utils.data.Dataset):
             raise ValueError(f"pose_source: expected 'auto', 'truth' or 'recorded', found {pose_source!r}")
         if crop is not None and (int(crop) < 8 or int(crop) % 4):
             raise ValueError(f"crop: expected a multiple of 4 of at least 8 cells or None, found {crop!r}")
-        self.sessions = [_SessionIndex(Path(p), pose_source) for p in sessions]
+        self.max_pose_rate = None if max_pose_rate is None else float(max_pose_rate)
+        self.sessions = [_SessionIndex(Path(p), pose_source, self.max_pose_rate) for p in sessions]
         robots = {s.robot_name for s in self.sessions}
         if len(robots) != 1:
             raise ValueError(f"sessions: expected one robot, found {sorted(robots)}")
@@ -226,7 +265,7 @@ class SupportDataset(torch.utils.data.Dataset):
         cy = s.center[1] + (j0 + (Sw - 1) / 2 - (W - 1) / 2) * res
         m = self.margin / res
         lu, lv = u - i0, v - j0
-        on = np.nonzero((lu >= m) & (lu <= Sh - 1 - m) & (lv >= m) & (lv <= Sw - 1 - m))[0]
+        on = np.nonzero((lu >= m) & (lu <= Sh - 1 - m) & (lv >= m) & (lv <= Sw - 1 - m) & s.pose_ok)[0]
         P = self.max_poses
         if on.size > P:
             on = np.sort(rng.choice(on, P, replace=False)) if rng is not None else on[np.linspace(0, on.size - 1, P).round().astype(int)]

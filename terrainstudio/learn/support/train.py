@@ -11,6 +11,11 @@ model and writes its checkpoint (model.safetensors + card). Methods (Table I / I
 * ``soft=True``: the soft-terrain network (visual features on by default); with ``init`` a rigid
   checkpoint initialises its rigid sub-network.
 
+``max_pose_rate`` (deg/s) leaves the poses of frames that turn faster than that in roll or pitch
+out of the training samples (:func:`.dataset.quasi_static_frames`: doc 000's model is a static
+equilibrium, which a robot tipping over an edge is not); validation keeps every pose, so its
+metrics compare across settings.
+
 Validation (checkpoint selection on ``val_loss``, the method's own loss) also reports, on the
 validation keyframes: ``hm_rms`` (cells with ground truth below 0.3 m), ``support_rms`` (against the
 true support layer, simulated runs) and the RMS roll / pitch / z errors of the pose solved on the
@@ -57,6 +62,7 @@ class SupportOptions:
     val_fraction: float = 0.15
     val_sessions: list[str] | None = None  # explicit validation sessions (else split_keyframes)
     val_poses: bool = True            # solve poses on the validation predictions
+    max_pose_rate: float | None = None  # deg/s: training poses faster in roll / pitch are left out (None: all)
     kkt_threads: int | None = None
 
     def __post_init__(self):
@@ -119,7 +125,8 @@ class SupportTask(BaseTrainTask):
             tr_kf, va_kf = split_keyframes(self.sessions, o.val_fraction)
             tr_paths = va_paths = self.sessions
         common = dict(features=o.features, max_poses=o.max_poses, pose_source=o.pose_source)
-        self._train = SupportDataset(tr_paths, crop=o.crop, augment=True, keyframes=tr_kf, seed=self.seed, **common)
+        self._train = SupportDataset(tr_paths, crop=o.crop, augment=True, keyframes=tr_kf, seed=self.seed,
+                                     max_pose_rate=o.max_pose_rate, **common)
         self._val = SupportDataset(va_paths, crop=o.val_crop, augment=False, keyframes=va_kf, **common)
         if not self._val.items:
             self._val = None
