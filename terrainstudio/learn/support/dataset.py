@@ -75,7 +75,7 @@ def quasi_static_frames(poses: np.ndarray, timestamps_ns: np.ndarray, max_rate: 
     (every frame when ``max_rate`` is None)."""
     n = len(np.asarray(poses).reshape(-1, 6))
     if max_rate is None:
-        return np.ones(n, bool)
+        return np.ones(n, bool)  # (the timestamps are not read)
     if not float(max_rate) > 0:
         raise ValueError(f"max_pose_rate: expected a positive rate in deg/s or None, found {max_rate!r}")
     return np.all(np.abs(attitude_rates(poses, timestamps_ns)) <= float(max_rate), axis=1)
@@ -140,7 +140,11 @@ class _SessionIndex:
         self.pose_source = pose_source
         self.kf_ref = recorded[self.kf_frames]  # the maps are cropped at the recorded keyframe poses
         self.frame_poses = np.asarray(truth if pose_source == "truth" else recorded, float)
-        self.pose_ok = quasi_static_frames(self.frame_poses, r.timestamps, max_pose_rate)
+        try:
+            self.pose_ok = quasi_static_frames(self.frame_poses, r.timestamps if max_pose_rate is not None else [],
+                                               max_pose_rate)
+        except ValueError as e:
+            raise ValueError(f"{self.path}: {e}") from None
         j = r.joints
         self.joints = np.zeros((r.n_frames, 0), np.float32) if j is None else np.asarray(j, np.float32)
         self.joint_names = r.joint_names
