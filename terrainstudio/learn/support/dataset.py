@@ -75,7 +75,7 @@ def quasi_static_frames(poses: np.ndarray, timestamps_ns: np.ndarray, max_rate: 
     (every frame when ``max_rate`` is None)."""
     n = len(np.asarray(poses).reshape(-1, 6))
     if max_rate is None:
-        return np.ones(n, bool)  # (the timestamps are not read)
+        return np.ones(n, bool)
     if not float(max_rate) > 0:
         raise ValueError(f"max_pose_rate: expected a positive rate in deg/s or None, found {max_rate!r}")
     return np.all(np.abs(attitude_rates(poses, timestamps_ns)) <= float(max_rate), axis=1)
@@ -140,11 +140,12 @@ class _SessionIndex:
         self.pose_source = pose_source
         self.kf_ref = recorded[self.kf_frames]  # the maps are cropped at the recorded keyframe poses
         self.frame_poses = np.asarray(truth if pose_source == "truth" else recorded, float)
-        try:
-            self.pose_ok = quasi_static_frames(self.frame_poses, r.timestamps if max_pose_rate is not None else [],
-                                               max_pose_rate)
-        except ValueError as e:
-            raise ValueError(f"{self.path}: {e}") from None
+        self.pose_ok = np.ones(len(self.frame_poses), bool)  # the frames whose poses the losses may use
+        if max_pose_rate is not None:
+            try:
+                self.pose_ok = quasi_static_frames(self.frame_poses, r.timestamps, max_pose_rate)
+            except ValueError as e:  # timestamps that give no rates: name the session
+                raise ValueError(f"{self.path}: {e}") from None
         j = r.joints
         self.joints = np.zeros((r.n_frames, 0), np.float32) if j is None else np.asarray(j, np.float32)
         self.joint_names = r.joint_names
@@ -192,6 +193,8 @@ class SupportDataset(torch.utils.data.Dataset):
             raise ValueError(f"pose_source: expected 'auto', 'truth' or 'recorded', found {pose_source!r}")
         if crop is not None and (int(crop) < 8 or int(crop) % 4):
             raise ValueError(f"crop: expected a multiple of 4 of at least 8 cells or None, found {crop!r}")
+        if max_pose_rate is not None and not float(max_pose_rate) > 0:
+            raise ValueError(f"max_pose_rate: expected a positive rate in deg/s or None, found {max_pose_rate!r}")
         self.max_pose_rate = None if max_pose_rate is None else float(max_pose_rate)
         self.sessions = [_SessionIndex(Path(p), pose_source, self.max_pose_rate) for p in sessions]
         robots = {s.robot_name for s in self.sessions}
