@@ -359,6 +359,45 @@ def test_input_scale_multiplies_each_channel_first():
             HoldNet(input_scale=bad)
 
 
+def test_dropout_acts_on_the_hidden_layers_in_training_only():
+    """HoldNet(dropout=p): at inference the plain network (same weights, same names); in training
+    the hidden fully connected activations are zeroed at rate p and the rest scaled by 1 / (1 - p),
+    checked against the layers run by hand with the same random draws; bad rates are refused."""
+    import torch.nn.functional as F
+
+    from terrainstudio.learn.holds.networks import HoldNet
+    from terrainstudio.learn.holds.train import HoldsOptions
+
+    torch.manual_seed(0)
+    plain, drop = HoldNet(), HoldNet(dropout=0.5)
+    assert plain.state_dict().keys() == drop.state_dict().keys()
+    drop.load_state_dict(plain.state_dict())
+    x, s = torch.randn(4, 2, 60, 60), torch.randn(4, 3)
+    plain.eval(), drop.eval()
+    np.testing.assert_array_equal(drop(x, s).detach().numpy(), plain(x, s).detach().numpy())
+    drop.train()
+    torch.manual_seed(7)
+    out = drop(x, s)
+    f = torch.cat([torch.flatten(plain.features(x), 1), s], 1)
+    torch.manual_seed(7)
+    h1 = F.relu(plain.fc[0](f))
+    h1d = F.dropout(h1, 0.5, training=True)
+    kept = h1d != 0  # the kept activations are scaled by 1 / (1 - p)
+    np.testing.assert_allclose(h1d[kept].detach().numpy(), 2.0 * h1[kept].detach().numpy(), rtol=1e-6)
+    h2d = F.dropout(F.relu(plain.fc[2](h1d)), 0.5, training=True)
+    np.testing.assert_allclose(out.detach().numpy(), plain.fc[4](h2d).detach().numpy(), atol=1e-5)
+    active = h1 != 0
+    dropped = float((h1d[active] == 0).float().mean())
+    assert 0.4 < dropped < 0.6, dropped  # about half of the active units (of 4 x 500) dropped
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="dropout"):
+            HoldNet(dropout=bad)
+        with pytest.raises(ValueError, match="dropout"):
+            HoldsOptions(dropout=bad)
+    assert "dropout" not in HoldsOptions().architecture()["kwargs"]  # the shipped cards' architecture unchanged
+    assert HoldsOptions(dropout=0.5).architecture()["kwargs"]["dropout"] == 0.5
+
+
 # ----------------------------------------------------------------------------- fast prediction path
 def _reference_outputs(net, images, side, dtype):
     """The network as written (conv, ReLU, then pooling: ``net.features`` in order), NCHW, one pass

@@ -38,6 +38,7 @@ def train_holds_cmd(
     class_weight: bool = typer.Option(True, "--class-weight/--no-class-weight", help="weight positive labels by negatives / positives"),
     kernel: int = typer.Option(3, "--kernel", help="convolution kernel size"),
     standardize: bool = typer.Option(False, "--standardize/--no-standardize", help="scale each input channel to unit std over the training patches (a constant of the checkpoint; off: the shipped models' recipe)"),
+    dropout: float = typer.Option(0.0, "--dropout", help="dropout probability on the CNN's two hidden fully connected layers while training (0: none, the shipped models' recipe)"),
     svm_c: float = typer.Option(0.1, "--svm-c", help="svm: the LinearSVC's C"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch threads on the CPU"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="stop after this many optimiser steps"),
@@ -53,6 +54,7 @@ def train_holds_cmd(
     try:
         sessions = _sessions(data)
         opts = HoldsOptions(method="cnn", source=source, class_weight=class_weight, kernel=kernel, svm_c=svm_c, standardize=standardize,
+                            dropout=dropout,
                             val_sessions=[str(p) for p in _sessions(val)] if val else None,
                             epoch_size=epoch_size or None, val_every=val_every)
         cfg = TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=max_steps,

@@ -22,6 +22,7 @@ Example:
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from terrainstudio.learn.checkpoint import register_architecture
@@ -39,8 +40,13 @@ class HoldNet(nn.Module):
 
     def __init__(self, channels: list[str] | tuple[str, ...] = CHANNELS, side: bool = True, kernel: int = 3,
                  patch: int = 60, widths: tuple[int, ...] = (30, 30, 60, 60), hidden: int = 500,
-                 input_scale: list[float] | None = None):
+                 input_scale: list[float] | None = None, dropout: float = 0.0):
         super().__init__()
+        if not 0.0 <= float(dropout) < 1.0:
+            raise ValueError(f"dropout: expected a probability in [0, 1), found {dropout!r}")
+        # dropout on the two hidden fully connected layers while training (functional: the module
+        # layout, hence the weights' names, is the same with and without it)
+        self.dropout = float(dropout)
         bad = [c for c in channels if c not in CHANNELS]
         if bad or not channels:
             raise ValueError(f"channels: expected a non-empty subset of {list(CHANNELS)}, found {list(channels)}")
@@ -89,7 +95,13 @@ class HoldNet(nn.Module):
         f = torch.flatten(x, 1)
         if self.use_side:
             f = torch.cat([f, side.to(f.dtype)], 1)
-        return self.fc(f)
+        if not (self.dropout and self.training):
+            return self.fc(f)
+        for m in self.fc:
+            f = m(f)
+            if isinstance(m, nn.ReLU):
+                f = F.dropout(f, self.dropout, training=True)
+        return f
 
 
 def _nhwc_even(x: torch.Tensor, m: nn.MaxPool2d) -> bool:
@@ -133,8 +145,8 @@ class LinearHoldModel(nn.Module):
 
 @register_architecture(CNN_ARCH)
 def holds_cnn(channels: list[str] = list(CHANNELS), side: bool = True, kernel: int = 3,
-              input_scale: list[float] | None = None) -> nn.Module:
-    return HoldNet(channels=channels, side=side, kernel=kernel, input_scale=input_scale)
+              input_scale: list[float] | None = None, dropout: float = 0.0) -> nn.Module:
+    return HoldNet(channels=channels, side=side, kernel=kernel, input_scale=input_scale, dropout=dropout)
 
 
 @register_architecture(LINEAR_ARCH)

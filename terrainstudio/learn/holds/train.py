@@ -53,12 +53,15 @@ class HoldsOptions:
     svm_c: float = 0.1
     half: bool = True                # store a CNN's weights in float16
     standardize: bool = False        # scale each input channel to unit std over the training patches (off: the shipped recipe)
+    dropout: float = 0.0             # dropout on the CNN's hidden fully connected layers while training (0: none)
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {list(METHODS)}, found {self.method!r}")
         if self.source not in ("truth", "painted"):
             raise ValueError(f"source: expected 'truth' or 'painted', found {self.source!r}")
+        if not 0.0 <= float(self.dropout) < 1.0:
+            raise ValueError(f"dropout: expected a probability in [0, 1), found {self.dropout!r}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -67,8 +70,10 @@ class HoldsOptions:
         if self.method == "svm":
             return {"name": networks.LINEAR_ARCH, "kwargs": {"n_features": 22}}
         ch = {"i_only": ["intensity"], "d_only": ["depth"]}.get(self.method, ["intensity", "depth"])
-        return {"name": networks.CNN_ARCH, "kwargs": {"channels": ch, "side": self.method != "no_angle",
-                                                      "kernel": int(self.kernel)}}
+        kw = {"channels": ch, "side": self.method != "no_angle", "kernel": int(self.kernel)}
+        if self.dropout:  # only when used: the cards of models trained without it stay as they were
+            kw["dropout"] = float(self.dropout)
+        return {"name": networks.CNN_ARCH, "kwargs": kw}
 
     def input_channels(self) -> list[str]:
         a = self.architecture()
