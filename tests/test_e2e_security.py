@@ -167,13 +167,17 @@ def test_stale_tab_cannot_delete_a_new_class(servers, chromium_path):
         a.bring_to_front()
         a.evaluate("""() => { document.querySelector('#lb-new-name').value = 'fresh snow';
                               document.querySelector('#lb-add-class').click(); }""")
-        a.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=20_000, polling=200)
+        try:  # generous: with training jobs beside the suite on 2 cores this took over 20 s once
+            a.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=60_000, polling=200)
+        except Exception:
+            raise AssertionError(a.evaluate("() => [document.querySelector('#labels-msg')?.textContent,"
+                                            " window.TS.labels.classes.map(c => c.name)]"))
         assert len(httpx.get(f"{base}/api/labels/classes").json()) == n0 + 1
         b.bring_to_front()
         b.evaluate("() => document.querySelector('#lb-save-vocab').closest('details').open = true")
         b.click("#lb-save-vocab")  # a real click: the button takes the focus
         try:
-            b.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=20_000, polling=200)
+            b.wait_for_function("() => window.TS.labels.classes.some(c => c.name === 'fresh snow')", timeout=60_000, polling=200)
         except Exception:
             raise AssertionError(b.evaluate("() => [document.querySelector('#labels-msg')?.textContent, window.TS.labels.classesVersion,"
                                             " document.querySelectorAll('.lb-vocab-row').length]"))
@@ -182,11 +186,11 @@ def test_stale_tab_cannot_delete_a_new_class(servers, chromium_path):
         assert "fresh snow" in names
         # B now holds the current version: its save goes through
         b.click("#lb-save-vocab")
-        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=20_000, polling=200)
+        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=60_000, polling=200)
         assert "fresh snow" in [c["name"] for c in httpx.get(f"{base}/api/labels/classes").json()]
         # and again (the rows were redrawn with the version they show: no spurious conflict)
         b.evaluate("() => { document.querySelector('#labels-msg').textContent = ''; }")
         b.click("#lb-save-vocab")
-        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=20_000, polling=200)
+        b.wait_for_function("() => (document.querySelector('#labels-msg')?.textContent || '').includes('classes saved')", timeout=60_000, polling=200)
         browser.close()
     assert "another tab" in msg, msg
