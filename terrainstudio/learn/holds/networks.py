@@ -34,6 +34,13 @@ LINEAR_ARCH = "holds_linear_v1"
 CHANNELS = ("intensity", "depth")
 
 
+def check_dropout(p) -> float:
+    """A dropout rate as a float in [0, 1), else a ValueError that names it."""
+    if not 0.0 <= float(p) < 1.0:
+        raise ValueError(f"dropout: expected a probability in [0, 1), found {p!r}")
+    return float(p)
+
+
 class HoldNet(nn.Module):
     """Doc 004 Fig. 4. Input ``images: (B, C, 60, 60)`` (C = len(channels)), ``side: (B, 3)``;
     output ``(B, 6)``."""
@@ -42,11 +49,9 @@ class HoldNet(nn.Module):
                  patch: int = 60, widths: tuple[int, ...] = (30, 30, 60, 60), hidden: int = 500,
                  input_scale: list[float] | None = None, dropout: float = 0.0):
         super().__init__()
-        if not 0.0 <= float(dropout) < 1.0:
-            raise ValueError(f"dropout: expected a probability in [0, 1), found {dropout!r}")
         # dropout on the two hidden fully connected layers while training (functional: the module
         # layout, hence the weights' names, is the same with and without it)
-        self.dropout = float(dropout)
+        self.dropout = check_dropout(dropout)
         bad = [c for c in channels if c not in CHANNELS]
         if bad or not channels:
             raise ValueError(f"channels: expected a non-empty subset of {list(CHANNELS)}, found {list(channels)}")

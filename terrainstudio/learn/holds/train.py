@@ -60,8 +60,7 @@ class HoldsOptions:
             raise ValueError(f"method: expected one of {list(METHODS)}, found {self.method!r}")
         if self.source not in ("truth", "painted"):
             raise ValueError(f"source: expected 'truth' or 'painted', found {self.source!r}")
-        if not 0.0 <= float(self.dropout) < 1.0:
-            raise ValueError(f"dropout: expected a probability in [0, 1), found {self.dropout!r}")
+        networks.check_dropout(self.dropout)  # before any data are read
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
