@@ -153,5 +153,7 @@ def test_train_from_painted_images_as_a_job(client, data):
     card = json.loads((data / "models" / "mine" / "card.json").read_text())
     assert card["extra"]["options"]["source"] == "painted"
     assert card["extra"]["label_store_versions"]["wall"] == {"arm/0": 1, "arm/1": 1}
+    scale = card["architecture"]["kwargs"]["input_scale"]  # standardised inputs (--standardize)
+    assert len(scale) == 2 and all(k > 0 for k in scale) and scale[1] > scale[0]  # depth's std is the smaller
     p = client.post(f"{BASE}/0/predict", json={"model": "mine"})
     assert p.status_code == 200 and p.json()["model"] == "mine"

@@ -291,7 +291,8 @@ def _run_train(ws, ctx: JobContext, params: dict) -> dict:
         images[p.name] = {int(r["image"]) for r in rows}
         versions[s] = {f"{r['camera']}/{r['image']}": int(hs.state(s, r["camera"], int(r["image"])).version) for r in rows}
     out = ws.data_dir / APP_MODELS_DIR / params["name"]
-    opts = HoldsOptions(method=params["method"], source="painted", epoch_size=1024, val_every=4)
+    # standardised inputs (--standardize): without them a short run learns from the intensity alone
+    opts = HoldsOptions(method=params["method"], source="painted", epoch_size=1024, val_every=4, standardize=True)
     cfg = TrainConfig(out_dir=out, epochs=1000, batch_size=32, lr=1e-3, threads=1, max_steps=params["max_steps"],
                       seed=params["seed"], progress=False, keep_last=False, select_metric="val_f1", select_mode="max")
     if len(paths) > 1 and len({p.parent for p in paths}) > 1:
