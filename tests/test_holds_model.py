@@ -244,18 +244,17 @@ def test_hold_worlds_terrain_types():
     a, b = make_world("holds_wall", 1), make_world("holds_wall", 1)  # new holds every seed, deterministic
     assert np.array_equal(a.extra[0].vertices, b.extra[0].vertices)
     assert not np.array_equal(a.extra[0].vertices, wall.extra[0].vertices)
-    # variety: flat coloured marks (class 0, off the holds, no relief) and holds in the wall's colour
-    from terrainstudio.sessions.simulate.materials import MATERIALS, material_id
-
-    wall_rgb = np.array(MATERIALS[material_id("wall")].color) / 255.0
+    # variety (the textured gym wall): flat coloured marks (class 0, off the holds, mostly without
+    # relief), bumps of the wall's own texture (class 0, wall-coloured, hold-sized), every hold coloured
     col, cls = east.color, east.hold
+    prot = 3.0 - east.vertices[east.triangles][:, :, 0].min(1)  # protrusion of each triangle
     marks = np.isfinite(col[:, 0]) & (cls == 0)
     assert 0.02 < marks.mean() < 0.5
-    relief = 3.0 - east.vertices[east.triangles[marks]][:, :, 0]  # protrusion of the marks' vertices
-    assert np.median(np.abs(relief)) < 1e-6 and np.abs(relief).max() <= 0.004 + 1e-6  # flat (a hold's < 4 mm skirt)
-    on_holds = cls > 0
-    plain = on_holds & np.all(np.isclose(col, wall_rgb, atol=1e-6), 1)
-    assert 0.1 < plain.sum() / on_holds.sum() < 0.6
+    assert np.median(prot[marks]) < 1e-6  # flat, except where a mark lies on a texture bump
+    texture = ~np.isfinite(col[:, 0]) & (cls == 0) & (prot > 0.004)
+    assert 0.1 < texture.sum() / (cls > 0).sum() < 1.0  # texture relief: a sizeable share of the holds' area
+    assert prot[texture].max() > 0.05  # as proud as a hold
+    assert np.isfinite(col[cls > 0]).all()  # no hold in the wall's colour
     # the tilt sweep's period differs between seeds (not a multiple of the 1 s image period)
     periods = {make_world("holds_wall", s).camera["tilt_period_s"] for s in (0, 1, 100, 101)}
     assert len(periods) == 4 and all(6.3 <= p <= 9.7 and p % 1 != 0 for p in periods)
@@ -264,6 +263,43 @@ def test_hold_worlds_terrain_types():
 
     cw = climbing_wall(0).extra[0]  # the sample climbing wall keeps its look: no marks
     assert not (np.isfinite(cw.color[:, 0]) & (cw.hold == 0)).any()
+
+
+def test_texture_relief_leaves_the_holds_and_their_classes_unchanged():
+    """``relief`` bumps are drawn after the holds: the same hold table, and class 0 only where they rise above."""
+    from terrainstudio.sessions.simulate.worlds import _wall_mesh
+
+    plain, holds0 = _wall_mesh(np.random.default_rng(3), 3.0, -2.0, 2.0, 2.5, n_holds=40, shapes=True)
+    tex, holds1 = _wall_mesh(np.random.default_rng(3), 3.0, -2.0, 2.0, 2.5, n_holds=40, shapes=True, relief=20)
+    assert np.array_equal(holds0, holds1)
+    d0 = 3.0 - plain.vertices[:, 0]
+    d1 = 3.0 - tex.vertices[:, 0]
+    assert np.all(d1 >= d0 - 1e-6) and (d1 > d0 + 0.004).mean() > 0.01  # bumps only add relief
+    lost = (plain.hold > 0) & (tex.hold == 0)  # hold area now under a texture bump
+    assert not ((plain.hold == 0) & (tex.hold > 0)).any()  # no class appears where there was none
+    changed = np.where(tex.hold != plain.hold)[0]
+    assert np.array_equal(changed, np.where(lost)[0])
+    assert not np.isfinite(tex.color[lost, 0]).any()  # in the wall's colour there
+
+
+def test_diffuse_light_flattens_the_shading_by_its_share():
+    """appearance ``diffuse`` f: the contrast between two surface orientations shrinks by (1 - f);
+    f = 1 shades every orientation alike (and no darker than the ambient floor)."""
+    from terrainstudio.sessions.simulate.sensors import _appearance
+
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    L = np.array([0.4, 0.3, 0.85]) / np.linalg.norm([0.4, 0.3, 0.85])
+    shade = 0.35 + 0.65 * np.abs(n @ L)
+    albedo = rng.uniform(0, 1, (200, 3))
+    p, seen = rng.normal(size=(200, 3)), np.ones(200, bool)
+    for f in (0.0, 0.5, 0.9, 0.97):
+        a, s = _appearance({"diffuse": f} if f else {}, None, p, seen, albedo, shade, L)
+        assert np.array_equal(a, albedo)
+        np.testing.assert_allclose(s[:, None] - s[None], (1 - f) * (shade[:, None] - shade[None]), atol=1e-12)
+    _, s = _appearance({"diffuse": 1.0}, None, p, seen, albedo, shade, L)
+    assert np.ptp(s) < 1e-12 and s.min() > 0.35
 
 
 # ----------------------------------------------------------------------------- CLI on the sample wall
@@ -400,14 +436,17 @@ def test_dropout_acts_on_the_hidden_layers_in_training_only():
 
 # ----------------------------------------------------------------------------- fast prediction path
 def _reference_outputs(net, images, side, dtype):
-    """The network as written (conv, ReLU, then pooling: ``net.features`` in order), NCHW, one pass
-    over all patches, in ``dtype``: the path predict_patches took before the fast one."""
+    """The network as written (the input scale, then conv, ReLU, pooling: ``net.features`` in order),
+    NCHW, one pass over all patches, in ``dtype``: the path predict_patches took before the fast one."""
     import copy
 
     ref = copy.deepcopy(net).to(dtype).to(memory_format=torch.contiguous_format).eval()
     with torch.no_grad():
         x = torch.from_numpy(np.asarray(images)).to(dtype)
-        f = torch.flatten(ref.features(x[:, ref.index]), 1)
+        x = x[:, ref.index]
+        if ref.input_scale is not None:  # the standardisation constants of the card, one per channel
+            x = x * torch.tensor(ref.input_scale, dtype=dtype)[None, :, None, None]
+        f = torch.flatten(ref.features(x), 1)
         if ref.use_side:
             f = torch.cat([f, torch.from_numpy(np.asarray(side)).to(dtype)], 1)
         return ref.fc(f).double().numpy()

@@ -19,20 +19,21 @@ SEED = 1  # an evaluation seed (0-9 are never trained on)
 # on the seed 0 runs (docs/HOLDS.md "Shipped models"); each margin is about half of what the shipped
 # models reach on this run (deterministic; the margins absorb small changes). MEASURED_HERE: the
 # shipped models on this run, for the record.
-MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: everything
-    # against I only (even with the CNN there), no angle's foot balanced error
-    ("foot", "holds_no_angle", "f1"): 0.007,
-    ("hand", "holds_no_angle", "f1"): 0.08, ("hand", "holds_no_angle", "balanced_error"): 0.029,
-    ("foot", "holds_d_only", "f1"): 0.14, ("foot", "holds_d_only", "balanced_error"): 0.14,
-    ("hand", "holds_d_only", "f1"): 0.08, ("hand", "holds_d_only", "balanced_error"): 0.019,
+MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: I only's
+    # foot balanced error and hand F1 / balanced error, D only's hand balanced error
+    ("foot", "holds_no_angle", "f1"): 0.008, ("foot", "holds_no_angle", "balanced_error"): 0.009,
+    ("hand", "holds_no_angle", "f1"): 0.14, ("hand", "holds_no_angle", "balanced_error"): 0.048,
+    ("foot", "holds_i_only", "f1"): 0.025,
+    ("foot", "holds_d_only", "f1"): 0.010, ("foot", "holds_d_only", "balanced_error"): 0.008,
+    ("hand", "holds_d_only", "f1"): 0.048,
     ("foot", "holds_svm", "f1"): 0.13, ("foot", "holds_svm", "balanced_error"): 0.11,
-    ("hand", "holds_svm", "f1"): 0.055, ("hand", "holds_svm", "balanced_error"): 0.010,
+    ("hand", "holds_svm", "f1"): 0.087, ("hand", "holds_svm", "balanced_error"): 0.010,
 }
-MEASURED_HERE = {  # seed 1, 10 s per terrain: 30 images, 5,233 patches with depth (foot 34.3 %, hand 7.2 % positive)
-    ("foot", "holds_no_angle"): (0.015, 0.011), ("hand", "holds_no_angle"): (0.160, 0.058),
-    ("foot", "holds_i_only"): (-0.020, -0.017), ("hand", "holds_i_only"): (-0.072, -0.012),
-    ("foot", "holds_d_only"): (0.283, 0.287), ("hand", "holds_d_only"): (0.162, 0.038),
-    ("foot", "holds_svm"): (0.270, 0.232), ("hand", "holds_svm"): (0.113, 0.021),
+MEASURED_HERE = {  # seed 1, 10 s per terrain: 30 images, 5,233 patches with depth (foot 33.4 %, hand 6.9 % positive)
+    ("foot", "holds_no_angle"): (0.017, 0.018), ("hand", "holds_no_angle"): (0.282, 0.097),
+    ("foot", "holds_i_only"): (0.050, 0.039), ("hand", "holds_i_only"): (0.011, -0.001),
+    ("foot", "holds_d_only"): (0.021, 0.017), ("hand", "holds_d_only"): (0.097, 0.004),
+    ("foot", "holds_svm"): (0.264, 0.224), ("hand", "holds_svm"): (0.174, 0.021),
 }  # (F1, balanced error) margins of the CNN
 
 

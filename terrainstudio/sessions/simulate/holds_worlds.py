@@ -15,9 +15,12 @@ Three worlds, each seen by the arm RGB-D camera of ``climbing_wall`` (640 x 480,
 Hold density: about 12 holds per m2 of wall (doc 004's painted gym walls), so that 10-20 % of the
 patches that see a wall are positive (``docs/HOLDS.md``).
 
-Variety (so that neither colour nor viewing distance gives a hold's class away and the tilt has to
-be used, doc 004 Fig. 2): every wall carries flat coloured marks in the holds' palette (half as
-many as holds, class 0) and 30 % of its holds are in the wall's own colour; the tilt sweep's period
+Variety (so that neither colour, relief nor viewing distance alone gives a hold's class away and the
+tilt has to be used, doc 004 Fig. 2): a textured gym wall, lit by a gym's many lamps. Every wall
+carries flat coloured marks in the holds' palette (half as many as holds, class 0: a hold's colour
+without its relief) and as many bumps of the wall's own moulded texture (wall-coloured, hold-sized
+and hold-shaped, class 0: a hold's relief without its colour); 97 % of the light is diffuse
+(``GYM_DIFFUSE``), so the intensity image shows little of the relief; the tilt sweep's period
 is drawn per seed in [6.3, 9.7] s (at one image a second an 8 s period gave the same five tilts in
 every run); the rotated-down wall is seen from a camera 1.8 m above the robot looking down 30-80 deg,
 at the distances the walls are seen from (doc 004's rotated-down wall is its wall images with an
@@ -34,6 +37,7 @@ from .worlds import MeshPart, World, _box, _finish, _stairs, _start, _wall_mesh
 __all__ = ["HOLD_WORLDS", "rotate_part_z", "lay_down"]
 
 HOLDS_PER_M2 = 12.0
+GYM_DIFFUSE = 0.97  # share of the light that comes evenly from all sides (a gym's many lamps)
 _CAMERA = dict(width=640, height=480, fov_deg=60.0, rate_hz=1.0, xyz=(0.3, 0.0, 0.6), pitch_deg=0.0,
                tilt_range_deg=(-45.0, 45.0), tilt_period_s=8.0)
 
@@ -81,12 +85,12 @@ def _camera(seed: int, **kw) -> dict:
 
 
 def _holds_wall_mesh(rng, x_wall, y0, y1, height, n):
-    return _wall_mesh(rng, x_wall, y0, y1, height, n_holds=n, shapes=True, decals=n // 2, plain_holds=0.3)
+    return _wall_mesh(rng, x_wall, y0, y1, height, n_holds=n, shapes=True, decals=n // 2, relief=n // 2)
 
 
 def _world(name, grid, path, extra, description, camera) -> World:
     return World(name, grid, path, "quadruped", 0.3, extra, 10.0, camera=camera, description=description,
-                 ceiling_m=None)
+                 ceiling_m=None, appearance=dict(diffuse=GYM_DIFFUSE))
 
 
 def holds_wall(seed: int) -> World:

@@ -98,7 +98,8 @@ def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:
 
 
 def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.ndarray, shade: np.ndarray, L: np.ndarray):
-    """A harder look (held-out variants): worn albedo patches, cast and cloud shadows, light gain / tint."""
+    """A harder look (held-out variants): worn albedo patches, cast and cloud shadows, a diffuse share
+    of the light, light gain / tint."""
     xy = p[:, :2]
     if app.get("worn"):
         # patches of worn, dusty surface (0.6 m and 2.5 m scales), blended towards a grey-brown
@@ -117,6 +118,9 @@ def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.nd
         cloud = np.sin(xy[:, 0] * 0.35 + 1.3) * np.sin(xy[:, 1] * 0.28 - 0.4) + 0.5 * np.sin(xy[:, 0] * 0.9 + xy[:, 1] * 0.7)
         dark = blocked | (cloud > 0.55)
         shade = np.where(dark, 0.35 + 0.25 * (shade - 0.35), shade)
+    if app.get("diffuse"):  # many lamps (a gym): that fraction of the light comes evenly from all sides
+        f = float(app["diffuse"])
+        shade = 0.35 + (1 - f) * (shade - 0.35) + f * 0.65 * 0.8
     shade = shade * float(app.get("gain", 1.0))
     tint = np.asarray(app.get("tint", (1.0, 1.0, 1.0)), float)
     return np.clip(albedo * tint, 0, 1), shade
@@ -250,7 +254,9 @@ def render_cameras(
     ``appearance`` (a world's, optional; see :func:`_appearance`): ``light_dir`` (a low sun),
     ``gain`` (overall brightness), ``shadows`` (cast shadows: a second ray from each hit towards
     the light, plus drifting cloud shadows), ``worn`` (0..1: albedo blended with a worn, dusty
-    tone in patches), ``tint`` (RGB multipliers of the light).
+    tone in patches), ``diffuse`` (0..1: the share of the light that comes evenly from all sides,
+    a gym's many lamps: the shading of the relief shrinks by 1 - share), ``tint`` (RGB multipliers
+    of the light).
 
     The pixel rays ``K^-1 [u, v, 1]`` are computed once; each chunk of about ``max_rays`` rays
     (whole images) is cast in one call and shaded with array operations only. Random draws happen

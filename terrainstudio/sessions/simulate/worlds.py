@@ -337,13 +337,15 @@ def terrain_classes_worn(seed: int) -> World:
 
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
                n_holds: int = 60, shapes: bool = False, decals: int = 0,
-               plain_holds: float = 0.0) -> tuple[MeshPart, np.ndarray]:
+               relief: int = 0) -> tuple[MeshPart, np.ndarray]:
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
     ``shapes``: also wide edges and tall pinches beside the round holds (doc 004's "new holds").
     ``decals``: that many flat coloured marks (route tape, painted spots, chalk: ellipses of 4-15 cm
     in the holds' palette, no relief, class 0) under the holds, so that a hold's colour does not
-    tell it from the wall; ``plain_holds``: the fraction of holds in the wall's own colour (seen only
-    by their shading and relief). Both draw from ``rng`` only when used (other worlds unchanged).
+    tell it from the wall; ``relief``: that many bumps of the wall's own moulded texture
+    (a textured wall: hold-sized, hold-shaped, in the wall's colour, class 0: no painter paints the
+    wall), so that relief alone does not tell a hold either. All draw from ``rng`` only when used
+    (other worlds unchanged), after the holds (the holds are the same with and without them).
 
     The wall is a heightfield over ``(y, z)``: a vertex at ``(y, z)`` lies at ``x = x_wall - d(y, z)``
     where ``d`` is the protrusion of the holds. Hold classes: low large holds = foot (1), high small
@@ -377,6 +379,16 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
         hid = np.where(top, len(holds), hid)
         d = np.maximum(d, bump)
         holds.append((hy, hz, rad, c))
+    for _ in range(relief):  # the wall's own texture: hold-like bumps, class 0, where they are on top
+        hz, hy = rng.uniform(0.1, height - 0.1), rng.uniform(y0 + 0.2, y1 - 0.2)
+        rad = rng.uniform(0.03, 0.12)
+        prot = rad * rng.uniform(0.6, 1.0)
+        ay, az = ((1.0, 1.0), (2.0, 0.55), (0.6, 1.5))[int(rng.integers(0, 3))] if shapes else (1.0, 1.0)
+        bump = prot * np.sqrt(np.clip(1 - (((yy - hy) / ay) ** 2 + ((zz - hz) / az) ** 2) / rad**2, 0, None))
+        top = (bump > 0.004) & (bump > d)
+        cls = np.where(top, 0, cls)
+        hid = np.where(top, -1, hid)
+        d = np.maximum(d, bump)
     verts = np.stack([x_wall - d, yy, zz], -1).reshape(-1, 3).astype(np.float32)
     idx = np.arange(ny * nz).reshape(ny, nz)
     a, b, c_, e = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
@@ -388,8 +400,6 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
     # one colour per hold (route colours), from a fixed palette
     palette = np.array([[0.9, 0.5, 0.1], [0.9, 0.85, 0.1], [0.6, 0.2, 0.7], [0.1, 0.6, 0.8], [0.85, 0.2, 0.3], [0.2, 0.75, 0.3]])
     hold_color = palette[rng.integers(0, len(palette), n_holds)]
-    if plain_holds > 0:
-        hold_color[rng.random(n_holds) < plain_holds] = np.array(MATERIALS[material_id("wall")].color, float) / 255.0
     cell_hid = np.maximum.reduce([hid[:-1, :-1], hid[1:, :-1], hid[1:, 1:], hid[:-1, 1:]]).reshape(-1)
     tri_hid = np.concatenate([cell_hid, cell_hid])
     color = np.where((tri_hid >= 0)[:, None], hold_color[np.clip(tri_hid, 0, None)], np.nan)
