@@ -98,8 +98,8 @@ def camera_intrinsics(cfg: CameraConfig) -> np.ndarray:
 
 
 def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.ndarray, shade: np.ndarray, L: np.ndarray):
-    """A harder look (held-out variants): worn albedo patches, cast and cloud shadows, a diffuse share
-    of the light, light gain / tint."""
+    """A world's own look (held-out variants, the hold worlds' gym light): worn albedo patches, cast
+    and cloud shadows, a diffuse share of the light, light gain / tint."""
     xy = p[:, :2]
     if app.get("worn"):
         # patches of worn, dusty surface (0.6 m and 2.5 m scales), blended towards a grey-brown

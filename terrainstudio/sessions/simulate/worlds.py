@@ -341,7 +341,7 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
     """A vertical wall facing -x at ``x_wall`` with holds as bumps; returns the mesh and hold table.
     ``shapes``: also wide edges and tall pinches beside the round holds (doc 004's "new holds").
     ``decals``: that many flat coloured marks (route tape, painted spots, chalk: ellipses of 4-15 cm
-    in the holds' palette, no relief, class 0) under the holds, so that a hold's colour does not
+    in the holds' palette, no relief of their own, class 0) under the holds, so that a hold's colour does not
     tell it from the wall; ``relief``: that many bumps of the wall's own moulded texture
     (a textured wall: hold-sized, hold-shaped, in the wall's colour, class 0: no painter paints the
     wall), so that relief alone does not tell a hold either. All draw from ``rng`` only when used
