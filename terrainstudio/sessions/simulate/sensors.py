@@ -120,7 +120,7 @@ def _appearance(app: dict, scene, p: np.ndarray, seen: np.ndarray, albedo: np.nd
         shade = np.where(dark, 0.35 + 0.25 * (shade - 0.35), shade)
     if app.get("diffuse"):  # many lamps (a gym): that fraction of the light comes evenly from all sides
         f = float(app["diffuse"])
-        shade = 0.35 + (1 - f) * (shade - 0.35) + f * 0.65 * 0.8
+        shade = 0.35 + (1 - f) * (shade - 0.35) + f * 0.65 * 0.8  # the even part: as lit at |n . L| = 0.8
     shade = shade * float(app.get("gain", 1.0))
     tint = np.asarray(app.get("tint", (1.0, 1.0, 1.0)), float)
     return np.clip(albedo * tint, 0, 1), shade

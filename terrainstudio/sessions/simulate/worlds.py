@@ -34,7 +34,7 @@ import numpy as np
 
 from terrainstudio.core import Heightmap
 
-from .materials import MATERIALS, material_id
+from .materials import material_id
 
 __all__ = ["World", "MeshPart", "WORLD_NAMES", "make_world", "WORLD_RESOLUTION"]
 
@@ -335,6 +335,19 @@ def terrain_classes_worn(seed: int) -> World:
                                description="terrain_classes under a low sun, cloud shadows and worn textures (held out)")
 
 
+_HOLD_SHAPES = ((1.0, 1.0), (2.0, 0.55), (0.6, 1.5))  # (y, z) stretch: round, wide edge, tall pinch
+
+
+def _bump(rng: np.random.Generator, yy: np.ndarray, zz: np.ndarray, hy: float, hz: float, rad: float,
+          shapes: bool) -> np.ndarray:
+    """The protrusion over the wall's ``(y, z)`` grid of one hold-like bump at ``(hy, hz)``: a
+    half-ellipsoid of radius ``rad`` standing out 0.6-1.0 ``rad``, round or (``shapes``) one of
+    :data:`_HOLD_SHAPES`; draws the protrusion, then the shape, from ``rng``."""
+    prot = rad * rng.uniform(0.6, 1.0)
+    ay, az = _HOLD_SHAPES[int(rng.integers(0, len(_HOLD_SHAPES)))] if shapes else (1.0, 1.0)
+    return prot * np.sqrt(np.clip(1 - (((yy - hy) / ay) ** 2 + ((zz - hz) / az) ** 2) / rad**2, 0, None))
+
+
 def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, height: float, res: float = 0.02,
                n_holds: int = 60, shapes: bool = False, decals: int = 0,
                relief: int = 0) -> tuple[MeshPart, np.ndarray]:
@@ -366,25 +379,15 @@ def _wall_mesh(rng: np.random.Generator, x_wall: float, y0: float, y1: float, he
             c, rad = 2, rng.uniform(0.03, 0.07)
         else:
             c, rad = 3, rng.uniform(0.05, 0.09)
-        prot = rad * rng.uniform(0.6, 1.0)
-        if shapes:
-            ay, az = ((1.0, 1.0), (2.0, 0.55), (0.6, 1.5))[int(rng.integers(0, 3))]
-            q = 1 - (((yy - hy) / ay) ** 2 + ((zz - hz) / az) ** 2) / rad**2
-        else:
-            q = 1 - ((yy - hy) ** 2 + (zz - hz) ** 2) / rad**2
-        bump = prot * np.sqrt(np.clip(q, 0, None))
-        inside = bump > 0.004
-        top = inside & (bump > d)
+        bump = _bump(rng, yy, zz, hy, hz, rad, shapes)
+        top = (bump > 0.004) & (bump > d)
         cls = np.where(top, c, cls)
         hid = np.where(top, len(holds), hid)
         d = np.maximum(d, bump)
         holds.append((hy, hz, rad, c))
     for _ in range(relief):  # the wall's own texture: hold-like bumps, class 0, where they are on top
         hz, hy = rng.uniform(0.1, height - 0.1), rng.uniform(y0 + 0.2, y1 - 0.2)
-        rad = rng.uniform(0.03, 0.12)
-        prot = rad * rng.uniform(0.6, 1.0)
-        ay, az = ((1.0, 1.0), (2.0, 0.55), (0.6, 1.5))[int(rng.integers(0, 3))] if shapes else (1.0, 1.0)
-        bump = prot * np.sqrt(np.clip(1 - (((yy - hy) / ay) ** 2 + ((zz - hz) / az) ** 2) / rad**2, 0, None))
+        bump = _bump(rng, yy, zz, hy, hz, rng.uniform(0.03, 0.12), shapes)
         top = (bump > 0.004) & (bump > d)
         cls = np.where(top, 0, cls)
         hid = np.where(top, -1, hid)
