@@ -88,8 +88,10 @@ def main() -> None:
         patches = extract_patches(rgb, depth, prop, cfg)
         side = np.tile(side_channels(tilt), (len(prop), 1))
         with torch.no_grad():
-            x = torch.from_numpy(patches).contiguous(memory_format=torch.channels_last)
-            f = torch.flatten(model.features(x[:, model.index]), 1)
+            x = torch.from_numpy(patches).contiguous(memory_format=torch.channels_last)[:, model.index]
+            if model.input_scale is not None:  # the card's standardisation constants, one per channel
+                x = x * torch.tensor(model.input_scale, dtype=x.dtype)[None, :, None, None]
+            f = torch.flatten(model.features(x), 1)
             out = model.fc(torch.cat([f, torch.from_numpy(side.astype(np.float32))], 1) if model.use_side else f)
         return np.where(prop.depth_valid[:, None], 1 / (1 + np.exp(-out[:, :2].double().numpy())), 0.0)
 
