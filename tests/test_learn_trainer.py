@@ -256,3 +256,48 @@ def test_history_and_card_are_strict_json(tmp_path):
         json.loads(line, parse_constant=lambda c: pytest.fail(f"{c} in history.jsonl"))
     json.loads((tmp_path / "m" / "card.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in card.json"))
     assert res.history[0]["val_loss"] is None and res.card.metrics["val_loss"] is None
+
+
+class BiasTask(TinyTask):
+    """Loss = the sum of conv2's bias: its gradient is exactly 1, so Adam moves it by exactly the
+    step's learning rate (m_hat / sqrt(v_hat) = 1); records the bias before every step."""
+
+    def training_step(self, model, batch, device):
+        self.bias = getattr(self, "bias", []) + [float(model.conv2.bias.detach()[0])]
+        loss = model.conv2.bias.sum()
+        return loss, {}
+
+
+def test_cosine_lr_decay_follows_half_a_cosine_and_resumes_on_schedule(tmp_path):
+    import math
+
+    from terrainstudio.learn.trainer import scheduled_lr
+
+    n, lr = 12, 1e-2
+    want = [lr * 0.5 * (1 + math.cos(math.pi * k / n)) for k in range(n)]  # step k's rate, k = 0 .. n-1
+    c = cfg(tmp_path / "a", epochs=3, lr=lr, lr_decay="cosine", max_steps=n)
+    assert [scheduled_lr(c, k) for k in range(n)] == pytest.approx(want, rel=1e-12)
+    assert scheduled_lr(c, n) == 0.0 and scheduled_lr(cfg(tmp_path, lr=lr), 7) == lr  # constant by default
+    t = BiasTask(n_val=0)
+    res = train(t, c)
+    steps = [a - b for a, b in zip(t.bias, t.bias[1:])]  # the first n - 1 steps' moves
+    assert res.stopped == "max_steps" and len(t.bias) == n
+    assert steps == pytest.approx(want[: n - 1], rel=1e-5)
+    assert epochs_of(res.history)[0]["lr"] == pytest.approx(want[7], rel=1e-12)  # the epoch's last step (8 per epoch)
+    # a run killed in its 6th step (after 5) and resumed moves by the same rates from step 5 on
+    class Killed(BiasTask):
+        def training_step(self, model, batch, device):
+            if len(getattr(self, "bias", [])) == 5:
+                raise RuntimeError("simulated crash")
+            return super().training_step(model, batch, device)
+
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(Killed(n_val=0), cfg(tmp_path / "b", epochs=3, lr=lr, lr_decay="cosine", max_steps=n, checkpoint_every_steps=1))
+    more = BiasTask(n_val=0)
+    train(more, cfg(tmp_path / "b", epochs=3, lr=lr, lr_decay="cosine", max_steps=n, resume=True))
+    assert more.bias[0] == pytest.approx(t.bias[5], rel=1e-6)
+    assert [a - b for a, b in zip(more.bias, more.bias[1:])] == pytest.approx(want[5: n - 1], rel=1e-5)
+    with pytest.raises(ValueError, match="lr_decay must be one of"):
+        TrainConfig(out_dir=tmp_path, lr_decay="linear")
+    with pytest.raises(ValueError, match="needs max_steps"):
+        TrainConfig(out_dir=tmp_path, lr_decay="cosine")

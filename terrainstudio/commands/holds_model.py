@@ -35,6 +35,7 @@ def train_holds_cmd(
     val_every: int = typer.Option(5, "--val-every", help="without --val: every N-th image of each session validates"),
     batch: int = typer.Option(32, "--batch"),
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate"),
+    lr_decay: str = typer.Option("none", "--lr-decay", help="none (constant) | cosine (from --lr to 0 over --max-steps, which it needs)"),
     class_weight: bool = typer.Option(True, "--class-weight/--no-class-weight", help="weight positive labels by negatives / positives"),
     kernel: int = typer.Option(3, "--kernel", help="convolution kernel size"),
     standardize: bool = typer.Option(False, "--standardize/--no-standardize", help="scale each input channel to unit std over the training patches (a constant of the checkpoint; on in the shipped models' recipe, scripts/train_models.sh)"),
@@ -57,7 +58,7 @@ def train_holds_cmd(
                             dropout=dropout,
                             val_sessions=[str(p) for p in _sessions(val)] if val else None,
                             epoch_size=epoch_size or None, val_every=val_every)
-        cfg = TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=max_steps,
+        cfg = TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, lr_decay=lr_decay, threads=threads, max_steps=max_steps,
                           time_limit_s=time_limit, seed=seed, device=device, progress=progress, keep_last=False,
                           select_metric="val_f1", select_mode="max")
         kw = {}

@@ -61,6 +61,19 @@ _STATE_VERSION = 1
 _BEST_FILES = ("model.safetensors", "card.json", "README.md", "loss_curve.png", HISTORY_FILE)
 
 
+LR_DECAYS = ("none", "cosine")
+
+
+def scheduled_lr(cfg: "TrainConfig", step: int) -> float:
+    """Learning rate of optimiser step ``step`` (0-based): ``cfg.lr`` throughout (``lr_decay="none"``),
+    or ``lr * (1 + cos(pi * step / max_steps)) / 2`` (``"cosine"``: ``lr`` at the first step, 0 at
+    ``max_steps``)."""
+    if cfg.lr_decay == "none":
+        return float(cfg.lr)
+    t = min(max(int(step), 0), int(cfg.max_steps)) / float(cfg.max_steps)
+    return float(cfg.lr) * 0.5 * (1.0 + math.cos(math.pi * t))
+
+
 @dataclass
 class TrainConfig:
     """Everything the trainer needs besides the task; stored in every model card."""
@@ -69,6 +82,7 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 8  # per process (global batch = batch_size * WORLD_SIZE)
     lr: float = 1e-4  # doc 000: Adam, learning rate 1e-4
+    lr_decay: str = "none"  # "none" (constant) | "cosine" (half a cosine from lr to 0 over max_steps)
     weight_decay: float = 0.0
     seed: int = 0
     device: str = "auto"  # "auto": cuda if available else cpu; "cpu"; "cuda" / "cuda:i"
@@ -103,6 +117,10 @@ class TrainConfig:
             problems.append(f"select_mode must be 'min' or 'max' (got {self.select_mode!r})")
         if self.max_steps is not None and self.max_steps < 1:
             problems.append(f"max_steps must be >= 1 or None (got {self.max_steps})")
+        if self.lr_decay not in LR_DECAYS:
+            problems.append(f"lr_decay must be one of {list(LR_DECAYS)} (got {self.lr_decay!r})")
+        elif self.lr_decay != "none" and self.max_steps is None:
+            problems.append(f"lr_decay {self.lr_decay!r} needs max_steps (the length it decays over)")
         if self.grad_clip is not None and not self.grad_clip > 0:
             problems.append(f"grad_clip must be > 0 or None (got {self.grad_clip})")
         for k in ("log_every_steps", "checkpoint_every_steps"):
@@ -538,6 +556,9 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device, 
             loss.backward()
             if cfg.grad_clip is not None:
                 nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+            if cfg.lr_decay != "none":  # from the step count alone: a resumed run continues the schedule
+                for g in opt.param_groups:
+                    g["lr"] = scheduled_lr(cfg, st.step)
             opt.step()
             st.step += 1
             st.batch_in_epoch += 1
@@ -589,7 +610,7 @@ def _train(task: TrainTask, cfg: TrainConfig, ctx: _Dist, device: torch.device, 
             st.acc = {}
         else:
             record["partial"] = True
-        record["lr"] = cfg.lr
+        record["lr"] = scheduled_lr(cfg, max(st.step - 1, 0))  # that of the epoch's last step
 
         if stopped or st.epoch % cfg.val_every_epochs == 0 or st.epoch == cfg.epochs:
             model.eval()
