@@ -311,8 +311,12 @@ def test_train_and_evaluate_cli_on_sample_wall(tmp_path, repo_root):
     data = repo_root / "sample_data" / "climbing_wall"
     r = CliRunner()
     res = r.invoke(app, ["train", "holds", "--data", str(data), "--out", str(tmp_path / "m" / "cnn"), "--max-steps", "3",
-                         "--epoch-size", "48", "--batch", "16", "--threads", "1", "--no-progress", "--standardize"])
+                         "--epoch-size", "48", "--batch", "16", "--threads", "1", "--no-progress", "--standardize",
+                         "--lr-decay", "cosine"])
     assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "m" / "cnn" / "card.json").read_text())["config"]["lr_decay"] == "cosine"
+    res = r.invoke(app, ["train", "holds", "--data", str(data), "--out", str(tmp_path / "bad"), "--lr-decay", "cosine"])
+    assert res.exit_code == 2 and "needs max_steps" in res.output and not (tmp_path / "bad").exists()
     res = r.invoke(app, ["train", "holds", "--method", "svm", "--data", str(data), "--out", str(tmp_path / "m" / "svm")])
     assert res.exit_code == 0, res.output
     card = json.loads((tmp_path / "m" / "svm" / "card.json").read_text())
