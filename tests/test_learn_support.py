@@ -270,6 +270,16 @@ def test_train_support_cli_smoke(tmp_path, indoor, flexible):
                     "--max-pose-rate", "10", *common])
     assert res.exit_code == 0, res.output
     assert load_checkpoint(fast, task="support")[1].extra["options"]["max_pose_rate"] == 10.0
+    decayed = tmp_path / "cosine"
+    res = run(app, ["train", "support", "--method", "r+kkt", "--data", str(indoor), "--out", str(decayed),
+                    "--lr-decay", "cosine", *common])
+    assert res.exit_code == 0, res.output
+    assert load_checkpoint(decayed, task="support")[1].config["lr_decay"] == "cosine"
+    i = common.index("--max-steps")
+    no_length = common[:i] + common[i + 2:]
+    res = run(app, ["train", "support", "--method", "r", "--data", str(indoor), "--out", str(tmp_path / "nolen"),
+                    "--lr-decay", "cosine", *no_length])
+    assert res.exit_code == 2 and "needs max_steps" in res.output and not (tmp_path / "nolen").exists()
     res = run(app, ["train", "support", "--method", "r+kkt", "--data", str(indoor), "--out", str(tmp_path / "neg"),
                     "--max-pose-rate", "-1", *common])
     assert res.exit_code == 2 and "max_pose_rate" in res.output

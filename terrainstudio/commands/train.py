@@ -30,10 +30,10 @@ def _sessions(data: List[Path]) -> list[Path]:
 
 
 def _config(out: Path, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, progress,
-            select: str = "val_loss"):
+            select: str = "val_loss", lr_decay: str = "none"):
     from terrainstudio.learn.trainer import TrainConfig
 
-    return TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, threads=threads, max_steps=max_steps,
+    return TrainConfig(out_dir=out, epochs=epochs, batch_size=batch, lr=lr, lr_decay=lr_decay, threads=threads, max_steps=max_steps,
                        time_limit_s=time_limit, seed=seed, device=device, resume=resume, progress=progress,
                        keep_last=False, select_metric=select)
 
@@ -53,6 +53,7 @@ def support_cmd(
     val_crop: int = typer.Option(128, "--val-crop", help="validation crop (centred on the keyframe); 0: whole maps"),
     batch: int = typer.Option(8, "--batch"),
     lr: float = typer.Option(1e-4, "--lr", help="Adam learning rate (doc 000: 1e-4)"),
+    lr_decay: str = typer.Option("none", "--lr-decay", help="none (constant) | cosine (from --lr to 0 over --max-steps, which it needs)"),
     width: int = typer.Option(12, "--width", help="channels of the networks' first stage"),
     soft_width: int = typer.Option(8, "--soft-width", help="channels of the soft adjustment's first stage"),
     envelopes: Optional[str] = typer.Option(None, "--envelopes", help="soft: lower-envelope windows in cells, e.g. 5,9,15 (default 5)"),
@@ -88,7 +89,7 @@ def support_cmd(
             val_sessions=[str(p) for p in _sessions(val)] if val else None, kkt_threads=threads,
             max_pose_rate=max_pose_rate,
         )
-        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, False, select)
+        cfg = _config(out, epochs, batch, lr, threads, max_steps, time_limit, seed, device, resume, False, select, lr_decay)
         task = SupportTask(sessions, opts, seed=cfg.seed)  # bad input fails here, before a job starts
     except (ValueError, FileNotFoundError) as e:
         typer.echo(f"error: {e}", err=True)
