@@ -95,11 +95,11 @@ holds_chain() {  # doc 004 (docs/HOLDS.md): the hold CNN and its Table II rows; 
   # HOLDS_SPREAD_SEEDS="1,2": also trains the four CNNs at those seeds (WORK/holds_spread, one process
   # per seed beside the shipped seed 0's) and prints the seed-to-seed spread and the margins of Table II
   # (6,000 steps per CNN, 10-15 min each on one core: about an hour with the spread seeds on 2 cores);
-  # HOLDS_LR_DECAY=cosine: train with the decaying learning rate (docs/HOLDS.md; the shipped models: constant)
+  # HOLDS_LR_DECAY: the learning-rate schedule of every CNN, cosine (the shipped models) or none (constant)
   local d="$DATA/holds" lite=(--no-features --lidar-beams 91 --lidar-line-rate 5) pids=() s w
   local spread=${HOLDS_SPREAD_SEEDS:-}
   local hold_train=(--threads 1 --no-progress --max-steps "${HOLDS_STEPS:-6000}" --epoch-size 32000 --batch 32 --lr 1e-3
-                    --standardize --dropout 0.5 --val "$d/val" ${HOLDS_LR_DECAY:+--lr-decay "$HOLDS_LR_DECAY"})
+                    --standardize --dropout 0.5 --val "$d/val" --lr-decay "${HOLDS_LR_DECAY:-cosine}")
   mkdir -p "$d/train" "$d/val" "$d/eval"
   times > "$WORK/logs/holds_times0"  # CPU time of the finished child processes (this shell's builtin)
   for w in holds_wall holds_floor holds_stairs; do

@@ -19,21 +19,21 @@ SEED = 1  # an evaluation seed (0-9 are never trained on)
 # on the seed 0 runs (docs/HOLDS.md "Shipped models"); each margin is about half of what the shipped
 # models reach on this run (deterministic; the margins absorb small changes). MEASURED_HERE: the
 # shipped models on this run, for the record.
-MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: I only's
-    # foot balanced error and hand F1 / balanced error, D only's hand balanced error
-    ("foot", "holds_no_angle", "f1"): 0.008, ("foot", "holds_no_angle", "balanced_error"): 0.009,
+MARGINS = {  # {(class, baseline, metric): margin}; not beyond the spread, so not asserted: I only's hand F1
+    ("foot", "holds_no_angle", "f1"): 0.012, ("foot", "holds_no_angle", "balanced_error"): 0.009,
     ("hand", "holds_no_angle", "f1"): 0.14, ("hand", "holds_no_angle", "balanced_error"): 0.048,
-    ("foot", "holds_i_only", "f1"): 0.025,
-    ("foot", "holds_d_only", "f1"): 0.010, ("foot", "holds_d_only", "balanced_error"): 0.008,
-    ("hand", "holds_d_only", "f1"): 0.048,
-    ("foot", "holds_svm", "f1"): 0.13, ("foot", "holds_svm", "balanced_error"): 0.11,
-    ("hand", "holds_svm", "f1"): 0.087, ("hand", "holds_svm", "balanced_error"): 0.010,
+    ("foot", "holds_i_only", "f1"): 0.031, ("foot", "holds_i_only", "balanced_error"): 0.024,
+    ("hand", "holds_i_only", "balanced_error"): 0.002,
+    ("foot", "holds_d_only", "f1"): 0.017, ("foot", "holds_d_only", "balanced_error"): 0.014,
+    ("hand", "holds_d_only", "f1"): 0.043, ("hand", "holds_d_only", "balanced_error"): 0.003,
+    ("foot", "holds_svm", "f1"): 0.14, ("foot", "holds_svm", "balanced_error"): 0.12,
+    ("hand", "holds_svm", "f1"): 0.09, ("hand", "holds_svm", "balanced_error"): 0.016,
 }
 MEASURED_HERE = {  # seed 1, 10 s per terrain: 30 images, 5,233 patches with depth (foot 33.4 %, hand 6.9 % positive)
-    ("foot", "holds_no_angle"): (0.017, 0.018), ("hand", "holds_no_angle"): (0.282, 0.097),
-    ("foot", "holds_i_only"): (0.050, 0.039), ("hand", "holds_i_only"): (0.011, -0.001),
-    ("foot", "holds_d_only"): (0.021, 0.017), ("hand", "holds_d_only"): (0.097, 0.004),
-    ("foot", "holds_svm"): (0.264, 0.224), ("hand", "holds_svm"): (0.174, 0.021),
+    ("foot", "holds_no_angle"): (0.025, 0.018), ("hand", "holds_no_angle"): (0.271, 0.096),
+    ("foot", "holds_i_only"): (0.062, 0.048), ("hand", "holds_i_only"): (0.014, 0.005),
+    ("foot", "holds_d_only"): (0.035, 0.028), ("hand", "holds_d_only"): (0.086, 0.006),
+    ("foot", "holds_svm"): (0.286, 0.241), ("hand", "holds_svm"): (0.185, 0.032),
 }  # (F1, balanced error) margins of the CNN
 
 
